@@ -1,0 +1,8 @@
+//! pykin-grasp's compiled geometry core.
+//!
+//! The geometry modules are plain Rust and know nothing of Python; `bindings` (behind the
+//! `python` feature, which maturin enables) is the one file that exposes them as
+//! `pykin_grasp._core`.
+
+#[cfg(feature = "python")]
+mod bindings;
