@@ -1,0 +1,48 @@
+"""The ``pykin-grasp`` command line: one sub-command per job, each a thin shell over the library.
+
+Sub-commands register themselves in ``_COMMANDS`` as ``name -> (add_arguments, run)``; the
+heavy imports happen inside ``run`` so that ``pykin-grasp --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Callable
+
+_COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {}
+
+
+def command(name: str, help: str):
+    """Register ``add_arguments`` (decorated) and its ``run`` under ``name``."""
+
+    def decorate(add_arguments):
+        def with_run(run):
+            _COMMANDS[name] = (help, add_arguments, run)
+            return run
+
+        add_arguments.run = with_run
+        return add_arguments
+
+    return decorate
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="pykin-grasp", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (help_text, add_arguments, _) in _COMMANDS.items():
+        add_arguments(sub.add_parser(name, help=help_text, description=help_text))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    return int(_COMMANDS[args.command][2](args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
