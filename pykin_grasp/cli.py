@@ -1,6 +1,6 @@
 """The ``pykin-grasp`` command line: one sub-command per job, each a thin shell over the library.
 
-Sub-commands register themselves in ``_COMMANDS`` as ``name -> (add_arguments, run)``; the
+Each stage adds its sub-command below with ``register(name, help, add_arguments, run)``; the
 heavy imports happen inside ``run`` so that ``pykin-grasp --help`` stays instant.
 """
 
@@ -13,18 +13,15 @@ from typing import Callable
 _COMMANDS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], int]]] = {}
 
 
-def command(name: str, help: str):
-    """Register ``add_arguments`` (decorated) and its ``run`` under ``name``."""
-
-    def decorate(add_arguments):
-        def with_run(run):
-            _COMMANDS[name] = (help, add_arguments, run)
-            return run
-
-        add_arguments.run = with_run
-        return add_arguments
-
-    return decorate
+def register(
+    name: str,
+    help: str,
+    add_arguments: Callable[[argparse.ArgumentParser], None],
+    run: Callable[[argparse.Namespace], int],
+) -> None:
+    """Add the sub-command ``name``: ``add_arguments(parser)`` declares its flags, ``run(args)``
+    does the job and returns the exit code."""
+    _COMMANDS[name] = (help, add_arguments, run)
 
 
 def build_parser() -> argparse.ArgumentParser:
