@@ -1,0 +1,200 @@
+"""Graspable objects: a library name or a mesh file in, one watertight solid with surface samples out."""
+
+from __future__ import annotations
+
+import functools
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from pykin_grasp.objects.library import LIBRARY
+
+SURFACE_SAMPLES = 4096
+
+
+@dataclass(eq=False)
+class GraspObject:
+    """A watertight object in its own frame (z up, resting on z = 0, metres).
+
+    Attributes:
+        name: library name, or the file's stem for a loaded mesh.
+        mesh: the solid as a ``trimesh.Trimesh`` (watertight, outward-facing winding).
+        points: (4096, 3) float32 points sampled uniformly (by area) on the surface.
+        normals: (4096, 3) float32 outward unit normals at ``points``.
+        seed: the seed that chose the size variation and the surface samples.
+        source: the file it came from, or None for a library object.
+        offset: (3,) float64 translation that was added to the source vertices (the file's, or the
+            builder's) to put the object in its frame (bottom at z = 0, bounding box centred on z).
+    """
+
+    name: str
+    mesh: trimesh.Trimesh
+    points: np.ndarray
+    normals: np.ndarray
+    seed: int
+    source: Path | None = None
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @functools.cached_property
+    def core_mesh(self):
+        """The object as a ``pykin_grasp.geometry.Mesh`` (BVH built once, on first use)."""
+        from pykin_grasp import geometry
+
+        return geometry.Mesh(
+            np.ascontiguousarray(self.mesh.vertices, dtype=np.float64),
+            np.ascontiguousarray(self.mesh.faces, dtype=np.int64),
+        )
+
+    @functools.cached_property
+    def manifold(self):
+        """The object as a ``manifold3d.Manifold``, for exact booleans (penetration volumes)."""
+        import manifold3d
+
+        return manifold3d.Manifold(
+            manifold3d.Mesh(
+                vert_properties=np.ascontiguousarray(self.mesh.vertices, dtype=np.float32),
+                tri_verts=np.ascontiguousarray(self.mesh.faces, dtype=np.uint32),
+            )
+        )
+
+    @property
+    def extents(self) -> np.ndarray:
+        """(3,) bounding-box size in metres."""
+        return np.asarray(self.mesh.extents, dtype=np.float64)
+
+    @property
+    def volume(self) -> float:
+        """Enclosed volume in m^3."""
+        return float(self.mesh.volume)
+
+
+def names() -> list[str]:
+    """The names of the procedural library objects, in a fixed order."""
+    return list(LIBRARY)
+
+
+def load(name_or_path: str | os.PathLike, seed: int = 0, scale: float = 1.0) -> GraspObject:
+    """Load a library object by name, or any mesh file trimesh reads (``.ply``, ``.obj``, ``.stl``, ...).
+
+    Args:
+        name_or_path: a name from ``names()``, or a path to a mesh file.
+        seed: chooses the library object's size/proportion variation and the surface samples.
+        scale: multiplies a file's coordinates (e.g. 0.001 for a file in millimetres); the result
+            is in metres. Library objects are already in metres and must use 1.0.
+
+    Returns:
+        GraspObject in the object frame (z up, bottom at z = 0, bounding box centred on the z axis).
+
+    Raises:
+        ValueError: unknown name, missing or unreadable file, empty mesh, or a mesh that is not
+            watertight and that trimesh cannot repair (the message says which edges are open).
+        TypeError: ``name_or_path`` is not a string or path, or ``seed`` is not an integer.
+    """
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise TypeError(f"name_or_path must be a library name or a path, got {type(name_or_path).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+    if not np.isfinite(scale) or scale <= 0:
+        raise ValueError(f"scale must be a positive finite number, got {scale}")
+    text = os.fspath(name_or_path)
+    if text in LIBRARY:
+        if scale != 1.0:
+            raise ValueError("scale applies to mesh files only; library objects are built in metres")
+        solid = LIBRARY[text].build(np.random.default_rng(seed))
+        mesh_data = solid.to_mesh()
+        mesh = trimesh.Trimesh(
+            np.asarray(mesh_data.vert_properties, dtype=np.float64)[:, :3],
+            np.asarray(mesh_data.tri_verts, dtype=np.int64),
+            process=True,
+        )
+        mesh, offset = _to_object_frame(mesh)
+        return _with_samples(text, mesh, int(seed), source=None, offset=offset)
+    path = Path(text)
+    if not path.suffix and not path.exists():
+        raise ValueError(f"unknown object {text!r}: expected one of {names()} or a path to a mesh file")
+    mesh = _read_mesh_file(path, scale)
+    mesh, offset = _to_object_frame(mesh)
+    return _with_samples(path.stem, mesh, int(seed), source=path, offset=offset)
+
+
+def from_trimesh(mesh: trimesh.Trimesh, name: str = "mesh", seed: int = 0) -> GraspObject:
+    """Wrap an in-memory mesh (metres) as a GraspObject, repairing and re-framing it as ``load`` does."""
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise TypeError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
+    mesh = _repaired(mesh.copy(), name)
+    mesh, offset = _to_object_frame(mesh)
+    return _with_samples(name, mesh, int(seed), source=None, offset=offset)
+
+
+def _read_mesh_file(path: Path, scale: float) -> trimesh.Trimesh:
+    if not path.exists():
+        raise ValueError(f"mesh file not found: {path}")
+    if not path.is_file():
+        raise ValueError(f"expected a mesh file, got a directory: {path}")
+    try:
+        loaded = trimesh.load(path, force="mesh", process=True)
+    except Exception as error:  # trimesh raises many types for corrupt files; name the file instead
+        raise ValueError(f"could not read a mesh from {path}: {error}") from error
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0 or len(loaded.vertices) == 0:
+        raise ValueError(f"{path} holds no triangles (expected a surface mesh, got {type(loaded).__name__})")
+    if not np.all(np.isfinite(loaded.vertices)):
+        raise ValueError(f"{path} has NaN or infinite vertex coordinates")
+    if scale != 1.0:
+        loaded.apply_scale(scale)
+    return _repaired(loaded, str(path))
+
+
+def _repaired(mesh: trimesh.Trimesh, label: str) -> trimesh.Trimesh:
+    """Make ``mesh`` a closed, outward-wound solid, or raise saying what is wrong with it."""
+    if len(mesh.faces) == 0:
+        raise ValueError(f"{label}: the mesh has no faces")
+    mesh.merge_vertices()
+    mesh.update_faces(mesh.nondegenerate_faces())
+    mesh.update_faces(mesh.unique_faces())
+    mesh.remove_unreferenced_vertices()
+    if not mesh.is_watertight:
+        trimesh.repair.fill_holes(mesh)
+    if not mesh.is_watertight:
+        edges = mesh.edges_sorted
+        _, counts = np.unique(edges, axis=0, return_counts=True)
+        open_edges = int(np.sum(counts == 1))
+        shared_by_more = int(np.sum(counts > 2))
+        raise ValueError(
+            f"{label}: the mesh is not watertight and trimesh could not close it "
+            f"({open_edges} open boundary edges, {shared_by_more} edges shared by more than two faces); "
+            "a closed surface is needed for signed distances and volumes"
+        )
+    if not mesh.is_winding_consistent:
+        trimesh.repair.fix_winding(mesh)
+    if mesh.volume < 0:
+        mesh.invert()
+    if mesh.volume <= 1e-12:
+        raise ValueError(f"{label}: the mesh encloses no volume (flat or degenerate)")
+    return mesh
+
+
+def _to_object_frame(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """Translate so the bottom is at z = 0 and the bounding box is centred on the z axis."""
+    low, high = mesh.bounds
+    offset = -np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, low[2]])
+    mesh.apply_translation(offset)
+    return mesh, offset
+
+
+def _with_samples(
+    name: str, mesh: trimesh.Trimesh, seed: int, source: Path | None, offset: np.ndarray
+) -> GraspObject:
+    points, face_index = trimesh.sample.sample_surface(mesh, SURFACE_SAMPLES, seed=seed)
+    normals = mesh.face_normals[face_index]
+    return GraspObject(
+        name=name,
+        mesh=mesh,
+        points=np.ascontiguousarray(points, dtype=np.float32),
+        normals=np.ascontiguousarray(normals, dtype=np.float32),
+        seed=seed,
+        source=source,
+        offset=offset,
+    )

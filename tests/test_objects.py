@@ -1,0 +1,239 @@
+"""Objects and scenes: the procedural library, mesh loading and repair, table placement."""
+
+import manifold3d
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from pykin_grasp import objects
+
+NAMES = objects.names()
+
+
+@pytest.fixture(scope="module")
+def loaded():
+    return {name: objects.load(name, seed=0) for name in NAMES}
+
+
+def test_library_has_the_everyday_objects_the_paper_uses():
+    assert len(NAMES) >= 12
+    for required in ["mug", "bottle", "wine_glass", "bowl", "box", "can", "apple", "donut",
+                     "hammer", "camera", "toothpaste", "binoculars"]:
+        assert required in NAMES
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_object_is_a_watertight_solid_in_the_object_frame(name, loaded):
+    obj = loaded[name]
+    assert obj.mesh.is_watertight and obj.mesh.is_winding_consistent
+    assert obj.mesh.volume > 0
+    low, high = obj.mesh.bounds
+    assert abs(low[2]) < 1e-7, "the object must rest on z = 0"
+    np.testing.assert_allclose((low[:2] + high[:2]) / 2, 0.0, atol=1e-7)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_volume_agrees_with_the_manifold3d_solid(name, loaded):
+    solid = objects.LIBRARY[name].build(np.random.default_rng(0))
+    assert solid.status() == manifold3d.Error.NoError
+    assert loaded[name].volume == pytest.approx(solid.volume(), rel=1e-6)
+    # and the round trip back into manifold3d is the same solid
+    assert loaded[name].manifold.volume() == pytest.approx(solid.volume(), rel=1e-5)
+
+
+def test_box_volume_is_the_product_of_its_sides():
+    box = objects.load("box", seed=3)
+    assert box.volume == pytest.approx(np.prod(box.extents), rel=1e-9)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_sizes_stay_in_the_real_range_across_seeds(name):
+    low, high = (np.array(bound) for bound in objects.LIBRARY[name].extent_range)
+    for seed in range(6):
+        extents = objects.load(name, seed=seed).extents
+        assert np.all(extents >= low - 1e-9) and np.all(extents <= high + 1e-9), (seed, extents)
+    # real objects are hand-sized: between 2 cm and 35 cm on every side
+    assert np.all(low >= 0.02) and np.all(high <= 0.35)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_same_seed_same_object_other_seed_other_object(name):
+    first, again, other = objects.load(name, seed=5), objects.load(name, seed=5), objects.load(name, seed=6)
+    np.testing.assert_array_equal(first.mesh.vertices, again.mesh.vertices)
+    np.testing.assert_array_equal(first.points, again.points)
+    assert not np.allclose(first.extents, other.extents)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_surface_samples_lie_on_the_surface_with_outward_unit_normals(name, loaded):
+    obj = loaded[name]
+    assert obj.points.shape == (4096, 3) and obj.normals.shape == (4096, 3)
+    assert obj.points.dtype == np.float32 and obj.normals.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(obj.normals, axis=1), 1.0, atol=1e-5)
+    subset = slice(0, 4096, 8)
+    _, distance, _ = trimesh.proximity.closest_point(obj.mesh, obj.points[subset].astype(np.float64))
+    assert np.max(distance) < 1e-6
+    points, normals = obj.points[subset].astype(np.float64), obj.normals[subset].astype(np.float64)
+    step = 2e-4  # thinner than every wall of the library (3 mm)
+    outside = ~obj.mesh.contains(points + step * normals)
+    inside = obj.mesh.contains(points - step * normals)
+    # samples within 0.2 mm of a crease may step across it; that is a tiny fraction
+    assert outside.mean() > 0.98 and inside.mean() > 0.98
+
+
+def test_samples_cover_the_surface_uniformly_by_area():
+    can = objects.load("can", seed=0)
+    side = np.abs(can.normals[:, 2]) < 0.1
+    side_area = can.mesh.area_faces[np.abs(can.mesh.face_normals[:, 2]) < 0.1].sum()
+    assert side.mean() == pytest.approx(side_area / can.mesh.area, abs=0.03)
+
+
+def test_a_ply_file_loads_back_to_the_same_solid(tmp_path):
+    mug = objects.load("mug", seed=2)
+    path = tmp_path / "mug.ply"
+    mug.mesh.export(path)
+    back = objects.load(path, seed=2)
+    assert back.name == "mug" and back.source == path
+    assert back.volume == pytest.approx(mug.volume, rel=1e-5)
+    np.testing.assert_allclose(back.mesh.bounds, mug.mesh.bounds, atol=1e-6)
+
+
+def test_a_file_in_millimetres_is_scaled_and_reframed(tmp_path):
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=40.0)
+    sphere.apply_translation((100.0, -20.0, 300.0))
+    path = tmp_path / "ball.stl"
+    sphere.export(path)
+    ball = objects.load(path, scale=0.001)
+    assert ball.mesh.bounds[0][2] == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(ball.extents, sphere.extents / 1000, rtol=1e-6)
+    np.testing.assert_allclose(ball.offset, [-0.1, 0.02, -0.26], atol=1e-6)
+
+
+def test_a_mesh_with_a_small_hole_is_repaired(tmp_path):
+    cube = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+    holed = trimesh.Trimesh(cube.vertices, cube.faces[1:], process=False)
+    assert not holed.is_watertight
+    path = tmp_path / "holed.obj"
+    holed.export(path)
+    repaired = objects.load(path)
+    assert repaired.mesh.is_watertight
+    assert repaired.volume == pytest.approx(1e-3, rel=1e-6)
+
+
+def test_an_inside_out_mesh_is_turned_outward():
+    cube = trimesh.creation.box(extents=(0.1, 0.2, 0.3))
+    cube.invert()
+    fixed = objects.from_trimesh(cube, name="inverted")
+    assert fixed.volume == pytest.approx(0.006, rel=1e-6)
+    assert fixed.mesh.contains(fixed.points[:50] - 1e-4 * fixed.normals[:50]).all()
+
+
+def test_a_mesh_that_cannot_be_closed_raises_saying_why(tmp_path):
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    open_cap = trimesh.Trimesh(sphere.vertices, sphere.faces[sphere.triangles_center[:, 2] < 0.5], process=False)
+    path = tmp_path / "open.ply"
+    open_cap.export(path)
+    with pytest.raises(ValueError, match="not watertight.*open boundary edges"):
+        objects.load(path)
+
+
+def test_bad_paths_and_corrupt_files_raise_clearly(tmp_path):
+    with pytest.raises(ValueError, match="not found"):
+        objects.load(tmp_path / "missing.ply")
+    with pytest.raises(ValueError, match="directory"):
+        objects.load(tmp_path)
+    corrupt = tmp_path / "corrupt.ply"
+    corrupt.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 99\n\x00\x13garbage")
+    with pytest.raises(ValueError, match="corrupt.ply"):
+        objects.load(corrupt)
+    empty = tmp_path / "empty.obj"
+    empty.write_text("# nothing here\n")
+    with pytest.raises(ValueError, match="empty.obj"):
+        objects.load(empty)
+    with pytest.raises(ValueError, match="unknown object 'teapot'"):
+        objects.load("teapot")
+    with pytest.raises(TypeError, match="name_or_path"):
+        objects.load(42)
+    with pytest.raises(TypeError, match="seed"):
+        objects.load("mug", seed=1.5)
+    with pytest.raises(ValueError, match="scale"):
+        objects.load("mug", scale=-1)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_place_on_table_rests_the_object_on_the_top_at_the_asked_spot(seed):
+    mug = objects.load("mug", seed=seed)
+    distance, direction, height = 0.9 + 0.1 * seed, -np.pi + seed * 0.8, 0.5 + 0.08 * seed
+    scene = objects.place_on_table(mug, distance=distance, direction=direction, height=height, yaw=seed * 0.7)
+    world = scene.object_mesh()
+    assert world.bounds[0][2] == pytest.approx(height, abs=1e-9)
+    centre = scene.object_center()
+    assert np.hypot(*centre[:2]) == pytest.approx(distance, abs=1e-9)
+    np.testing.assert_allclose(centre[:2] / distance, objects.heading_vector(direction), atol=1e-9)
+    # the whole footprint is on the table top: the table's signed distance just below is negative
+    below = world.vertices.copy()
+    below[:, 2] = height - 1e-3
+    sdf = scene.table.signed_distance(torch.as_tensor(below))
+    assert torch.all(sdf < 0)
+    # the near edge is between the character and the object
+    origin_sdf = scene.table.signed_distance(torch.tensor([[0.0, 0.0, height / 2]], dtype=torch.float64))
+    assert origin_sdf.item() > 0.2
+
+
+def test_table_signed_distance_matches_python_fcl():
+    import fcl
+
+    table = objects.Table(height=0.8, size=(1.2, 0.7), center=(0.3, 1.1), yaw=0.6)
+    box = fcl.CollisionObject(fcl.Box(*(2 * table.half_extents())), fcl.Transform(table.transform()[:3, :3], table.transform()[:3, 3]))
+    rng = np.random.default_rng(0)
+    points = rng.uniform([-1, 0, 0], [1.5, 2.5, 1.5], size=(200, 3))
+    ours = table.signed_distance(torch.as_tensor(points)).numpy()
+    for point, distance in zip(points, ours):
+        probe = fcl.CollisionObject(fcl.Sphere(1e-9), fcl.Transform(point))
+        request = fcl.DistanceRequest(enable_signed_distance=True)
+        result = fcl.DistanceResult()
+        reference = fcl.distance(probe, box, request, result)
+        if reference > 0:
+            assert distance == pytest.approx(reference, abs=1e-6)
+        else:
+            assert distance <= 1e-9
+    # inside, the depth is the distance to the nearest face, by brute force over the six faces
+    local = (points - table.transform()[:3, 3]) @ table.transform()[:3, :3]
+    inside = np.all(np.abs(local) < table.half_extents(), axis=1)
+    depth = np.min(table.half_extents() - np.abs(local[inside]), axis=1)
+    np.testing.assert_allclose(ours[inside], -depth, atol=1e-9)
+
+
+def test_table_signed_distance_has_finite_gradients_everywhere():
+    table = objects.Table(height=0.7)
+    points = torch.tensor([[0.0, 0.0, 0.35], [0.5, 0.3, 0.7], [2.0, 0.0, 0.3]], dtype=torch.float64, requires_grad=True)
+    table.signed_distance(points).sum().backward()
+    assert torch.all(torch.isfinite(points.grad))
+    np.testing.assert_allclose(points.grad[2].numpy(), [1.0, 0.0, 0.0], atol=1e-9)
+
+
+def test_scene_and_table_reject_bad_input():
+    mug = objects.load("mug")
+    with pytest.raises(ValueError, match="4, 4"):
+        objects.Scene(mug, np.eye(3))
+    with pytest.raises(ValueError, match="NaN"):
+        objects.Scene(mug, np.full((4, 4), np.nan))
+    with pytest.raises(ValueError, match="rotation"):
+        objects.Scene(mug, np.diag([2.0, 1.0, 1.0, 1.0]))
+    with pytest.raises(TypeError, match="GraspObject"):
+        objects.Scene(mug.mesh, np.eye(4))
+    with pytest.raises(ValueError, match="height"):
+        objects.Table(height=-0.2)
+    with pytest.raises(ValueError, match="no room"):
+        objects.place_on_table(mug, distance=0.05, direction=0.0, height=0.8, yaw=0.0)
+    with pytest.raises(ValueError, match="finite"):
+        objects.place_on_table(mug, distance=np.nan, direction=0.0, height=0.8, yaw=0.0)
+
+
+def test_place_on_table_draws_missing_values_from_the_seed():
+    mug = objects.load("mug")
+    first, again, other = (objects.place_on_table(mug, seed=s) for s in (4, 4, 5))
+    np.testing.assert_array_equal(first.object_pose, again.object_pose)
+    assert not np.allclose(first.object_pose, other.object_pose)
+    assert 0.5 <= first.table.height <= 1.1
