@@ -4,5 +4,7 @@
 //! `python` feature, which maturin enables) is the one file that exposes them as
 //! `pykin_grasp._core`.
 
+pub mod ik;
+
 #[cfg(feature = "python")]
 mod bindings;

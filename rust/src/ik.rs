@@ -1,0 +1,813 @@
+//! Analytic two-bone inverse kinematics (hip-knee-ankle, shoulder-elbow-wrist), batched.
+//!
+//! A chain is three joints `root -> mid -> end`; the solver moves `mid` and `end` so that `end`
+//! lands on a target while both bone lengths stay exactly what they were. The bend plane is the
+//! current one carried along by the smallest swing of the chain (so a knee keeps bending the way
+//! it bent), unless a pole point says where the middle joint should bend towards. Targets out of
+//! reach give the fully stretched (or, when too close, fully folded) chain pointing at them.
+//!
+//! The world-frame rotations returned for the two bones take the old bone directions to the new
+//! ones and share how they move the bend-plane normal, so the middle joint's rotation relative
+//! to the root's is a pure hinge about the bend axis -- what a skinned knee or elbow expects.
+//!
+//! All arithmetic is in f64 whatever the storage type, so float32 and float64 inputs agree to
+//! float32 rounding.
+
+use rayon::prelude::*;
+
+/// Bones shorter than this (metres) count as zero-length: their direction is undefined.
+pub const MIN_BONE_LENGTH: f64 = 1e-9;
+/// Sine of the angle between the two bones below which a chain counts as straight (or folded),
+/// i.e. without a bend plane of its own.
+const STRAIGHT_SINE: f64 = 1e-6;
+/// Relative slack (of the chain's full length) within which a target counts as reached; it
+/// absorbs rounding of targets placed exactly at full stretch.
+const REACH_TOLERANCE: f64 = 1e-9;
+/// Chains per rayon task: large enough to amortise scheduling, small enough to balance 2+ cores.
+const CHAINS_PER_TASK: usize = 8192;
+
+/// Which bone of a chain an error is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Bone {
+    Upper,
+    Lower,
+}
+
+impl std::fmt::Display for Bone {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Bone::Upper => "upper (root -> mid)",
+            Bone::Lower => "lower (mid -> end)",
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum IkError {
+    #[error("chain {chain}: root, mid, end, target and pole must be finite (found NaN or Inf)")]
+    NonFinite { chain: usize },
+    #[error("chain {chain}: the {bone} bone has zero length (< {MIN_BONE_LENGTH} m); root, mid and end must be distinct points")]
+    ZeroLengthBone { chain: usize, bone: Bone },
+    #[error("chain {chain}: the chain is straight (or folded flat), so it has no bend plane, and reaching the target needs a bend; pass `pole`, a point the middle joint should bend towards, off the root-target line")]
+    UndefinedBendPlane { chain: usize },
+    #[error("{what}")]
+    Shape { what: String },
+}
+
+impl IkError {
+    fn chain(&self) -> usize {
+        match self {
+            IkError::NonFinite { chain }
+            | IkError::ZeroLengthBone { chain, .. }
+            | IkError::UndefinedBendPlane { chain } => *chain,
+            IkError::Shape { .. } => 0,
+        }
+    }
+}
+
+/// Storage types the solver reads and writes (it computes in f64).
+pub trait IkScalar: Copy + Send + Sync + 'static {
+    fn to_f64(self) -> f64;
+    fn from_f64(value: f64) -> Self;
+}
+
+impl IkScalar for f32 {
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+    #[inline(always)]
+    fn from_f64(value: f64) -> Self {
+        value as f32
+    }
+}
+
+impl IkScalar for f64 {
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn from_f64(value: f64) -> Self {
+        value
+    }
+}
+
+/// The input chains: each slice is `(N, 3)` row-major (`[x0, y0, z0, x1, ...]`).
+#[derive(Clone, Copy)]
+pub struct Chains<'a, T> {
+    pub root: &'a [T],
+    pub mid: &'a [T],
+    pub end: &'a [T],
+    pub target: &'a [T],
+    /// Points the middle joints should bend towards, or `None` to keep each chain's bend plane.
+    pub pole: Option<&'a [T]>,
+}
+
+/// Where the solution is written: `mid`/`end` are `(N, 3)`, the rotations `(N, 3, 3)`
+/// row-major, `reached` `(N,)`.
+pub struct SolutionMut<'a, T> {
+    pub mid: &'a mut [T],
+    pub end: &'a mut [T],
+    pub root_rotation: &'a mut [T],
+    pub mid_rotation: &'a mut [T],
+    pub reached: &'a mut [bool],
+}
+
+/// An owned solution, the same layout as [`SolutionMut`].
+#[derive(Debug, Clone)]
+pub struct TwoBoneIk<T> {
+    pub mid: Vec<T>,
+    pub end: Vec<T>,
+    pub root_rotation: Vec<T>,
+    pub mid_rotation: Vec<T>,
+    pub reached: Vec<bool>,
+}
+
+type Vec3 = [f64; 3];
+
+#[inline(always)]
+fn sub(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline(always)]
+fn add(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+#[inline(always)]
+fn scale(a: Vec3, s: f64) -> Vec3 {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+#[inline(always)]
+fn dot(a: Vec3, b: Vec3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline(always)]
+fn cross(a: Vec3, b: Vec3) -> Vec3 {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+#[inline(always)]
+fn norm(a: Vec3) -> f64 {
+    dot(a, a).sqrt()
+}
+/// The part of `v` perpendicular to the unit vector `axis`.
+#[inline(always)]
+fn perpendicular(v: Vec3, axis: Vec3) -> Vec3 {
+    sub(v, scale(axis, dot(v, axis)))
+}
+#[inline(always)]
+fn unit(v: Vec3) -> Vec3 {
+    scale(v, 1.0 / norm(v))
+}
+
+/// Some unit vector perpendicular to the unit vector `axis` (the cross with the world axis it is
+/// least aligned with, so the result is well conditioned).
+fn any_perpendicular(axis: Vec3) -> Vec3 {
+    let magnitudes = [axis[0].abs(), axis[1].abs(), axis[2].abs()];
+    let least = if magnitudes[0] <= magnitudes[1] && magnitudes[0] <= magnitudes[2] {
+        [1.0, 0.0, 0.0]
+    } else if magnitudes[1] <= magnitudes[2] {
+        [0.0, 1.0, 0.0]
+    } else {
+        [0.0, 0.0, 1.0]
+    };
+    unit(cross(axis, least))
+}
+
+/// Applies the smallest rotation taking unit `from` to unit `to` to `v`, where `v` is
+/// perpendicular to `from`. When `to = -from` every half-turn about an axis perpendicular to
+/// `from` qualifies; the one about `from x v` keeps the plane of `from` and `v`, giving `-v`.
+#[inline(always)]
+fn swing_perpendicular(from: Vec3, to: Vec3, v: Vec3) -> Vec3 {
+    let cos = dot(from, to);
+    if cos <= -1.0 + 1e-12 {
+        return scale(v, -1.0);
+    }
+    // Rodrigues with the unnormalised axis k = from x to: |k|^2 = (1 - c)(1 + c), so the
+    // (1 - c)/|k|^2 factor is 1/(1 + c), finite away from the antiparallel case above.
+    let k = cross(from, to);
+    add(add(scale(v, cos), cross(k, v)), scale(k, dot(k, v) / (1.0 + cos)))
+}
+
+/// `sum_i new_i old_i^T` for two orthonormal frames given by their first and third axes:
+/// the rotation taking `old_x -> new_x` and `old_z -> new_z`.
+#[inline(always)]
+fn frame_rotation(old_x: Vec3, old_z: Vec3, new_x: Vec3, new_z: Vec3) -> [f64; 9] {
+    let old_y = cross(old_z, old_x);
+    let new_y = cross(new_z, new_x);
+    let mut r = [0.0; 9];
+    for i in 0..3 {
+        for j in 0..3 {
+            r[3 * i + j] = new_x[i] * old_x[j] + new_y[i] * old_y[j] + new_z[i] * old_z[j];
+        }
+    }
+    r
+}
+
+/// One solved chain, in f64.
+#[derive(Debug, Clone, Copy)]
+pub struct SolvedChain {
+    pub mid: Vec3,
+    pub end: Vec3,
+    pub root_rotation: [f64; 9],
+    pub mid_rotation: [f64; 9],
+    pub reached: bool,
+}
+
+/// Solves one chain; `chain` is only used to name it in errors.
+pub fn solve_chain(
+    chain: usize,
+    root: Vec3,
+    mid: Vec3,
+    end: Vec3,
+    target: Vec3,
+    pole: Option<Vec3>,
+) -> Result<SolvedChain, IkError> {
+    let finite = |v: Vec3| v.iter().all(|c| c.is_finite());
+    if !(finite(root) && finite(mid) && finite(end) && finite(target) && pole.map_or(true, finite)) {
+        return Err(IkError::NonFinite { chain });
+    }
+    let upper = sub(mid, root);
+    let lower = sub(end, mid);
+    let upper_length = norm(upper);
+    let lower_length = norm(lower);
+    if upper_length < MIN_BONE_LENGTH {
+        return Err(IkError::ZeroLengthBone { chain, bone: Bone::Upper });
+    }
+    if lower_length < MIN_BONE_LENGTH {
+        return Err(IkError::ZeroLengthBone { chain, bone: Bone::Lower });
+    }
+    let upper_dir = scale(upper, 1.0 / upper_length);
+    let lower_dir = scale(lower, 1.0 / lower_length);
+
+    // The old chain's frame: x from root to end, y towards the middle joint within the bend plane.
+    let root_to_end = sub(end, root);
+    let root_to_end_length = norm(root_to_end);
+    let old_x = if root_to_end_length >= MIN_BONE_LENGTH {
+        scale(root_to_end, 1.0 / root_to_end_length)
+    } else {
+        upper_dir // folded flat with equal bones: the end sits on the root
+    };
+    let has_bend_plane = norm(cross(upper_dir, lower_dir)) > STRAIGHT_SINE;
+    let old_y = if has_bend_plane { Some(unit(perpendicular(upper, old_x))) } else { None };
+
+    // The new chain: the end goes as far along root->target as the bones allow.
+    let to_target = sub(target, root);
+    let target_distance = norm(to_target);
+    let axis = if target_distance >= MIN_BONE_LENGTH {
+        scale(to_target, 1.0 / target_distance)
+    } else {
+        old_x // a target on the root has no direction: keep the chain's
+    };
+    let shortest = (upper_length - lower_length).abs();
+    let longest = upper_length + lower_length;
+    let reach = target_distance.clamp(shortest, longest);
+    let reached = (target_distance - reach).abs() <= REACH_TOLERANCE * longest;
+    // Law of cosines for the angle at the root between the axis and the upper bone.
+    let cos_root = if reach >= MIN_BONE_LENGTH {
+        ((upper_length * upper_length + reach * reach - lower_length * lower_length)
+            / (2.0 * upper_length * reach))
+            .clamp(-1.0, 1.0)
+    } else {
+        1.0 // equal bones folded onto the root: the middle joint may go anywhere; keep it on the axis
+    };
+    let sin_root = (1.0 - cos_root * cos_root).max(0.0).sqrt();
+
+    let pole_direction = pole.and_then(|p| {
+        let offset = sub(p, root);
+        let across = perpendicular(offset, axis);
+        let across_length = norm(across);
+        (across_length > STRAIGHT_SINE * norm(offset) && across_length >= MIN_BONE_LENGTH)
+            .then(|| scale(across, 1.0 / across_length))
+    });
+    let bend = match (pole_direction, old_y) {
+        (Some(direction), _) => direction,
+        (None, Some(y)) => unit(perpendicular(swing_perpendicular(old_x, axis, y), axis)),
+        (None, None) if sin_root <= STRAIGHT_SINE => any_perpendicular(axis),
+        (None, None) => return Err(IkError::UndefinedBendPlane { chain }),
+    };
+    // A chain without a bend plane takes the one the new chain gets, carried back by the same
+    // smallest swing, so its rotations are that swing plus a hinge.
+    let old_y = old_y
+        .unwrap_or_else(|| unit(perpendicular(swing_perpendicular(axis, old_x, bend), old_x)));
+
+    let new_upper_dir = add(scale(axis, cos_root), scale(bend, sin_root));
+    let new_mid = add(root, scale(new_upper_dir, upper_length));
+    let new_end = add(root, scale(axis, reach));
+    let new_lower_dir = unit(sub(new_end, new_mid));
+
+    let old_normal = cross(old_x, old_y);
+    let new_normal = cross(axis, bend);
+    // Re-orthogonalise the normal against each bone: exact for planar chains up to rounding, and
+    // it keeps the rotations orthonormal for nearly straight ones.
+    let root_rotation = frame_rotation(
+        upper_dir,
+        unit(perpendicular(old_normal, upper_dir)),
+        new_upper_dir,
+        unit(perpendicular(new_normal, new_upper_dir)),
+    );
+    let mid_rotation = frame_rotation(
+        lower_dir,
+        unit(perpendicular(old_normal, lower_dir)),
+        new_lower_dir,
+        unit(perpendicular(new_normal, new_lower_dir)),
+    );
+    Ok(SolvedChain { mid: new_mid, end: new_end, root_rotation, mid_rotation, reached })
+}
+
+#[inline(always)]
+fn read3<T: IkScalar>(values: &[T], i: usize) -> Vec3 {
+    [values[3 * i].to_f64(), values[3 * i + 1].to_f64(), values[3 * i + 2].to_f64()]
+}
+
+#[inline(always)]
+fn write<T: IkScalar, const K: usize>(out: &mut [T], values: &[f64; K]) {
+    for (o, v) in out.iter_mut().zip(values) {
+        *o = T::from_f64(*v);
+    }
+}
+
+fn check_lengths<T>(chains: &Chains<'_, T>, out: &SolutionMut<'_, T>) -> Result<usize, IkError> {
+    let n = chains.root.len() / 3;
+    let mut inputs = vec![("root", chains.root), ("mid", chains.mid), ("end", chains.end), ("target", chains.target)];
+    if let Some(pole) = chains.pole {
+        inputs.push(("pole", pole));
+    }
+    for (name, values) in inputs {
+        if values.len() != 3 * n || values.len() % 3 != 0 {
+            return Err(IkError::Shape {
+                what: format!("{name} must hold {n} chains of 3 coordinates ({} values), got {}", 3 * n, values.len()),
+            });
+        }
+    }
+    let outputs = [
+        ("mid", out.mid.len(), 3 * n),
+        ("end", out.end.len(), 3 * n),
+        ("root_rotation", out.root_rotation.len(), 9 * n),
+        ("mid_rotation", out.mid_rotation.len(), 9 * n),
+        ("reached", out.reached.len(), n),
+    ];
+    for (name, got, expected) in outputs {
+        if got != expected {
+            return Err(IkError::Shape { what: format!("output {name} must hold {expected} values, got {got}") });
+        }
+    }
+    Ok(n)
+}
+
+/// Chains solved side by side by the lane kernel: one AVX-512 register of f64.
+const LANES: usize = 8;
+
+/// One task's share of the outputs: chains `first..first + reached.len()`.
+struct TaskOut<'a, T> {
+    first: usize,
+    mid: &'a mut [T],
+    end: &'a mut [T],
+    root_rotation: &'a mut [T],
+    mid_rotation: &'a mut [T],
+    reached: &'a mut [bool],
+}
+
+impl<T: IkScalar> TaskOut<'_, T> {
+    #[inline(always)]
+    fn store(&mut self, local: usize, solved: &SolvedChain) {
+        write(&mut self.mid[3 * local..3 * local + 3], &solved.mid);
+        write(&mut self.end[3 * local..3 * local + 3], &solved.end);
+        write(&mut self.root_rotation[9 * local..9 * local + 9], &solved.root_rotation);
+        write(&mut self.mid_rotation[9 * local..9 * local + 9], &solved.mid_rotation);
+        self.reached[local] = solved.reached;
+    }
+}
+
+#[inline(always)]
+fn solve_one<T: IkScalar>(chains: &Chains<'_, T>, i: usize) -> Result<SolvedChain, IkError> {
+    solve_chain(
+        i,
+        read3(chains.root, i),
+        read3(chains.mid, i),
+        read3(chains.end, i),
+        read3(chains.target, i),
+        chains.pole.map(|p| read3(p, i)),
+    )
+}
+
+/// Outputs of the lane kernel, structure-of-arrays: 3 mid + 3 end + 9 + 9 rotation entries.
+struct Lanes {
+    values: [[f64; LANES]; 24],
+    reached: [bool; LANES],
+    /// Whether the lane is in the regular case the kernel handles; others go to [`solve_chain`].
+    regular: [bool; LANES],
+}
+
+/// [`solve_chain`]'s regular case (a bent chain, a target off the root, a usable pole, a swing
+/// short of a half turn) for [`LANES`] chains, written without branches so that LLVM turns the
+/// lane loop into vector code. One chain at a time is bound by the latency of its dozen
+/// dependent square roots and divisions; independent chains side by side hide it.
+#[inline(always)]
+fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes) {
+    for l in 0..LANES {
+        let v = |k: usize| [input[k][0][l], input[k][1][l], input[k][2][l]];
+        let (root, mid, end, target, pole) = (v(0), v(1), v(2), v(3), v(4));
+        // x * 0 is 0 for finite x and NaN for NaN/Inf: one comparison tests every input.
+        let mut finite_probe = 0.0;
+        for point in [root, mid, end, target, pole].iter().take(if POLE { 5 } else { 4 }) {
+            finite_probe += (point[0] + point[1] + point[2]) * 0.0;
+        }
+        let upper = sub(mid, root);
+        let lower = sub(end, mid);
+        let upper_length = norm(upper);
+        let lower_length = norm(lower);
+        let upper_dir = scale(upper, 1.0 / upper_length);
+        let lower_dir = scale(lower, 1.0 / lower_length);
+        let root_to_end = sub(end, root);
+        let root_to_end_length = norm(root_to_end);
+        let old_x = scale(root_to_end, 1.0 / root_to_end_length);
+        let bend_sine = cross(upper_dir, lower_dir);
+        let old_y = unit(perpendicular(upper, old_x));
+        let to_target = sub(target, root);
+        let target_distance = norm(to_target);
+        let axis = scale(to_target, 1.0 / target_distance);
+        let shortest = (upper_length - lower_length).abs();
+        let longest = upper_length + lower_length;
+        let reach = target_distance.max(shortest).min(longest);
+        let cos_root = ((upper_length * upper_length + reach * reach - lower_length * lower_length)
+            / (2.0 * upper_length * reach))
+            .max(-1.0)
+            .min(1.0);
+        let sin_root = (1.0 - cos_root * cos_root).max(0.0).sqrt();
+        let (bend, bend_ok) = if POLE {
+            let offset = sub(pole, root);
+            let across = perpendicular(offset, axis);
+            let across_length = norm(across);
+            (
+                scale(across, 1.0 / across_length),
+                across_length > STRAIGHT_SINE * norm(offset) && across_length >= MIN_BONE_LENGTH,
+            )
+        } else {
+            let cos = dot(old_x, axis);
+            let k = cross(old_x, axis);
+            let swung = add(add(scale(old_y, cos), cross(k, old_y)), scale(k, dot(k, old_y) / (1.0 + cos)));
+            (unit(perpendicular(swung, axis)), cos > -1.0 + 1e-12)
+        };
+        let new_upper_dir = add(scale(axis, cos_root), scale(bend, sin_root));
+        let new_mid = add(root, scale(new_upper_dir, upper_length));
+        let new_end = add(root, scale(axis, reach));
+        let new_lower_dir = unit(sub(new_end, new_mid));
+        let old_normal = cross(old_x, old_y);
+        let new_normal = cross(axis, bend);
+        let root_rotation = frame_rotation(upper_dir, old_normal, new_upper_dir, new_normal);
+        let mid_rotation = frame_rotation(lower_dir, old_normal, new_lower_dir, new_normal);
+        out.regular[l] = finite_probe == 0.0
+            && upper_length >= MIN_BONE_LENGTH
+            && lower_length >= MIN_BONE_LENGTH
+            && root_to_end_length >= MIN_BONE_LENGTH
+            && dot(bend_sine, bend_sine) > STRAIGHT_SINE * STRAIGHT_SINE
+            && target_distance >= MIN_BONE_LENGTH
+            && reach >= MIN_BONE_LENGTH
+            && bend_ok;
+        out.reached[l] = (target_distance - reach).abs() <= REACH_TOLERANCE * longest;
+        for k in 0..3 {
+            out.values[k][l] = new_mid[k];
+            out.values[3 + k][l] = new_end[k];
+        }
+        for k in 0..9 {
+            out.values[6 + k][l] = root_rotation[k];
+            out.values[15 + k][l] = mid_rotation[k];
+        }
+    }
+}
+
+/// Solves one task's chains: blocks of [`LANES`] through the lane kernel, the leftover and the
+/// irregular lanes one by one. Returns the task's first error.
+#[inline(always)]
+fn solve_task<T: IkScalar, const POLE: bool>(chains: &Chains<'_, T>, out: &mut TaskOut<'_, T>) -> Option<IkError> {
+    let count = out.reached.len();
+    let blocks = count / LANES;
+    let sources = [chains.root, chains.mid, chains.end, chains.target, chains.pole.unwrap_or(chains.root)];
+    let mut lanes = Lanes { values: [[0.0; LANES]; 24], reached: [false; LANES], regular: [false; LANES] };
+    for block in 0..blocks {
+        let local0 = block * LANES;
+        let chain0 = out.first + local0;
+        let mut input = [[[0.0; LANES]; 3]; 5];
+        for (k, source) in sources.iter().enumerate().take(if POLE { 5 } else { 4 }) {
+            let values = &source[3 * chain0..3 * (chain0 + LANES)];
+            for l in 0..LANES {
+                for axis in 0..3 {
+                    input[k][axis][l] = values[3 * l + axis].to_f64();
+                }
+            }
+        }
+        solve_lanes::<POLE>(&input, &mut lanes);
+        let mid = &mut out.mid[3 * local0..3 * (local0 + LANES)];
+        let end = &mut out.end[3 * local0..3 * (local0 + LANES)];
+        let root_rotation = &mut out.root_rotation[9 * local0..9 * (local0 + LANES)];
+        let mid_rotation = &mut out.mid_rotation[9 * local0..9 * (local0 + LANES)];
+        for l in 0..LANES {
+            for axis in 0..3 {
+                mid[3 * l + axis] = T::from_f64(lanes.values[axis][l]);
+                end[3 * l + axis] = T::from_f64(lanes.values[3 + axis][l]);
+            }
+            for k in 0..9 {
+                root_rotation[9 * l + k] = T::from_f64(lanes.values[6 + k][l]);
+                mid_rotation[9 * l + k] = T::from_f64(lanes.values[15 + k][l]);
+            }
+        }
+        out.reached[local0..local0 + LANES].copy_from_slice(&lanes.reached);
+        for l in 0..LANES {
+            if !lanes.regular[l] {
+                match solve_one(chains, chain0 + l) {
+                    Ok(solved) => out.store(local0 + l, &solved),
+                    Err(error) => return Some(error),
+                }
+            }
+        }
+    }
+    for local in blocks * LANES..count {
+        match solve_one(chains, out.first + local) {
+            Ok(solved) => out.store(local, &solved),
+            Err(error) => return Some(error),
+        }
+    }
+    None
+}
+
+/// [`solve_task`] compiled for the best vector unit this CPU has (checked at run time, so one
+/// binary runs everywhere).
+fn solve_task_dispatch<T: IkScalar>(chains: &Chains<'_, T>, out: &mut TaskOut<'_, T>) -> Option<IkError> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
+        unsafe fn avx512<T: IkScalar, const POLE: bool>(c: &Chains<'_, T>, o: &mut TaskOut<'_, T>) -> Option<IkError> {
+            solve_task::<T, POLE>(c, o)
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2<T: IkScalar, const POLE: bool>(c: &Chains<'_, T>, o: &mut TaskOut<'_, T>) -> Option<IkError> {
+            solve_task::<T, POLE>(c, o)
+        }
+        let has_pole = chains.pole.is_some();
+        // SAFETY: each variant runs only on a CPU that reports the features it was built for.
+        unsafe {
+            if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl") && is_x86_feature_detected!("avx512dq") {
+                return if has_pole { avx512::<T, true>(chains, out) } else { avx512::<T, false>(chains, out) };
+            }
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                return if has_pole { avx2::<T, true>(chains, out) } else { avx2::<T, false>(chains, out) };
+            }
+        }
+    }
+    if chains.pole.is_some() {
+        solve_task::<T, true>(chains, out)
+    } else {
+        solve_task::<T, false>(chains, out)
+    }
+}
+
+/// Solves every chain into `out`, in parallel. On failure `out` is partly written and the
+/// error names the lowest-numbered chain that failed.
+pub fn two_bone_ik_into<T: IkScalar>(chains: Chains<'_, T>, out: SolutionMut<'_, T>) -> Result<(), IkError> {
+    let n = check_lengths(&chains, &out)?;
+    if n == 0 {
+        return Ok(());
+    }
+    let first_error = out
+        .mid
+        .par_chunks_mut(3 * CHAINS_PER_TASK)
+        .zip(out.end.par_chunks_mut(3 * CHAINS_PER_TASK))
+        .zip(out.root_rotation.par_chunks_mut(9 * CHAINS_PER_TASK))
+        .zip(out.mid_rotation.par_chunks_mut(9 * CHAINS_PER_TASK))
+        .zip(out.reached.par_chunks_mut(CHAINS_PER_TASK))
+        .enumerate()
+        .filter_map(|(task, ((((mid, end), root_rotation), mid_rotation), reached))| {
+            let mut task_out = TaskOut { first: task * CHAINS_PER_TASK, mid, end, root_rotation, mid_rotation, reached };
+            solve_task_dispatch(&chains, &mut task_out)
+        })
+        .min_by_key(IkError::chain);
+    match first_error {
+        Some(error) => Err(error),
+        None => Ok(()),
+    }
+}
+
+/// Solves every chain and returns owned arrays (see [`two_bone_ik_into`]).
+pub fn two_bone_ik<T: IkScalar + Default>(chains: Chains<'_, T>) -> Result<TwoBoneIk<T>, IkError> {
+    let n = chains.root.len() / 3;
+    let mut solution = TwoBoneIk {
+        mid: vec![T::default(); 3 * n],
+        end: vec![T::default(); 3 * n],
+        root_rotation: vec![T::default(); 9 * n],
+        mid_rotation: vec![T::default(); 9 * n],
+        reached: vec![false; n],
+    };
+    two_bone_ik_into(
+        chains,
+        SolutionMut {
+            mid: &mut solution.mid,
+            end: &mut solution.end,
+            root_rotation: &mut solution.root_rotation,
+            mid_rotation: &mut solution.mid_rotation,
+            reached: &mut solution.reached,
+        },
+    )?;
+    Ok(solution)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn apply(r: &[f64], v: Vec3) -> Vec3 {
+        [
+            r[0] * v[0] + r[1] * v[1] + r[2] * v[2],
+            r[3] * v[0] + r[4] * v[1] + r[5] * v[2],
+            r[6] * v[0] + r[7] * v[1] + r[8] * v[2],
+        ]
+    }
+
+    fn close(a: Vec3, b: Vec3, tolerance: f64) -> bool {
+        norm(sub(a, b)) <= tolerance
+    }
+
+    fn assert_rotation(r: &[f64]) {
+        let det = r[0] * (r[4] * r[8] - r[5] * r[7]) - r[1] * (r[3] * r[8] - r[5] * r[6])
+            + r[2] * (r[3] * r[7] - r[4] * r[6]);
+        assert!((det - 1.0).abs() < 1e-12, "det {det}");
+        for i in 0..3 {
+            for j in 0..3 {
+                let d: f64 = (0..3).map(|k| r[3 * i + k] * r[3 * j + k]).sum();
+                assert!((d - if i == j { 1.0 } else { 0.0 }).abs() < 1e-12);
+            }
+        }
+    }
+
+    /// Checks the invariants every solution must satisfy, by running the answer back through
+    /// the chain: rotated old bones rebuild the new joints.
+    fn check(root: Vec3, mid: Vec3, end: Vec3, s: &SolvedChain) {
+        assert_rotation(&s.root_rotation);
+        assert_rotation(&s.mid_rotation);
+        let rebuilt_mid = add(root, apply(&s.root_rotation, sub(mid, root)));
+        let rebuilt_end = add(rebuilt_mid, apply(&s.mid_rotation, sub(end, mid)));
+        assert!(close(rebuilt_mid, s.mid, 1e-12), "{rebuilt_mid:?} vs {:?}", s.mid);
+        assert!(close(rebuilt_end, s.end, 1e-12), "{rebuilt_end:?} vs {:?}", s.end);
+        assert!((norm(sub(s.mid, root)) - norm(sub(mid, root))).abs() < 1e-12);
+        assert!((norm(sub(s.end, s.mid)) - norm(sub(end, mid))).abs() < 1e-12);
+    }
+
+    const ROOT: Vec3 = [0.0, 0.0, 1.0];
+    const MID: Vec3 = [0.05, 0.0, 0.55]; // knee bent forwards (+x)
+    const END: Vec3 = [0.0, 0.0, 0.1];
+
+    #[test]
+    fn reachable_target_is_reached_in_the_old_bend_plane() {
+        let target = [0.1, 0.0, 0.3];
+        let s = solve_chain(0, ROOT, MID, END, target, None).unwrap();
+        check(ROOT, MID, END, &s);
+        assert!(s.reached);
+        assert!(close(s.end, target, 1e-12));
+        assert!(s.mid[1].abs() < 1e-12, "the mid joint left the x-z bend plane: {:?}", s.mid);
+        // the knee still bends forwards of the root-target line
+        let axis = unit(sub(target, ROOT));
+        let side = cross(axis, sub(s.mid, ROOT))[1];
+        let old_side = cross(unit(sub(END, ROOT)), sub(MID, ROOT))[1];
+        assert!(side * old_side > 0.0);
+    }
+
+    #[test]
+    fn middle_rotation_relative_to_root_is_a_hinge_about_the_bend_normal() {
+        let s = solve_chain(0, ROOT, MID, END, [0.3, 0.2, 0.4], None).unwrap();
+        check(ROOT, MID, END, &s);
+        let old_normal = unit(cross(sub(MID, ROOT), sub(END, MID)));
+        // R_root^T R_mid applied to the old normal must give the old normal back
+        let through_mid = apply(&s.mid_rotation, old_normal);
+        let r = &s.root_rotation;
+        let back = [
+            r[0] * through_mid[0] + r[3] * through_mid[1] + r[6] * through_mid[2],
+            r[1] * through_mid[0] + r[4] * through_mid[1] + r[7] * through_mid[2],
+            r[2] * through_mid[0] + r[5] * through_mid[1] + r[8] * through_mid[2],
+        ];
+        assert!(close(back, old_normal, 1e-12));
+    }
+
+    #[test]
+    fn far_target_gives_stretched_chain_pointing_at_it() {
+        let target = [2.0, 1.0, -3.0];
+        let s = solve_chain(0, ROOT, MID, END, target, None).unwrap();
+        check(ROOT, MID, END, &s);
+        assert!(!s.reached);
+        let full = norm(sub(MID, ROOT)) + norm(sub(END, MID));
+        let axis = unit(sub(target, ROOT));
+        assert!(close(s.end, add(ROOT, scale(axis, full)), 1e-12));
+        assert!(norm(cross(unit(sub(s.mid, ROOT)), axis)) < 1e-9, "mid is not on the line");
+    }
+
+    #[test]
+    fn too_close_target_gives_folded_chain() {
+        let root = [0.0; 3];
+        let mid = [0.0, 0.3, 0.0];
+        let end = [0.1, 0.3, 0.0];
+        let target = [0.1, 0.05, 0.0];
+        let s = solve_chain(0, root, mid, end, target, None).unwrap();
+        check(root, mid, end, &s);
+        assert!(!s.reached);
+        assert!((norm(s.end) - 0.2).abs() < 1e-12);
+        assert!(close(s.end, scale(unit(target), 0.2), 1e-12));
+    }
+
+    #[test]
+    fn pole_chooses_the_bend_direction() {
+        let pole = [0.0, 1.0, 0.6]; // bend the knee sideways (+y)
+        let target = [0.0, 0.0, 0.3];
+        let s = solve_chain(0, ROOT, MID, END, target, Some(pole)).unwrap();
+        check(ROOT, MID, END, &s);
+        assert!(s.reached && close(s.end, target, 1e-12));
+        assert!(s.mid[0].abs() < 1e-12 && s.mid[1] > 0.0, "{:?}", s.mid);
+    }
+
+    #[test]
+    fn straight_chain_without_pole_and_a_bend_needed_is_an_error() {
+        let straight_mid = [0.0, 0.0, 0.55];
+        let err = solve_chain(7, ROOT, straight_mid, END, [0.0, 0.0, 0.5], None).unwrap_err();
+        assert_eq!(err, IkError::UndefinedBendPlane { chain: 7 });
+        // ... but fine with a pole, or when no bend is needed
+        let s = solve_chain(7, ROOT, straight_mid, END, [0.0, 0.0, 0.5], Some([1.0, 0.0, 0.7])).unwrap();
+        check(ROOT, straight_mid, END, &s);
+        assert!(s.reached && s.mid[0] > 0.0);
+        let s = solve_chain(7, ROOT, straight_mid, END, [5.0, 0.0, 1.0], None).unwrap();
+        check(ROOT, straight_mid, END, &s);
+        assert!(!s.reached);
+    }
+
+    #[test]
+    fn target_behind_keeps_the_bend_plane() {
+        // target straight behind the root-end line: the smallest swing is a half turn
+        let target = [0.0, 0.0, 1.6];
+        let s = solve_chain(0, ROOT, MID, END, target, None).unwrap();
+        check(ROOT, MID, END, &s);
+        assert!(s.reached && close(s.end, target, 1e-12));
+        assert!(s.mid[1].abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_chains_are_named() {
+        assert_eq!(
+            solve_chain(3, ROOT, ROOT, END, END, None).unwrap_err(),
+            IkError::ZeroLengthBone { chain: 3, bone: Bone::Upper }
+        );
+        assert_eq!(
+            solve_chain(3, ROOT, MID, MID, END, None).unwrap_err(),
+            IkError::ZeroLengthBone { chain: 3, bone: Bone::Lower }
+        );
+        assert_eq!(
+            solve_chain(2, ROOT, MID, END, [f64::NAN, 0.0, 0.0], None).unwrap_err(),
+            IkError::NonFinite { chain: 2 }
+        );
+        assert_eq!(
+            solve_chain(2, ROOT, MID, END, END, Some([0.0, f64::INFINITY, 0.0])).unwrap_err(),
+            IkError::NonFinite { chain: 2 }
+        );
+    }
+
+    #[test]
+    fn batch_matches_single_chains_and_reports_the_first_bad_chain() {
+        let n = 20_000;
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        let mut arrays = [vec![], vec![], vec![], vec![]];
+        for _ in 0..n {
+            for (k, array) in arrays.iter_mut().enumerate() {
+                for axis in 0..3 {
+                    array.push(next() + if k == 1 && axis == 0 { 0.5 } else { 0.0 });
+                }
+            }
+        }
+        let chains = Chains { root: &arrays[0], mid: &arrays[1], end: &arrays[2], target: &arrays[3], pole: None };
+        let solution = two_bone_ik(chains).unwrap();
+        for i in (0..n).step_by(997) {
+            let s = solve_chain(i, read3(&arrays[0], i), read3(&arrays[1], i), read3(&arrays[2], i), read3(&arrays[3], i), None)
+                .unwrap();
+            // the lane kernel and the one-chain solver agree to rounding
+            for (a, b) in solution.mid[3 * i..3 * i + 3].iter().zip(&s.mid) {
+                assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+            }
+            for (a, b) in solution.root_rotation[9 * i..9 * i + 9].iter().zip(&s.root_rotation) {
+                assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+            }
+            assert_eq!(solution.reached[i], s.reached);
+        }
+        let as_f32: Vec<Vec<f32>> = arrays.iter().map(|a| a.iter().map(|&v| v as f32).collect()).collect();
+        let single = two_bone_ik(Chains { root: &as_f32[0], mid: &as_f32[1], end: &as_f32[2], target: &as_f32[3], pole: None })
+            .unwrap();
+        let worst = single.end.iter().zip(&solution.end).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-5, "float32 and float64 disagree by {worst}");
+
+        let mut broken = arrays[1].clone();
+        broken[3 * 15_000..3 * 15_000 + 3].copy_from_slice(&arrays[0][3 * 15_000..3 * 15_000 + 3]);
+        broken[3 * 9_000] = f64::NAN;
+        let err = two_bone_ik(Chains { mid: &broken, ..chains }).unwrap_err();
+        assert_eq!(err, IkError::NonFinite { chain: 9_000 });
+        let short = &arrays[3][..30];
+        assert!(matches!(two_bone_ik(Chains { target: short, ..chains }), Err(IkError::Shape { .. })));
+    }
+}
