@@ -1,0 +1,416 @@
+"""The one interface every body backend offers: skeleton, pose, joints, right-hand mesh.
+
+`BodyModel` owns the constant tensors of a backend and composes the pure functions of
+`kinematics.py`; the backends (`anny_model.py`, `smplx_model.py`) only say how to build
+the rest skeleton and rest vertices of a shape, and how to speak their native parameters.
+
+The joints are those that play SMPL-X's roles, in SMPL-X's order: 22 body joints (root
+first), 15 right-hand joints, then 5 right fingertips (thumb..pinky), J = 42.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from pykin_grasp.body import kinematics
+from pykin_grasp.body.pose import Pose, matrix_to_rotation_6d
+
+# The roles of SMPL-X's joints, in the order of the `smplx` package (body, then right hand).
+BODY_ROLES = (
+    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
+    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
+    "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+    "left_wrist", "right_wrist",
+)  # fmt: skip
+HAND_ROLES = tuple(
+    f"right_{finger}{segment}"
+    for finger in ("index", "middle", "pinky", "ring", "thumb")
+    for segment in (1, 2, 3)
+)
+FINGER_NAMES = ("thumb", "index", "middle", "ring", "pinky")
+TIP_ROLES = tuple(f"right_{finger}_tip" for finger in FINGER_NAMES)
+ROLES = BODY_ROLES + HAND_ROLES + TIP_ROLES
+_BODY_PARENT_ROLES = (
+    None, "pelvis", "pelvis", "pelvis", "left_hip", "right_hip", "spine1", "left_knee",
+    "right_knee", "spine2", "left_ankle", "right_ankle", "spine3", "spine3", "spine3", "neck",
+    "left_collar", "right_collar", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+)  # fmt: skip
+
+
+def _role_parents() -> list[int]:
+    parents = [-1 if role is None else ROLES.index(role) for role in _BODY_PARENT_ROLES]
+    for role in HAND_ROLES:
+        segment = int(role[-1])
+        parents.append(ROLES.index("right_wrist") if segment == 1 else ROLES.index(role[:-1] + str(segment - 1)))
+    for finger in FINGER_NAMES:
+        parents.append(ROLES.index(f"right_{finger}3"))
+    return parents
+
+
+ROLE_PARENTS = _role_parents()
+# Upper arms of the standing pose hang this far from the vertical, so they clear the hips.
+_RELAXED_ARM_ANGLE = math.radians(8.0)
+# and the forearms a little more, as a relaxed elbow is slightly bent.
+_RELAXED_FOREARM_ANGLE = math.radians(15.0)
+
+
+@dataclass(frozen=True)
+class Finger:
+    """One finger of the right hand: its three joints (base to distal) and its tip, as joint indices."""
+
+    name: str
+    joints: tuple[int, int, int]
+    tip: int
+
+
+@dataclass
+class BodyOutput:
+    """What `BodyModel.forward` returns (world Z-up, metres).
+
+    Attributes:
+        joints: (..., J, 3) joint positions, in `BodyModel.joint_names` order.
+        hand_vertices: (..., Vh, 3) the right-hand vertices (`BodyModel.hand_vertex_ids`).
+        vertices: (..., V, 3) the full mesh, or None unless `vertices=True` was asked.
+    """
+
+    joints: torch.Tensor
+    hand_vertices: torch.Tensor
+    vertices: torch.Tensor | None = None
+
+
+@dataclass
+class RestSkeleton:
+    """Shape-dependent rest quantities of every bone (Bs = number of shapes).
+
+    Attributes:
+        heads: (Bs, N, 3) rest bone heads h_c, metres.
+        offsets: (Bs, N, 3) o_c, head in the parent's world-aligned frame at the identity pose.
+        rotation_offsets: (Bs, N, 3, 3) S_c of `kinematics.skinning_transforms`, or None.
+    """
+
+    heads: torch.Tensor
+    offsets: torch.Tensor
+    rotation_offsets: torch.Tensor | None
+
+
+class BodyModel(torch.nn.Module):
+    """A body model behind the pipeline's interface (see `pykin_grasp.body.load`).
+
+    Attributes:
+        backend: "anny" or "smplx".
+        joint_names: J names, the backend's own (fingertips get a `-tip` name).
+        parents: J parent joint indices (-1 for the root) of the joint tree.
+        body_joints: the 22 body joint indices, root first; hand_joints: the 15 right-hand ones.
+        feet: (left_foot, right_foot) joint indices.
+        leg_chains: ((hip, knee, ankle, foot) left, (hip, knee, ankle, foot) right).
+        arm_chain: (shoulder, elbow, wrist) of the right arm.
+        fingers: thumb..pinky, each a `Finger`.
+        hand_vertex_ids: (Vh,) int64 indices of the right-hand vertices in the full mesh.
+        hand_faces: (Fh, 3) int64 watertight triangles over the hand vertices (indices into
+            `hand_vertex_ids`), the wrist opening sealed by a fan (no vertex added).
+        faces: (F, 3) int64 triangles of the full mesh.
+        shape_size: S, the number of shape parameters.
+    """
+
+    backend: str
+
+    def __init__(
+        self,
+        *,
+        joint_names: list[str],
+        bone_parents: list[int],
+        slot_of_bone: list[int],
+        joint_bones: list[int],
+        tip_bones: list[int],
+        tip_vertex_ids: list[int],
+        hand_vertex_ids: torch.Tensor,
+        hand_faces: torch.Tensor,
+        faces: torch.Tensor,
+        vertex_bone_weights: torch.Tensor,
+        shape_size: int,
+    ) -> None:
+        """Backends call this with the constants of their rig (N bones, V vertices).
+
+        Args:
+            joint_names: the J = 42 joint names in `ROLES` order.
+            bone_parents: N parents of the backend's bone tree (root 0 first).
+            slot_of_bone: N, per bone the pose rotation driving it (0 root, 1..Jb body,
+                then hand) or -1 for bones that keep their rest rotation.
+            joint_bones: 37 bones whose heads are the body and hand joints.
+            tip_bones: 5 distal bones (thumb..pinky) the fingertips move with.
+            tip_vertex_ids: 5 mesh vertices whose rest positions are the fingertips.
+            hand_vertex_ids: (Vh,) right-hand vertex ids; hand_faces: (Fh, 3) over them.
+            faces: (F, 3) full mesh triangles; vertex_bone_weights: (V, N) dense weights.
+        """
+        super().__init__()
+        self.joint_names = list(joint_names)
+        self.parents = list(ROLE_PARENTS)
+        self.body_joints = list(range(len(BODY_ROLES)))
+        self.hand_joints = list(range(len(BODY_ROLES), len(BODY_ROLES) + len(HAND_ROLES)))
+        index = ROLES.index
+        self.feet = (index("left_foot"), index("right_foot"))
+        self.leg_chains = tuple(
+            tuple(index(f"{side}_{part}") for part in ("hip", "knee", "ankle", "foot"))
+            for side in ("left", "right")
+        )
+        self.arm_chain = tuple(index(f"right_{part}") for part in ("shoulder", "elbow", "wrist"))
+        self.fingers = tuple(
+            Finger(name, tuple(index(f"right_{name}{s}") for s in (1, 2, 3)), index(f"right_{name}_tip"))
+            for name in FINGER_NAMES
+        )
+        self.shape_size = shape_size
+        self.bone_parents = list(bone_parents)
+        self.slot_count = 1 + len(BODY_ROLES) - 1 + len(HAND_ROLES)
+
+        # The fast path poses only the bones the joints and the hand vertices depend on.
+        hand_weights = vertex_bone_weights[hand_vertex_ids]
+        needed = set(joint_bones) | set(tip_bones)
+        needed |= set(torch.nonzero(hand_weights.abs().sum(0) > 0).flatten().tolist())
+        for bone in list(needed):
+            while bone > 0:
+                bone = bone_parents[bone]
+                needed.add(bone)
+        fast_bones = sorted(needed)
+        position = {bone: i for i, bone in enumerate(fast_bones)}
+        self.levels = kinematics.depth_levels(bone_parents)
+        self.fast_levels = kinematics.depth_levels(
+            [-1] + [position[bone_parents[b]] for b in fast_bones[1:]]
+        )
+        self.register_buffer("fast_bones", torch.tensor(fast_bones, dtype=torch.int64), persistent=False)
+        # Bones without a slot read the appended identity (slot index slot_count).
+        slots = [self.slot_count if s < 0 else s for s in slot_of_bone]
+        self.register_buffer("slot_of_bone", torch.tensor(slots, dtype=torch.int64), persistent=False)
+        self.register_buffer(
+            "joint_fast_positions", torch.tensor([position[b] for b in joint_bones]), persistent=False
+        )
+        self.register_buffer(
+            "tip_fast_positions", torch.tensor([position[b] for b in tip_bones]), persistent=False
+        )
+        self.register_buffer("tip_bones", torch.tensor(tip_bones, dtype=torch.int64), persistent=False)
+        self.register_buffer("tip_vertex_ids", torch.tensor(tip_vertex_ids, dtype=torch.int64), persistent=False)
+        self.register_buffer("hand_vertex_ids", hand_vertex_ids.to(torch.int64), persistent=False)
+        self.register_buffer("hand_faces", hand_faces.to(torch.int64), persistent=False)
+        self.register_buffer("faces", faces.to(torch.int64), persistent=False)
+        self.register_buffer("hand_bone_weights", hand_weights[:, self.fast_bones].clone(), persistent=False)
+        self.register_buffer("vertex_bone_weights", vertex_bone_weights, persistent=False)
+
+    # ---- what a backend provides -------------------------------------------------------
+
+    def _rest_skeleton(self, shape: torch.Tensor) -> RestSkeleton:
+        """The rest skeleton of (Bs, S) shapes."""
+        raise NotImplementedError
+
+    def _rest_vertices(self, shape: torch.Tensor, vertex_ids: torch.Tensor | None) -> torch.Tensor:
+        """(Bs, V', 3) rest vertices of (Bs, S) shapes; all of them when vertex_ids is None."""
+        raise NotImplementedError
+
+    def _pose_corrected(
+        self, rest_vertices: torch.Tensor, vertex_ids: torch.Tensor | None, rotations: torch.Tensor
+    ) -> torch.Tensor:
+        """Rest vertices plus pose-dependent corrections (none unless the backend has them)."""
+        return rest_vertices
+
+    def default_shape(self) -> torch.Tensor:
+        """(1, S) the default shape parameters."""
+        raise NotImplementedError
+
+    def random_shapes(self, n: int, seed: int = 0) -> torch.Tensor:
+        """(n, S) plausible adult shapes, reproducible from `seed`."""
+        raise NotImplementedError
+
+    def to_native(self, pose: Pose, shape: torch.Tensor | None = None) -> dict:
+        """The backend's own parameters for `pose` and `shape`."""
+        raise NotImplementedError
+
+    # ---- the interface -----------------------------------------------------------------
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.vertex_bone_weights.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.vertex_bone_weights.device
+
+    @property
+    def joint_count(self) -> int:
+        return len(self.joint_names)
+
+    def rest_pose(self, batch_shape: tuple[int, ...] = ()) -> Pose:
+        """The identity pose (the backend's rest pose, translation 0) with leading dims `batch_shape`."""
+        identity = matrix_to_rotation_6d(torch.eye(3, dtype=self.dtype, device=self.device))
+        body_count, hand_count = len(self.body_joints) - 1, len(self.hand_joints)
+        return Pose(
+            transl=torch.zeros(*batch_shape, 3, dtype=self.dtype, device=self.device),
+            root_orient=identity.expand(*batch_shape, 6).clone(),
+            body_pose=identity.expand(*batch_shape, body_count, 6).clone(),
+            hand_pose=identity.expand(*batch_shape, hand_count, 6).clone(),
+        )
+
+    def standing_pose(self, shape: torch.Tensor | None = None) -> Pose:
+        """Standing with the arms relaxed along the body, the lowest vertex on z = 0.
+
+        Args:
+            shape: (S,) or (B, S), default `default_shape()`.
+        Returns:
+            a Pose without leading dims for one shape, with (B,) for B > 1 shapes.
+        """
+        shape = self._check_shape(self.default_shape() if shape is None else shape)
+        batch = () if shape.shape[0] == 1 else (shape.shape[0],)
+        pose = self.rest_pose(batch)
+        with torch.no_grad():
+            joints = self.forward(pose, shape).joints.reshape(-1, self.joint_count, 3)
+        rotations = pose.rotation_matrices().reshape(-1, self.slot_count, 3, 3).clone()
+        down = torch.tensor([0.0, 0.0, -1.0], dtype=self.dtype, device=self.device)
+
+        def toward_down(segment: torch.Tensor, keep_angle: float) -> torch.Tensor:
+            """(B, 3, 3) world rotation turning `segment` to `keep_angle` from the vertical."""
+            direction = torch.nn.functional.normalize(segment, dim=-1)
+            axis = torch.nn.functional.normalize(torch.linalg.cross(direction, down.expand_as(direction)), dim=-1)
+            angle = torch.arccos((direction * down).sum(-1).clamp(-1.0, 1.0)) - keep_angle
+            return _axis_angle_to_matrix(axis * angle.clamp(min=0.0)[:, None])
+
+        # The rest pose's parents of the shoulders are unrotated, so local = world there.
+        for side in ("left", "right"):
+            shoulder, elbow = ROLES.index(f"{side}_shoulder"), ROLES.index(f"{side}_elbow")
+            rotations[:, shoulder] = toward_down(joints[:, elbow] - joints[:, shoulder], _RELAXED_ARM_ANGLE)
+        # Then the forearms: a world rotation Q of the elbow's subtree is G^T Q G locally,
+        # G being the (shoulder's) world rotation above it.
+        pose = Pose.from_matrices(pose.transl.reshape(-1, 3), rotations, len(self.body_joints) - 1)
+        with torch.no_grad():
+            joints = self.forward(pose, shape).joints.reshape(-1, self.joint_count, 3)
+        for side in ("left", "right"):
+            shoulder, elbow, wrist = (ROLES.index(f"{side}_{part}") for part in ("shoulder", "elbow", "wrist"))
+            world = toward_down(joints[:, wrist] - joints[:, elbow], _RELAXED_FOREARM_ANGLE)
+            above = rotations[:, shoulder]
+            rotations[:, elbow] = above.transpose(-1, -2) @ world @ above
+        pose = Pose.from_matrices(pose.transl.reshape(-1, 3), rotations, len(self.body_joints) - 1)
+        with torch.no_grad():
+            vertices = self.forward(pose, shape, vertices=True).vertices
+        transl = pose.transl.clone()
+        transl[:, 2] = -vertices[..., 2].amin(-1)
+        pose = Pose(transl, pose.root_orient, pose.body_pose, pose.hand_pose)
+        if not batch:
+            pose = Pose(*(field[0] for field in pose._fields()))
+        return pose
+
+    def bone_lengths(self, shape: torch.Tensor) -> torch.Tensor:
+        """k of the paper: (B, K) lengths of the K = J - 1 bones of the joint tree, metres.
+
+        Bone k joins joint k + 1 to its parent. Rigid in every pose.
+        Args:
+            shape: (S,) or (B, S) shape parameters.
+        """
+        shape = self._check_shape(shape)
+        joints = self.forward(self.rest_pose((shape.shape[0],)), shape).joints
+        return torch.linalg.norm(joints[:, 1:] - joints[:, self.parents[1:]], dim=-1)
+
+    def forward(self, pose: Pose, shape: torch.Tensor | None = None, vertices: bool = False) -> BodyOutput:
+        """Joints and right-hand vertices of poses; the full mesh too if `vertices`.
+
+        Differentiable w.r.t. the pose (and the shape). The joints and the hand vertices take
+        a fast path that poses only the bones they depend on and skins only the hand.
+
+        Args:
+            pose: a Pose with leading dims (...) = (B, ...) or any, of this model's dtype/device.
+            shape: (S,) or (1, S) for one character, or (B, S), one per first leading dim of
+                the pose; default `default_shape()`.
+            vertices: also compute the full mesh (for viewing and export).
+        Returns:
+            BodyOutput with joints (..., J, 3), hand_vertices (..., Vh, 3), vertices (..., V, 3).
+        """
+        self._check_pose(pose)
+        shape = self._check_shape(self.default_shape() if shape is None else shape)
+        batch_shape = pose.batch_shape
+        shape_count = shape.shape[0]
+        if shape_count > 1 and (len(batch_shape) == 0 or batch_shape[0] != shape_count):
+            raise ValueError(
+                f"shape has {shape_count} rows, so the pose's first leading dim must be {shape_count}, "
+                f"got pose leading dims {tuple(batch_shape)}"
+            )
+        # Rest tensors get singleton dims so that (Bs, ...) broadcasts over the pose's (B, ...).
+        extra = max(len(batch_shape) - 1, 0)
+
+        def spread(tensor: torch.Tensor) -> torch.Tensor:
+            tensor = tensor.reshape(shape_count, *([1] * extra), *tensor.shape[1:])
+            return tensor[0] if len(batch_shape) == 0 else tensor
+
+        rest = self._rest_skeleton(shape)
+        rotations = pose.rotation_matrices()
+        identity = torch.eye(3, dtype=self.dtype, device=self.device).expand(*batch_shape, 1, 3, 3)
+        slot_rotations = torch.cat([rotations, identity], dim=-3)
+
+        fast = self.fast_bones
+        local = slot_rotations.index_select(-3, self.slot_of_bone[fast])
+        heads_rest = spread(rest.heads)
+        root_position = pose.transl + heads_rest[..., 0, :]
+        world_rotations, heads = kinematics.forward_kinematics(
+            self.fast_levels, local, spread(rest.offsets[:, fast]), root_position
+        )
+        rotation_offsets = None if rest.rotation_offsets is None else spread(rest.rotation_offsets[:, fast])
+        transforms = kinematics.skinning_transforms(world_rotations, heads, heads_rest[..., fast, :], rotation_offsets)
+
+        tip_rest = spread(self._rest_vertices(shape, self.tip_vertex_ids))
+        tip_transforms = transforms.index_select(-3, self.tip_fast_positions)
+        tips = (tip_transforms[..., :3] @ tip_rest[..., None])[..., 0] + tip_transforms[..., 3]
+        joints = torch.cat([heads.index_select(-2, self.joint_fast_positions), tips], dim=-2)
+
+        hand_rest = self._pose_corrected(
+            spread(self._rest_vertices(shape, self.hand_vertex_ids)), self.hand_vertex_ids, rotations
+        )
+        hand_vertices = kinematics.linear_blend_skinning(hand_rest, self.hand_bone_weights, transforms)
+
+        all_vertices = None
+        if vertices:
+            local_all = slot_rotations.index_select(-3, self.slot_of_bone)
+            rotations_all, heads_all = kinematics.forward_kinematics(
+                self.levels, local_all, spread(rest.offsets), root_position
+            )
+            offsets_all = None if rest.rotation_offsets is None else spread(rest.rotation_offsets)
+            transforms_all = kinematics.skinning_transforms(rotations_all, heads_all, heads_rest, offsets_all)
+            mesh_rest = self._pose_corrected(spread(self._rest_vertices(shape, None)), None, rotations)
+            all_vertices = kinematics.linear_blend_skinning(mesh_rest, self.vertex_bone_weights, transforms_all)
+        return BodyOutput(joints=joints, hand_vertices=hand_vertices, vertices=all_vertices)
+
+    # ---- input checks ------------------------------------------------------------------
+
+    def _check_pose(self, pose: Pose) -> None:
+        if not isinstance(pose, Pose):
+            raise TypeError(f"pose must be a pykin_grasp.body.Pose, got {type(pose).__name__}")
+        body_count, hand_count = len(self.body_joints) - 1, len(self.hand_joints)
+        if pose.body_pose.shape[-2] != body_count or pose.hand_pose.shape[-2] != hand_count:
+            raise ValueError(
+                f"this {self.backend} model expects body_pose (..., {body_count}, 6) and hand_pose "
+                f"(..., {hand_count}, 6), got {tuple(pose.body_pose.shape)} and {tuple(pose.hand_pose.shape)}"
+            )
+        if pose.dtype != self.dtype or pose.device != self.device:
+            raise TypeError(
+                f"pose is {pose.dtype} on {pose.device} but the body model is {self.dtype} on "
+                f"{self.device}: use pose.to(...) or body.load(..., dtype=, device=)"
+            )
+        pose.check_finite()
+
+    def _check_shape(self, shape: torch.Tensor) -> torch.Tensor:
+        if not isinstance(shape, torch.Tensor):
+            raise TypeError(f"shape must be a torch.Tensor, got {type(shape).__name__}")
+        if shape.dim() == 1:
+            shape = shape[None]
+        if shape.dim() != 2 or shape.shape[1] != self.shape_size or shape.shape[0] == 0:
+            raise ValueError(
+                f"shape must have shape ({self.shape_size},) or (B, {self.shape_size}), got {tuple(shape.shape)}"
+            )
+        if not torch.isfinite(shape).all():
+            raise ValueError("shape holds NaN or Inf values")
+        return shape.to(dtype=self.dtype, device=self.device)
+
+
+def _axis_angle_to_matrix(rotation_vectors: torch.Tensor) -> torch.Tensor:
+    """(..., 3) axis * angle (radians) to (..., 3, 3) rotation matrices."""
+    from pytorch_kinematics.transforms import axis_and_angle_to_matrix_33
+
+    angle = torch.linalg.norm(rotation_vectors, dim=-1)
+    axis = rotation_vectors / angle.clamp(min=1e-12)[..., None]
+    return axis_and_angle_to_matrix_33(axis, angle)
