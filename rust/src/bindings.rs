@@ -4,6 +4,419 @@
 use pyo3::prelude::*;
 
 // ---------------------------------------------------------------------------------------------
+// Geometry core: Mesh queries (mesh.rs, bvh.rs), voxel volumes (voxel.rs, volume.rs), nearest
+// neighbours (knn.rs). The Python wrappers in pykin_grasp/geometry/ make inputs C-contiguous
+// with the right dtype first; the checks here are the second line, so that nothing reaching
+// the core directly can scramble memory or crash.
+// ---------------------------------------------------------------------------------------------
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use numpy::ndarray::Array2;
+use numpy::{
+    Element, IntoPyArray, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::types::PyTuple;
+
+use crate::coords::Scalar;
+use crate::error::{GeometryError, GeometryResult};
+use crate::knn::KdTree;
+use crate::mesh::Mesh;
+
+fn geometry_error(error: GeometryError) -> PyErr {
+    PyValueError::new_err(error.to_string())
+}
+
+/// Runs `work` with the GIL released; a Rust panic comes back as a `RuntimeError` instead of
+/// unwinding into the interpreter.
+fn detached<T: Send>(
+    py: Python<'_>,
+    work: impl FnOnce() -> GeometryResult<T> + Send,
+) -> PyResult<T> {
+    match py.detach(|| catch_unwind(AssertUnwindSafe(work))) {
+        Ok(result) => result.map_err(geometry_error),
+        Err(payload) => {
+            let message = payload
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown panic".to_string());
+            Err(PyRuntimeError::new_err(format!(
+                "internal error in pykin_grasp._core (please report it): {message}"
+            )))
+        }
+    }
+}
+
+fn describe(value: &Bound<'_, PyAny>) -> String {
+    match (value.getattr("dtype"), value.getattr("shape")) {
+        (Ok(dtype), Ok(shape)) => format!("an array of dtype {dtype} and shape {shape}"),
+        _ => format!(
+            "{}",
+            value
+                .get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_else(|_| "an object".into())
+        ),
+    }
+}
+
+enum Coordinates2<'py> {
+    F32(PyReadonlyArray2<'py, f32>),
+    F64(PyReadonlyArray2<'py, f64>),
+}
+
+fn coordinates2<'py>(name: &str, value: &Bound<'py, PyAny>) -> PyResult<Coordinates2<'py>> {
+    if let Ok(array) = value.extract::<PyReadonlyArray2<'py, f32>>() {
+        Ok(Coordinates2::F32(array))
+    } else if let Ok(array) = value.extract::<PyReadonlyArray2<'py, f64>>() {
+        Ok(Coordinates2::F64(array))
+    } else {
+        Err(PyTypeError::new_err(format!(
+            "{name} must be a float32 or float64 numpy array of shape (N, 3), got {}",
+            describe(value)
+        )))
+    }
+}
+
+/// Zero-copy view of a C-contiguous (N, 3) array as xyz triples. `as_slice` alone would also
+/// accept a Fortran-ordered array and read it scrambled, hence the explicit C-order check.
+fn triples<'a, T: Element>(
+    name: &str,
+    array: &'a PyReadonlyArray2<'_, T>,
+) -> PyResult<&'a [[T; 3]]> {
+    let shape = array.shape();
+    if shape[1] != 3 {
+        return Err(PyValueError::new_err(format!(
+            "{name} must have shape (N, 3), got ({}, {})",
+            shape[0], shape[1]
+        )));
+    }
+    if shape[0] > 0 && !array.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!(
+            "{name} must be C-contiguous (use numpy.ascontiguousarray)"
+        )));
+    }
+    let flat = array.as_slice().map_err(|_| {
+        PyValueError::new_err(format!("{name} must be an aligned, C-contiguous array"))
+    })?;
+    Ok(flat.as_chunks::<3>().0)
+}
+
+fn face_triples<'a>(array: &'a PyReadonlyArray2<'_, i64>) -> PyResult<&'a [[i64; 3]]> {
+    triples("faces", array)
+}
+
+fn faces_array<'py>(value: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArray2<'py, i64>> {
+    value.extract::<PyReadonlyArray2<'py, i64>>().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "faces must be an int64 numpy array of shape (F, 3), got {}",
+            describe(value)
+        ))
+    })
+}
+
+fn xyz_array<'py, T: Element + Scalar>(py: Python<'py>, rows: Vec<[T; 3]>) -> Bound<'py, PyAny> {
+    let n = rows.len();
+    Array2::from_shape_vec((n, 3), rows.into_flattened())
+        .expect("n rows of 3 fill an (n, 3) array")
+        .into_pyarray(py)
+        .into_any()
+}
+
+/// A triangle mesh with its query structures (see pykin_grasp.geometry.Mesh).
+#[pyclass(name = "Mesh", module = "pykin_grasp._core", frozen)]
+struct PyMesh {
+    mesh: Mesh,
+}
+
+fn closest_points_typed<'py, T: Element + Scalar>(
+    py: Python<'py>,
+    mesh: &Mesh,
+    points: &[[T; 3]],
+) -> PyResult<Bound<'py, PyTuple>> {
+    let n = points.len();
+    let zero = T::from_f32(0.0);
+    let mut closest = vec![[zero; 3]; n];
+    let mut distances = vec![zero; n];
+    let mut faces = vec![0i64; n];
+    detached(py, || {
+        mesh.closest_points(points, &mut closest, &mut distances, &mut faces)
+    })?;
+    PyTuple::new(
+        py,
+        [
+            xyz_array(py, closest),
+            distances.into_pyarray(py).into_any(),
+            faces.into_pyarray(py).into_any(),
+        ],
+    )
+}
+
+fn signed_distance_typed<'py, T: Element + Scalar>(
+    py: Python<'py>,
+    mesh: &Mesh,
+    points: &[[T; 3]],
+    with_gradient: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    let n = points.len();
+    let zero = T::from_f32(0.0);
+    let mut signed = vec![zero; n];
+    if with_gradient {
+        let mut gradients = vec![[zero; 3]; n];
+        detached(py, || {
+            mesh.signed_distance(points, &mut signed, Some(&mut gradients))
+        })?;
+        Ok(PyTuple::new(
+            py,
+            [signed.into_pyarray(py).into_any(), xyz_array(py, gradients)],
+        )?
+        .into_any())
+    } else {
+        detached(py, || mesh.signed_distance(points, &mut signed, None))?;
+        Ok(signed.into_pyarray(py).into_any())
+    }
+}
+
+fn contains_typed<'py, T: Element + Scalar>(
+    py: Python<'py>,
+    mesh: &Mesh,
+    points: &[[T; 3]],
+) -> PyResult<Bound<'py, PyAny>> {
+    let mut inside = vec![false; points.len()];
+    detached(py, || mesh.contains(points, &mut inside))?;
+    Ok(inside.into_pyarray(py).into_any())
+}
+
+#[pymethods]
+impl PyMesh {
+    /// Mesh(vertices: (V, 3) float32|float64, faces: (F, 3) int64), both C-contiguous.
+    #[new]
+    fn new(py: Python<'_>, vertices: &Bound<'_, PyAny>, faces: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let faces = faces_array(faces)?;
+        let faces = face_triples(&faces)?;
+        let mesh = match coordinates2("vertices", vertices)? {
+            Coordinates2::F32(v) => {
+                let v = triples("vertices", &v)?;
+                detached(py, || Mesh::new(v, faces))?
+            }
+            Coordinates2::F64(v) => {
+                let v = triples("vertices", &v)?;
+                detached(py, || Mesh::new(v, faces))?
+            }
+        };
+        Ok(PyMesh { mesh })
+    }
+
+    #[getter]
+    fn is_watertight(&self) -> bool {
+        self.mesh.is_watertight()
+    }
+
+    /// Why the mesh is not watertight, or None if it is.
+    #[getter]
+    fn watertight_problem(&self) -> Option<String> {
+        self.mesh
+            .require_watertight("a sign")
+            .err()
+            .map(|e| e.to_string())
+    }
+
+    #[getter]
+    fn num_vertices(&self) -> usize {
+        self.mesh.vertices().len()
+    }
+
+    #[getter]
+    fn num_faces(&self) -> usize {
+        self.mesh.faces().len()
+    }
+
+    /// The stored vertices, (V, 3) float32 (a copy).
+    fn vertices<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        let rows: Vec<[f32; 3]> = self.mesh.vertices().iter().map(|v| [v.x, v.y, v.z]).collect();
+        xyz_array(py, rows)
+    }
+
+    /// The stored faces, (F, 3) int64 (a copy).
+    fn faces<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+        let rows: Vec<[i64; 3]> = self
+            .mesh
+            .faces()
+            .iter()
+            .map(|f| [f[0] as i64, f[1] as i64, f[2] as i64])
+            .collect();
+        let n = rows.len();
+        Array2::from_shape_vec((n, 3), rows.into_flattened())
+            .expect("n rows of 3 fill an (n, 3) array")
+            .into_pyarray(py)
+            .into_any()
+    }
+
+    /// Builds the BVH and pseudo-normals now (otherwise the first query does).
+    fn prepare(&self, py: Python<'_>) -> PyResult<()> {
+        detached(py, || {
+            self.mesh.prepare();
+            Ok(())
+        })
+    }
+
+    /// closest_points(points (N, 3)) -> (closest (N, 3), distances (N,), faces (N,) int64)
+    fn closest_points<'py>(
+        &self,
+        py: Python<'py>,
+        points: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
+        match coordinates2("points", points)? {
+            Coordinates2::F32(p) => closest_points_typed(py, &self.mesh, triples("points", &p)?),
+            Coordinates2::F64(p) => closest_points_typed(py, &self.mesh, triples("points", &p)?),
+        }
+    }
+
+    /// signed_distance(points (N, 3), with_gradient=False) -> (N,) [, gradient (N, 3)];
+    /// negative inside, positive outside.
+    #[pyo3(signature = (points, with_gradient = false))]
+    fn signed_distance<'py>(
+        &self,
+        py: Python<'py>,
+        points: &Bound<'py, PyAny>,
+        with_gradient: bool,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        match coordinates2("points", points)? {
+            Coordinates2::F32(p) => {
+                signed_distance_typed(py, &self.mesh, triples("points", &p)?, with_gradient)
+            }
+            Coordinates2::F64(p) => {
+                signed_distance_typed(py, &self.mesh, triples("points", &p)?, with_gradient)
+            }
+        }
+    }
+
+    /// contains(points (N, 3)) -> (N,) bool, strictly inside.
+    fn contains<'py>(&self, py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        match coordinates2("points", points)? {
+            Coordinates2::F32(p) => contains_typed(py, &self.mesh, triples("points", &p)?),
+            Coordinates2::F64(p) => contains_typed(py, &self.mesh, triples("points", &p)?),
+        }
+    }
+
+    /// Volume (m³) of this mesh's filled voxelisation at `pitch` (m).
+    fn voxel_volume(&self, py: Python<'_>, pitch: f64) -> PyResult<f64> {
+        detached(py, || Ok(self.mesh.solid_voxels(pitch)?.volume()))
+    }
+}
+
+/// intersection_volume(solid, object, pitch) -> m³ of object's voxels inside solid.
+#[pyfunction]
+fn intersection_volume(py: Python<'_>, solid: &PyMesh, object: &PyMesh, pitch: f64) -> PyResult<f64> {
+    detached(py, || crate::volume::intersection_volume(&solid.mesh, &object.mesh, pitch))
+}
+
+fn intersection_volumes_typed<'py, T: Element + Scalar>(
+    py: Python<'py>,
+    frames: &PyReadonlyArray3<'_, T>,
+    faces: &[[i64; 3]],
+    object: &Mesh,
+    pitch: f64,
+) -> PyResult<Bound<'py, PyAny>> {
+    let shape = frames.shape().to_vec();
+    if shape[2] != 3 {
+        return Err(PyValueError::new_err(format!(
+            "frames_vertices must have shape (T, V, 3), got {shape:?}"
+        )));
+    }
+    if shape[0] * shape[1] > 0 && !frames.is_c_contiguous() {
+        return Err(PyValueError::new_err(
+            "frames_vertices must be C-contiguous (use numpy.ascontiguousarray)",
+        ));
+    }
+    if shape[0] == 0 {
+        return Ok(Vec::<f64>::new().into_pyarray(py).into_any());
+    }
+    let flat = frames.as_slice().map_err(|_| {
+        PyValueError::new_err("frames_vertices must be an aligned, C-contiguous array")
+    })?;
+    let points = flat.as_chunks::<3>().0;
+    let volumes = detached(py, || {
+        crate::volume::intersection_volumes(points, shape[1], faces, object, pitch)
+    })?;
+    Ok(volumes.into_pyarray(py).into_any())
+}
+
+/// intersection_volumes(frames_vertices (T, V, 3), faces (F, 3) int64, object, pitch) -> (T,) m³.
+#[pyfunction]
+fn intersection_volumes<'py>(
+    py: Python<'py>,
+    frames_vertices: &Bound<'py, PyAny>,
+    faces: &Bound<'py, PyAny>,
+    object: &PyMesh,
+    pitch: f64,
+) -> PyResult<Bound<'py, PyAny>> {
+    let faces = faces_array(faces)?;
+    let faces = face_triples(&faces)?;
+    if let Ok(frames) = frames_vertices.extract::<PyReadonlyArray3<'py, f32>>() {
+        intersection_volumes_typed(py, &frames, faces, &object.mesh, pitch)
+    } else if let Ok(frames) = frames_vertices.extract::<PyReadonlyArray3<'py, f64>>() {
+        intersection_volumes_typed(py, &frames, faces, &object.mesh, pitch)
+    } else {
+        Err(PyTypeError::new_err(format!(
+            "frames_vertices must be a float32 or float64 numpy array of shape (T, V, 3), got {}",
+            describe(frames_vertices)
+        )))
+    }
+}
+
+fn nearest_neighbors_typed<'py, T: Element + Scalar>(
+    py: Python<'py>,
+    query: &[[T; 3]],
+    reference: &[[T; 3]],
+) -> PyResult<Bound<'py, PyTuple>> {
+    let mut distances = vec![T::from_f32(0.0); query.len()];
+    let mut indices = vec![0i64; query.len()];
+    detached(py, || {
+        KdTree::build(reference)?.query(query, &mut distances, &mut indices)
+    })?;
+    PyTuple::new(
+        py,
+        [
+            distances.into_pyarray(py).into_any(),
+            indices.into_pyarray(py).into_any(),
+        ],
+    )
+}
+
+/// nearest_neighbors(query (N, 3), reference (M, 3), same dtype) -> (distances (N,), indices (N,)).
+#[pyfunction]
+fn nearest_neighbors<'py>(
+    py: Python<'py>,
+    query: &Bound<'py, PyAny>,
+    reference: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyTuple>> {
+    match (coordinates2("query", query)?, coordinates2("reference", reference)?) {
+        (Coordinates2::F32(q), Coordinates2::F32(r)) => {
+            nearest_neighbors_typed(py, triples("query", &q)?, triples("reference", &r)?)
+        }
+        (Coordinates2::F64(q), Coordinates2::F64(r)) => {
+            nearest_neighbors_typed(py, triples("query", &q)?, triples("reference", &r)?)
+        }
+        _ => Err(PyTypeError::new_err(
+            "query and reference must have the same dtype (both float32 or both float64)",
+        )),
+    }
+}
+
+fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyMesh>()?;
+    m.add_function(wrap_pyfunction!(intersection_volume, m)?)?;
+    m.add_function(wrap_pyfunction!(intersection_volumes, m)?)?;
+    m.add_function(wrap_pyfunction!(nearest_neighbors, m)?)?;
+    Ok(())
+}
+// --------------------------------------------------------------------- end of geometry core --
+
+// ---------------------------------------------------------------------------------------------
 // Two-bone IK (rust/src/ik.rs). Owned by the IK work; the Python wrapper
 // (pykin_grasp/geometry/ik.py) checks shapes/dtypes and makes the arrays C-contiguous first.
 // ---------------------------------------------------------------------------------------------
@@ -98,6 +511,7 @@ fn two_bone_ik<'py>(
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    add_geometry(m)?;
     m.add_function(wrap_pyfunction!(two_bone_ik, m)?)?;
     Ok(())
 }

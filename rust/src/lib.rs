@@ -4,7 +4,14 @@
 //! `python` feature, which maturin enables) is the one file that exposes them as
 //! `pykin_grasp._core`.
 
+pub mod bvh;
+pub mod coords;
+pub mod error;
 pub mod ik;
+pub mod knn;
+pub mod mesh;
+pub mod volume;
+pub mod voxel;
 
 #[cfg(feature = "python")]
 mod bindings;

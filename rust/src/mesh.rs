@@ -1,0 +1,371 @@
+//! A triangle mesh prepared for repeated queries: validated once, its topology (watertightness,
+//! face neighbours) found once, and — on first use — its BVH and angle-weighted pseudo-normals
+//! built once. Queries take `&self`, so one `Mesh` serves many threads at once.
+//!
+//! Signs follow the project convention: negative inside the solid, positive outside. The sign of
+//! a point is read from the angle-weighted pseudo-normal of the feature (face, edge or vertex)
+//! its nearest point lies on (Bærentzen & Aanæs 2005), which is exact for watertight meshes.
+
+use std::sync::{Arc, Mutex, OnceLock};
+
+use parry3d::math::Vector;
+use parry3d::shape::FeatureId;
+use rayon::prelude::*;
+
+use crate::bvh::{Nearest, TriangleBvh};
+use crate::coords::{check_finite, from_vector, to_vector, Scalar};
+use crate::error::{GeometryError, GeometryResult};
+use crate::voxel::SolidVoxels;
+
+/// Queries are handed to rayon in runs of this many consecutive points; inside a run each query
+/// starts from the previous answer (consecutive points of a mesh or a path are near each other).
+const QUERY_RUN: usize = 64;
+const NO_NEIGHBOUR: u32 = u32::MAX;
+
+pub struct Mesh {
+    vertices: Vec<Vector>,
+    faces: Vec<[u32; 3]>,
+    /// Across edge `e` of face `f` (edge `e` joins corners `e` and `(e + 1) % 3`, parry's order).
+    neighbours: Vec<[u32; 3]>,
+    watertight: Result<(), String>,
+    accel: OnceLock<Accel>,
+    /// Filled voxelisations of this mesh, one per pitch asked for.
+    voxels: Mutex<Vec<(u64, Arc<SolidVoxels>)>>,
+}
+
+struct Accel {
+    bvh: TriangleBvh,
+    face_normals: Vec<Vector>,
+    /// Per face, per edge: the sum of the unit normals of the two faces sharing the edge.
+    edge_normals: Vec<[Vector; 3]>,
+    vertex_normals: Vec<Vector>,
+}
+
+/// What the sign query needs beyond the distance.
+#[derive(Clone, Copy, Debug)]
+pub struct SignedNearest {
+    pub nearest: Nearest,
+    pub face: u32,
+    /// Negative inside, positive outside, 0 on the surface.
+    pub signed_distance: f32,
+    /// d(signed distance)/d(point): the outward unit direction.
+    pub gradient: Vector,
+}
+
+impl Mesh {
+    /// Validates and stores the mesh. `vertices` are xyz triples; `faces` index them.
+    pub fn new<T: Scalar>(vertices: &[[T; 3]], faces: &[[i64; 3]]) -> GeometryResult<Self> {
+        if vertices.is_empty() || faces.is_empty() {
+            return Err(GeometryError::EmptyMesh {
+                vertices: vertices.len(),
+                faces: faces.len(),
+            });
+        }
+        check_finite(vertices, "vertices")?;
+        if vertices.len() >= u32::MAX as usize || faces.len() >= u32::MAX as usize / 3 {
+            return Err(GeometryError::Shape {
+                what: "mesh",
+                expected: "fewer than 2^32 vertices and 2^30 faces",
+                got: format!("{} vertices, {} faces", vertices.len(), faces.len()),
+            });
+        }
+        let checked_faces = validate_faces(faces, vertices.len())?;
+        let vertices: Vec<Vector> = vertices.iter().map(to_vector).collect();
+        let (neighbours, watertight) = edge_topology(&checked_faces);
+        Ok(Mesh {
+            vertices,
+            faces: checked_faces,
+            neighbours,
+            watertight,
+            accel: OnceLock::new(),
+            voxels: Mutex::new(Vec::new()),
+        })
+    }
+
+    pub fn vertices(&self) -> &[Vector] {
+        &self.vertices
+    }
+
+    pub fn faces(&self) -> &[[u32; 3]] {
+        &self.faces
+    }
+
+    pub fn is_watertight(&self) -> bool {
+        self.watertight.is_ok()
+    }
+
+    /// `Ok` for a watertight mesh, else an error naming `what` needed it and why it is not.
+    pub fn require_watertight(&self, what: &'static str) -> GeometryResult<()> {
+        self.watertight
+            .clone()
+            .map_err(|reason| GeometryError::NotWatertight { what, reason })
+    }
+
+    fn accel(&self) -> &Accel {
+        self.accel.get_or_init(|| {
+            let bvh = TriangleBvh::build(&self.vertices, &self.faces);
+            let (face_normals, edge_normals, vertex_normals) =
+                pseudo_normals(&self.vertices, &self.faces, &self.neighbours);
+            Accel {
+                bvh,
+                face_normals,
+                edge_normals,
+                vertex_normals,
+            }
+        })
+    }
+
+    /// Builds the BVH and pseudo-normals now rather than on the first query.
+    pub fn prepare(&self) {
+        self.accel();
+    }
+
+    /// Nearest surface points: writes, per query point, the nearest point, its distance and the
+    /// index of the face it lies on.
+    pub fn closest_points<T: Scalar>(
+        &self,
+        points: &[[T; 3]],
+        closest: &mut [[T; 3]],
+        distances: &mut [T],
+        faces: &mut [i64],
+    ) -> GeometryResult<()> {
+        check_finite(points, "points")?;
+        let accel = self.accel();
+        points
+            .par_chunks(QUERY_RUN)
+            .zip(closest.par_chunks_mut(QUERY_RUN))
+            .zip(distances.par_chunks_mut(QUERY_RUN))
+            .zip(faces.par_chunks_mut(QUERY_RUN))
+            .for_each(|(((points, closest), distances), faces)| {
+                let mut hint = 0;
+                for (i, p) in points.iter().enumerate() {
+                    let nearest = accel.bvh.nearest(to_vector(p), hint);
+                    hint = nearest.slot;
+                    closest[i] = from_vector(nearest.point);
+                    distances[i] = T::from_f32(nearest.distance_squared.sqrt());
+                    faces[i] = accel.bvh.face_of(nearest.slot) as i64;
+                }
+            });
+        Ok(())
+    }
+
+    fn signed_nearest(&self, accel: &Accel, p: Vector, hint: u32) -> SignedNearest {
+        let nearest = accel.bvh.nearest(p, hint);
+        let face = accel.bvh.face_of(nearest.slot);
+        let normal = match nearest.feature {
+            FeatureId::Vertex(corner) => {
+                accel.vertex_normals[self.faces[face as usize][corner as usize] as usize]
+            }
+            FeatureId::Edge(edge) => accel.edge_normals[face as usize][edge as usize],
+            _ => accel.face_normals[face as usize],
+        };
+        let offset = p - nearest.point;
+        let distance = nearest.distance_squared.sqrt();
+        let side = offset.dot(normal);
+        let sign = if side > 0.0 {
+            1.0
+        } else if side < 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
+        // Off the surface the gradient is the unit offset turned outward; on it (or so near that
+        // the offset has no direction left) it is the pseudo-normal itself.
+        let gradient = if distance > 1e-12 && sign != 0.0 {
+            offset * (sign / distance)
+        } else {
+            normal.normalize_or_zero()
+        };
+        SignedNearest {
+            nearest,
+            face,
+            signed_distance: sign * distance,
+            gradient,
+        }
+    }
+
+    /// Signed distances (negative inside, positive outside) and, if `gradients` is given, the
+    /// outward unit direction d(signed distance)/d(point) of each point.
+    pub fn signed_distance<T: Scalar>(
+        &self,
+        points: &[[T; 3]],
+        signed: &mut [T],
+        gradients: Option<&mut [[T; 3]]>,
+    ) -> GeometryResult<()> {
+        self.require_watertight("signed distance")?;
+        check_finite(points, "points")?;
+        let accel = self.accel();
+        let run = |points: &[[T; 3]], signed: &mut [T], mut gradients: Option<&mut [[T; 3]]>| {
+            let mut hint = 0;
+            for (i, p) in points.iter().enumerate() {
+                let answer = self.signed_nearest(accel, to_vector(p), hint);
+                hint = answer.nearest.slot;
+                signed[i] = T::from_f32(answer.signed_distance);
+                if let Some(gradients) = gradients.as_deref_mut() {
+                    gradients[i] = from_vector(answer.gradient);
+                }
+            }
+        };
+        match gradients {
+            Some(gradients) => points
+                .par_chunks(QUERY_RUN)
+                .zip(signed.par_chunks_mut(QUERY_RUN))
+                .zip(gradients.par_chunks_mut(QUERY_RUN))
+                .for_each(|((p, s), g)| run(p, s, Some(g))),
+            None => points
+                .par_chunks(QUERY_RUN)
+                .zip(signed.par_chunks_mut(QUERY_RUN))
+                .for_each(|(p, s)| run(p, s, None)),
+        }
+        Ok(())
+    }
+
+    /// Whether each point lies strictly inside the solid (points on the surface are not).
+    pub fn contains<T: Scalar>(&self, points: &[[T; 3]], inside: &mut [bool]) -> GeometryResult<()> {
+        self.require_watertight("contains")?;
+        check_finite(points, "points")?;
+        let accel = self.accel();
+        points
+            .par_chunks(QUERY_RUN)
+            .zip(inside.par_chunks_mut(QUERY_RUN))
+            .for_each(|(points, inside)| {
+                let mut hint = 0;
+                for (i, p) in points.iter().enumerate() {
+                    let answer = self.signed_nearest(accel, to_vector(p), hint);
+                    hint = answer.nearest.slot;
+                    inside[i] = answer.signed_distance < 0.0;
+                }
+            });
+        Ok(())
+    }
+
+    /// The filled voxelisation of this mesh at `pitch`, built on first request and kept.
+    pub fn solid_voxels(&self, pitch: f64) -> GeometryResult<Arc<SolidVoxels>> {
+        self.require_watertight("voxelisation")?;
+        let key = pitch.to_bits();
+        // A poisoned lock only means another thread panicked mid-insert; the list is still valid.
+        let mut cache = self.voxels.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, voxels)) = cache.iter().find(|(k, _)| *k == key) {
+            return Ok(voxels.clone());
+        }
+        let voxels = Arc::new(SolidVoxels::build(&self.vertices, &self.faces, pitch)?);
+        cache.push((key, voxels.clone()));
+        Ok(voxels)
+    }
+}
+
+pub(crate) fn validate_faces(faces: &[[i64; 3]], num_vertices: usize) -> GeometryResult<Vec<[u32; 3]>> {
+    faces
+        .iter()
+        .enumerate()
+        .map(|(face, &indices)| {
+            for &index in &indices {
+                if index < 0 || index as u64 >= num_vertices as u64 {
+                    return Err(GeometryError::FaceIndexOutOfRange {
+                        face,
+                        indices,
+                        index,
+                        num_vertices,
+                    });
+                }
+            }
+            let [a, b, c] = indices;
+            if a == b || b == c || c == a {
+                return Err(GeometryError::DegenerateFace { face, indices });
+            }
+            Ok([a as u32, b as u32, c as u32])
+        })
+        .collect()
+}
+
+/// Face neighbours across each edge, and whether the mesh is watertight: every directed edge
+/// appears exactly once and its reverse exactly once (closed, consistently oriented).
+pub(crate) fn edge_topology(faces: &[[u32; 3]]) -> (Vec<[u32; 3]>, Result<(), String>) {
+    let key = |a: u32, b: u32| ((a as u64) << 32) | b as u64;
+    let mut directed: Vec<(u64, u32)> = Vec::with_capacity(3 * faces.len());
+    for (f, face) in faces.iter().enumerate() {
+        for e in 0..3 {
+            directed.push((key(face[e], face[(e + 1) % 3]), f as u32));
+        }
+    }
+    directed.sort_unstable();
+    let mut watertight = Ok(());
+    let mut neighbours = vec![[NO_NEIGHBOUR; 3]; faces.len()];
+    let count_of = |k: u64| {
+        let start = directed.partition_point(|(d, _)| *d < k);
+        let end = directed.partition_point(|(d, _)| *d <= k);
+        (start, end - start)
+    };
+    for (f, face) in faces.iter().enumerate() {
+        for e in 0..3 {
+            let (a, b) = (face[e], face[(e + 1) % 3]);
+            let (_, same) = count_of(key(a, b));
+            let (start, reverse) = count_of(key(b, a));
+            if same == 1 && reverse == 1 {
+                neighbours[f][e] = directed[start].1;
+            } else if watertight.is_ok() {
+                watertight = Err(if reverse == 0 && same == 1 {
+                    format!("edge ({a}, {b}) of face {f} is on a boundary (a hole)")
+                } else if same > 1 {
+                    format!(
+                        "edge ({a}, {b}) is used {same} times in the same direction \
+                         (inconsistent winding or a non-manifold edge)"
+                    )
+                } else {
+                    format!("edge ({a}, {b}) is shared by more than two faces (non-manifold)")
+                });
+            }
+        }
+    }
+    (neighbours, watertight)
+}
+
+/// Face unit normals, edge pseudo-normals (sum of the two adjacent face normals) and
+/// angle-weighted vertex pseudo-normals. Computed in f64: the sign of a point within float
+/// noise of an edge depends on them.
+fn pseudo_normals(
+    vertices: &[Vector],
+    faces: &[[u32; 3]],
+    neighbours: &[[u32; 3]],
+) -> (Vec<Vector>, Vec<[Vector; 3]>, Vec<Vector>) {
+    use crate::coords::DVec3;
+    let at = |i: u32| DVec3::from_f32(vertices[i as usize]);
+    let unit_normals: Vec<DVec3> = faces
+        .iter()
+        .map(|f| {
+            let (a, b, c) = (at(f[0]), at(f[1]), at(f[2]));
+            // A zero-area face has no direction; it then adds nothing to its neighbours' normals.
+            (b - a).cross(c - a).normalize_or_zero()
+        })
+        .collect();
+    let mut vertex_normals = vec![DVec3::ZERO; vertices.len()];
+    for (f, face) in faces.iter().enumerate() {
+        for corner in 0..3 {
+            let p = at(face[corner]);
+            let u = (at(face[(corner + 1) % 3]) - p).normalize_or_zero();
+            let v = (at(face[(corner + 2) % 3]) - p).normalize_or_zero();
+            let angle = u.dot(v).clamp(-1.0, 1.0).acos();
+            vertex_normals[face[corner] as usize] += unit_normals[f] * angle;
+        }
+    }
+    let edge_normals = faces
+        .iter()
+        .enumerate()
+        .map(|(f, _)| {
+            std::array::from_fn(|e| {
+                let across = neighbours[f][e];
+                let other = if across == NO_NEIGHBOUR {
+                    DVec3::ZERO
+                } else {
+                    unit_normals[across as usize]
+                };
+                (unit_normals[f] + other).to_f32()
+            })
+        })
+        .collect();
+    (
+        unit_normals.iter().map(|n| n.to_f32()).collect(),
+        edge_normals,
+        vertex_normals.iter().map(|n| n.to_f32()).collect(),
+    )
+}
