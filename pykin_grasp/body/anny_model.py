@@ -138,7 +138,7 @@ class AnnyBodyModel(BodyModel):
             i for i, label in enumerate(labels)
             if label == "wrist.R" or (label.endswith(".R") and label.startswith(("finger", "metacarpal")))
         ]  # fmt: skip
-        hand_vertex_ids, hand_faces = right_hand_mesh(
+        hand_vertex_ids, hand_faces = kinematics.cut_and_seal_patch(
             native.get_triangular_faces(), dense_weights[:, hand_bones].sum(1) >= _HAND_WEIGHT_THRESHOLD
         )
         joint_names = [ANNY_BONE_OF_ROLE[role] for role in BODY_ROLES + HAND_ROLES]
@@ -283,35 +283,3 @@ def _tip_vertex(rest_vertices, weights, rest_heads, bone_id: int, parent_id: int
         raise RuntimeError(f"no vertex is skinned to bone {bone_id} alone: cannot place its fingertip")
     reach = (rest_vertices[candidates] - rest_heads[bone_id]) @ direction
     return int(candidates[reach.argmax()])
-
-
-def right_hand_mesh(faces: torch.Tensor, is_hand_vertex: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """The right hand cut out of a body mesh and sealed at the wrist.
-
-    Args:
-        faces: (F, 3) int64 triangles of the full mesh.
-        is_hand_vertex: (V,) bool, the vertices that may belong to the hand.
-    Returns:
-        vertex_ids: (Vh,) int64 vertices of the largest connected patch of hand triangles.
-        hand_faces: (Fh, 3) int64 triangles over `vertex_ids` (local indices): the patch plus
-            a fan over each boundary loop, so the mesh is closed with no vertex added.
-    """
-    import numpy as np
-    import scipy.sparse
-    import scipy.sparse.csgraph
-
-    faces_np = faces.cpu().numpy()
-    inside = faces_np[is_hand_vertex.cpu().numpy()[faces_np].all(1)]
-    if len(inside) == 0:
-        raise ValueError("no triangle has all its vertices in the hand")
-    # Connected patches of triangles through shared vertices: keep the largest (the hand).
-    vertex_count = int(faces_np.max()) + 1
-    rows = np.repeat(np.arange(len(inside)), 3)
-    incidence = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, inside.reshape(-1))), shape=(len(inside), vertex_count))
-    _, labels = scipy.sparse.csgraph.connected_components(incidence @ incidence.T, directed=False)
-    patch = inside[labels == np.bincount(labels).argmax()]
-    vertex_ids = np.unique(patch)
-    local = np.searchsorted(vertex_ids, patch)
-    caps = np.asarray(kinematics.seal_boundary_with_fan(local), dtype=np.int64).reshape(-1, 3)
-    hand_faces = np.concatenate([local, caps])
-    return torch.from_numpy(vertex_ids), torch.from_numpy(hand_faces)

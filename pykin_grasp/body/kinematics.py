@@ -201,3 +201,35 @@ def seal_boundary_with_fan(faces) -> "list[list[int]]":
             raise ValueError("a boundary loop has fewer than 3 vertices")
         caps.extend([loop[0], loop[i + 1], loop[i]] for i in range(1, len(loop) - 1))
     return caps
+
+
+def cut_and_seal_patch(faces: torch.Tensor, is_patch_vertex: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A closed patch (the right hand) cut out of a body mesh and sealed where it was cut.
+
+    Args:
+        faces: (F, 3) int64 triangles of the full mesh.
+        is_patch_vertex: (V,) bool, the vertices that may belong to the patch.
+    Returns:
+        vertex_ids: (Vh,) int64 vertices of the largest connected patch of hand triangles.
+        hand_faces: (Fh, 3) int64 triangles over `vertex_ids` (local indices): the patch plus
+            a fan over each boundary loop, so the mesh is closed with no vertex added.
+    """
+    import numpy as np
+    import scipy.sparse
+    import scipy.sparse.csgraph
+
+    faces_np = faces.cpu().numpy()
+    inside = faces_np[is_patch_vertex.cpu().numpy()[faces_np].all(1)]
+    if len(inside) == 0:
+        raise ValueError("no triangle has all its vertices in the patch")
+    # Connected patches of triangles through shared vertices: keep the largest (the hand).
+    vertex_count = int(faces_np.max()) + 1
+    rows = np.repeat(np.arange(len(inside)), 3)
+    incidence = scipy.sparse.csr_matrix((np.ones(len(rows)), (rows, inside.reshape(-1))), shape=(len(inside), vertex_count))
+    _, labels = scipy.sparse.csgraph.connected_components(incidence @ incidence.T, directed=False)
+    patch = inside[labels == np.bincount(labels).argmax()]
+    vertex_ids = np.unique(patch)
+    local = np.searchsorted(vertex_ids, patch)
+    caps = np.asarray(seal_boundary_with_fan(local), dtype=np.int64).reshape(-1, 3)
+    hand_faces = np.concatenate([local, caps])
+    return torch.from_numpy(vertex_ids), torch.from_numpy(hand_faces)
