@@ -6,9 +6,12 @@
 signed distance differentiable for gradient descent on vertices.
 """
 
+from pykin_grasp.geometry.ik import TwoBoneIK, two_bone_ik
 from pykin_grasp.geometry.mesh import ClosestPoints, Mesh
 
 __all__ = [
     "ClosestPoints",
     "Mesh",
+    "TwoBoneIK",
+    "two_bone_ik",
 ]

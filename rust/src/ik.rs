@@ -189,6 +189,17 @@ fn swing_perpendicular(from: Vec3, to: Vec3, v: Vec3) -> Vec3 {
     add(add(scale(v, cos), cross(k, v)), scale(k, dot(k, v) / (1.0 + cos)))
 }
 
+/// Sine of the angle at the root of the triangle (upper, lower, reach), from the factored
+/// 1 - cos^2 = (1 - cos)(1 + cos): sqrt(1 - cos^2) loses half the digits near a stretched or
+/// folded chain (1e-8 instead of 0), the factors vanish exactly there.
+#[inline(always)]
+fn sine_at_root(upper: f64, lower: f64, reach: f64) -> f64 {
+    let product = (reach + lower - upper) * (upper + lower - reach) * (upper + reach - lower) * (upper + reach + lower);
+    let sine = product.max(0.0).sqrt() / (2.0 * upper * reach).max(f64::MIN_POSITIVE);
+    // At the clamped ends the factor that should vanish can be left at rounding level.
+    if reach >= upper + lower || reach <= (upper - lower).abs() { 0.0 } else { sine }
+}
+
 /// `sum_i new_i old_i^T` for two orthonormal frames given by their first and third axes:
 /// the rotation taking `old_x -> new_x` and `old_z -> new_z`.
 #[inline(always)]
@@ -271,7 +282,7 @@ pub fn solve_chain(
     } else {
         1.0 // equal bones folded onto the root: the middle joint may go anywhere; keep it on the axis
     };
-    let sin_root = (1.0 - cos_root * cos_root).max(0.0).sqrt();
+    let sin_root = sine_at_root(upper_length, lower_length, reach);
 
     let pole_direction = pole.and_then(|p| {
         let offset = sub(p, root);
@@ -434,7 +445,7 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
             / (2.0 * upper_length * reach))
             .max(-1.0)
             .min(1.0);
-        let sin_root = (1.0 - cos_root * cos_root).max(0.0).sqrt();
+        let sin_root = sine_at_root(upper_length, lower_length, reach);
         let (bend, bend_ok) = if POLE {
             let offset = sub(pole, root);
             let across = perpendicular(offset, axis);
