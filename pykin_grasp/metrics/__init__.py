@@ -1,0 +1,43 @@
+"""The paper's metrics (END-MJD, PSKL-J, INTER-VOLUME, SKATING) and the extras, as functions over
+arrays, plus the evaluation harness that prints Table I for any motion source.
+
+    from pykin_grasp import metrics
+    metrics.end_mjd(joints_last, target_joints, body_idx, hand_idx)   # EndMJD(body_mm, hand_mm)
+    metrics.pskl_j(generated, reference, fps=30)                       # PSKL(gen->ref, ref->gen)
+    metrics.inter_volume(hand_vertices, hand_faces, obj)               # InterVolume(v1/v5/v10 cm^3)
+    metrics.skating(foot_joints, fps=30)                               # Skating(cm/s, ratio)
+    report = metrics.evaluate(sequences, "interp", body_model, object_for)
+"""
+
+from pykin_grasp.metrics.contact import FingertipDistances, InterVolume, fingertip_distances, inter_volume
+from pykin_grasp.metrics.motion import (
+    PSKL,
+    BoneLengthDrift,
+    EndMJD,
+    FootGround,
+    Skating,
+    bone_length_drift,
+    end_mjd,
+    foot_ground,
+    jerk,
+    pskl_j,
+    skating,
+)
+
+__all__ = [
+    "PSKL",
+    "BoneLengthDrift",
+    "EndMJD",
+    "FingertipDistances",
+    "FootGround",
+    "InterVolume",
+    "Skating",
+    "bone_length_drift",
+    "end_mjd",
+    "fingertip_distances",
+    "foot_ground",
+    "inter_volume",
+    "jerk",
+    "pskl_j",
+    "skating",
+]
