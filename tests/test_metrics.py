@@ -167,3 +167,77 @@ def test_jerk_of_a_cubic_is_six_times_its_coefficient():
 def test_bad_input_raises(call, error, message):
     with pytest.raises(error, match=message):
         call()
+
+
+# ---- hand-object metrics -------------------------------------------------------------------
+
+
+def hand_sized_ellipsoid():
+    """A closed hand-sized solid (~9 x 4 x 2.5 cm, 642 vertices)."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    return np.asarray(sphere.vertices) * [0.045, 0.02, 0.0125], np.asarray(sphere.faces)
+
+
+def object_cylinder():
+    import trimesh
+
+    from pykin_grasp import geometry
+
+    can = trimesh.creation.cylinder(radius=0.035, height=0.12, sections=64)
+    return geometry.Mesh(np.asarray(can.vertices), np.asarray(can.faces))
+
+
+def test_inter_volume_is_monotone_in_the_window_and_close_to_exact():
+    from pykin_grasp import geometry
+
+    vertices, faces = hand_sized_ellipsoid()
+    can = object_cylinder()
+    # the hand pushes into the can over 10 frames, then backs out a little over the last 5
+    depth = np.concatenate([np.linspace(0.0, 0.07, 10), [0.065, 0.06, 0.055, 0.05, 0.045]])
+    frames = np.stack([vertices + [0.035 + 0.045 - d, 0.0, 0.0] for d in depth])
+    result = metrics.inter_volume(frames, faces, can)
+    assert result.v1_cm3 <= result.v5_cm3 <= result.v10_cm3
+    assert result.exact_v1_cm3 <= result.exact_v5_cm3 <= result.exact_v10_cm3
+    assert result.frames_cm3.shape == (10,)
+    # the deepest frame is within the last 10, not within the last 5
+    assert result.v10_cm3 > result.v5_cm3 > result.v1_cm3
+    assert result.exact_v10_cm3 > 30.0  # a hand-sized overlap (cm^3)
+    overlapping = result.exact_frames_cm3 > 5.0
+    error = np.abs(result.frames_cm3 - result.exact_frames_cm3) / result.exact_frames_cm3
+    assert overlapping.sum() >= 8 and (error[overlapping] <= 0.15).all(), error
+    # and the voxel count converges on the exact volume as the pitch shrinks
+    finer = geometry.intersection_volumes(frames[-10:], faces, can, pitch=0.0025) * 1e6
+    finer_error = np.abs(finer - result.exact_frames_cm3) / result.exact_frames_cm3
+    assert finer_error[overlapping].mean() < error[overlapping].mean()
+    assert (finer_error[overlapping] <= 0.05).all(), finer_error
+    no_exact = metrics.inter_volume(frames, faces, can, exact=False)
+    assert no_exact.exact_v1_cm3 is None and no_exact.v10_cm3 == result.v10_cm3
+
+
+def test_inter_volume_of_apart_solids_is_zero():
+    vertices, faces = hand_sized_ellipsoid()
+    frames = np.stack([vertices + [0.5, 0.0, 0.0]] * 3)
+    result = metrics.inter_volume(frames, faces, object_cylinder())
+    assert result.v10_cm3 == 0.0 and result.exact_v10_cm3 == 0.0
+
+
+def test_fingertip_distances_are_signed_millimetres():
+    can = object_cylinder()
+    tips = np.array([[0.045, 0, 0], [0.035, 0, 0.0], [0.025, 0, 0], [0, 0.04, 0], [0, 0, 0.07]])
+    result = metrics.fingertip_distances(tips, can)
+    np.testing.assert_allclose(result.per_finger_mm, [10.0, 0.0, -10.0, 5.0, 10.0], atol=0.3)
+
+
+def test_hand_object_bad_input_raises():
+    vertices, faces = hand_sized_ellipsoid()
+    can = object_cylinder()
+    with pytest.raises(ValueError, match=r"hand_vertices must have shape"):
+        metrics.inter_volume(vertices, faces, can)
+    with pytest.raises(ValueError, match="hand_faces must be an"):
+        metrics.inter_volume(vertices[None], faces[:, :2], can)
+    with pytest.raises(TypeError, match="obj must be"):
+        metrics.inter_volume(vertices[None], faces, "a can")
+    with pytest.raises(ValueError, match="at least 1 frames"):
+        metrics.inter_volume(np.zeros((0, 5, 3)), faces, can)
