@@ -84,7 +84,8 @@ def test_kinematics_core_against_a_naive_chain():
     rotations = body.rotation_6d_to_matrix(torch.randn(2, 6, 6, generator=generator, dtype=torch.float64))
     offsets = torch.randn(2, 6, 3, generator=generator, dtype=torch.float64)
     root = torch.randn(2, 3, generator=generator, dtype=torch.float64)
-    world, heads = forward_kinematics(depth_levels(parents), rotations, offsets, root)
+    world, heads = forward_kinematics(depth_levels(parents), rotations.movedim(1, 0), offsets.movedim(1, 0), root)
+    world, heads = world.movedim(0, 1), heads.movedim(0, 1)
     for b in range(2):
         expected_world, expected_heads = [rotations[b, 0]], [root[b]]
         for bone in range(1, 6):

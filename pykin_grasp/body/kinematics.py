@@ -12,8 +12,10 @@ the rigid transform from the rest mesh to the posed one, T_c = [G_c S_c | p_c - 
 where h_c is the rest head and S_c a constant per-bone rotation (identity for SMPL-X; Anny's
 reference-from-rest orientation, see `anny_model.py`).
 
-Everything here is a function over tensors with any leading batch dims (`...`), differentiable,
-and device-agnostic; the backend classes only prepare the constant tensors.
+Everything here is a function over tensors, differentiable and device-agnostic. Posing works
+bone-major, (N, ..., 3, 3): bones first, then any batch dims, because on the CPU gathering
+and scattering whole rows is many times faster than strided (..., N, 3, 3) slices; the backend
+classes only prepare the constant tensors and transpose at the public boundary.
 """
 
 from __future__ import annotations
@@ -83,6 +85,17 @@ def depth_levels(parents: list[int]) -> DepthLevels:
     )
 
 
+def _matmul3(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """a @ b for stacks of 3x3 matrices, as a broadcast sum: on CPU, torch's batched matmul
+    of millions of tiny matrices is several times slower than this element-wise form."""
+    return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
+
+
+def _apply3(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """a @ v for stacks of 3x3 matrices and 3-vectors, as a broadcast sum."""
+    return (a * v[..., None, :]).sum(-1)
+
+
 def forward_kinematics(
     levels: DepthLevels,
     local_rotations: torch.Tensor,
@@ -91,34 +104,35 @@ def forward_kinematics(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """World rotations and head positions of every bone.
 
+    Bones come first in every tensor (bone-major layout): a level is then a contiguous block,
+    and gathering parents (and its backward, a scatter-add) moves whole rows.
+
     Args:
         levels: the tree, from `depth_levels`.
-        local_rotations: (..., N, 3, 3) D_c, world-aligned local rotations; the root's is its
+        local_rotations: (N, ..., 3, 3) D_c, world-aligned local rotations; the root's is its
             world rotation.
-        rest_offsets: (..., N, 3) o_c, the head of each bone in its parent's world-aligned frame
-            at the identity pose, metres (the root's entry is ignored).
+        rest_offsets: (N, ..., 3) o_c, the head of each bone in its parent's world-aligned frame
+            at the identity pose, metres (the root's entry is ignored); broadcasts over (...).
         root_position: (..., 3) the root's head in the world, metres.
     Returns:
-        world_rotations: (..., N, 3, 3) G_c.
-        heads: (..., N, 3) p_c, metres.
+        world_rotations: (N, ..., 3, 3) G_c.
+        heads: (N, ..., 3) p_c, metres.
     """
-    order = levels.order.to(local_rotations.device)
-    rotations = local_rotations.index_select(-3, order)
-    offsets = rest_offsets.index_select(-2, order)
-    batch = torch.broadcast_shapes(rotations.shape[:-3], offsets.shape[:-2], root_position.shape[:-1])
-    level_rotations = [rotations[..., 0:1, :, :].expand(*batch, 1, 3, 3)]
-    level_heads = [root_position[..., None, :].expand(*batch, 1, 3)]
+    device = local_rotations.device
+    rotations = local_rotations.index_select(0, levels.order.to(device))
+    offsets = rest_offsets.index_select(0, levels.order.to(device))
+    batch = torch.broadcast_shapes(rotations.shape[1:-2], offsets.shape[1:-1], root_position.shape[:-1])
+    level_rotations = [rotations[0:1].expand(1, *batch, 3, 3)]
+    level_heads = [root_position[None].expand(1, *batch, 3)]
     for (first, last), parent_positions in zip(levels.slices[1:], levels.parent_positions):
-        parent_positions = parent_positions.to(local_rotations.device)
-        parent_rotations = level_rotations[-1].index_select(-3, parent_positions)
-        parent_heads = level_heads[-1].index_select(-2, parent_positions)
-        level_rotations.append(parent_rotations @ rotations[..., first:last, :, :])
-        level_heads.append(
-            parent_heads + (parent_rotations @ offsets[..., first:last, :, None])[..., 0]
-        )
-    inverse = levels.inverse.to(local_rotations.device)
-    world_rotations = torch.cat(level_rotations, dim=-3).index_select(-3, inverse)
-    heads = torch.cat(level_heads, dim=-2).index_select(-2, inverse)
+        parent_positions = parent_positions.to(device)
+        parent_rotations = level_rotations[-1].index_select(0, parent_positions)
+        parent_heads = level_heads[-1].index_select(0, parent_positions)
+        level_rotations.append(_matmul3(parent_rotations, rotations[first:last]))
+        level_heads.append(parent_heads + _apply3(parent_rotations, offsets[first:last]))
+    inverse = levels.inverse.to(device)
+    world_rotations = torch.cat(level_rotations, dim=0).index_select(0, inverse)
+    heads = torch.cat(level_heads, dim=0).index_select(0, inverse)
     return world_rotations, heads
 
 
@@ -128,39 +142,66 @@ def skinning_transforms(
     rest_heads: torch.Tensor,
     rest_rotation_offsets: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Rigid transforms from the rest mesh to the posed mesh, one per bone.
+    """Rigid transforms from the rest mesh to the posed mesh, one per bone (bone-major).
 
     Args:
-        world_rotations: (..., N, 3, 3) G_c from `forward_kinematics`.
-        heads: (..., N, 3) p_c from `forward_kinematics`, metres.
-        rest_heads: (..., N, 3) h_c, the bone heads of the rest mesh, metres.
-        rest_rotation_offsets: (..., N, 3, 3) S_c, or None for identities.
+        world_rotations: (N, ..., 3, 3) G_c from `forward_kinematics`.
+        heads: (N, ..., 3) p_c from `forward_kinematics`, metres.
+        rest_heads: (N, ..., 3) h_c, the bone heads of the rest mesh, metres.
+        rest_rotation_offsets: (N, ..., 3, 3) S_c, or None for identities.
     Returns:
-        (..., N, 3, 4) [R | t] with v_posed = R v_rest + t.
+        (N, ..., 3, 4) [R | t] with v_posed = R v_rest + t.
     """
-    rotations = world_rotations if rest_rotation_offsets is None else world_rotations @ rest_rotation_offsets
-    translations = heads - (rotations @ rest_heads[..., None])[..., 0]
+    rotations = world_rotations if rest_rotation_offsets is None else _matmul3(world_rotations, rest_rotation_offsets)
+    translations = heads - _apply3(rotations, rest_heads)
     return torch.cat([rotations, translations[..., None]], dim=-1)
 
 
 def linear_blend_skinning(
     rest_vertices: torch.Tensor, bone_weights: torch.Tensor, transforms: torch.Tensor
 ) -> torch.Tensor:
-    """Linear blend skinning with dense weights.
+    """Linear blend skinning with dense weights (vertex-major in, vertex-major out).
 
-    Blending the transforms first (one matrix product over the bones) and applying the blend
-    to each vertex keeps memory at (..., V, 12) instead of (..., V, N, 12).
+    The transforms are blended first, for every vertex and pose at once, by one matrix
+    product (V, N) @ (N, ... * 12); the blend is then applied element-wise.
 
     Args:
-        rest_vertices: (..., V, 3) rest (or pose-corrected) vertices, metres.
+        rest_vertices: (V, ..., 3) rest (or pose-corrected) vertices, metres; broadcasts.
         bone_weights: (V, N) skinning weights, rows summing to 1.
-        transforms: (..., N, 3, 4) from `skinning_transforms`.
+        transforms: (N, ..., 3, 4) from `skinning_transforms`.
     Returns:
-        (..., V, 3) posed vertices, metres.
+        (V, ..., 3) posed vertices, metres.
     """
-    flat = transforms.reshape(*transforms.shape[:-2], 12)
-    blended = (bone_weights @ flat).reshape(*flat.shape[:-2], bone_weights.shape[0], 3, 4)
-    return (blended[..., :3] @ rest_vertices[..., None])[..., 0] + blended[..., 3]
+    batch = transforms.shape[1:-2]
+    blended = (bone_weights @ transforms.reshape(transforms.shape[0], -1)).reshape(-1, *batch, 3, 4)
+    return _apply3(blended[..., :3], rest_vertices) + blended[..., 3]
+
+
+def skin_shared_rest_vertices(
+    rest_vertices: torch.Tensor, bone_weights: torch.Tensor, transforms: torch.Tensor
+) -> torch.Tensor:
+    """Linear blend skinning of many poses of the same rest vertices, as one matrix product.
+
+    v[b, v] = sum_k w[v, k] T[k, b] [r_v; 1] is linear in the transforms, so with
+    Phi[v, (k, j)] = w[v, k] [r_v; 1]_j it is Phi (V, 4N) @ T (4N, 3 M) for the M poses of a
+    shape: no (poses, V, 12) blend is ever stored, and the backward is one more product.
+    Use `linear_blend_skinning` when the rest vertices change with the pose.
+
+    Args:
+        rest_vertices: (Bs, V, 3) rest vertices of Bs shapes, metres.
+        bone_weights: (V, N) skinning weights.
+        transforms: (N, Bs, M, 3, 4) bone-major transforms, M poses per shape.
+    Returns:
+        (Bs, M, V, 3) posed vertices, metres.
+    """
+    shape_count, vertex_count = rest_vertices.shape[:2]
+    bone_count, _, pose_count = transforms.shape[:3]
+    homogeneous = torch.cat([rest_vertices, torch.ones_like(rest_vertices[..., :1])], dim=-1)
+    features = (bone_weights[None, :, :, None] * homogeneous[:, :, None, :]).reshape(shape_count, vertex_count, 4 * bone_count)
+    # (N, Bs, M, 3, 4) -> (Bs, N, 4, M, 3) -> (Bs, 4N, 3M)
+    stacked = transforms.permute(1, 0, 4, 2, 3).reshape(shape_count, 4 * bone_count, 3 * pose_count)
+    posed = torch.bmm(features, stacked).reshape(shape_count, vertex_count, pose_count, 3)
+    return posed.transpose(1, 2)
 
 
 def seal_boundary_with_fan(faces) -> "list[list[int]]":

@@ -116,6 +116,8 @@ class BodyModel(torch.nn.Module):
     """
 
     backend: str
+    # Whether `_pose_corrected` changes the rest vertices with the pose (SMPL-X's pose blend shapes).
+    has_pose_correctives: bool = False
 
     def __init__(
         self,
@@ -195,6 +197,10 @@ class BodyModel(torch.nn.Module):
         self.register_buffer("hand_faces", hand_faces.to(torch.int64), persistent=False)
         self.register_buffer("faces", faces.to(torch.int64), persistent=False)
         self.register_buffer("hand_bone_weights", hand_weights[:, self.fast_bones].clone(), persistent=False)
+        # The bones that skin the hand (positions among the fast bones) and their weights alone.
+        skinning = torch.nonzero(self.hand_bone_weights.abs().sum(0) > 0).flatten()
+        self.register_buffer("hand_skin_positions", skinning, persistent=False)
+        self.register_buffer("hand_skin_weights", self.hand_bone_weights[:, skinning].clone(), persistent=False)
         self.register_buffer("vertex_bone_weights", vertex_bone_weights, persistent=False)
 
     # ---- what a backend provides -------------------------------------------------------
@@ -210,7 +216,8 @@ class BodyModel(torch.nn.Module):
     def _pose_corrected(
         self, rest_vertices: torch.Tensor, vertex_ids: torch.Tensor | None, rotations: torch.Tensor
     ) -> torch.Tensor:
-        """Rest vertices plus pose-dependent corrections (none unless the backend has them)."""
+        """Vertex-major rest vertices (V', ..., 3) plus pose-dependent corrections (none unless
+        the backend has them) for (..., 1 + Jb + Jh, 3, 3) pose rotations."""
         return rest_vertices
 
     def default_shape(self) -> torch.Tensor:
@@ -331,48 +338,60 @@ class BodyModel(torch.nn.Module):
                 f"shape has {shape_count} rows, so the pose's first leading dim must be {shape_count}, "
                 f"got pose leading dims {tuple(batch_shape)}"
             )
-        # Rest tensors get singleton dims so that (Bs, ...) broadcasts over the pose's (B, ...).
+        # The core works bone-major (see kinematics.py): per-shape tensors (Bs, N, ...) become
+        # (N, Bs, 1, ..., ...) so that they broadcast over the pose's leading dims (B, ...).
         extra = max(len(batch_shape) - 1, 0)
 
         def spread(tensor: torch.Tensor) -> torch.Tensor:
-            tensor = tensor.reshape(shape_count, *([1] * extra), *tensor.shape[1:])
-            return tensor[0] if len(batch_shape) == 0 else tensor
+            tensor = tensor.movedim(1, 0)
+            tensor = tensor.reshape(tensor.shape[0], shape_count, *([1] * extra), *tensor.shape[2:])
+            return tensor[:, 0] if len(batch_shape) == 0 else tensor
 
         rest = self._rest_skeleton(shape)
         rotations = pose.rotation_matrices()
-        identity = torch.eye(3, dtype=self.dtype, device=self.device).expand(*batch_shape, 1, 3, 3)
-        slot_rotations = torch.cat([rotations, identity], dim=-3)
+        identity = torch.eye(3, dtype=self.dtype, device=self.device).expand(1, *batch_shape, 3, 3)
+        slot_rotations = torch.cat([rotations.movedim(-3, 0), identity], dim=0)
 
         fast = self.fast_bones
-        local = slot_rotations.index_select(-3, self.slot_of_bone[fast])
         heads_rest = spread(rest.heads)
-        root_position = pose.transl + heads_rest[..., 0, :]
+        offsets = spread(rest.offsets)
+        rotation_offsets = None if rest.rotation_offsets is None else spread(rest.rotation_offsets)
+        root_position = pose.transl + heads_rest[0]
         world_rotations, heads = kinematics.forward_kinematics(
-            self.fast_levels, local, spread(rest.offsets[:, fast]), root_position
+            self.fast_levels, slot_rotations.index_select(0, self.slot_of_bone[fast]), offsets[fast], root_position
         )
-        rotation_offsets = None if rest.rotation_offsets is None else spread(rest.rotation_offsets[:, fast])
-        transforms = kinematics.skinning_transforms(world_rotations, heads, heads_rest[..., fast, :], rotation_offsets)
+        transforms = kinematics.skinning_transforms(
+            world_rotations, heads, heads_rest[fast], None if rotation_offsets is None else rotation_offsets[fast]
+        )
 
+        # Fingertips ride their distal bone rigidly: skinning with a single weight of 1.
         tip_rest = spread(self._rest_vertices(shape, self.tip_vertex_ids))
-        tip_transforms = transforms.index_select(-3, self.tip_fast_positions)
-        tips = (tip_transforms[..., :3] @ tip_rest[..., None])[..., 0] + tip_transforms[..., 3]
-        joints = torch.cat([heads.index_select(-2, self.joint_fast_positions), tips], dim=-2)
+        tip_transforms = transforms.index_select(0, self.tip_fast_positions)
+        tips = (tip_transforms[..., :3] * tip_rest[..., None, :]).sum(-1) + tip_transforms[..., 3]
+        joints = torch.cat([heads.index_select(0, self.joint_fast_positions), tips], dim=0).movedim(0, -2)
 
-        hand_rest = self._pose_corrected(
-            spread(self._rest_vertices(shape, self.hand_vertex_ids)), self.hand_vertex_ids, rotations
-        )
-        hand_vertices = kinematics.linear_blend_skinning(hand_rest, self.hand_bone_weights, transforms)
+        hand_rest = self._rest_vertices(shape, self.hand_vertex_ids)
+        if self.has_pose_correctives:
+            hand_rest = self._pose_corrected(spread(hand_rest), self.hand_vertex_ids, rotations)
+            hand_vertices = kinematics.linear_blend_skinning(hand_rest, self.hand_bone_weights, transforms)
+            hand_vertices = hand_vertices.movedim(0, -2)
+        else:
+            # Rest vertices shared by all poses of a shape: skinning is one product per shape.
+            hand_transforms = transforms.index_select(0, self.hand_skin_positions)
+            per_shape = hand_transforms.reshape(len(self.hand_skin_positions), shape_count, -1, 3, 4)
+            hand_vertices = kinematics.skin_shared_rest_vertices(hand_rest, self.hand_skin_weights, per_shape)
+            hand_vertices = hand_vertices.reshape(*batch_shape, -1, 3)
 
         all_vertices = None
         if vertices:
-            local_all = slot_rotations.index_select(-3, self.slot_of_bone)
             rotations_all, heads_all = kinematics.forward_kinematics(
-                self.levels, local_all, spread(rest.offsets), root_position
+                self.levels, slot_rotations.index_select(0, self.slot_of_bone), offsets, root_position
             )
-            offsets_all = None if rest.rotation_offsets is None else spread(rest.rotation_offsets)
-            transforms_all = kinematics.skinning_transforms(rotations_all, heads_all, heads_rest, offsets_all)
+            transforms_all = kinematics.skinning_transforms(rotations_all, heads_all, heads_rest, rotation_offsets)
             mesh_rest = self._pose_corrected(spread(self._rest_vertices(shape, None)), None, rotations)
-            all_vertices = kinematics.linear_blend_skinning(mesh_rest, self.vertex_bone_weights, transforms_all)
+            all_vertices = kinematics.linear_blend_skinning(
+                mesh_rest, self.vertex_bone_weights, transforms_all
+            ).movedim(0, -2)
         return BodyOutput(joints=joints, hand_vertices=hand_vertices, vertices=all_vertices)
 
     # ---- input checks ------------------------------------------------------------------

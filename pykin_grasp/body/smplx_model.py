@@ -113,6 +113,7 @@ class SmplxBodyModel(BodyModel):
     """SMPL-X behind the `BodyModel` interface (shape = 10 betas)."""
 
     backend = "smplx"
+    has_pose_correctives = True
 
     def __init__(self, model_path: str | os.PathLike | None = None, gender: str = "neutral") -> None:
         self.model_file = find_smplx_file(model_path, gender)
@@ -190,7 +191,9 @@ class SmplxBodyModel(BodyModel):
         return self._shaped_vertices(shape, vertex_ids)
 
     def _pose_corrected(self, rest_vertices, vertex_ids, rotations):
-        """SMPL-X's pose blend shapes: (R - I) of the 54 non-root joints, in SMPL-X's Y-up frame."""
+        """SMPL-X's pose blend shapes: (R - I) of the 54 non-root joints, in SMPL-X's Y-up frame.
+
+        rest_vertices: (V', ..., 3) vertex-major; rotations: (..., 37, 3, 3) the pose's."""
         identity = torch.eye(3, dtype=self.dtype, device=self.device)
         slots = torch.cat([rotations, identity.expand(*rotations.shape[:-3], 1, 3, 3)], dim=-3)
         local = slots.index_select(-3, self.slot_of_bone[1:])
@@ -198,7 +201,7 @@ class SmplxBodyModel(BodyModel):
         features = (native - identity).flatten(-3)
         dirs = self.pose_dirs if vertex_ids is None else self.pose_dirs[:, vertex_ids]
         offsets = (features @ dirs.flatten(1)).reshape(*features.shape[:-1], dirs.shape[1], 3)
-        return rest_vertices + offsets
+        return rest_vertices + offsets.movedim(-2, 0)
 
     def to_native(self, pose: Pose, shape: torch.Tensor | None = None) -> dict:
         """Keyword arguments of an `smplx.SMPLX` (use_pca=False, flat_hand_mean=True) forward.
