@@ -1,0 +1,169 @@
+"""The evaluation harness on hand-made sequences of the Anny body: built-in methods, Table I
+columns, object placement, output formats, bad input."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation, Slerp
+
+from pykin_grasp import metrics
+from pykin_grasp.metrics import harness
+
+FPS = 30.0
+
+
+def rotation_6d(matrices):
+    from pykin_grasp.body import matrix_to_rotation_6d
+
+    return matrix_to_rotation_6d(torch.as_tensor(matrices, dtype=torch.float32))
+
+
+@pytest.fixture(scope="module")
+def walk(anny_body):
+    """A character gliding forwards at 1 m/s in its standing pose for 20 frames (feet sliding),
+    whose target bends the right elbow and turns the root 40 degrees."""
+    bm = anny_body
+    shape = bm.default_shape()
+    standing = bm.standing_pose(shape).to_vector()
+    frames = 20
+    X = standing.repeat(frames, 1).clone()
+    X[:, 0] += torch.arange(frames, dtype=X.dtype) / FPS  # 1 m/s along x
+    target = X[-1].clone()
+    elbow = bm.arm_chain[1]  # joint index == body slot (root is slot 0)
+    elbow_at = 9 + 6 * (elbow - 1)
+    bend = Rotation.from_euler("y", -70, degrees=True).as_matrix()
+    from pykin_grasp.body import rotation_6d_to_matrix
+
+    current = rotation_6d_to_matrix(standing[elbow_at : elbow_at + 6]).double().numpy()
+    target[elbow_at : elbow_at + 6] = rotation_6d(bend @ current)
+    target[3:9] = rotation_6d(Rotation.from_euler("z", 40, degrees=True).as_matrix())
+    return bm, shape, X, target
+
+
+def item_of(X, target, shape, object_name="box", object_pose=None):
+    return {
+        "X": X,
+        "target_X": target,
+        "shape": shape,
+        "object_name": object_name,
+        "object_pose": np.eye(4) if object_pose is None else object_pose,
+        "table": np.full(3, np.nan),
+        "length": len(X),
+    }
+
+
+def test_interp_runs_from_the_initial_to_the_target_pose_by_slerp(walk):
+    bm, shape, X, target = walk
+    motion = harness.interp_method(X[0], target, None_scene(bm, shape), 11)
+    assert motion.shape == (11, X.shape[1])
+    from pykin_grasp.body import Pose
+
+    start, end, mid = (Pose.from_vector(v, bm).rotation_matrices().double().numpy() for v in (X[0], target, motion[5]))
+    # an independent slerp (scipy) of every joint rotation at the midpoint
+    for r in range(start.shape[0]):
+        reference = Slerp([0, 1], Rotation.from_matrix(np.stack([start[r], end[r]])))([0.5]).as_matrix()[0]
+        np.testing.assert_allclose(mid[r], reference, atol=1e-5)
+    np.testing.assert_allclose(motion[0, :3], X[0, :3], atol=1e-6)
+    np.testing.assert_allclose(motion[5, :3], (X[0, :3] + target[:3]) / 2, atol=1e-6)
+    np.testing.assert_allclose(motion[-1], target, atol=1e-5)
+
+
+def test_interp_smooth_starts_and_stops_at_rest(walk):
+    bm, shape, X, target = walk
+    plain = harness.interp_method(X[0], target, None_scene(bm, shape), 30)
+    eased = harness.interp_smooth_method(X[0], target, None_scene(bm, shape), 30)
+    first_plain = (plain[1] - plain[0]).abs().max()
+    first_eased = (eased[1] - eased[0]).abs().max()
+    last_eased = (eased[-1] - eased[-2]).abs().max()
+    # smoothstep moves 3h^2 - 2h^3 in the first step h = 1/29, about a tenth of the linear step
+    assert first_eased < 0.15 * first_plain and last_eased < 0.15 * first_plain
+    np.testing.assert_allclose(eased[-1], target, atol=1e-5)
+
+
+def None_scene(bm, shape):
+    return harness.EvaluationScene(bm, shape, "none", None, np.eye(4), np.full(3, np.nan))
+
+
+def test_table_one_columns_on_hand_made_sequences(walk):
+    bm, shape, X, target = walk
+    items = [item_of(X, target, shape), item_of(X[:15], target, shape)]
+    report = harness.evaluate(items, ["data", "interp", "interp+smooth"], bm, object_for=lambda name: None, progress=False)
+    rows = {row.method: row for row in report.rows}
+    # the data glides at 1 m/s: both feet slide, SKATING = 100 cm/s
+    assert rows["data"].skating_cm_s == pytest.approx(100.0, rel=1e-3)
+    # the reference against itself
+    assert rows["data"].pskl_gen_data == pytest.approx(0.0, abs=1e-9)
+    assert rows["data"].pskl_data_gen == pytest.approx(0.0, abs=1e-9)
+    assert rows["data"].pskl_frames == 15  # the sequences are cropped to the shortest
+    # interpolation ends on the target; the data does not (its last frame lacks the elbow bend)
+    assert rows["interp"].end_mjd_body_mm < 0.05 and rows["interp+smooth"].end_mjd_body_mm < 0.05
+    from pykin_grasp.body import Pose
+
+    with torch.no_grad():
+        last = bm.forward(Pose.from_vector(X[-1], bm), shape).joints.double().numpy()
+        goal = bm.forward(Pose.from_vector(target, bm), shape).joints.double().numpy()
+    expected = metrics.end_mjd(last[None], goal[None], bm.body_joints, bm.hand_joints)
+    assert report.per_sequence["data"][0].end_mjd_body_mm == pytest.approx(expected.body_mm, rel=1e-6)
+    assert rows["interp"].pskl_gen_data > 0 and rows["interp"].pskl_gen_data != rows["interp"].pskl_data_gen
+    # a rigidly posed glide keeps bone lengths; interpolated poses of one skeleton do too
+    assert rows["data"].bone_drift_mean_mm < 1e-3 and rows["interp"].bone_drift_mean_mm < 1e-3
+    assert all(row.time_s >= 0 and row.device.startswith("CPU") for row in report.rows)
+    assert np.isnan(rows["data"].v10_cm3)  # no object given
+
+    text, markdown = str(report), report.to_markdown()
+    for title in ("END-MJD body (mm)", "END-MJD rhand (mm)", "PSKL-J (gen, data)", "PSKL-J (data, gen)", "V1 (cm3)", "V5 (cm3)", "V10 (cm3)", "SKATING (cm/s)", "TIME (s)"):
+        assert title in text and title in markdown
+    assert markdown.splitlines()[0].startswith("| Method |") and "interp+smooth" in markdown
+    as_json = json.loads(json.dumps(report.to_json(), default=harness._json_default))
+    assert as_json["table"][0]["method"] == "data" and len(as_json["per_sequence"]["interp"]) == 2
+
+
+def test_inter_volume_of_an_object_placed_at_the_hand(walk):
+    """The harness measures the hand in the object's frame; the exact volume must equal the one
+    of the same object moved into the world instead."""
+    import trimesh
+
+    from pykin_grasp import geometry, objects
+    from pykin_grasp.body import Pose
+
+    bm, shape, X, target = walk
+    with torch.no_grad():
+        hand = bm.forward(Pose.from_vector(X[-1], bm), shape).hand_vertices.double().numpy()
+    box = objects.from_trimesh(trimesh.creation.box(extents=[0.06, 0.06, 0.06]), name="box")
+    pose = np.eye(4)
+    pose[:3, :3] = Rotation.from_euler("xyz", [10, 20, 30], degrees=True).as_matrix()
+    pose[:3, 3] = hand.mean(axis=0) - pose[:3, :3] @ box.mesh.centroid
+    report = harness.evaluate([item_of(X, X[-1], shape, "box", pose)], "data", bm, object_for=lambda name: box, progress=False)
+    result = report.per_sequence["data"][0]
+    world_box = box.mesh.copy().apply_transform(pose)
+    direct = metrics.inter_volume(hand[None], bm.hand_faces.numpy(), geometry.Mesh(world_box.vertices, world_box.faces))
+    assert result.exact_v1_cm3 > 5.0
+    assert result.exact_v1_cm3 == pytest.approx(direct.exact_v1_cm3, rel=1e-3)
+    assert result.v1_cm3 == pytest.approx(direct.exact_v1_cm3, rel=0.25)
+    assert result.v1_cm3 <= result.v5_cm3 <= result.v10_cm3
+    assert len(result.fingertip_distance_mm) == 5
+
+
+def test_custom_methods_plug_in_and_bad_output_is_caught(walk):
+    bm, shape, X, target = walk
+    items = [item_of(X, target, shape)]
+
+    def hold_still(initial_X, target_X, scene, length):
+        return initial_X.repeat(length, 1)
+
+    report = harness.evaluate(items, hold_still, bm, object_for=lambda name: None, progress=False)
+    assert report.rows[0].method == "hold_still" and report.rows[0].skating_cm_s == 0.0
+    with pytest.raises(ValueError, match="must return"):
+        harness.evaluate(items, lambda a, b, s, n: a[None, :5].repeat(n, 1), bm, object_for=lambda name: None, progress=False)
+    with pytest.raises(ValueError, match="NaN"):
+        harness.evaluate(items, lambda a, b, s, n: a.repeat(n, 1) * float("nan"), bm, object_for=lambda name: None, progress=False)
+    with pytest.raises(ValueError, match="unknown method"):
+        harness.evaluate(items, "no-such-method", bm, progress=False)
+    with pytest.raises(ValueError, match="lacks"):
+        harness.evaluate([{"X": X}], "interp", bm, progress=False)
+    with pytest.raises(ValueError, match=r"T >= 2"):
+        harness.evaluate([item_of(X[:1], target, shape)], "interp", bm, object_for=lambda name: None, progress=False)
+    with pytest.raises(ValueError, match="at least one sequence"):
+        harness.evaluate([], "interp", bm, progress=False)
