@@ -1,0 +1,421 @@
+"""The GRAB loader: GRAB's per-sequence ``.npz`` files in, clips in this project's sequence format out.
+
+GRAB (Taheri et al., ECCV 2020) is licensed; users download it from https://grab.is.tue.mpg.de
+and point ``grab_root`` at the folder that holds ``grab/`` (the sequences, ``grab/s1/mug_pass_1.npz``)
+and ``tools/`` (``tools/subject_meshes/<gender>/<sbj>_betas.npy``,
+``tools/object_meshes/contact_meshes/<obj>.ply``).
+
+Each sequence file holds 0-d object arrays (so it is read with ``allow_pickle=True``: only open
+files you trust): ``body``, ``rhand``, ``lhand``, ``object``, ``table`` (dicts with ``params``),
+``contact`` (``body`` and ``object`` per-vertex labels), and ``framerate`` (120), ``n_frames``,
+``gender``, ``sbj_id``, ``obj_name``, ``motion_intent``. GRAB's world is already Z-up with the
+floor at z = 0. Object poses use the row-vector convention ``v = v0 @ R(global_orient) + transl``.
+
+Clips are cut as GOAL cuts them: from the first frame of the recording to the grasp frame (the first
+frame at which the object has risen 4 mm above its initial height), kept only when the right hand
+alone holds the object at that frame, and taken every ``framerate / 30`` frames counted back from
+the grasp frame so that the last frame of the clip is the grasp frame itself (the target pose).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from .format import FPS
+from .splits import GRAB_SPLIT, SplitRule
+
+# GRAB labels a contact with the SMPL-X joint index + 1 of the touching body part
+# (GRAB's ``contact_ids``): the left wrist is 21 and the left fingers 26..40, the right wrist 22
+# and the right fingers 41..55.
+LEFT_HAND_PART_IDS = np.array([21, *range(26, 41)])
+RIGHT_HAND_PART_IDS = np.array([22, *range(41, 56)])
+GRASP_RISE = 0.004  # m above the initial height at which GOAL calls the object lifted
+SEQUENCE_KEYS = ("body", "rhand", "lhand", "object", "table", "contact", "framerate", "n_frames", "gender", "sbj_id", "obj_name", "motion_intent")
+BODY_PARAM_KEYS = ("transl", "global_orient", "body_pose", "fullpose")
+OBJECT_PARAM_KEYS = ("transl", "global_orient")
+
+
+@dataclass(frozen=True)
+class GrabSequence:
+    """One GRAB recording, as read from its ``.npz`` (all arrays at the file's frame rate).
+
+    path: the file. subject / gender / object_name / motion_intent: as GRAB names them.
+    framerate: frames per second (120). n_frames: T.
+    body_transl (T, 3), body_global_orient (T, 3), body_pose (T, 63): SMPL-X parameters
+        (axis-angle, radians; metres).
+    right_hand_pose: (T, 45) axis-angle of the 15 right-hand joints, taken from ``fullpose``
+        (which holds the absolute rotations: the hand mean is already added).
+    object_transl (T, 3), object_global_orient (T, 3): the object pose, row-vector convention.
+    object_contact: (T, V_obj) int, GRAB's per-object-vertex contact labels (body part id + 1, 0 = none).
+    object_mesh / table_mesh: the meshes' paths relative to the GRAB root, as the file names them.
+    table_transl (T, 3), table_global_orient (T, 3): the table pose, row-vector convention.
+    """
+
+    path: Path
+    subject: str
+    gender: str
+    object_name: str
+    motion_intent: str
+    framerate: float
+    n_frames: int
+    body_transl: np.ndarray
+    body_global_orient: np.ndarray
+    body_pose: np.ndarray
+    right_hand_pose: np.ndarray
+    object_transl: np.ndarray
+    object_global_orient: np.ndarray
+    object_contact: np.ndarray
+    object_mesh: str
+    table_transl: np.ndarray
+    table_global_orient: np.ndarray
+    table_mesh: str | None
+
+
+@dataclass(frozen=True)
+class GrabClip:
+    """Where GOAL's clip of a sequence lies, or why there is none.
+
+    grasp_frame: the first frame with the object 4 mm above its initial height, or -1 if never.
+    frames: the frame indices of the clip at 30 fps (ending at ``grasp_frame``), or empty.
+    skipped: None for a kept clip, else the reason (e.g. ``"left hand touches the object"``).
+    """
+
+    grasp_frame: int
+    frames: np.ndarray
+    skipped: str | None
+
+
+def _scalar(npz: Any, key: str, path: Path) -> Any:
+    value = npz[key]
+    if value.ndim != 0:
+        raise ValueError(f"{path}: key {key!r} must be a 0-d array (a scalar), got shape {value.shape}")
+    return value.item()
+
+
+def _dict(npz: Any, key: str, path: Path) -> dict:
+    value = _scalar(npz, key, path)
+    if not isinstance(value, dict):
+        raise ValueError(f"{path}: key {key!r} must hold a dict (GRAB's 0-d object array), got {type(value).__name__}")
+    return value
+
+
+def _param(params: Any, owner: str, key: str, width: int, frames: int, path: Path) -> np.ndarray:
+    if not isinstance(params, dict):
+        raise ValueError(f"{path}: {owner}['params'] must be a dict, got {type(params).__name__}")
+    if key not in params:
+        raise ValueError(f"{path}: missing key {owner}['params'][{key!r}]")
+    array = np.asarray(params[key])
+    if array.dtype.kind not in "fiu" or array.shape != (frames, width):
+        raise ValueError(f"{path}: {owner}['params'][{key!r}] must be a ({frames}, {width}) real array, got {array.dtype} {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{path}: {owner}['params'][{key!r}] contains NaN or Inf")
+    return array.astype(np.float64)
+
+
+def read_grab_sequence(path: str | os.PathLike) -> GrabSequence:
+    """Read one GRAB sequence file.
+
+    Raises:
+        ValueError: the file is missing or unreadable, or a key is missing or malformed (the
+            message names the file and the key).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"GRAB sequence file not found: {path}")
+    try:
+        npz = np.load(path, allow_pickle=True)
+    except Exception as error:  # numpy raises several types for a corrupt archive
+        raise ValueError(f"{path}: not a readable .npz file ({error})") from error
+    with npz:
+        missing = [key for key in SEQUENCE_KEYS if key not in npz.files]
+        if missing:
+            raise ValueError(f"{path}: missing keys {missing}; a GRAB sequence has {list(SEQUENCE_KEYS)}")
+        framerate = float(_scalar(npz, "framerate", path))
+        n_frames = int(_scalar(npz, "n_frames", path))
+        if not np.isfinite(framerate) or framerate <= 0:
+            raise ValueError(f"{path}: key 'framerate' must be positive, got {framerate}")
+        if n_frames < 2:
+            raise ValueError(f"{path}: key 'n_frames' must be >= 2, got {n_frames}")
+        text = {key: _scalar(npz, key, path) for key in ("gender", "sbj_id", "obj_name", "motion_intent")}
+        for key, value in text.items():
+            if not isinstance(value, str) or not value:
+                raise ValueError(f"{path}: key {key!r} must be a non-empty str, got {value!r}")
+        if text["gender"] not in ("male", "female", "neutral"):
+            raise ValueError(f"{path}: key 'gender' must be 'male', 'female' or 'neutral', got {text['gender']!r}")
+        body, obj, table, contact = (_dict(npz, key, path) for key in ("body", "object", "table", "contact"))
+        for key in ("rhand", "lhand"):
+            _dict(npz, key, path)  # present and well-formed; the body's fullpose holds the hands
+        for owner, value in (("body", body), ("object", obj), ("table", table)):
+            if "params" not in value:
+                raise ValueError(f"{path}: missing key {owner}['params']")
+        fullpose = _param(body["params"], "body", "fullpose", 165, n_frames, path)
+        if "object" not in contact:
+            raise ValueError(f"{path}: missing key contact['object']")
+        object_contact = np.asarray(contact["object"])
+        if object_contact.ndim != 2 or object_contact.shape[0] != n_frames or object_contact.dtype.kind not in "iuf":
+            raise ValueError(f"{path}: contact['object'] must be a ({n_frames}, V_obj) array of labels, got {object_contact.dtype} {object_contact.shape}")
+        object_mesh = obj.get("object_mesh", f"tools/object_meshes/contact_meshes/{text['obj_name']}.ply")
+        table_mesh = table.get("table_mesh")
+        return GrabSequence(
+            path=path,
+            subject=text["sbj_id"],
+            gender=text["gender"],
+            object_name=text["obj_name"],
+            motion_intent=text["motion_intent"],
+            framerate=framerate,
+            n_frames=n_frames,
+            body_transl=_param(body["params"], "body", "transl", 3, n_frames, path),
+            body_global_orient=_param(body["params"], "body", "global_orient", 3, n_frames, path),
+            body_pose=_param(body["params"], "body", "body_pose", 63, n_frames, path),
+            right_hand_pose=fullpose[:, 120:165],
+            object_transl=_param(obj["params"], "object", "transl", 3, n_frames, path),
+            object_global_orient=_param(obj["params"], "object", "global_orient", 3, n_frames, path),
+            object_contact=object_contact.astype(np.int64),
+            object_mesh=str(object_mesh),
+            table_transl=_param(table["params"], "table", "transl", 3, n_frames, path),
+            table_global_orient=_param(table["params"], "table", "global_orient", 3, n_frames, path),
+            table_mesh=None if table_mesh is None else str(table_mesh),
+        )
+
+
+def grasp_frame(object_transl: np.ndarray, rise: float = GRASP_RISE) -> int:
+    """The first frame at which the object is ``rise`` metres (4 mm) above its height at frame 0,
+    or -1 if it never is. ``object_transl``: (T, 3), Z-up, metres."""
+    heights = np.asarray(object_transl)[:, 2]
+    lifted = np.flatnonzero(heights > heights[0] + rise)
+    return int(lifted[0]) if len(lifted) else -1
+
+
+def cut_clip(sequence: GrabSequence, fps: int = FPS, min_frames: int = 2) -> GrabClip:
+    """GOAL's clip of ``sequence``: frame 0 to the grasp frame, right hand only, at ``fps``."""
+    step = sequence.framerate / fps
+    if abs(step - round(step)) > 1e-6 or round(step) < 1:
+        raise ValueError(f"{sequence.path}: key 'framerate' ({sequence.framerate}) must be a whole multiple of {fps} fps")
+    grasp = grasp_frame(sequence.object_transl)
+    none = np.zeros(0, dtype=np.int64)
+    if grasp < 0:
+        return GrabClip(-1, none, "the object is never lifted")
+    labels = sequence.object_contact[: grasp + 1]
+    if np.isin(labels, LEFT_HAND_PART_IDS).any():
+        return GrabClip(grasp, none, "the left hand touches the object before the grasp")
+    if not np.isin(labels[-1], RIGHT_HAND_PART_IDS).any():
+        return GrabClip(grasp, none, "the right hand does not touch the object at the grasp frame")
+    frames = np.arange(grasp, -1, -int(round(step)))[::-1].copy()
+    if len(frames) < min_frames:
+        return GrabClip(grasp, none, f"the clip has fewer than {min_frames} frames at {fps} fps")
+    return GrabClip(grasp, frames, None)
+
+
+def rotation_row_to_column(global_orient: np.ndarray) -> np.ndarray:
+    """GRAB object orientation (..., 3) axis-angle in the row-vector convention ``v @ R`` ->
+    the (..., 3, 3) rotation for column vectors ``R_col @ v`` (that is, ``R.T``)."""
+    from scipy.spatial.transform import Rotation
+
+    matrix = Rotation.from_rotvec(np.asarray(global_orient, dtype=np.float64).reshape(-1, 3)).as_matrix()
+    return np.swapaxes(matrix, -1, -2).reshape(np.shape(global_orient)[:-1] + (3, 3))
+
+
+def foot_contact_labels(
+    joints: np.ndarray, feet: tuple[int, int], fps: float = FPS, max_speed: float = 0.2, max_height: float = 0.05
+) -> np.ndarray:
+    """Foot-contact labels from motion alone (GRAB records hand-object contact, not the floor's).
+
+    A foot is planted where its joint moves slower than ``max_speed`` (m/s, horizontally, central
+    differences) and is within ``max_height`` (m) of its lowest height in the clip.
+
+    Args:
+        joints: (T, J, 3) joint positions, Z-up, metres. feet: (left, right) joint indices.
+    Returns:
+        (T, 2) float32, 1 = planted.
+    """
+    feet_positions = joints[:, list(feet)]
+    velocity = np.gradient(feet_positions[..., :2], axis=0) * fps if len(joints) > 1 else np.zeros_like(feet_positions[..., :2])
+    slow = np.linalg.norm(velocity, axis=-1) < max_speed
+    low = feet_positions[..., 2] < feet_positions[..., 2].min(axis=0) + max_height
+    return (slow & low).astype(np.float32)
+
+
+def _grab_pose(sequence: GrabSequence, frames: np.ndarray, body_model, betas: np.ndarray):
+    """Our Z-up Pose (T frames) of GRAB's SMPL-X parameters at ``frames``.
+
+    GRAB's SMPL-X output is already Z-up, but our SMPL-X backend turns SMPL-X's Y-up frame to
+    Z-up with C = ``Y_UP_TO_Z_UP`` (our joints = C · smplx's). So GRAB's body is turned by C^T
+    first: local rotations become C R C^T for every joint except the root, whose world rotation
+    R_g becomes R_g C^T, and the translation t becomes t + C^T j0 - j0 (j0: our rest pelvis).
+    """
+    import torch
+    from scipy.spatial.transform import Rotation
+
+    from pykin_grasp.body.pose import Pose
+    from pykin_grasp.body.smplx_model import Y_UP_TO_Z_UP
+
+    turn = Y_UP_TO_Z_UP.numpy()
+    T = len(frames)
+    axis_angles = np.concatenate(
+        [
+            sequence.body_global_orient[frames, None],
+            sequence.body_pose[frames].reshape(T, 21, 3),
+            sequence.right_hand_pose[frames].reshape(T, 15, 3),
+        ],
+        axis=1,
+    )
+    native = Rotation.from_rotvec(axis_angles.reshape(-1, 3)).as_matrix().reshape(T, 37, 3, 3)
+    rotations = turn @ native @ turn.T
+    rotations[:, 0] = native[:, 0] @ turn.T
+    shape = torch.as_tensor(betas[None], dtype=body_model.dtype)
+    with torch.no_grad():
+        rest_pelvis = body_model.forward(body_model.rest_pose(), shape).joints[0].double().numpy()
+    transl = sequence.body_transl[frames] + turn.T @ rest_pelvis - rest_pelvis
+    pose = Pose.from_matrices(
+        torch.as_tensor(transl, dtype=body_model.dtype),
+        torch.as_tensor(rotations, dtype=body_model.dtype),
+        len(body_model.body_joints) - 1,
+    )
+    return pose, shape
+
+
+class GrabLoader:
+    """Reads a GRAB download and converts its clips to sequences (``data.format``).
+
+    Args:
+        grab_root: the folder holding ``grab/`` (sequence files) and ``tools/`` (meshes, betas).
+        model_path: the folder with SMPL-X's SMPLX_MALE.npz / SMPLX_FEMALE.npz (GRAB's subjects
+            are gendered), else ``$PYKIN_GRASP_SMPLX_DIR``.
+        split: the split rule, GOAL's by default.
+
+    Raises:
+        ValueError: ``grab_root`` does not exist or holds no ``grab/`` folder.
+    """
+
+    def __init__(self, grab_root: str | os.PathLike, model_path: str | os.PathLike | None = None, split: SplitRule = GRAB_SPLIT) -> None:
+        self.root = Path(grab_root)
+        if not (self.root / "grab").is_dir():
+            raise ValueError(f"{self.root} is not a GRAB download: it has no 'grab/' folder of sequences (get GRAB from https://grab.is.tue.mpg.de)")
+        self.model_path = model_path
+        self.split = split
+        self._models: dict[str, Any] = {}
+        self._objects: dict[str, Any] = {}
+
+    def sequence_files(self) -> list[Path]:
+        """Every sequence file, ``grab/<subject>/<object>_<intent>_<n>.npz``, sorted."""
+        return sorted((self.root / "grab").glob("*/*.npz"))
+
+    def body_model(self, gender: str):
+        """The SMPL-X model of ``gender``, loaded once."""
+        if gender not in self._models:
+            from pykin_grasp import body
+
+            self._models[gender] = body.load("smplx", model_path=self.model_path, gender=gender)
+        return self._models[gender]
+
+    def betas(self, sequence: GrabSequence, count: int) -> np.ndarray:
+        """(count,) the subject's betas from ``tools/subject_meshes/<gender>/<sbj>_betas.npy``."""
+        path = self.root / "tools" / "subject_meshes" / sequence.gender / f"{sequence.subject}_betas.npy"
+        if not path.is_file():
+            raise ValueError(f"{sequence.path}: the betas of subject {sequence.subject!r} (keys 'sbj_id', 'gender') are missing: {path} not found")
+        try:
+            betas = np.load(path, allow_pickle=False)
+        except ValueError as error:
+            raise ValueError(f"{path}: not a readable .npy array of betas ({error})") from error
+        betas = np.asarray(betas, dtype=np.float64).reshape(-1)
+        if len(betas) < count or not np.isfinite(betas).all():
+            raise ValueError(f"{path}: expected at least {count} finite betas, got shape {np.shape(betas)}")
+        return betas[:count]
+
+    def grasp_object(self, sequence: GrabSequence):
+        """The object as ``objects.load`` gives it (its frame: bottom at z = 0, centred on z)."""
+        if sequence.object_name not in self._objects:
+            from pykin_grasp import objects
+
+            path = self.root / sequence.object_mesh
+            if not path.is_file():
+                raise ValueError(f"{sequence.path}: the mesh of object {sequence.object_name!r} (key object['object_mesh']) is missing: {path} not found")
+            self._objects[sequence.object_name] = objects.load(path)
+        return self._objects[sequence.object_name]
+
+    def table(self, sequence: GrabSequence, frame: int) -> np.ndarray:
+        """(height, size_x, size_y) of the table at ``frame``, or NaNs when the file names no table mesh."""
+        if sequence.table_mesh is None:
+            return np.full(3, np.nan, np.float32)
+        import trimesh
+
+        path = self.root / sequence.table_mesh
+        if not path.is_file():
+            raise ValueError(f"{sequence.path}: the table mesh (key table['table_mesh']) is missing: {path} not found")
+        mesh = trimesh.load(path, force="mesh", process=False)
+        rotation = rotation_row_to_column(sequence.table_global_orient[frame])
+        world = np.asarray(mesh.vertices) @ rotation.T + sequence.table_transl[frame]
+        extents = np.asarray(mesh.vertices).max(0) - np.asarray(mesh.vertices).min(0)
+        return np.array([world[:, 2].max(), extents[0], extents[1]], np.float32)
+
+    def convert(self, path: str | os.PathLike) -> tuple[dict[str, Any] | None, GrabClip]:
+        """One sequence file -> (the sequence in ``data.format``, or None if skipped; its clip)."""
+        import torch
+
+        sequence = read_grab_sequence(path)
+        clip = cut_clip(sequence)
+        if clip.skipped is not None:
+            return None, clip
+        body_model = self.body_model(sequence.gender)
+        betas = self.betas(sequence, body_model.shape_size)
+        pose, shape = _grab_pose(sequence, clip.frames, body_model, betas)
+        with torch.no_grad():
+            joints = body_model.forward(pose, shape).joints.numpy()
+            bone_lengths = body_model.bone_lengths(shape)[0].numpy()
+        X = pose.to_vector().numpy().astype(np.float32)
+        grasp = clip.grasp_frame
+        obj = self.grasp_object(sequence)
+        rotation = rotation_row_to_column(sequence.object_global_orient[grasp])
+        object_pose = np.eye(4)
+        object_pose[:3, :3] = rotation
+        # objects.load moved the file's vertices by obj.offset; undo that inside the pose.
+        object_pose[:3, 3] = sequence.object_transl[grasp] - rotation @ obj.offset
+        # GOAL's split is by object alone; the seed only names the clip, stably across runs.
+        seed = zlib_crc(f"{sequence.subject}/{Path(path).stem}")
+        return {
+            "X": X,
+            "joints": joints.astype(np.float32),
+            "contacts": foot_contact_labels(joints, body_model.feet),
+            "bone_lengths": bone_lengths.astype(np.float32),
+            "shape": betas.astype(np.float32),
+            "object_name": sequence.object_name,
+            "object_pose": object_pose.astype(np.float32),
+            "table": self.table(sequence, grasp),
+            "target_X": X[-1].copy(),
+            "seed": seed,
+            "length": len(X),
+            "split": self.split.split_of(sequence.object_name, seed),
+        }, clip
+
+    def sequences(self, progress: bool = False) -> Iterator[dict[str, Any]]:
+        """Every kept clip of the download, converted."""
+        from tqdm.auto import tqdm
+
+        for path in tqdm(self.sequence_files(), disable=not progress, unit="file", desc="GRAB"):
+            item, _ = self.convert(path)
+            if item is not None:
+                yield item
+
+
+def zlib_crc(text: str) -> int:
+    """A stable 32-bit number of ``text`` (Python's ``hash`` changes between runs)."""
+    import zlib
+
+    return zlib.crc32(text.encode())
+
+
+def convert_grab(grab_root: str | os.PathLike, out_dir: str | os.PathLike, model_path: str | os.PathLike | None = None, shard_size: int = 256, progress: bool = True):
+    """Convert a GRAB download into a dataset directory that ``GraspMotionDataset`` reads.
+
+    Returns:
+        the written ``storage.DatasetIndex``.
+    """
+    from .storage import write_dataset
+
+    loader = GrabLoader(grab_root, model_path)
+    return write_dataset(out_dir, loader.sequences(progress), shard_size=shard_size, run={"source": {"kind": "grab", "root": str(Path(grab_root).resolve())}})
