@@ -41,5 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     return int(_COMMANDS[args.command][2](args) or 0)
 
 
+# evaluate: Table I of motion methods on a dataset split (pykin_grasp/metrics/command.py).
+from pykin_grasp.metrics import command as _evaluate_command  # noqa: E402
+
+register("evaluate", _evaluate_command.HELP, _evaluate_command.add_arguments, _evaluate_command.run)
+
 if __name__ == "__main__":
     sys.exit(main())

@@ -25,7 +25,7 @@ def walk(anny_body):
     """A character gliding forwards at 1 m/s in its standing pose for 20 frames (feet sliding),
     whose target bends the right elbow and turns the root 40 degrees."""
     bm = anny_body
-    shape = bm.default_shape()
+    shape = bm.default_shape().reshape(-1)  # (S,), as a dataset item holds it
     standing = bm.standing_pose(shape).to_vector()
     frames = 20
     X = standing.repeat(frames, 1).clone()
@@ -167,3 +167,52 @@ def test_custom_methods_plug_in_and_bad_output_is_caught(walk):
         harness.evaluate([item_of(X[:1], target, shape)], "interp", bm, object_for=lambda name: None, progress=False)
     with pytest.raises(ValueError, match="at least one sequence"):
         harness.evaluate([], "interp", bm, progress=False)
+
+
+def test_evaluate_command_on_a_dataset_written_in_the_project_format(walk, tmp_path, capsys):
+    from pykin_grasp import cli, data
+    from pykin_grasp.body import Pose
+
+    bm, shape, X, target = walk
+    with torch.no_grad():
+        joints = bm.forward(Pose.from_vector(X, bm), shape).joints
+    bone_lengths = bm.bone_lengths(shape)[0]
+    mug_pose = np.eye(4)
+    mug_pose[:3, 3] = joints[-1, bm.arm_chain[2]].numpy() + [0.02, 0.0, 0.0]  # the mug at the wrist
+    sequences = []
+    for k, (split, frames) in enumerate((("test", 20), ("test", 16), ("train", 20))):
+        sequences.append(
+            {
+                "X": X[:frames].numpy(),
+                "joints": joints[:frames].numpy(),
+                "contacts": np.ones((frames, 2), np.float32),
+                "bone_lengths": bone_lengths.numpy(),
+                "shape": shape.numpy(),
+                "object_name": "mug",
+                "object_pose": mug_pose.astype(np.float32),
+                "table": np.full(3, np.nan, np.float32),
+                "target_X": target.numpy(),
+                "seed": k,
+                "length": frames,
+                "split": split,
+            }
+        )
+    data.write_dataset(tmp_path / "dataset", sequences)
+    out = tmp_path / "report.json"
+    code = cli.main(["evaluate", "--data", str(tmp_path / "dataset"), "--split", "test", "--method", "data,interp", "--out", str(out), "--no-progress"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "END-MJD body (mm)" in printed and "interp" in printed
+    report = json.loads(out.read_text())
+    assert [row["method"] for row in report["table"]] == ["data", "interp"]
+    assert report["settings"]["split"] == "test" and report["settings"]["sequences"] == 2
+    assert report["table"][0]["skating_cm_s"] == pytest.approx(100.0, rel=1e-3)
+    assert report["table"][0]["pskl_gen_data"] == pytest.approx(0.0, abs=1e-9)
+    assert out.with_suffix(".md").read_text().startswith("| Method |")
+    # the mug was loaded from the library and placed by object_pose: volumes were measured
+    assert report["table"][0]["v10_cm3"] >= report["table"][0]["v1_cm3"] >= 0.0
+    assert report["table"][0]["exact_v10_cm3"] >= 0.0
+    with pytest.raises(SystemExit, match="unknown method"):
+        cli.main(["evaluate", "--data", str(tmp_path / "dataset"), "--method", "nope"])
+    with pytest.raises(SystemExit, match="no index.json"):
+        cli.main(["evaluate", "--data", str(tmp_path / "missing")])

@@ -40,4 +40,19 @@ __all__ = [
     "jerk",
     "pskl_j",
     "skating",
+    "METHODS",
+    "evaluate",
+    "evaluate_dataset",
+    "register_method",
 ]
+
+# The harness needs torch and the body model: load it only when one of its names is used.
+_HARNESS_NAMES = ("METHODS", "evaluate", "evaluate_dataset", "register_method")
+
+
+def __getattr__(name):
+    if name in _HARNESS_NAMES:
+        from pykin_grasp.metrics import harness
+
+        return getattr(harness, name)
+    raise AttributeError(f"module 'pykin_grasp.metrics' has no attribute {name!r}")
