@@ -1,0 +1,135 @@
+"""The full metric suite on one 60-frame sequence of the Anny body grasping a mug: the project
+(compiled voxel volume) against the same metrics computed the way the peers' published code does
+(trimesh voxelisation of the object + ``trimesh.Trimesh.contains`` of the voxel centres in the
+hand, per frame).
+
+Suite per sequence: END-MJD, PSKL-J of the sequence against a 10-sequence reference set,
+SKATING + ratio, foot-ground, bone-length drift, jerk, INTER-VOLUME V1/V5/V10 over the last 10
+frames, fingertip distances. The body model's forward pass (joints and hand vertices) is done
+once beforehand: it is not a metric. The exact manifold3d volume is timed apart.
+
+    python benchmarks/metrics.py [--repeats 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+import torch
+import trimesh
+
+from pykin_grasp import body, metrics, objects
+from pykin_grasp.body import Pose
+
+FRAMES = 60
+PITCH = 0.005
+
+
+def median_ms(function, repeats):
+    function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times) * 1e3
+
+
+def make_sequence(bm):
+    """A 60-frame glide whose last frames put the right hand into a mug."""
+    shape = bm.default_shape().reshape(-1)
+    standing = bm.standing_pose(shape).to_vector()
+    X = standing.repeat(FRAMES, 1).clone()
+    X[:, 0] += torch.linspace(0.0, 1.0, FRAMES)
+    with torch.no_grad():
+        output = bm.forward(Pose.from_vector(X, bm), shape)
+    joints = output.joints.double().numpy()
+    hand = output.hand_vertices.double().numpy()
+    mug = objects.load("mug")
+    pose = np.eye(4)
+    # the mug's centre 3 cm from the final hand centre: a partial overlap over the last frames
+    pose[:3, 3] = hand[-1].mean(axis=0) - mug.mesh.centroid + [0.03, 0.0, 0.0]
+    hand_in_mug = hand - pose[:3, 3]  # the mug is only translated
+    return joints, hand_in_mug, mug, bm.bone_lengths(shape)[0].numpy()
+
+
+def project_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints):
+    last = joints[-1:]
+    metrics.end_mjd(last, target_joints[None], bm.body_joints, bm.hand_joints)
+    metrics.pskl_j([joints], reference_set)
+    feet = joints[:, list(bm.feet)]
+    metrics.skating(feet)
+    metrics.foot_ground(feet)
+    metrics.bone_length_drift(joints, bm.parents, bone_lengths)
+    metrics.jerk(joints)
+    volume = metrics.inter_volume(hand, faces, mug, pitch=PITCH, exact=False)
+    metrics.fingertip_distances(joints[-1, [f.tip for f in bm.fingers]], mug)
+    return volume
+
+
+def peer_volumes(hand, faces, object_points):
+    """Per frame: voxel centres of the filled object inside the hand, times pitch^3 (cm^3)."""
+    volumes = []
+    for vertices in hand[-10:]:
+        hand_mesh = trimesh.Trimesh(vertices, faces, process=False)
+        volumes.append(hand_mesh.contains(object_points).sum() * PITCH**3 * 1e6)
+    return np.array(volumes)
+
+
+def peer_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints):
+    # the peers voxelise the object inside their metric, for every sequence
+    object_points = mug.mesh.voxelized(pitch=PITCH).fill().points
+    volumes = peer_volumes(hand, faces, object_points)
+    metrics.end_mjd(joints[-1:], target_joints[None], bm.body_joints, bm.hand_joints)
+    metrics.pskl_j([joints], reference_set)
+    feet = joints[:, list(bm.feet)]
+    metrics.skating(feet)
+    metrics.foot_ground(feet)
+    metrics.bone_length_drift(joints, bm.parents, bone_lengths)
+    metrics.jerk(joints)
+    trimesh.proximity.signed_distance(mug.mesh, joints[-1, [f.tip for f in bm.fingers]])
+    return volumes
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=15)
+    args = parser.parse_args()
+
+    bm = body.load("anny")
+    joints, hand, mug, bone_lengths = make_sequence(bm)
+    faces = bm.hand_faces.numpy()
+    rng = np.random.default_rng(0)
+    reference_set = [joints + rng.normal(scale=0.002, size=joints.shape) for _ in range(10)]
+    target_joints = joints[-1] + 0.01
+    arguments = (bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints)
+
+    ours = project_suite(*arguments)
+    theirs = peer_suite(*arguments)
+    exact = metrics.inter_volume(hand, faces, mug, pitch=PITCH, exact=True).exact_frames_cm3
+    print(f"metric suite, one {FRAMES}-frame sequence (Anny hand: {hand.shape[1]} vertices, {len(faces)} faces; mug: {len(mug.mesh.faces)} faces)")
+    print(f"{platform.machine()}, {os.cpu_count()} cores; pitch {PITCH * 1e3:.0f} mm")
+    print("last-10-frame volumes, cm^3 (oldest first):")
+    print("  project voxel :", np.round(ours.frames_cm3, 2))
+    print("  trimesh peer  :", np.round(theirs, 2))
+    print("  exact manifold:", np.round(exact, 2))
+
+    project_ms = median_ms(lambda: project_suite(*arguments), args.repeats)
+    peer_ms = median_ms(lambda: peer_suite(*arguments), max(3, args.repeats // 5))
+    exact_ms = median_ms(lambda: metrics.inter_volume(hand, faces, mug, pitch=PITCH, exact=True), max(3, args.repeats // 5))
+    volume_ms = median_ms(lambda: metrics.inter_volume(hand, faces, mug, pitch=PITCH, exact=False), args.repeats)
+    print(f"{'':<52}{'median ms':>10}{'ratio':>8}")
+    print(f"{'project: full suite (compiled voxel volume)':<52}{project_ms:>10.2f}{'':>8}")
+    print(f"{'  of which V1/V5/V10 over 10 frames':<52}{volume_ms:>10.2f}")
+    print(f"{'peers: same suite, trimesh voxelise + contains':<52}{peer_ms:>10.1f}{peer_ms / project_ms:>8.1f}")
+    print(f"{'project: volume with the exact manifold3d value too':<52}{exact_ms:>10.1f}")
+    print(f"target <= 20 ms per sequence: {'met' if project_ms <= 20 else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
