@@ -46,5 +46,10 @@ from pykin_grasp.metrics import command as _evaluate_command  # noqa: E402
 
 register("evaluate", _evaluate_command.HELP, _evaluate_command.add_arguments, _evaluate_command.run)
 
+# make-dataset: the procedural grasp-motion dataset (pykin_grasp/data/command.py).
+from pykin_grasp.data import command as _make_dataset_command  # noqa: E402
+
+register("make-dataset", _make_dataset_command.HELP, _make_dataset_command.add_arguments, _make_dataset_command.run)
+
 if __name__ == "__main__":
     sys.exit(main())

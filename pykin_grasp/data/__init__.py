@@ -4,45 +4,55 @@ that make sequences (the procedural generator, the GRAB loader).
     from pykin_grasp import data
     train = data.GraspMotionDataset("out/dataset", "train")
     loader = torch.utils.data.DataLoader(train, batch_size=32, collate_fn=data.collate_sequences)
+
+Names load on first use (PEP 562), so that importing the package (e.g. for the CLI's
+``--help``) does not import torch.
 """
 
-from .dataset import GraspMotionDataset, collate_sequences
-from .format import FPS, SEQUENCE_KEYS, SPLITS, SequenceDims, check_sequence
-from .splits import GRAB_SPLIT, GRAB_TEST_OBJECTS, GRAB_VAL_OBJECTS, SplitRule, seed_uniform
-from .storage import (
-    DatasetIndex,
-    SequenceSource,
-    ShardInfo,
-    build_dataset,
-    load_index,
-    read_shard_info,
-    sequence_seed,
-    write_dataset,
-    write_index,
-    write_shard,
-)
+from __future__ import annotations
 
-__all__ = [
-    "FPS",
-    "GRAB_SPLIT",
-    "GRAB_TEST_OBJECTS",
-    "GRAB_VAL_OBJECTS",
-    "SEQUENCE_KEYS",
-    "SPLITS",
-    "DatasetIndex",
-    "GraspMotionDataset",
-    "SequenceDims",
-    "SequenceSource",
-    "ShardInfo",
-    "SplitRule",
-    "build_dataset",
-    "check_sequence",
-    "collate_sequences",
-    "load_index",
-    "read_shard_info",
-    "seed_uniform",
-    "sequence_seed",
-    "write_dataset",
-    "write_index",
-    "write_shard",
-]
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "GraspMotionDataset": "dataset",
+    "collate_sequences": "dataset",
+    "FPS": "format",
+    "SEQUENCE_KEYS": "format",
+    "SPLITS": "format",
+    "SequenceDims": "format",
+    "check_sequence": "format",
+    "GRAB_SPLIT": "splits",
+    "GRAB_TEST_OBJECTS": "splits",
+    "GRAB_VAL_OBJECTS": "splits",
+    "SplitRule": "splits",
+    "seed_uniform": "splits",
+    "DatasetIndex": "storage",
+    "SequenceSource": "storage",
+    "ShardInfo": "storage",
+    "build_dataset": "storage",
+    "load_index": "storage",
+    "read_shard_info": "storage",
+    "sequence_seed": "storage",
+    "write_dataset": "storage",
+    "write_index": "storage",
+    "write_shard": "storage",
+    "ProceduralSettings": "procedural",
+    "ProceduralSource": "procedural",
+    "GrabLoader": "grab",
+    "convert_grab": "grab",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'pykin_grasp.data' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -276,6 +276,7 @@ def write_dataset(out_dir: str | os.PathLike, sequences: Iterable[dict[str, Any]
     out = Path(out_dir)
     if (out / INDEX_NAME).exists():
         raise ValueError(f"{out} already holds a dataset ({INDEX_NAME} exists); choose an empty directory")
+    out.mkdir(parents=True, exist_ok=True)
     shards: list[ShardInfo] = []
     batch: list[dict[str, Any]] = []
     dims: SequenceDims | None = None
