@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 
-FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 def _native_contiguous(array: np.ndarray) -> np.ndarray:
@@ -24,7 +23,8 @@ def as_coordinates(name: str, value, trailing_shape: str = "(N, 3)", ndim: int =
         ValueError: wrong shape.
     """
     array = np.asarray(value)
-    if array.dtype not in FLOAT_DTYPES:
+    # Compare kind and size, not dtype equality: a byte-swapped float64 is still accepted.
+    if array.dtype.kind != "f" or array.dtype.itemsize not in (4, 8):
         raise TypeError(
             f"{name} must be a float32 or float64 array of shape {trailing_shape}, "
             f"got dtype {array.dtype}"

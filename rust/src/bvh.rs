@@ -43,8 +43,78 @@ pub struct Nearest {
 
 pub struct TriangleBvh {
     nodes: Vec<Node>,
+    /// Leaf-order triangles in the form the distance-only test wants.
+    prepared: Vec<PreparedTriangle>,
     triangles: Vec<Triangle>,
     faces: Vec<u32>,
+}
+
+/// A triangle as corner `a`, edges `ab`, `ac` and unit normal: the squared distance to it then
+/// costs a handful of dot products, and inside the face region just one.
+#[derive(Clone, Copy, Debug)]
+struct PreparedTriangle {
+    a: Vector,
+    ab: Vector,
+    ac: Vector,
+    normal: Vector,
+}
+
+impl PreparedTriangle {
+    fn new(t: &Triangle) -> Self {
+        let (ab, ac) = (t.b - t.a, t.c - t.a);
+        PreparedTriangle {
+            a: t.a,
+            ab,
+            ac,
+            normal: ab.cross(ac).normalize_or_zero(),
+        }
+    }
+
+    /// Squared distance from `p` (Ericson, Real-Time Collision Detection, 5.1.5, by Voronoi
+    /// regions). NaN for a zero-area triangle, which the caller then projects with parry.
+    #[inline(always)]
+    fn distance_squared(&self, p: Vector) -> f32 {
+        let (ab, ac) = (self.ab, self.ac);
+        let ap = p - self.a;
+        let d1 = ab.dot(ap);
+        let d2 = ac.dot(ap);
+        if d1 <= 0.0 && d2 <= 0.0 {
+            return ap.length_squared();
+        }
+        let bp = ap - ab;
+        let d3 = ab.dot(bp);
+        let d4 = ac.dot(bp);
+        if d3 >= 0.0 && d4 <= d3 {
+            return bp.length_squared();
+        }
+        let vc = d1 * d4 - d3 * d2;
+        if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+            let v = d1 / (d1 - d3);
+            return (ap - ab * v).length_squared();
+        }
+        let cp = ap - ac;
+        let d5 = ab.dot(cp);
+        let d6 = ac.dot(cp);
+        if d6 >= 0.0 && d5 <= d6 {
+            return cp.length_squared();
+        }
+        let vb = d5 * d2 - d1 * d6;
+        if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+            let w = d2 / (d2 - d6);
+            return (ap - ac * w).length_squared();
+        }
+        let va = d3 * d6 - d5 * d4;
+        if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
+            let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+            return (bp - (ac - ab) * w).length_squared();
+        }
+        if self.normal == Vector::ZERO {
+            return f32::NAN;
+        }
+        // Inside the face region the distance is the height over the plane.
+        let h = self.normal.dot(ap);
+        h * h
+    }
 }
 
 #[inline(always)]
@@ -139,15 +209,17 @@ impl TriangleBvh {
             work.push((left, start, mid, depth + 1));
         }
 
-        let triangles = order
+        let triangles: Vec<Triangle> = order
             .iter()
             .map(|&t| {
                 let [a, b, c] = corners(&faces[t as usize]);
                 Triangle::new(a, b, c)
             })
             .collect();
+        let prepared = triangles.iter().map(PreparedTriangle::new).collect();
         TriangleBvh {
             nodes,
+            prepared,
             triangles,
             faces: order,
         }
@@ -171,23 +243,36 @@ impl TriangleBvh {
         }
     }
 
+    /// Squared distance to the triangle at `slot`, by the cheap test, falling back to parry's
+    /// projection for zero-area triangles.
+    #[inline(always)]
+    fn distance_squared(&self, slot: u32, p: Vector) -> f32 {
+        let d = self.prepared[slot as usize].distance_squared(p);
+        if d.is_nan() {
+            self.project(slot, p).distance_squared
+        } else {
+            d
+        }
+    }
+
     /// The nearest point of the mesh to `p`. `hint` is a leaf-order slot to start from (the
     /// answer of a nearby query makes a tight first bound); any slot is correct, only speed varies.
     pub fn nearest(&self, p: Vector, hint: u32) -> Nearest {
         let hint = if (hint as usize) < self.triangles.len() { hint } else { 0 };
-        let mut best = self.project(hint, p);
+        // Candidates are ranked by the distance-only test; only the winner is projected with
+        // parry, which also names the feature (face, edge, vertex) the sign needs.
+        let mut best_slot = hint;
+        let mut best = self.distance_squared(hint, p);
         let mut stack = [(0u32, 0f32); TRAVERSAL_STACK];
         let mut depth = 0usize;
         let mut node = &self.nodes[0];
         loop {
             if node.count > 0 {
                 for slot in node.first..node.first + node.count {
-                    if slot == best.slot {
-                        continue;
-                    }
-                    let candidate = self.project(slot, p);
-                    if candidate.distance_squared < best.distance_squared {
-                        best = candidate;
+                    let d = self.distance_squared(slot, p);
+                    if d < best {
+                        best = d;
+                        best_slot = slot;
                     }
                 }
             } else {
@@ -200,11 +285,11 @@ impl TriangleBvh {
                 } else {
                     (left + 1, left, db, da)
                 };
-                if d_far < best.distance_squared {
+                if d_far < best {
                     stack[depth] = (far as u32, d_far);
                     depth += 1;
                 }
-                if d_near < best.distance_squared {
+                if d_near < best {
                     node = &self.nodes[near];
                     continue;
                 }
@@ -212,11 +297,11 @@ impl TriangleBvh {
             // Pop the next subtree that can still hold something nearer.
             loop {
                 if depth == 0 {
-                    return best;
+                    return self.project(best_slot, p);
                 }
                 depth -= 1;
                 let (index, d) = stack[depth];
-                if d < best.distance_squared {
+                if d < best {
                     node = &self.nodes[index as usize];
                     break;
                 }
@@ -378,3 +463,4 @@ mod tests {
         assert!((got.distance_squared - 1.0).abs() < 1e-6);
     }
 }
+

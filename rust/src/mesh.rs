@@ -131,21 +131,18 @@ impl Mesh {
     ) -> GeometryResult<()> {
         check_finite(points, "points")?;
         let accel = self.accel();
-        points
-            .par_chunks(QUERY_RUN)
-            .zip(closest.par_chunks_mut(QUERY_RUN))
-            .zip(distances.par_chunks_mut(QUERY_RUN))
-            .zip(faces.par_chunks_mut(QUERY_RUN))
-            .for_each(|(((points, closest), distances), faces)| {
-                let mut hint = 0;
-                for (i, p) in points.iter().enumerate() {
-                    let nearest = accel.bvh.nearest(to_vector(p), hint);
-                    hint = nearest.slot;
-                    closest[i] = from_vector(nearest.point);
-                    distances[i] = T::from_f32(nearest.distance_squared.sqrt());
-                    faces[i] = accel.bvh.face_of(nearest.slot) as i64;
-                }
-            });
+        for_each_query(
+            points,
+            |p, hint| {
+                let nearest = accel.bvh.nearest(p, hint);
+                (nearest, nearest.slot)
+            },
+            |i, nearest: Nearest| {
+                closest[i] = from_vector(nearest.point);
+                distances[i] = T::from_f32(nearest.distance_squared.sqrt());
+                faces[i] = accel.bvh.face_of(nearest.slot) as i64;
+            },
+        );
         Ok(())
     }
 
@@ -190,33 +187,24 @@ impl Mesh {
         &self,
         points: &[[T; 3]],
         signed: &mut [T],
-        gradients: Option<&mut [[T; 3]]>,
+        mut gradients: Option<&mut [[T; 3]]>,
     ) -> GeometryResult<()> {
         self.require_watertight("signed distance")?;
         check_finite(points, "points")?;
         let accel = self.accel();
-        let run = |points: &[[T; 3]], signed: &mut [T], mut gradients: Option<&mut [[T; 3]]>| {
-            let mut hint = 0;
-            for (i, p) in points.iter().enumerate() {
-                let answer = self.signed_nearest(accel, to_vector(p), hint);
-                hint = answer.nearest.slot;
-                signed[i] = T::from_f32(answer.signed_distance);
+        for_each_query(
+            points,
+            |p, hint| {
+                let answer = self.signed_nearest(accel, p, hint);
+                ((answer.signed_distance, answer.gradient), answer.nearest.slot)
+            },
+            |i, (distance, gradient): (f32, Vector)| {
+                signed[i] = T::from_f32(distance);
                 if let Some(gradients) = gradients.as_deref_mut() {
-                    gradients[i] = from_vector(answer.gradient);
+                    gradients[i] = from_vector(gradient);
                 }
-            }
-        };
-        match gradients {
-            Some(gradients) => points
-                .par_chunks(QUERY_RUN)
-                .zip(signed.par_chunks_mut(QUERY_RUN))
-                .zip(gradients.par_chunks_mut(QUERY_RUN))
-                .for_each(|((p, s), g)| run(p, s, Some(g))),
-            None => points
-                .par_chunks(QUERY_RUN)
-                .zip(signed.par_chunks_mut(QUERY_RUN))
-                .for_each(|(p, s)| run(p, s, None)),
-        }
+            },
+        );
         Ok(())
     }
 
@@ -225,17 +213,14 @@ impl Mesh {
         self.require_watertight("contains")?;
         check_finite(points, "points")?;
         let accel = self.accel();
-        points
-            .par_chunks(QUERY_RUN)
-            .zip(inside.par_chunks_mut(QUERY_RUN))
-            .for_each(|(points, inside)| {
-                let mut hint = 0;
-                for (i, p) in points.iter().enumerate() {
-                    let answer = self.signed_nearest(accel, to_vector(p), hint);
-                    hint = answer.nearest.slot;
-                    inside[i] = answer.signed_distance < 0.0;
-                }
-            });
+        for_each_query(
+            points,
+            |p, hint| {
+                let answer = self.signed_nearest(accel, p, hint);
+                (answer.signed_distance < 0.0, answer.nearest.slot)
+            },
+            |i, is_inside| inside[i] = is_inside,
+        );
         Ok(())
     }
 
@@ -252,6 +237,73 @@ impl Mesh {
         cache.push((key, voxels.clone()));
         Ok(voxels)
     }
+}
+
+/// Answers every query point with `answer(point, hint) -> (result, slot)` on all cores, then
+/// hands each result to `write(index, result)` in the caller's order.
+///
+/// Large batches are answered in Morton (Z-curve) order and in runs, each query starting from
+/// the slot that answered the previous one: neighbouring queries have neighbouring answers, so
+/// the first bound is nearly tight and most of the BVH is pruned at once.
+fn for_each_query<T: Scalar, R: Copy + Send + Sync>(
+    points: &[[T; 3]],
+    answer: impl Fn(Vector, u32) -> (R, u32) + Sync,
+    mut write: impl FnMut(usize, R),
+) {
+    if points.is_empty() {
+        return;
+    }
+    let order = coherent_order(points);
+    let mut answers: Vec<Option<R>> = vec![None; points.len()];
+    order
+        .par_chunks(QUERY_RUN)
+        .zip(answers.par_chunks_mut(QUERY_RUN))
+        .for_each(|(indices, answers)| {
+            let mut hint = 0;
+            for (slot, &i) in answers.iter_mut().zip(indices) {
+                let (result, next_hint) = answer(to_vector(&points[i as usize]), hint);
+                *slot = Some(result);
+                hint = next_hint;
+            }
+        });
+    for (&i, result) in order.iter().zip(answers) {
+        write(i as usize, result.expect("every query was answered"));
+    }
+}
+
+/// Query indices sorted along a Morton curve over the queries' bounding box (10 bits per axis).
+fn coherent_order<T: Scalar>(points: &[[T; 3]]) -> Vec<u32> {
+    let mut lo = Vector::splat(f32::MAX);
+    let mut hi = Vector::splat(f32::MIN);
+    for p in points {
+        let v = to_vector(p);
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    let scale = Vector::splat(1023.0) / (hi - lo).max(Vector::splat(f32::MIN_POSITIVE));
+    let spread = |v: u64| {
+        // Interleave 10 bits with two zero bits between each.
+        let mut x = v & 0x3ff;
+        x = (x | (x << 16)) & 0x30000ff;
+        x = (x | (x << 8)) & 0x300f00f;
+        x = (x | (x << 4)) & 0x30c30c3;
+        (x | (x << 2)) & 0x9249249
+    };
+    let mut keys: Vec<u64> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let q = (to_vector(p) - lo) * scale;
+            let code = spread(q.x as u64) | (spread(q.y as u64) << 1) | (spread(q.z as u64) << 2);
+            (code << 32) | i as u64
+        })
+        .collect();
+    if keys.len() > 16384 {
+        keys.par_sort_unstable();
+    } else {
+        keys.sort_unstable();
+    }
+    keys.into_iter().map(|k| k as u32).collect()
 }
 
 pub(crate) fn validate_faces(faces: &[[i64; 3]], num_vertices: usize) -> GeometryResult<Vec<[u32; 3]>> {
