@@ -1,0 +1,119 @@
+"""Posing one fixed character many times: the body model's fast path with its shape work done once.
+
+``BodyModel.forward`` rebuilds the rest skeleton and the rest hand vertices from the shape on
+every call (Anny's phenotype blendshapes), which is a large share of its cost at the small
+batches of the grasp optimisation. For a fixed shape those are constants, so this computes them
+once and then poses rotation matrices directly (no 6D round trip), with the same equations as
+``body.kinematics`` (G_c = G_p D_c, p_c = p_p + G_p o_c, T_c = [G_c S_c | p_c - G_c S_c h_c],
+linear blend skinning). It keeps its own small batch-major loop so that it does not depend on
+the layout the body module chooses for its kernels; ``tests/test_grasp_posing.py`` holds it
+equal to ``BodyModel.forward``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+class FixedShapePosing:
+    """Joints and right-hand vertices of one body model and one shape, for many poses.
+
+    Args:
+        body_model: a ``pykin_grasp.body.BodyModel``.
+        shape: (S,) or (1, S) shape parameters.
+    """
+
+    def __init__(self, body_model, shape: torch.Tensor):
+        from pykin_grasp.body.model import BodyModel
+
+        self.body_model = body_model
+        shape = body_model._check_shape(shape)
+        if shape.shape[0] != 1:
+            raise ValueError(f"FixedShapePosing poses one character: shape must be (S,) or (1, S), got {tuple(shape.shape)}")
+        fast = body_model.fast_bones
+        with torch.no_grad():
+            rest = body_model._rest_skeleton(shape)
+            self.rest_root_head = rest.heads[0, 0]
+            self.offsets = rest.offsets[0, fast]
+            self.rest_heads = rest.heads[0, fast]
+            self.rotation_offsets = None if rest.rotation_offsets is None else rest.rotation_offsets[0, fast]
+            self.tip_rest = body_model._rest_vertices(shape, body_model.tip_vertex_ids)[0]
+            self.hand_rest = body_model._rest_vertices(shape, body_model.hand_vertex_ids)[0]
+        self.slot_of_fast_bone = body_model.slot_of_bone[fast]
+        position = {int(bone): i for i, bone in enumerate(fast.tolist())}
+        self.fast_parents = [-1] + [position[body_model.bone_parents[int(b)]] for b in fast.tolist()[1:]]
+        self.levels = _depth_levels(self.fast_parents)
+        self.joint_positions = body_model.joint_fast_positions
+        self.tip_positions = body_model.tip_fast_positions
+        self.hand_weights = body_model.hand_bone_weights
+        # SMPL-X adds pose blendshapes to the rest vertices; Anny does not
+        self.has_pose_corrections = type(body_model)._pose_corrected is not BodyModel._pose_corrected
+
+    def __call__(self, transl: torch.Tensor, rotations: torch.Tensor, hand: bool = True, world_rotations: bool = False):
+        """Pose the character.
+
+        Args:
+            transl: (B, 3) root translations, metres (as ``Pose.transl``).
+            rotations: (B, 1 + Jb + Jh, 3, 3) root, body and hand local rotations (as
+                ``Pose.rotation_matrices()``).
+            hand: also skin the right-hand vertices.
+            world_rotations: also return G (B, J - 5, 3, 3), the world rotations of the joints'
+                bones (fingertips have none), with G_child = G_parent D_child.
+
+        Returns:
+            joints (B, J, 3), and hand_vertices (B, Vh, 3) (None unless ``hand``), metres; or
+            joints and G when ``world_rotations``.
+        """
+        batch = transl.shape[0]
+        identity = torch.eye(3, dtype=rotations.dtype, device=rotations.device).expand(batch, 1, 3, 3)
+        local = torch.cat([rotations, identity], dim=1)[:, self.slot_of_fast_bone]
+        bone_count = local.shape[1]
+        world = [None] * bone_count
+        heads = [None] * bone_count
+        world[0] = local[:, 0]
+        heads[0] = transl + self.rest_root_head
+        for level in self.levels[1:]:
+            parents = [self.fast_parents[b] for b in level]
+            parent_world = torch.stack([world[p] for p in parents], dim=1)
+            parent_heads = torch.stack([heads[p] for p in parents], dim=1)
+            level_world = parent_world @ local[:, level]
+            level_heads = parent_heads + (parent_world @ self.offsets[level][..., None])[..., 0]
+            for i, bone in enumerate(level):
+                world[bone] = level_world[:, i]
+                heads[bone] = level_heads[:, i]
+        world_all = torch.stack(world, dim=1)
+        heads_all = torch.stack(heads, dim=1)
+        joint_heads = heads_all[:, self.joint_positions]
+        skin_rotations = world_all if self.rotation_offsets is None else world_all @ self.rotation_offsets
+        translations = heads_all - (skin_rotations @ self.rest_heads[..., None])[..., 0]
+        tip_rotations = skin_rotations[:, self.tip_positions]
+        tips = (tip_rotations @ self.tip_rest[..., None])[..., 0] + translations[:, self.tip_positions]
+        joints = torch.cat([joint_heads, tips], dim=1)
+        if world_rotations:
+            return joints, world_all[:, self.joint_positions]
+        if not hand:
+            return joints, None
+        hand_rest = self.hand_rest.expand(batch, -1, -1)
+        if self.has_pose_corrections:
+            hand_rest = self.body_model._pose_corrected(hand_rest, self.body_model.hand_vertex_ids, rotations)
+        transforms = torch.cat([skin_rotations, translations[..., None]], dim=-1).flatten(-2)
+        blended = (self.hand_weights @ transforms).unflatten(-1, (3, 4))
+        hand_vertices = (blended[..., :3] @ hand_rest[..., None])[..., 0] + blended[..., 3]
+        return joints, hand_vertices
+
+
+def _depth_levels(parents: list[int]) -> list[list[int]]:
+    """Bones grouped by depth (root level first); ``parents`` lists each bone's parent (-1 root)."""
+    depth = [-1] * len(parents)
+    depth[0] = 0
+    for bone in range(1, len(parents)):
+        chain = []
+        while depth[bone] < 0:
+            chain.append(bone)
+            bone = parents[bone]
+        for child in reversed(chain):
+            depth[child] = depth[parents[child]] + 1
+    levels: list[list[int]] = [[] for _ in range(max(depth) + 1)]
+    for bone, bone_depth in enumerate(depth):
+        levels[bone_depth].append(bone)
+    return levels

@@ -1,0 +1,565 @@
+"""The target grasp pose: a whole-body pose of the character holding the object in its right hand,
+found by optimisation on the compiled geometry (the paper takes it from a network trained on
+licensed data; optimisation needs no data and works on any mesh).
+
+How it goes, for K candidate grasp frames at once (one batch):
+1. stance: for each frame, stand facing the object with the right shoulder an arm's reach
+   behind the palm target, pushed back if the torso would touch the table;
+2. reach (no geometry queries): root position and yaw, spine-to-wrist rotations, so that the
+   palm centre and axes meet the frame, the body stays clear of the table and balanced;
+3. grasp: the fingers (hinges, thumb free) and the arm together, adding finger-pad contact and
+   hand-object non-penetration through ``geometry.signed_distance_torch``, and finger-finger
+   separation;
+4. keep the candidate with the best contact and penetration, and measure it.
+The legs are never moved (see ``rig``), so the feet stay flat where the standing pose has them.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from pykin_grasp.body.pose import Pose
+from pykin_grasp.grasp import measure
+from pykin_grasp.grasp.candidates import GraspFrames, grasp_frames
+from pykin_grasp.grasp.rig import CONTACT_FINGERS, FINGERS, GraspRig, axis_angle_to_matrix, build_rig, palm_frame
+from pykin_grasp.objects.scene import Scene
+
+CONTACT_TOLERANCE_MM = 5.0
+
+
+@dataclass
+class GraspReport:
+    """How good a target pose is, measured on the final pose.
+
+    Attributes:
+        contact_mm: finger name -> distance of its pad to the surface, mm (0 = touching).
+        fingers_in_contact: how many of thumb, index, middle, ring are within 5 mm.
+        penetration_voxel_cm3: hand-object intersection, voxel method at 5 mm pitch, cm^3.
+        penetration_exact_cm3: the same from a manifold3d boolean, cm^3 (NaN if the posed hand
+            mesh is not a manifold3d manifold).
+        max_penetration_mm: deepest hand vertex inside the object, mm (depth = -signed distance).
+        foot_height_error_m: largest |z - z_standing| over the foot joints, m.
+        table_clearance_m: smallest signed distance of a body joint to the table box, m (inf: no table).
+        palm_error_m: distance of the palm centre from the chosen grasp frame's target, m.
+        time_s: wall time of the whole call, s.
+        geometry_time_s: of which in geometry queries (signed distances), s.
+        iterations: optimisation steps taken.
+        converged: the loss stopped improving (relative change < 1e-3 over the last steps).
+        reached: >= 3 of the 4 contact fingers touch, the exact penetration is under 1.5 cm^3 and
+            the body is clear of the table; False marks a best effort.
+        candidate: index of the chosen grasp frame; candidate_kind "side" or "top".
+        candidate_scores: final score of every candidate (lower is better).
+    """
+
+    contact_mm: dict[str, float]
+    fingers_in_contact: int
+    penetration_voxel_cm3: float
+    penetration_exact_cm3: float
+    max_penetration_mm: float
+    foot_height_error_m: float
+    table_clearance_m: float
+    palm_error_m: float
+    time_s: float
+    geometry_time_s: float
+    iterations: int
+    converged: bool
+    reached: bool
+    candidate: int
+    candidate_kind: str
+    candidate_scores: list[float] = field(default_factory=list)
+
+
+@dataclass
+class GraspTarget:
+    """A target grasp pose.
+
+    Attributes:
+        pose: the pose, batch shape () float32.
+        joints: (J, 3) its joints, metres.
+        hand_vertices: (Vh, 3) its right-hand vertices, metres.
+        frames: the candidate grasp frames that were tried.
+        report: the measurements.
+    """
+
+    pose: Pose
+    joints: torch.Tensor
+    hand_vertices: torch.Tensor
+    frames: GraspFrames
+    report: GraspReport
+
+
+@dataclass(frozen=True)
+class GraspSettings:
+    """Knobs of the optimisation (defaults are what the tests and the benchmark use).
+
+    Attributes:
+        candidates: grasp frames tried at once.
+        grasp_steps: Adam steps after the closed-form reach and the finger closing.
+        curl_samples: curl angles looked at when closing the fingers.
+        learning_rate: Adam step size for rotations (rad); translations use a tenth of it (m).
+        palm_gap: skin-to-surface gap the palm aims for, m.
+    """
+
+    candidates: int = 4
+    grasp_steps: int = 30
+    curl_samples: int = 16
+    learning_rate: float = 0.04
+    palm_gap: float = 0.004
+
+
+_RIG_CACHE: dict[tuple[int, bytes], GraspRig] = {}
+
+
+def _rig_for(body_model, shape: torch.Tensor) -> GraspRig:
+    key = (id(body_model), shape.detach().cpu().numpy().tobytes())
+    if key not in _RIG_CACHE:
+        _RIG_CACHE[key] = build_rig(body_model, shape)
+    return _RIG_CACHE[key]
+
+
+def _yaw_of(vector_xy: np.ndarray) -> float:
+    """Heading angle of a horizontal direction, radians from +y counter-clockwise."""
+    return float(np.arctan2(-vector_xy[0], vector_xy[1]))
+
+
+def target_pose(
+    body_model,
+    scene: Scene,
+    shape: torch.Tensor | None = None,
+    init_pose: Pose | None = None,
+    seed: int = 0,
+    settings: GraspSettings = GraspSettings(),
+) -> GraspTarget:
+    """Find a whole-body pose of ``body_model`` grasping ``scene``'s object with the right hand.
+
+    Args:
+        body_model: a loaded body model (``pykin_grasp.body.load``).
+        scene: the placed object (``objects.place_on_table`` or ``objects.Scene``).
+        shape: the body shape (backend parameters, as ``body_model.default_shape()``); None = default.
+        init_pose: the character's initial pose; only where it stands (root xy) is used, to
+            decide which side of the object is near. None = standing at the origin.
+        seed: picks the candidate frames among equally good ones; the result is deterministic
+            for a seed.
+        settings: optimisation knobs.
+
+    Returns:
+        GraspTarget; ``report.reached`` is False when the result is a best effort (the object
+        was too far, too high or too low for a standing grasp).
+
+    Raises:
+        TypeError: ``scene`` is not an ``objects.Scene`` or ``init_pose`` not a ``body.Pose``.
+        ValueError: the object is hopelessly out of reach (more than an arm above the head, or
+            below the knees), with the heights in the message.
+    """
+    started = time.perf_counter()
+    if not isinstance(scene, Scene):
+        raise TypeError(f"scene must be an objects.Scene, got {type(scene).__name__}")
+    if init_pose is not None and not isinstance(init_pose, Pose):
+        raise TypeError(f"init_pose must be a body.Pose or None, got {type(init_pose).__name__}")
+    shape = body_model.default_shape() if shape is None else shape
+    if not isinstance(shape, torch.Tensor) or not torch.isfinite(shape).all():
+        raise ValueError("shape must be a finite tensor of the body model's shape parameters")
+    torch.manual_seed(seed)
+    rig = _rig_for(body_model, shape)
+    geometry_time = [0.0]
+
+    joints0 = rig.standing_joints
+    shoulder, elbow, wrist = (int(j) for j in body_model.arm_chain)
+    root = int(body_model.body_joints[0])
+    root_rest_xy = (joints0[root, :2] - rig.standing.transl[:2]).numpy().astype(np.float64)
+    start_xy = np.zeros(2)
+    if init_pose is not None:
+        start_xy = init_pose.transl.detach().reshape(-1, 3)[0, :2].cpu().numpy().astype(np.float64) + root_rest_xy
+
+    frames = grasp_frames(scene, start_xy, count=settings.candidates, seed=seed)
+    _check_reach(scene, rig, shoulder, elbow, wrist)
+
+    # 1. stance per candidate
+    centre0, normal0, _, _ = palm_frame(joints0, rig.wrist, rig.finger_bases)
+    palm_offset = rig.palm_half_thickness + settings.palm_gap
+    palm_targets = frames.points + frames.normals * palm_offset
+    arm_length = float(
+        (joints0[shoulder] - joints0[elbow]).norm() + (joints0[elbow] - joints0[wrist]).norm()
+        + (joints0[wrist] - centre0).norm()
+    )
+    hips_right = _body_right(joints0, body_model)
+    forward0 = np.cross([0.0, 0.0, 1.0], hips_right)[:2]
+    base_yaw = _yaw_of(forward0)
+    shoulder_local = _in_heading_frame(joints0[shoulder, :2].numpy() - joints0[root, :2].numpy(), base_yaw)
+    stand_xy, stand_yaw = [], []
+    object_xy = scene.object_center()[:2]
+    for target in palm_targets:
+        heading = object_xy - start_xy
+        heading = heading / max(np.linalg.norm(heading), 1e-9)
+        right = np.array([heading[1], -heading[0]])
+        drop = float(joints0[shoulder, 2]) - target[2]
+        reach = np.sqrt(max((0.75 * arm_length) ** 2 - drop**2, 0.0))
+        reach = max(reach, 0.15)
+        root_xy = target[:2] - heading * (shoulder_local[1] + reach) - right * shoulder_local[0]
+        root_xy = _clear_of_table(scene, root_xy, heading)
+        stand_xy.append(root_xy)
+        stand_yaw.append(_yaw_of(heading) - base_yaw)
+    stand_xy = torch.tensor(np.array(stand_xy), dtype=torch.float32)
+    stand_yaw = torch.tensor(stand_yaw, dtype=torch.float32)
+
+    count = len(frames)
+    targets = {
+        "centre": torch.tensor(palm_targets, dtype=torch.float32),
+        "normal": torch.tensor(frames.palm_normals, dtype=torch.float32),
+        "fingers": torch.tensor(frames.fingers, dtype=torch.float32),
+        "thumb": torch.tensor(frames.thumbs, dtype=torch.float32),
+    }
+    posing = rig.posing
+    body_count = rig.body_count
+    root_rest = torch.tensor(root_rest_xy, dtype=torch.float32)
+    transl = torch.cat([stand_xy - root_rest, rig.standing.transl[2:].expand(count, 1)], dim=-1)
+
+    # 2. reach, in closed form: lean the spine just enough, then two-bone IK for the arm and the
+    # wrist rotation that turns the palm onto the frame
+    forward_rest = torch.tensor(np.append(forward0, 0.0), dtype=torch.float32)
+    initial = _reach(rig, body_model, transl, stand_yaw, targets, forward_rest, arm_length)
+
+    moved_joints = rig.free_joints + rig.hinge_joints
+    moved_slots = torch.tensor([rig.matrix_slot(j) for j in moved_joints])
+    moved_rest = initial[:, moved_slots]
+    variables = {
+        "root_xy": torch.zeros(count, 2, requires_grad=True),
+        "free": torch.zeros(count, len(rig.free_joints), 3, requires_grad=True),
+    }
+    object_rotation = torch.tensor(scene.object_pose[:3, :3], dtype=torch.float32)
+    object_translation = torch.tensor(scene.object_pose[:3, 3], dtype=torch.float32)
+    feet_centre0 = None
+
+    def pose_matrices() -> tuple[torch.Tensor, torch.Tensor]:
+        """(K, 3) translations and (K, slots, 3, 3) local rotations of the candidates' poses."""
+        rotation_vectors = torch.cat(
+            [variables["free"], variables["hinge"][..., None] * rig.hinge_axes], dim=1
+        )
+        moved = moved_rest @ axis_angle_to_matrix(rotation_vectors)
+        rotations = initial.index_copy(1, moved_slots, moved)
+        moved_transl = torch.cat([transl[:, :2] + variables["root_xy"], transl[:, 2:]], dim=-1)
+        return moved_transl, rotations
+
+    low, high = (torch.tensor(bound, dtype=torch.float32) for bound in scene.obj.mesh.bounds)
+    pad_mask = torch.zeros(rig.standing_hand_vertices.shape[0], dtype=torch.bool)
+    for name in CONTACT_FINGERS:
+        pad_mask[torch.as_tensor(rig.pad_vertex_ids[name])] = True
+
+    def signed_distance_world(points: torch.Tensor) -> torch.Tensor:
+        """(K, Vh) signed distances of hand vertices to the object (negative inside). Vertices
+        more than 2 cm outside the object's bounding box skip the exact query and take their
+        distance to the box, a lower bound that is exact in sign and pulls pads the right way."""
+        from pykin_grasp import geometry
+
+        local = (points - object_translation) @ object_rotation
+        outside = (torch.relu(low - local) + torch.relu(local - high)).norm(dim=-1)
+        near = (outside < 0.02) | pad_mask
+        signed = outside.clone()
+        began = time.perf_counter()
+        if near.any():
+            signed = signed.masked_scatter(near, geometry.signed_distance_torch(scene.obj.core_mesh, local[near]))
+        geometry_time[0] += time.perf_counter() - began
+        return signed
+
+    # 3. close each finger until its pad meets the surface: one batched look over curl angles
+    hinge_slots = torch.tensor([rig.matrix_slot(j) for j in rig.hinge_joints])
+
+    def close_fingers(rotations: torch.Tensor, moved_transl: torch.Tensor, start: torch.Tensor, curls: torch.Tensor) -> torch.Tensor:
+        """(K, H) hinge angles: per finger, ``start`` (K, H) plus the curl from ``curls`` (C,)
+        whose pad is nearest the surface without the finger going in; the hinges' own rotations
+        in ``rotations`` are replaced."""
+        with torch.no_grad():
+            trial = rotations.repeat_interleave(len(curls), 0)
+            angles = start.repeat_interleave(len(curls), 0) + curls.repeat(count)[:, None]
+            bent = initial[:, hinge_slots].repeat_interleave(len(curls), 0) @ axis_angle_to_matrix(angles[..., None] * rig.hinge_axes)
+            trial = trial.index_copy(1, hinge_slots, bent)
+            joints_trial, hand_trial = posing(moved_transl.repeat_interleave(len(curls), 0), trial)
+            joints_trial = joints_trial.reshape(count, len(curls), *joints_trial.shape[1:])
+            signed_trial = signed_distance_world(hand_trial).reshape(count, len(curls), -1)
+            chosen = torch.zeros(count, len(FINGERS))
+            placed = []  # (K, n, 3) bone points of the fingers already closed
+            # fingers are closed one after another, each kept a finger's width from those before
+            for number in (1, 2, 3, 4, 0):
+                name = FINGERS[number]
+                pad = signed_trial[..., rig.pad_vertex_ids[name]].min(-1).values
+                depth = torch.relu(-signed_trial[..., rig.finger_of_vertex == number]).amax(-1)
+                cost = (pad - 0.0005).abs() + 4.0 * depth + 0.001 * curls.abs()
+                bones = joints_trial[:, :, rig.finger_chains[name][1:]]
+                if placed:
+                    others = torch.cat(placed, dim=1)
+                    gap = (bones[:, :, :, None] - others[:, None, None]).norm(dim=-1).amin((-1, -2))
+                    cost = cost + 4.0 * torch.relu(0.014 - gap)
+                best = cost.argmin(1)
+                chosen[:, number] = curls[best]
+                placed.append(bones[torch.arange(count), best])
+            return start + chosen[:, rig.hinge_finger]
+
+    variables["hinge"] = close_fingers(
+        initial, transl, torch.zeros(count, len(rig.hinge_joints)), torch.linspace(0.0, 1.5, settings.curl_samples)
+    ).requires_grad_(True)
+
+    table_radius = torch.tensor([rig.table_clearance.get(j, 0.1) for j in rig.body_joint_ids])
+    with torch.no_grad():
+        joints_initial, _ = posing(*pose_matrices(), hand=False)
+    feet_centre0 = joints_initial[:, rig.foot_joint_ids, :2].mean(1)
+
+    def losses() -> dict[str, torch.Tensor]:
+        moved_transl, rotations = pose_matrices()
+        joints, hand = posing(moved_transl, rotations)
+        centre, normal, fingers, _ = palm_frame(joints, rig.wrist, rig.finger_bases)
+        terms = {
+            "palm": 0.3 * ((centre - targets["centre"]) ** 2).sum(-1) / 0.01**2,
+            "palm_normal": 10.0 * (1.0 - (normal * targets["normal"]).sum(-1)),
+            "palm_fingers": 2.0 * (1.0 - (fingers * targets["fingers"]).sum(-1)),
+            "prior": 2.0 * (variables["free"] ** 2).sum((-1, -2)),
+            "hinge_limits": 100.0 * (torch.relu(variables["hinge"] - 1.6) ** 2 + torch.relu(-0.1 - variables["hinge"]) ** 2).sum(-1),
+        }
+        body_points = joints[:, rig.body_joint_ids]
+        feet_centre = feet_centre0 + variables["root_xy"]
+        offset = body_points[..., :2].mean(-2) - feet_centre
+        terms["balance"] = torch.relu(offset.norm(dim=-1) - 0.1) ** 2 / 0.01**2
+        if scene.table is not None:
+            table_sd = scene.table.signed_distance(body_points, scene.ground_z)
+            terms["table"] = (torch.relu(table_radius - table_sd) ** 2).sum(-1) / 0.01**2
+            hand_table = scene.table.signed_distance(hand, scene.ground_z)
+            terms["hand_table"] = (torch.relu(0.002 - hand_table) ** 2).sum(-1) / 0.002**2
+        terms["finger_overlap"] = _finger_overlap(joints, rig) / 0.002**2
+        signed = signed_distance_world(hand)
+        pads = torch.stack(
+            [signed[:, rig.pad_vertex_ids[name]].min(-1).values for name in CONTACT_FINGERS], dim=-1
+        )
+        terms["contact"] = (torch.relu(pads) ** 2).sum(-1) / 0.002**2
+        terms["penetration"] = (torch.relu(0.0005 - signed) ** 2).sum(-1) / 0.001**2
+        return terms
+
+    optimizer = torch.optim.Adam(
+        [
+            # a shoulder turn of 0.004 rad moves the hand 2-3 mm: the arm must take small steps
+            {"params": [variables["free"]], "lr": settings.learning_rate * 0.1},
+            {"params": [variables["root_xy"]], "lr": settings.learning_rate * 0.02},
+            {"params": [variables["hinge"]], "lr": settings.learning_rate * 0.5},
+        ]
+    )
+    history = []
+    steps = 0
+    for _ in range(settings.grasp_steps):
+        optimizer.zero_grad()
+        total = sum(losses().values()).sum()
+        total.backward()
+        optimizer.step()
+        history.append(float(total.detach()))
+        steps += 1
+
+    # 5. a last fine closing of each finger from where the refinement left it
+    with torch.no_grad():
+        moved_transl, rotations = pose_matrices()
+        variables["hinge"] = close_fingers(
+            rotations, moved_transl, variables["hinge"].detach(), torch.linspace(-0.15, 0.25, settings.curl_samples)
+        )
+        terms = losses()
+    scores = (terms["contact"] + terms["penetration"] + terms["palm"] + terms.get("table", 0.0)).tolist()
+    if not np.all(np.isfinite(scores)):
+        raise FloatingPointError("the grasp optimisation produced NaN; please report the scene and seed")
+    best = int(np.argmin(scores))
+    with torch.no_grad():
+        transl, rotations = pose_matrices()
+        pose = Pose.from_matrices(transl[best], rotations[best], body_count)
+        # the final numbers come from the body model's own forward, not from the cached path
+        output = body_model.forward(pose, shape)
+    joints = output.joints.detach()
+    hand_vertices = output.hand_vertices.detach()
+    report = _measure(
+        scene, rig, body_model, joints, hand_vertices, targets["centre"][best], frames, best, scores,
+        steps, history, started, geometry_time[0],
+    )
+    return GraspTarget(pose=pose, joints=joints, hand_vertices=hand_vertices, frames=frames, report=report)
+
+
+def _turn_xy(vector_xy: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """(2,) vector turned by each of (K,) yaw angles about z -> (K, 2)."""
+    cos, sin = torch.cos(yaw), torch.sin(yaw)
+    return torch.stack([cos * vector_xy[0] - sin * vector_xy[1], sin * vector_xy[0] + cos * vector_xy[1]], dim=-1)
+
+
+def _rotation_about(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotations by ``angle`` (...) about the unit ``axis`` (3,)."""
+    return axis_angle_to_matrix(angle[..., None] * axis)
+
+
+def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_length) -> torch.Tensor:
+    """Closed-form reach: (K, slots, 3, 3) local rotations with the body turned by ``yaw`` (K,),
+    the spine leaned forward as little as lets the shoulder reach the wrist target, the arm solved
+    by two-bone IK (elbow towards a pole below and behind it) and the wrist turned so the palm
+    frame matches ``targets`` exactly when the wrist target is reachable."""
+    from pykin_grasp import geometry
+
+    count = transl.shape[0]
+    shoulder, elbow, wrist = (int(j) for j in body_model.arm_chain)
+    standing = rig.standing.rotation_matrices()
+    cos, sin, zero, one = torch.cos(yaw), torch.sin(yaw), torch.zeros_like(yaw), torch.ones_like(yaw)
+    turn = torch.stack([cos, -sin, zero, sin, cos, zero, zero, zero, one], dim=-1).reshape(count, 3, 3)
+    rotations = standing.expand(count, -1, -1, -1).clone()
+    rotations[:, 0] = turn @ standing[0]
+    lean_axis = torch.linalg.cross(torch.tensor([0.0, 0.0, 1.0]), forward_rest)
+    lean_axis = lean_axis / lean_axis.norm()
+    spine_slots = [rig.matrix_slot(j) for j in rig.spine_joints]
+
+    def wrist_goal(joints, world, repeat=1):
+        """Wrist target and world wrist rotation that put the palm frame on the target."""
+        centre, normal, fingers, thumb = palm_frame(joints, rig.wrist, rig.finger_bases)
+        current = torch.stack([normal, fingers, thumb], dim=-1)
+        wanted = torch.stack([targets["normal"], targets["fingers"], targets["thumb"]], dim=-1)
+        wanted = wanted.repeat_interleave(repeat, 0)
+        turn_hand = wanted @ current.transpose(-1, -2)
+        goal_rotation = turn_hand @ world[:, wrist]
+        goal_position = targets["centre"].repeat_interleave(repeat, 0) - (turn_hand @ (centre - joints[:, wrist])[..., None])[..., 0]
+        return goal_position, goal_rotation
+
+    leans = torch.linspace(0.0, 1.1, 12)
+    trial = rotations[:, None].repeat(1, len(leans), 1, 1, 1)
+    for slot in spine_slots:
+        trial[:, :, slot] = _rotation_about(lean_axis, leans / len(spine_slots))[None] @ trial[:, :, slot]
+    with torch.no_grad():
+        joints, world = rig.posing(transl.repeat_interleave(len(leans), 0), trial.flatten(0, 1), world_rotations=True)
+        goal_position, _ = wrist_goal(joints, world, repeat=len(leans))
+        reach = (joints[:, shoulder] - goal_position).norm(dim=-1).reshape(count, len(leans))
+    fits = reach <= 0.92 * arm_length
+    chosen = torch.where(fits.any(1), fits.float().argmax(1), reach.argmin(1))
+    rotations = trial[torch.arange(count), chosen]
+
+    with torch.no_grad():
+        joints, world = rig.posing(transl, rotations, world_rotations=True)
+        goal_position, _ = wrist_goal(joints, world)
+        down_back = torch.tensor([0.0, 0.0, -0.3]) - 0.15 * _turned(forward_rest, yaw)
+        pole = joints[:, elbow] + down_back
+        solution = geometry.two_bone_ik(
+            joints[:, shoulder].double().numpy(), joints[:, elbow].double().numpy(),
+            joints[:, wrist].double().numpy(), goal_position.double().numpy(), pole=pole.double().numpy(),
+        )
+        upper = torch.as_tensor(solution.root_rotation, dtype=torch.float32)
+        lower = torch.as_tensor(solution.mid_rotation, dtype=torch.float32)
+        parent = body_model.parents[shoulder]
+        shoulder_world = upper @ world[:, shoulder]
+        elbow_world = lower @ world[:, elbow]
+        rotations[:, rig.matrix_slot(shoulder)] = world[:, parent].transpose(-1, -2) @ shoulder_world
+        rotations[:, rig.matrix_slot(elbow)] = shoulder_world.transpose(-1, -2) @ elbow_world
+        # the palm frame measured after the arm moved, so the wrist turn is exact
+        joints, world = rig.posing(transl, rotations, world_rotations=True)
+        _, goal_rotation = wrist_goal(joints, world)
+        rotations[:, rig.matrix_slot(wrist)] = world[:, elbow].transpose(-1, -2) @ goal_rotation
+    return rotations
+
+
+def _turned(vector: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """(3,) vector turned about z by each of (K,) yaws -> (K, 3)."""
+    xy = _turn_xy(vector[:2], yaw)
+    return torch.cat([xy, vector[2].expand(len(yaw), 1)], dim=-1)
+
+
+def _finger_overlap(joints: torch.Tensor, rig: GraspRig, radius: float = 0.008) -> torch.Tensor:
+    """(K,) sum of squared overlaps of spheres (radius m) along different fingers' bones."""
+    names = list(rig.finger_chains)
+    samples = []
+    for name in names:
+        chain = joints[:, rig.finger_chains[name][1:]]
+        midpoints = 0.5 * (joints[:, rig.finger_chains[name][:-1]] + chain)
+        samples.append(torch.cat([chain, midpoints], dim=1))
+    total = torch.zeros(joints.shape[0])
+    for a in range(len(names)):
+        for b in range(a + 1, len(names)):
+            distance = torch.cdist(samples[a], samples[b])
+            total = total + (torch.relu(2 * radius - distance) ** 2).sum((-1, -2))
+    return total
+
+
+def _body_right(joints: torch.Tensor, body_model) -> np.ndarray:
+    """Unit vector from the left hip to the right hip (the body's right) at the standing pose."""
+    left_hip = int(body_model.leg_chains[0][0])
+    right_hip = int(body_model.leg_chains[1][0])
+    right = (joints[right_hip] - joints[left_hip]).numpy().astype(np.float64)
+    right[2] = 0.0
+    return right / np.linalg.norm(right)
+
+
+def _in_heading_frame(vector_xy: np.ndarray, yaw: float) -> np.ndarray:
+    """World xy vector -> (along the body's right, along its forward) for a body facing ``yaw``."""
+    forward = np.array([-np.sin(yaw), np.cos(yaw)])
+    right = np.array([forward[1], -forward[0]])
+    return np.array([vector_xy @ right, vector_xy @ forward])
+
+
+def _clear_of_table(scene: Scene, root_xy: np.ndarray, heading: np.ndarray, clearance: float = 0.22) -> np.ndarray:
+    """Step back along ``heading`` until the root is ``clearance`` m from the table box."""
+    if scene.table is None:
+        return root_xy
+    height = scene.ground_z + scene.table.height - 0.02
+    for _ in range(40):
+        probe = torch.tensor([[root_xy[0], root_xy[1], height]], dtype=torch.float64)
+        distance = float(scene.table.signed_distance(probe, scene.ground_z))
+        if distance >= clearance:
+            break
+        root_xy = root_xy - heading * max(clearance - distance, 0.01)
+    return root_xy
+
+
+def _check_reach(scene: Scene, rig: GraspRig, shoulder: int, elbow: int, wrist: int) -> None:
+    joints = rig.standing_joints
+    arm = float((joints[shoulder] - joints[elbow]).norm() + (joints[elbow] - joints[wrist]).norm())
+    low, high = scene.object_mesh().bounds[:, 2]
+    top_reach = float(joints[shoulder, 2]) + arm
+    knee_height = 0.3 * float(joints[:, 2].max())
+    if low > top_reach:
+        raise ValueError(
+            f"object out of reach: its bottom is at {low:.2f} m, above the {top_reach:.2f} m a standing "
+            "character reaches with a stretched arm"
+        )
+    if high < knee_height:
+        raise ValueError(
+            f"object out of reach: its top is at {high:.2f} m, below knee height ({knee_height:.2f} m); "
+            "a standing grasp cannot reach it (crouching is not modelled)"
+        )
+
+
+def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames, best, scores, steps, history, started, geometry_time) -> GraspReport:
+    hand_np = hand_vertices.numpy().astype(np.float64)
+    began = time.perf_counter()
+    contact = measure.contact_distances_mm(scene, hand_np, rig.pad_vertex_ids)
+    signed = scene.obj.core_mesh.signed_distance(np.ascontiguousarray(measure.hand_in_object_frame(scene, hand_np)))
+    geometry_time += time.perf_counter() - began
+    hand_faces = np.asarray(body_model.hand_faces)
+    voxel = measure.penetration_volume_voxel_cm3(scene, hand_np, hand_faces)
+    exact = measure.penetration_volume_exact_cm3(scene, hand_np, hand_faces)
+    in_contact = sum(contact[name] <= CONTACT_TOLERANCE_MM for name in CONTACT_FINGERS)
+    feet_now = joints[rig.foot_joint_ids, 2]
+    feet_standing = rig.standing_joints[rig.foot_joint_ids, 2]
+    foot_error = float((feet_now - feet_standing).abs().max())
+    if scene.table is not None:
+        clearance = float(scene.table.signed_distance(joints[rig.body_joint_ids].double(), scene.ground_z).min())
+    else:
+        clearance = float("inf")
+    centre, _, _, _ = palm_frame(joints, rig.wrist, rig.finger_bases)
+    palm_error = float((centre - palm_target).norm())
+    tail = history[-10:]
+    converged = len(tail) >= 2 and abs(tail[0] - tail[-1]) <= 1e-3 * max(abs(tail[0]), 1e-9) * len(tail)
+    return GraspReport(
+        contact_mm=contact,
+        fingers_in_contact=int(in_contact),
+        penetration_voxel_cm3=voxel,
+        penetration_exact_cm3=exact,
+        max_penetration_mm=float(max(0.0, -signed.min()) * 1000.0),
+        foot_height_error_m=foot_error,
+        table_clearance_m=clearance,
+        palm_error_m=palm_error,
+        time_s=time.perf_counter() - started,
+        geometry_time_s=geometry_time,
+        iterations=steps,
+        converged=bool(converged),
+        reached=bool(in_contact >= 3 and not exact >= 1.5 and clearance > 0.0),
+        candidate=best,
+        candidate_kind=frames.kinds[best],
+        candidate_scores=[float(s) for s in scores],
+    )

@@ -1,0 +1,156 @@
+"""Target grasp poses on procedural objects: contact, penetration, feet, table, determinism.
+
+Every number checked here is recomputed from the final pose with an independent tool (trimesh for
+distances, manifold3d for the exact volume, python-fcl for the table), not read from the report.
+"""
+
+import fcl
+import manifold3d
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from pykin_grasp import grasp, objects
+from pykin_grasp.grasp.rig import CONTACT_FINGERS
+
+# (object, object seed, direction from the character (rad), table height (m), object yaw (rad)):
+# tables from 0.52 to 0.99 m, objects ahead, to the left and to the right of the character
+CASES = [
+    ("mug", 0, 0.33, 0.66, -2.88),
+    ("bottle", 1, -1.16, 0.99, 2.59),
+    ("bowl", 3, 1.04, 0.99, -3.12),
+    ("box", 4, 0.86, 0.52, 1.44),
+    ("apple", 6, -0.48, 0.75, -2.96),
+    ("camera", 9, 1.15, 0.91, 0.95),
+]
+
+
+@pytest.fixture(scope="module")
+def results(anny_body):
+    torch.set_num_threads(1)
+    out = {}
+    for name, object_seed, direction, height, yaw in CASES:
+        scene = objects.place_on_table(objects.load(name, seed=object_seed), distance=1.0, direction=direction, height=height, yaw=yaw)
+        out[name] = (scene, grasp.target_pose(anny_body, scene, seed=0))
+    return out
+
+
+def _pad_distances_mm(scene, target, anny_body):
+    """Per contact finger, the trimesh distance (mm) of its pad to the surface, 0 if a pad vertex is inside."""
+    from pykin_grasp.grasp.target import _rig_for
+
+    rig = _rig_for(anny_body, anny_body.default_shape())
+    mesh = scene.object_mesh()
+    hand = target.hand_vertices.numpy().astype(np.float64)
+    distances = {}
+    for name in CONTACT_FINGERS:
+        pad = hand[rig.pad_vertex_ids[name]]
+        _, distance, _ = trimesh.proximity.closest_point(mesh, pad)
+        inside = mesh.contains(pad)
+        distances[name] = 0.0 if inside.any() else float(distance.min() * 1000)
+    return distances
+
+
+@pytest.mark.parametrize("case", [case[0] for case in CASES])
+def test_at_least_three_fingers_touch_the_object(case, results, anny_body):
+    scene, target = results[case]
+    distances = _pad_distances_mm(scene, target, anny_body)
+    touching = [name for name, distance in distances.items() if distance <= 5.0]
+    assert len(touching) >= 3, distances
+    assert target.report.fingers_in_contact == len(touching)
+    for name in CONTACT_FINGERS:
+        assert target.report.contact_mm[name] == pytest.approx(distances[name], abs=0.05)
+
+
+@pytest.mark.parametrize("case", [case[0] for case in CASES])
+def test_hand_barely_enters_the_object(case, results, anny_body):
+    scene, target = results[case]
+    hand = manifold3d.Manifold(manifold3d.Mesh(
+        vert_properties=target.hand_vertices.numpy().astype(np.float32),
+        tri_verts=anny_body.hand_faces.numpy().astype(np.uint32)))
+    world_object = scene.object_mesh()
+    solid = manifold3d.Manifold(manifold3d.Mesh(
+        vert_properties=world_object.vertices.astype(np.float32), tri_verts=world_object.faces.astype(np.uint32)))
+    exact_cm3 = (hand ^ solid).volume() * 1e6
+    assert exact_cm3 < 1.5
+    assert target.report.penetration_exact_cm3 == pytest.approx(exact_cm3, abs=0.01)
+    assert target.report.penetration_voxel_cm3 < 3.0
+
+
+@pytest.mark.parametrize("case", [case[0] for case in CASES])
+def test_feet_stay_on_the_ground_and_the_body_clear_of_the_table(case, results, anny_body):
+    scene, target = results[case]
+    standing = anny_body.forward(anny_body.standing_pose()).joints
+    feet = list(anny_body.feet)
+    np.testing.assert_allclose(target.joints[feet, 2].numpy(), standing[feet, 2].numpy(), atol=0.01)
+    assert target.report.foot_height_error_m < 0.01
+    table = scene.table
+    box = fcl.CollisionObject(fcl.Box(*(2 * table.half_extents())), fcl.Transform(table.transform()[:3, :3], table.transform()[:3, 3]))
+    hand_joints = set(anny_body.hand_joints) | {finger.tip for finger in anny_body.fingers}
+    wrist = anny_body.arm_chain[2]
+    for joint in range(target.joints.shape[0]):
+        if joint in hand_joints or joint == wrist:
+            continue
+        probe = fcl.CollisionObject(fcl.Sphere(0.02), fcl.Transform(target.joints[joint].numpy().astype(np.float64)))
+        assert not fcl.collide(probe, box, fcl.CollisionRequest(), fcl.CollisionResult()), anny_body.joint_names[joint]
+
+
+@pytest.mark.parametrize("case", [case[0] for case in CASES])
+def test_pose_is_finite_and_reported_as_reached(case, results):
+    _, target = results[case]
+    for field in target.pose._fields():
+        assert torch.isfinite(field).all()
+    assert torch.isfinite(target.joints).all() and torch.isfinite(target.hand_vertices).all()
+    assert target.report.reached
+    assert 0 <= target.report.candidate < len(target.frames)
+    assert target.report.geometry_time_s <= target.report.time_s
+
+
+def test_fingers_do_not_pass_through_each_other(results, anny_body):
+    for _, target in results.values():
+        chains = [list(finger.joints) + [finger.tip] for finger in anny_body.fingers]
+        for a in range(len(chains)):
+            for b in range(a + 1, len(chains)):
+                gaps = torch.cdist(target.joints[chains[a][1:]], target.joints[chains[b][1:]])
+                # bone centre lines closer than about a finger's width would mean skins passing through
+                assert gaps.min() > 0.010
+
+
+def test_the_pose_is_the_body_models_own(results, anny_body):
+    _, target = results["mug"]
+    again = anny_body.forward(target.pose)
+    torch.testing.assert_close(again.joints, target.joints)
+    torch.testing.assert_close(again.hand_vertices, target.hand_vertices)
+
+
+def test_same_seed_same_pose(anny_body, results):
+    scene, first = results["box"]
+    again = grasp.target_pose(anny_body, scene, seed=0)
+    torch.testing.assert_close(again.pose.to_vector(), first.pose.to_vector(), atol=0, rtol=0)
+
+
+def test_object_out_of_reach_raises_or_is_flagged(anny_body):
+    mug = objects.load("mug")
+    high = objects.place_on_table(mug, distance=1.0, direction=0.0, height=2.6, yaw=0.0)
+    with pytest.raises(ValueError, match="out of reach"):
+        grasp.target_pose(anny_body, high, seed=0)
+    low = objects.Scene(mug, objects.yaw_transform(0.0, (0.0, 0.8, 0.0)))
+    with pytest.raises(ValueError, match="out of reach"):
+        grasp.target_pose(anny_body, low, seed=0)
+    # far behind the near edge of a deep table: a best effort, flagged
+    deep = objects.Table(height=0.9, size=(1.0, 2.0), center=(0.0, 1.5))
+    behind = objects.Scene(mug, objects.yaw_transform(0.0, (0.0, 1.6, 0.9)), table=deep)
+    target = grasp.target_pose(anny_body, behind, seed=0, settings=grasp.GraspSettings(grasp_steps=5))
+    assert not target.report.reached
+    assert torch.isfinite(target.joints).all()
+
+
+def test_bad_input_raises(anny_body):
+    scene = objects.place_on_table(objects.load("can"), distance=1.0, direction=0.0, height=0.8, yaw=0.0)
+    with pytest.raises(TypeError, match="objects.Scene"):
+        grasp.target_pose(anny_body, scene.obj)
+    with pytest.raises(TypeError, match="init_pose"):
+        grasp.target_pose(anny_body, scene, init_pose=np.zeros(3))
+    with pytest.raises(ValueError, match="shape"):
+        grasp.target_pose(anny_body, scene, shape=torch.full((1, anny_body.shape_size), float("nan")))
