@@ -259,7 +259,7 @@ _EXTRA_COLUMNS = (
     ("foot pen./float (cm)", None, None),
     ("bone drift (mm)", "bone_drift_mean_mm", "{:.3f}"),
     ("jerk (m/s3)", "jerk_m_s3", "{:.1f}"),
-    ("fingertip |d| (mm)", "fingertip_abs_distance_mm", "{:.1f}"),
+    ("fingertip dist. (mm)", "fingertip_abs_distance_mm", "{:.1f}"),
     ("sequences", "sequences", "{}"),
 )
 
@@ -416,8 +416,8 @@ def evaluate(
         methods: a name in :data:`METHODS`, a callable, or a list of them.
         body_model: the ``body.BodyModel`` of the pose vectors.
         object_for: name -> ``objects.GraspObject`` in its own frame (for V1/V5/V10 and
-            fingertip distances); default ``objects.load`` (cached). None results in those
-            columns left empty only when it returns None.
+            fingertip distances); default ``objects.load`` (cached). Where it returns None
+            those columns stay empty (NaN).
         fps: frames per second of the sequences.
         pitch: voxel pitch of INTER-VOLUME, metres. exact: also the manifold3d volumes.
         device: where the methods run (named in the TIME column).
