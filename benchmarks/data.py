@@ -1,0 +1,126 @@
+"""Procedural grasp-motion data: how fast it is made, and what its motion is like.
+
+Times the generator on this machine — the target pose of each group (``grasp.target_pose``,
+shared by ``--starts`` sequences) and the motion synthesis of each sequence — and prints the
+sequences per minute that gives (target >= 200 / min on a 2-core CPU). No published tool makes
+this kind of data, so the reference line is the paper's naive input on the same start/target
+pairs: lerp of the translation + slerp of every joint (``metrics.harness.interpolate_poses``),
+at the same length. Both are scored with the project's metrics: SKATING (cm/s) and the skating
+ratio, foot-ground penetration (cm), and hand-object penetration at the last frame (INTER-VOLUME
+V1, voxel and exact, cm^3; the last frame is the target pose in both).
+
+    python benchmarks/data.py [--groups 3] [--starts 8] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+import torch
+
+
+def machine() -> str:
+    return f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, torch {torch.__version__}".replace("  ", " ")
+
+
+def score(body_model, X: np.ndarray, shape: torch.Tensor, rest_foot_height: float) -> dict[str, float]:
+    from pykin_grasp import body, metrics
+
+    pose = body.Pose.from_vector(torch.as_tensor(X, dtype=torch.float32), body_model)
+    with torch.no_grad():
+        joints = body_model.forward(pose, shape).joints.numpy()
+    feet = joints[:, list(body_model.feet)]
+    skating = metrics.skating(feet)
+    ground = metrics.foot_ground(feet, rest_height=rest_foot_height)
+    return {"skating_cm_s": skating.speed_cm_s, "skating_ratio": skating.ratio, "foot_penetration_cm": ground.penetration_cm}
+
+
+def last_frame_penetration(body_model, item: dict) -> tuple[float, float]:
+    from pykin_grasp import body, metrics, objects
+
+    pose = body.Pose.from_vector(torch.as_tensor(item["X"][-1:], dtype=torch.float32), body_model)
+    with torch.no_grad():
+        hand = body_model.forward(pose, torch.as_tensor(item["shape"])).hand_vertices.double().numpy()
+    object_pose = item["object_pose"].astype(np.float64)
+    hand_in_object = (hand - object_pose[:3, 3]) @ object_pose[:3, :3]
+    volume = metrics.inter_volume(hand_in_object, body_model.hand_faces.numpy(), objects.load(item["object_name"]))
+    return volume.v1_cm3, volume.exact_v1_cm3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--groups", type=int, default=3, help="target poses to solve (default 3)")
+    parser.add_argument("--starts", type=int, default=8, help="sequences per target pose (default 8)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    from pykin_grasp.data import procedural
+    from pykin_grasp.data.storage import sequence_seed
+    from pykin_grasp.metrics.harness import interpolate_poses
+
+    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    settings = procedural.ProceduralSettings(starts_per_target=args.starts)
+    started = time.perf_counter()
+    body_model = procedural.load_body_model(settings)
+    print(f"machine: {machine()}")
+    print(f"body model {settings.body} loaded in {time.perf_counter() - started:.1f} s (once per process, not counted)")
+
+    group_s, sequence_s, interp_s, items, reached = [], [], [], [], 0
+    wall = time.perf_counter()
+    for g in range(args.groups):
+        t0 = time.perf_counter()
+        group = procedural.make_grasp_scene(body_model, sequence_seed(args.seed, g * args.starts), settings)
+        group_s.append(time.perf_counter() - t0)
+        reached += bool(group.target.report.reached)
+        for k in range(args.starts):
+            t0 = time.perf_counter()
+            item = procedural.make_sequence(body_model, group, sequence_seed(args.seed, g * args.starts + k), settings)
+            sequence_s.append(time.perf_counter() - t0)
+            items.append(item)
+    wall = time.perf_counter() - wall
+    for item in items:
+        t0 = time.perf_counter()
+        naive = interpolate_poses(item["X"][0], item["X"][-1], torch.linspace(0, 1, item["length"], dtype=torch.float32), body_model)
+        interp_s.append(time.perf_counter() - t0)
+        item["interp_X"] = naive.numpy()
+
+    per_group = statistics.median(group_s)
+    per_sequence = statistics.median(sequence_s)
+    per_interp = statistics.median(interp_s)
+    amortised = per_group / args.starts + per_sequence
+    print(f"\n{len(items)} sequences ({args.groups} target poses x {args.starts} starts), {reached}/{args.groups} targets reached")
+    print(f"{'stage':<44}{'median':>12}")
+    print(f"{'target pose + scene, per group':<44}{per_group * 1e3:>10.0f} ms")
+    print(f"{'motion synthesis, per sequence':<44}{per_sequence * 1e3:>10.1f} ms")
+    print(f"{'peer: lerp+slerp in-between, per sequence':<44}{per_interp * 1e3:>10.2f} ms   (synthesis / peer = {per_sequence / per_interp:.2f}x)")
+    print(f"sequences per minute, amortised medians:   {60 / amortised:7.0f}  (target >= 200)")
+    print(f"sequences per minute, synthesis alone:     {60 / per_sequence:7.0f}")
+    print(f"sequences per minute, this run's wall time:{60 * len(items) / wall:7.0f}")
+
+    rows = {"procedural data": [], "peer: lerp+slerp": []}
+    penetration = []
+    lengths = []
+    for item in items:
+        shape = torch.as_tensor(item["shape"])
+        with torch.no_grad():  # the foot joint's height when this character stands flat
+            rest_foot = float(body_model.forward(body_model.standing_pose(shape), shape).joints[list(body_model.feet), 2].mean())
+        rows["procedural data"].append(score(body_model, item["X"], shape, rest_foot))
+        rows["peer: lerp+slerp"].append(score(body_model, item["interp_X"], shape, rest_foot))
+        penetration.append(last_frame_penetration(body_model, item))
+        lengths.append(item["length"] / 30)
+    print(f"\nlength: median {statistics.median(lengths):.2f} s, range {min(lengths):.2f}-{max(lengths):.2f} s")
+    print(f"{'motion':<20}{'SKATING cm/s':>14}{'skate ratio':>13}{'foot pen. cm':>14}")
+    for name, values in rows.items():
+        mean = {key: float(np.mean([v[key] for v in values])) for key in values[0]}
+        print(f"{name:<20}{mean['skating_cm_s']:>14.2f}{mean['skating_ratio']:>13.3f}{mean['foot_penetration_cm']:>14.2f}")
+    voxel, exact = np.array(penetration, dtype=float).T
+    print(f"last-frame hand-object penetration (= the target pose's): V1 voxel median {np.median(voxel):.2f} cm^3 (max {voxel.max():.2f}), exact median {np.nanmedian(exact):.2f} cm^3")
+
+
+if __name__ == "__main__":
+    main()
