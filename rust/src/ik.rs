@@ -428,8 +428,9 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
         let lower = sub(end, mid);
         let upper_length = norm(upper);
         let lower_length = norm(lower);
+        let inverse_lower = 1.0 / lower_length;
         let upper_dir = scale(upper, 1.0 / upper_length);
-        let lower_dir = scale(lower, 1.0 / lower_length);
+        let lower_dir = scale(lower, inverse_lower);
         let root_to_end = sub(end, root);
         let root_to_end_length = norm(root_to_end);
         let old_x = scale(root_to_end, 1.0 / root_to_end_length);
@@ -463,7 +464,8 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
         let new_upper_dir = add(scale(axis, cos_root), scale(bend, sin_root));
         let new_mid = add(root, scale(new_upper_dir, upper_length));
         let new_end = add(root, scale(axis, reach));
-        let new_lower_dir = unit(sub(new_end, new_mid));
+        // |new_end - new_mid| is the lower bone's length by construction: no square root.
+        let new_lower_dir = scale(sub(new_end, new_mid), inverse_lower);
         let old_normal = cross(old_x, old_y);
         let new_normal = cross(axis, bend);
         let root_rotation = frame_rotation(upper_dir, old_normal, new_upper_dir, new_normal);
@@ -513,14 +515,22 @@ fn solve_task<T: IkScalar, const POLE: bool>(chains: &Chains<'_, T>, out: &mut T
         let end = &mut out.end[3 * local0..3 * (local0 + LANES)];
         let root_rotation = &mut out.root_rotation[9 * local0..9 * (local0 + LANES)];
         let mid_rotation = &mut out.mid_rotation[9 * local0..9 * (local0 + LANES)];
+        // Convert the whole block first (vectorised), then interleave: converting value by
+        // value while interleaving cost more than the solve.
+        let mut converted = [[T::from_f64(0.0); LANES]; 24];
+        for k in 0..24 {
+            for l in 0..LANES {
+                converted[k][l] = T::from_f64(lanes.values[k][l]);
+            }
+        }
         for l in 0..LANES {
             for axis in 0..3 {
-                mid[3 * l + axis] = T::from_f64(lanes.values[axis][l]);
-                end[3 * l + axis] = T::from_f64(lanes.values[3 + axis][l]);
+                mid[3 * l + axis] = converted[axis][l];
+                end[3 * l + axis] = converted[3 + axis][l];
             }
             for k in 0..9 {
-                root_rotation[9 * l + k] = T::from_f64(lanes.values[6 + k][l]);
-                mid_rotation[9 * l + k] = T::from_f64(lanes.values[15 + k][l]);
+                root_rotation[9 * l + k] = converted[6 + k][l];
+                mid_rotation[9 * l + k] = converted[15 + k][l];
             }
         }
         out.reached[local0..local0 + LANES].copy_from_slice(&lanes.reached);
