@@ -5,7 +5,7 @@ The training and refinement loops only need joints and the hand, so the project 
 the bones those depend on and skins only the hand's vertices (float32). Anny's forward is run
 one sequence (60 poses) at a time, which is how it fits in memory; its times are summed.
 
-    python benchmarks/body.py [--sequences 64] [--frames 60] [--repeats 5]
+    python benchmarks/body.py [--sequences 64] [--frames 60] [--repeats 5] [--threads 1]
 """
 
 from __future__ import annotations
@@ -48,7 +48,13 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--peer-repeats", type=int, default=3)
+    parser.add_argument(
+        "--threads", type=int, default=1,
+        help="torch threads for both (default 1: on shared cores, spinning worker threads "
+        "make every multi-threaded timing swing several-fold)",
+    )  # fmt: skip
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
 
     body_model = body.load("anny")
     import anny

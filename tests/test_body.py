@@ -44,7 +44,8 @@ def test_bone_lengths_are_the_same_in_every_pose(anny_body, seed):
     joints = anny_body.forward(random_pose(anny_body, (2, 3), seed=seed, scale=1.0), shapes).joints
     lengths = torch.linalg.norm(joints[..., 1:, :] - joints[..., anny_body.parents[1:], :], dim=-1)
     expected = anny_body.bone_lengths(shapes)[:, None].expand_as(lengths)
-    torch.testing.assert_close(lengths, expected, atol=2e-6, rtol=0)
+    # float32 chains of ~15 rotations, metres-large coordinates: ~1e-6 m round-off.
+    torch.testing.assert_close(lengths, expected, atol=1e-5, rtol=0)
 
 
 def test_shapes_change_bone_lengths(anny_body):

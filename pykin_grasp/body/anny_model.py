@@ -27,7 +27,7 @@ import time
 import torch
 
 from pykin_grasp.body import kinematics
-from pykin_grasp.body.model import BODY_ROLES, HAND_ROLES, ROLES, TIP_ROLES, BodyModel, RestSkeleton
+from pykin_grasp.body.model import BODY_ROLES, HAND_ROLES, TIP_ROLES, BodyModel, RestSkeleton
 from pykin_grasp.body.pose import Pose
 
 logger = logging.getLogger(__name__)

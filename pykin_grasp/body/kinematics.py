@@ -86,14 +86,15 @@ def depth_levels(parents: list[int]) -> DepthLevels:
 
 
 def _matmul3(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """a @ b for stacks of 3x3 matrices, as a broadcast sum: on CPU, torch's batched matmul
-    of millions of tiny matrices is several times slower than this element-wise form."""
-    return (a[..., :, :, None] * b[..., None, :, :]).sum(-2)
+    """a @ b for stacks of 3x3 matrices as three outer products (column k of a times row k
+    of b): on the CPU, torch's batched matmul of millions of tiny matrices is several times
+    slower, and this form stores no (..., 3, 3, 3) temporary."""
+    return a[..., :, 0:1] * b[..., 0:1, :] + a[..., :, 1:2] * b[..., 1:2, :] + a[..., :, 2:3] * b[..., 2:3, :]
 
 
 def _apply3(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """a @ v for stacks of 3x3 matrices and 3-vectors, as a broadcast sum."""
-    return (a * v[..., None, :]).sum(-1)
+    """a @ v for stacks of 3x3 matrices and 3-vectors, column by column."""
+    return a[..., :, 0] * v[..., 0:1] + a[..., :, 1] * v[..., 1:2] + a[..., :, 2] * v[..., 2:3]
 
 
 def forward_kinematics(
@@ -101,8 +102,9 @@ def forward_kinematics(
     local_rotations: torch.Tensor,
     rest_offsets: torch.Tensor,
     root_position: torch.Tensor,
+    outputs: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """World rotations and head positions of every bone.
+    """World rotations and head positions of the bones.
 
     Bones come first in every tensor (bone-major layout): a level is then a contiguous block,
     and gathering parents (and its backward, a scatter-add) moves whole rows.
@@ -114,25 +116,31 @@ def forward_kinematics(
         rest_offsets: (N, ..., 3) o_c, the head of each bone in its parent's world-aligned frame
             at the identity pose, metres (the root's entry is ignored); broadcasts over (...).
         root_position: (..., 3) the root's head in the world, metres.
+        outputs: (N',) int64 bones to return, default all N in order.
     Returns:
-        world_rotations: (N, ..., 3, 3) G_c.
-        heads: (N, ..., 3) p_c, metres.
+        world_rotations: (N', ..., 3, 3) G_c.
+        heads: (N', ..., 3) p_c, metres.
     """
     device = local_rotations.device
-    rotations = local_rotations.index_select(0, levels.order.to(device))
-    offsets = rest_offsets.index_select(0, levels.order.to(device))
-    batch = torch.broadcast_shapes(rotations.shape[1:-2], offsets.shape[1:-1], root_position.shape[:-1])
-    level_rotations = [rotations[0:1].expand(1, *batch, 3, 3)]
+    sizes = [last - first for first, last in levels.slices]
+    # torch.split, not slicing: its backward is one concatenation, where each slice's would
+    # fill a zero gradient the size of the whole input.
+    rotations = local_rotations.index_select(0, levels.order.to(device)).split(sizes, dim=0)
+    offsets = rest_offsets.index_select(0, levels.order.to(device)).split(sizes, dim=0)
+    batch = torch.broadcast_shapes(local_rotations.shape[1:-2], rest_offsets.shape[1:-1], root_position.shape[:-1])
+    level_rotations = [rotations[0].expand(1, *batch, 3, 3)]
     level_heads = [root_position[None].expand(1, *batch, 3)]
-    for (first, last), parent_positions in zip(levels.slices[1:], levels.parent_positions):
+    for level, parent_positions in enumerate(levels.parent_positions, start=1):
         parent_positions = parent_positions.to(device)
         parent_rotations = level_rotations[-1].index_select(0, parent_positions)
         parent_heads = level_heads[-1].index_select(0, parent_positions)
-        level_rotations.append(_matmul3(parent_rotations, rotations[first:last]))
-        level_heads.append(parent_heads + _apply3(parent_rotations, offsets[first:last]))
-    inverse = levels.inverse.to(device)
-    world_rotations = torch.cat(level_rotations, dim=0).index_select(0, inverse)
-    heads = torch.cat(level_heads, dim=0).index_select(0, inverse)
+        level_rotations.append(_matmul3(parent_rotations, rotations[level]))
+        level_heads.append(parent_heads + _apply3(parent_rotations, offsets[level]))
+    positions = levels.inverse.to(device)
+    if outputs is not None:
+        positions = positions[outputs.to(device)]
+    world_rotations = torch.cat(level_rotations, dim=0).index_select(0, positions)
+    heads = torch.cat(level_heads, dim=0).index_select(0, positions)
     return world_rotations, heads
 
 
@@ -177,31 +185,75 @@ def linear_blend_skinning(
     return _apply3(blended[..., :3], rest_vertices) + blended[..., 3]
 
 
+@dataclass(frozen=True)
+class SkinningGroup:
+    """Consecutive vertices [first, last) and the only bones that carry any of them.
+
+    Attributes:
+        first, last: the block of vertices.
+        bones: (Ng,) int64 bone rows of the transforms.
+        weights: (last - first, Ng) their skinning weights on those bones.
+    """
+
+    first: int
+    last: int
+    bones: torch.Tensor
+    weights: torch.Tensor
+
+
+def skinning_groups(bone_weights: torch.Tensor) -> tuple[SkinningGroup, ...]:
+    """Cut (V, N) skinning weights into blocks of consecutive vertices sharing a main bone.
+
+    Each vertex has few bones of nonzero weight, so skinning a block against the union of
+    its bones does a fraction of the dense (V, N) work. Order vertices by main bone first
+    (as `BodyModel` does) for few, tight blocks.
+    """
+    main_bone = bone_weights.argmax(1)
+    breaks = (torch.nonzero(main_bone[1:] != main_bone[:-1]).flatten() + 1).tolist()
+    groups = []
+    for first, last in zip([0] + breaks, breaks + [len(main_bone)]):
+        bones = torch.nonzero((bone_weights[first:last] != 0).any(0)).flatten()
+        groups.append(SkinningGroup(first, last, bones, bone_weights[first:last, bones].clone()))
+    return tuple(groups)
+
+
 def skin_shared_rest_vertices(
-    rest_vertices: torch.Tensor, bone_weights: torch.Tensor, transforms: torch.Tensor
+    rest_vertices: torch.Tensor, groups: tuple[SkinningGroup, ...], transforms: torch.Tensor
 ) -> torch.Tensor:
-    """Linear blend skinning of many poses of the same rest vertices, as one matrix product.
+    """Linear blend skinning of many poses of the same rest vertices, as matrix products.
 
     v[b, v] = sum_k w[v, k] T[k, b] [r_v; 1] is linear in the transforms, so with
     Phi[v, (k, j)] = w[v, k] [r_v; 1]_j it is Phi (V, 4N) @ T (4N, 3 M) for the M poses of a
-    shape: no (poses, V, 12) blend is ever stored, and the backward is one more product.
-    Use `linear_blend_skinning` when the rest vertices change with the pose.
+    shape: no (poses, V, 12) blend is ever stored, and the backward is one more product. The
+    products run per `SkinningGroup`, over its own few bones. Use `linear_blend_skinning`
+    when the rest vertices change with the pose.
 
     Args:
         rest_vertices: (Bs, V, 3) rest vertices of Bs shapes, metres.
-        bone_weights: (V, N) skinning weights.
+        groups: from `skinning_groups` of the (V, N) weights; they must cover the V vertices.
         transforms: (N, Bs, M, 3, 4) bone-major transforms, M poses per shape.
     Returns:
         (Bs, M, V, 3) posed vertices, metres.
     """
     shape_count, vertex_count = rest_vertices.shape[:2]
-    bone_count, _, pose_count = transforms.shape[:3]
+    pose_count = transforms.shape[2]
     homogeneous = torch.cat([rest_vertices, torch.ones_like(rest_vertices[..., :1])], dim=-1)
-    features = (bone_weights[None, :, :, None] * homogeneous[:, :, None, :]).reshape(shape_count, vertex_count, 4 * bone_count)
-    # (N, Bs, M, 3, 4) -> (Bs, N, 4, M, 3) -> (Bs, 4N, 3M)
-    stacked = transforms.permute(1, 0, 4, 2, 3).reshape(shape_count, 4 * bone_count, 3 * pose_count)
-    posed = torch.bmm(features, stacked).reshape(shape_count, vertex_count, pose_count, 3)
-    return posed.transpose(1, 2)
+    device = transforms.device
+    # One gather for every group's bones (one scatter-add in the backward), then split.
+    group_bones = torch.cat([group.bones for group in groups]).to(device)
+    group_transforms = transforms.index_select(0, group_bones).split([len(g.bones) for g in groups], dim=0)
+    posed = []
+    for group, bone_transforms in zip(groups, group_transforms):
+        weights = group.weights.to(device=device, dtype=transforms.dtype)
+        bone_count = len(group.bones)
+        features = weights[None, :, :, None] * homogeneous[:, group.first : group.last, None, :]
+        features = features.reshape(shape_count, group.last - group.first, 4 * bone_count)
+        # (Ng, Bs, M, 3, 4) -> (Bs, Ng, 4, M, 3) -> (Bs, 4 Ng, 3 M)
+        stacked = bone_transforms.permute(1, 0, 4, 2, 3).reshape(shape_count, 4 * bone_count, 3 * pose_count)
+        posed.append(torch.bmm(features, stacked))
+    if groups[-1].last != vertex_count:
+        raise ValueError(f"the skinning groups cover {groups[-1].last} vertices, not {vertex_count}")
+    return torch.cat(posed, dim=1).reshape(shape_count, vertex_count, pose_count, 3).transpose(1, 2)
 
 
 def seal_boundary_with_fan(faces) -> "list[list[int]]":

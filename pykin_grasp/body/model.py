@@ -108,7 +108,8 @@ class BodyModel(torch.nn.Module):
         leg_chains: ((hip, knee, ankle, foot) left, (hip, knee, ankle, foot) right).
         arm_chain: (shoulder, elbow, wrist) of the right arm.
         fingers: thumb..pinky, each a `Finger`.
-        hand_vertex_ids: (Vh,) int64 indices of the right-hand vertices in the full mesh.
+        hand_vertex_ids: (Vh,) int64 indices of the right-hand vertices in the full mesh
+            (grouped by the bone that carries them most).
         hand_faces: (Fh, 3) int64 watertight triangles over the hand vertices (indices into
             `hand_vertex_ids`), the wrist opening sealed by a fan (no vertex added).
         faces: (F, 3) int64 triangles of the full mesh.
@@ -168,6 +169,14 @@ class BodyModel(torch.nn.Module):
         self.slot_count = 1 + len(BODY_ROLES) - 1 + len(HAND_ROLES)
 
         # The fast path poses only the bones the joints and the hand vertices depend on.
+        # Hand vertices are ordered by the bone that carries them most, so that each such
+        # group is a contiguous block for the grouped skinning of `forward`.
+        hand_vertex_ids, hand_faces = hand_vertex_ids.to(torch.int64), hand_faces.to(torch.int64)
+        main_bone = vertex_bone_weights[hand_vertex_ids].argmax(1)
+        order = torch.sort(main_bone, stable=True).indices
+        new_position = torch.empty_like(order)
+        new_position[order] = torch.arange(len(order))
+        hand_vertex_ids, hand_faces = hand_vertex_ids[order], new_position[hand_faces]
         hand_weights = vertex_bone_weights[hand_vertex_ids]
         needed = set(joint_bones) | set(tip_bones)
         needed |= set(torch.nonzero(hand_weights.abs().sum(0) > 0).flatten().tolist())
@@ -188,19 +197,26 @@ class BodyModel(torch.nn.Module):
         self.register_buffer(
             "joint_fast_positions", torch.tensor([position[b] for b in joint_bones]), persistent=False
         )
-        self.register_buffer(
-            "tip_fast_positions", torch.tensor([position[b] for b in tip_bones]), persistent=False
-        )
         self.register_buffer("tip_bones", torch.tensor(tip_bones, dtype=torch.int64), persistent=False)
         self.register_buffer("tip_vertex_ids", torch.tensor(tip_vertex_ids, dtype=torch.int64), persistent=False)
-        self.register_buffer("hand_vertex_ids", hand_vertex_ids.to(torch.int64), persistent=False)
-        self.register_buffer("hand_faces", hand_faces.to(torch.int64), persistent=False)
+        self.register_buffer("hand_vertex_ids", hand_vertex_ids, persistent=False)
+        self.register_buffer("hand_faces", hand_faces, persistent=False)
         self.register_buffer("faces", faces.to(torch.int64), persistent=False)
         self.register_buffer("hand_bone_weights", hand_weights[:, self.fast_bones].clone(), persistent=False)
         # The bones that skin the hand (positions among the fast bones) and their weights alone.
         skinning = torch.nonzero(self.hand_bone_weights.abs().sum(0) > 0).flatten()
         self.register_buffer("hand_skin_positions", skinning, persistent=False)
         self.register_buffer("hand_skin_weights", self.hand_bone_weights[:, skinning].clone(), persistent=False)
+        self.hand_skin_groups = kinematics.skinning_groups(self.hand_skin_weights)
+        # Skinning transforms are computed for these fast bones only (hand bones, then tip bones);
+        # *_rows index into them.
+        tip_positions = [position[b] for b in tip_bones]
+        skin_positions = skinning.tolist() + [p for p in tip_positions if p not in skinning.tolist()]
+        self.register_buffer("skin_fast_positions", torch.tensor(skin_positions), persistent=False)
+        self.register_buffer("hand_skin_rows", torch.arange(len(skinning)), persistent=False)
+        self.register_buffer(
+            "tip_skin_positions", torch.tensor([skin_positions.index(p) for p in tip_positions]), persistent=False
+        )
         self.register_buffer("vertex_bone_weights", vertex_bone_weights, persistent=False)
 
     # ---- what a backend provides -------------------------------------------------------
@@ -357,29 +373,41 @@ class BodyModel(torch.nn.Module):
         offsets = spread(rest.offsets)
         rotation_offsets = None if rest.rotation_offsets is None else spread(rest.rotation_offsets)
         root_position = pose.transl + heads_rest[0]
+        # FK answers the joint bones, then the bones that carry the hand or a fingertip.
+        skin = self.skin_fast_positions
         world_rotations, heads = kinematics.forward_kinematics(
-            self.fast_levels, slot_rotations.index_select(0, self.slot_of_bone[fast]), offsets[fast], root_position
+            self.fast_levels,
+            slot_rotations.index_select(0, self.slot_of_bone[fast]),
+            offsets[fast],
+            root_position,
+            outputs=torch.cat([self.joint_fast_positions, skin]),
         )
+        joint_count = len(self.joint_fast_positions)
         transforms = kinematics.skinning_transforms(
-            world_rotations, heads, heads_rest[fast], None if rotation_offsets is None else rotation_offsets[fast]
+            world_rotations[joint_count:],
+            heads[joint_count:],
+            heads_rest[fast[skin]],
+            None if rotation_offsets is None else rotation_offsets[fast[skin]],
         )
 
         # Fingertips ride their distal bone rigidly: skinning with a single weight of 1.
         tip_rest = spread(self._rest_vertices(shape, self.tip_vertex_ids))
-        tip_transforms = transforms.index_select(0, self.tip_fast_positions)
+        tip_transforms = transforms.index_select(0, self.tip_skin_positions)
         tips = (tip_transforms[..., :3] * tip_rest[..., None, :]).sum(-1) + tip_transforms[..., 3]
-        joints = torch.cat([heads.index_select(0, self.joint_fast_positions), tips], dim=0).movedim(0, -2)
+        joints = torch.cat([heads[:joint_count], tips], dim=0).movedim(0, -2)
 
         hand_rest = self._rest_vertices(shape, self.hand_vertex_ids)
         if self.has_pose_correctives:
             hand_rest = self._pose_corrected(spread(hand_rest), self.hand_vertex_ids, rotations)
-            hand_vertices = kinematics.linear_blend_skinning(hand_rest, self.hand_bone_weights, transforms)
+            hand_vertices = kinematics.linear_blend_skinning(
+                hand_rest, self.hand_skin_weights, transforms.index_select(0, self.hand_skin_rows)
+            )
             hand_vertices = hand_vertices.movedim(0, -2)
         else:
             # Rest vertices shared by all poses of a shape: skinning is one product per shape.
-            hand_transforms = transforms.index_select(0, self.hand_skin_positions)
-            per_shape = hand_transforms.reshape(len(self.hand_skin_positions), shape_count, -1, 3, 4)
-            hand_vertices = kinematics.skin_shared_rest_vertices(hand_rest, self.hand_skin_weights, per_shape)
+            hand_transforms = transforms.index_select(0, self.hand_skin_rows)
+            per_shape = hand_transforms.reshape(len(self.hand_skin_rows), shape_count, -1, 3, 4)
+            hand_vertices = kinematics.skin_shared_rest_vertices(hand_rest, self.hand_skin_groups, per_shape)
             hand_vertices = hand_vertices.reshape(*batch_shape, -1, 3)
 
         all_vertices = None

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 __all__ = ["Pose", "matrix_to_rotation_6d", "rotation_6d_to_matrix"]
 
 
-@dataclass
+@dataclass(eq=False)  # tensors have no single truth value; compare fields with torch.equal
 class Pose:
     """A batch of poses of one skeleton.
 
