@@ -4,6 +4,7 @@ the padding collate, and the split rule — on sequences these tests make."""
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -249,3 +250,18 @@ def test_bad_build_arguments(tmp_path):
         with pytest.raises(ValueError, match=message):
             data.build_dataset(tmp_path / "x", RandomSource(), progress=False, **args)
     assert storage.sequence_seed(0, 1) != storage.sequence_seed(1, 0)
+
+
+def test_two_runs_never_write_one_dataset(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "ds"
+    out.mkdir()
+    (out / ".lock").write_text(str(os.getppid()))  # a live process holds it
+    with pytest.raises(ValueError, match=r"is being written by process"):
+        data.build_dataset(out, RandomSource(), n=2, seed=0, progress=False)
+    finished = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True, check=True)
+    (out / ".lock").write_text(finished.stdout.strip())  # left by a process that is gone
+    index = data.build_dataset(out, RandomSource(), n=2, seed=0, progress=False)
+    assert index.complete and not (out / ".lock").exists()

@@ -325,6 +325,41 @@ def _make_shard_in_worker(job: tuple[str, int, int, list[int]]) -> dict[str, Any
     return write_shard(out_dir, shard_id, _WORKER_SOURCE.generate(base_seed, indices)).to_json()
 
 
+_LOCK_NAME = ".lock"
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, but someone else's
+        return True
+    return True
+
+
+def _acquire_lock(out: Path) -> Path:
+    """Claim ``out`` for this process (``.lock`` holds the pid), so two runs never write one
+    dataset at once; a lock left by a process that no longer exists is taken over."""
+    path = out / _LOCK_NAME
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                owner = int(path.read_text().strip() or "0")
+            except (OSError, ValueError):
+                owner = 0
+            if owner > 0 and owner != os.getpid() and _process_alive(owner):
+                raise ValueError(f"{out} is being written by process {owner} ({path}); wait for it, or delete the lock if that process is not a make-dataset run") from None
+            path.unlink(missing_ok=True)
+            continue
+        with os.fdopen(fd, "w") as file:
+            file.write(str(os.getpid()))
+        return path
+    raise ValueError(f"could not claim {path}")
+
+
 def build_dataset(
     out_dir: str | os.PathLike,
     source: SequenceSource,
@@ -360,6 +395,14 @@ def build_dataset(
             raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    lock = _acquire_lock(out)
+    try:
+        return _build_dataset_locked(out, source, n, seed, shard_size, workers, resume, progress)
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def _build_dataset_locked(out: Path, source: SequenceSource, n: int, seed: int, shard_size: int, workers: int, resume: bool, progress: bool) -> DatasetIndex:
     run = {"n": int(n), "seed": int(seed), "shard_size": int(shard_size), "source": source.describe()}
     num_shards = -(-n // shard_size)
     existing = sorted(path.name for path in out.glob("shard_*") if path.is_dir())
