@@ -43,8 +43,13 @@ class FixedShapePosing:
         position = {int(bone): i for i, bone in enumerate(fast.tolist())}
         self.fast_parents = [-1] + [position[body_model.bone_parents[int(b)]] for b in fast.tolist()[1:]]
         self.levels = _depth_levels(self.fast_parents)
+        position_in_level = {bone: i for level in self.levels for i, bone in enumerate(level.tolist())}
+        self.parent_positions = [
+            torch.tensor([position_in_level[self.fast_parents[bone]] for bone in level.tolist()]) for level in self.levels[1:]
+        ]
+        self.level_inverse = torch.argsort(torch.cat(self.levels))
         self.joint_positions = body_model.joint_fast_positions
-        self.tip_positions = body_model.tip_fast_positions
+        self.tip_positions = torch.tensor([position[int(bone)] for bone in body_model.tip_bones.tolist()])
         self.hand_weights = body_model.hand_bone_weights
         # SMPL-X adds pose blendshapes to the rest vertices; Anny does not
         self.has_pose_corrections = type(body_model)._pose_corrected is not BodyModel._pose_corrected
@@ -67,22 +72,15 @@ class FixedShapePosing:
         batch = transl.shape[0]
         identity = torch.eye(3, dtype=rotations.dtype, device=rotations.device).expand(batch, 1, 3, 3)
         local = torch.cat([rotations, identity], dim=1)[:, self.slot_of_fast_bone]
-        bone_count = local.shape[1]
-        world = [None] * bone_count
-        heads = [None] * bone_count
-        world[0] = local[:, 0]
-        heads[0] = transl + self.rest_root_head
-        for level in self.levels[1:]:
-            parents = [self.fast_parents[b] for b in level]
-            parent_world = torch.stack([world[p] for p in parents], dim=1)
-            parent_heads = torch.stack([heads[p] for p in parents], dim=1)
-            level_world = parent_world @ local[:, level]
-            level_heads = parent_heads + (parent_world @ self.offsets[level][..., None])[..., 0]
-            for i, bone in enumerate(level):
-                world[bone] = level_world[:, i]
-                heads[bone] = level_heads[:, i]
-        world_all = torch.stack(world, dim=1)
-        heads_all = torch.stack(heads, dim=1)
+        # one gather and two batched products per depth level; parents sit in the level before
+        level_world = [local[:, self.levels[0]]]
+        level_heads = [(transl + self.rest_root_head)[:, None]]
+        for level, parent_positions in zip(self.levels[1:], self.parent_positions):
+            parent_world = level_world[-1][:, parent_positions]
+            level_world.append(parent_world @ local[:, level])
+            level_heads.append(level_heads[-1][:, parent_positions] + (parent_world @ self.offsets[level][..., None])[..., 0])
+        world_all = torch.cat(level_world, dim=1)[:, self.level_inverse]
+        heads_all = torch.cat(level_heads, dim=1)[:, self.level_inverse]
         joint_heads = heads_all[:, self.joint_positions]
         skin_rotations = world_all if self.rotation_offsets is None else world_all @ self.rotation_offsets
         translations = heads_all - (skin_rotations @ self.rest_heads[..., None])[..., 0]
@@ -102,7 +100,7 @@ class FixedShapePosing:
         return joints, hand_vertices
 
 
-def _depth_levels(parents: list[int]) -> list[list[int]]:
+def _depth_levels(parents: list[int]) -> list[torch.Tensor]:
     """Bones grouped by depth (root level first); ``parents`` lists each bone's parent (-1 root)."""
     depth = [-1] * len(parents)
     depth[0] = 0
@@ -116,4 +114,4 @@ def _depth_levels(parents: list[int]) -> list[list[int]]:
     levels: list[list[int]] = [[] for _ in range(max(depth) + 1)]
     for bone, bone_depth in enumerate(depth):
         levels[bone_depth].append(bone)
-    return levels
+    return [torch.tensor(level) for level in levels]

@@ -46,7 +46,8 @@ class GraspReport:
         table_clearance_m: smallest signed distance of a body joint to the table box, m (inf: no table).
         palm_error_m: distance of the palm centre from the chosen grasp frame's target, m.
         time_s: wall time of the whole call, s.
-        geometry_time_s: of which in geometry queries (signed distances), s.
+        geometry_time_s: of which in geometry queries (signed distances in the optimisation, and
+            the final measurements: distances, voxel and exact volumes), s.
         iterations: optimisation steps taken.
         converged: the loss stopped improving (relative change < 1e-3 over the last steps).
         reached: >= 3 of the 4 contact fingers touch, the exact penetration is under 1.5 cm^3 and
@@ -529,10 +530,10 @@ def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames,
     began = time.perf_counter()
     contact = measure.contact_distances_mm(scene, hand_np, rig.pad_vertex_ids)
     signed = scene.obj.core_mesh.signed_distance(np.ascontiguousarray(measure.hand_in_object_frame(scene, hand_np)))
-    geometry_time += time.perf_counter() - began
     hand_faces = np.asarray(body_model.hand_faces)
     voxel = measure.penetration_volume_voxel_cm3(scene, hand_np, hand_faces)
     exact = measure.penetration_volume_exact_cm3(scene, hand_np, hand_faces)
+    geometry_time += time.perf_counter() - began
     in_contact = sum(contact[name] <= CONTACT_TOLERANCE_MM for name in CONTACT_FINGERS)
     feet_now = joints[rig.foot_joint_ids, 2]
     feet_standing = rig.standing_joints[rig.foot_joint_ids, 2]
