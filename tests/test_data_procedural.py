@@ -82,6 +82,11 @@ def test_synthesized_motion_walks_on_planted_feet_into_the_target(anny_body, cha
     start_X = start.to_vector().numpy()
     # The first frame is the start pose, up to the arm swing that begins at zero.
     np.testing.assert_allclose(motion["X"][0], start_X, atol=1e-4)
+    # Not only the foot joints: no vertex of the whole mesh goes below the ground.
+    pose = body.Pose.from_vector(torch.as_tensor(motion["X"][::3]), anny_body)
+    with torch.no_grad():
+        vertices = anny_body.forward(pose, character.shape, vertices=True).vertices
+    assert float(vertices[..., 2].min()) > -0.01
 
 
 def test_lengths_grow_with_distance(anny_body, character):

@@ -360,10 +360,10 @@ def synthesize_motion(
     world, joints = skeleton.forward(local, pelvis)
     turn = gait.yaw_matrix(plan.heading)
     relative = np.einsum("tji,tj->ti", turn, joints[:, wrist] - pelvis)
-    start_frame = int(np.clip(np.floor(reach_start * fps), 0, T - 1))
     goal = gait.yaw_matrix(heading1).T @ (joints1[wrist] - joints1[0])
     path = relative.copy()
     after = times >= reach_start
+    start_frame = int(np.argmax(after))  # where the path leaves the reference, continuously
     path[after] = relative[start_frame] + reach[after, None] * (goal - relative[start_frame])
     wrist_target = pelvis + np.einsum("tij,tj->ti", turn, path)
     pole = _bend_poles(joints[:, shoulder], joints[:, elbow], joints[:, wrist], -np.broadcast_to([0.0, 0.0, 1.0], (T, 3)), 0.3)
