@@ -97,6 +97,11 @@ def _apply3(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return a[..., :, 0] * v[..., 0:1] + a[..., :, 1] * v[..., 1:2] + a[..., :, 2] * v[..., 2:3]
 
 
+def apply_rotations(rotations: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotations applied to (..., 3) vectors (broadcasting), without batched matmul."""
+    return _apply3(rotations, vectors)
+
+
 def forward_kinematics(
     levels: DepthLevels,
     local_rotations: torch.Tensor,

@@ -187,9 +187,6 @@ class BodyModel(torch.nn.Module):
         fast_bones = sorted(needed)
         position = {bone: i for i, bone in enumerate(fast_bones)}
         self.levels = kinematics.depth_levels(bone_parents)
-        self.fast_levels = kinematics.depth_levels(
-            [-1] + [position[bone_parents[b]] for b in fast_bones[1:]]
-        )
         self.register_buffer("fast_bones", torch.tensor(fast_bones, dtype=torch.int64), persistent=False)
         # Bones without a slot read the appended identity (slot index slot_count).
         slots = [self.slot_count if s < 0 else s for s in slot_of_bone]
@@ -217,6 +214,43 @@ class BodyModel(torch.nn.Module):
         self.register_buffer(
             "tip_skin_positions", torch.tensor([skin_positions.index(p) for p in tip_positions]), persistent=False
         )
+
+        # The chain poses only the bones a pose rotation turns ("driven"). A bone without one
+        # keeps its nearest driven ancestor's world rotation, and its head is that ancestor's
+        # plus the sum of the rest offsets down to it: a constant 0/1 combination of offsets.
+        if slot_of_bone[0] < 0:
+            raise ValueError("the root bone must be driven by the root rotation (slot 0)")
+        driven = [b for b in fast_bones if slot_of_bone[b] >= 0]
+        driven_position = {bone: i for i, bone in enumerate(driven)}
+
+        def anchor_and_path(bone: int) -> tuple[int, list[int]]:
+            path, ancestor = [bone], bone_parents[bone]
+            while slot_of_bone[ancestor] < 0:
+                path.append(ancestor)
+                ancestor = bone_parents[ancestor]
+            return ancestor, path
+
+        chain_parents, chain_paths = [-1], torch.zeros(len(driven), len(bone_parents), dtype=vertex_bone_weights.dtype)
+        for i, bone in enumerate(driven[1:], start=1):
+            ancestor, path = anchor_and_path(bone)
+            chain_parents.append(driven_position[ancestor])
+            chain_paths[i, path] = 1.0
+        self.chain_levels = kinematics.depth_levels(chain_parents)
+        # The outputs: the joint bones, then the skinning bones, each as (driven anchor, path).
+        outputs = list(joint_bones) + [fast_bones[p] for p in skin_positions]
+        anchors, output_paths = [], torch.zeros(len(outputs), len(bone_parents), dtype=vertex_bone_weights.dtype)
+        for i, bone in enumerate(outputs):
+            if bone in driven_position:
+                anchors.append(driven_position[bone])
+            else:
+                ancestor, path = anchor_and_path(bone)
+                anchors.append(driven_position[ancestor])
+                output_paths[i, path] = 1.0
+        self.register_buffer("chain_bones", torch.tensor(driven), persistent=False)
+        self.register_buffer("chain_paths", chain_paths, persistent=False)
+        self.register_buffer("output_anchors", torch.tensor(anchors), persistent=False)
+        self.register_buffer("output_paths", output_paths, persistent=False)
+        self.register_buffer("skin_bones", torch.tensor(outputs[len(joint_bones):]), persistent=False)
         self.register_buffer("vertex_bone_weights", vertex_bone_weights, persistent=False)
 
     # ---- what a backend provides -------------------------------------------------------
@@ -368,33 +402,35 @@ class BodyModel(torch.nn.Module):
         identity = torch.eye(3, dtype=self.dtype, device=self.device).expand(1, *batch_shape, 3, 3)
         slot_rotations = torch.cat([rotations.movedim(-3, 0), identity], dim=0)
 
-        fast = self.fast_bones
         heads_rest = spread(rest.heads)
         offsets = spread(rest.offsets)
         rotation_offsets = None if rest.rotation_offsets is None else spread(rest.rotation_offsets)
         root_position = pose.transl + heads_rest[0]
-        # FK answers the joint bones, then the bones that carry the hand or a fingertip.
-        skin = self.skin_fast_positions
+        # The chain over the driven bones, then the joint and skinning bones read off it.
         world_rotations, heads = kinematics.forward_kinematics(
-            self.fast_levels,
-            slot_rotations.index_select(0, self.slot_of_bone[fast]),
-            offsets[fast],
+            self.chain_levels,
+            slot_rotations.index_select(0, self.slot_of_bone[self.chain_bones]),
+            spread(torch.einsum("kn,bnd->bkd", self.chain_paths, rest.offsets)),
             root_position,
-            outputs=torch.cat([self.joint_fast_positions, skin]),
+        )
+        output_rotations = world_rotations.index_select(0, self.output_anchors)
+        output_offsets = spread(torch.einsum("kn,bnd->bkd", self.output_paths, rest.offsets))
+        output_heads = heads.index_select(0, self.output_anchors) + kinematics.apply_rotations(
+            output_rotations, output_offsets
         )
         joint_count = len(self.joint_fast_positions)
         transforms = kinematics.skinning_transforms(
-            world_rotations[joint_count:],
-            heads[joint_count:],
-            heads_rest[fast[skin]],
-            None if rotation_offsets is None else rotation_offsets[fast[skin]],
+            output_rotations[joint_count:],
+            output_heads[joint_count:],
+            heads_rest[self.skin_bones],
+            None if rotation_offsets is None else rotation_offsets[self.skin_bones],
         )
 
         # Fingertips ride their distal bone rigidly: skinning with a single weight of 1.
         tip_rest = spread(self._rest_vertices(shape, self.tip_vertex_ids))
         tip_transforms = transforms.index_select(0, self.tip_skin_positions)
         tips = (tip_transforms[..., :3] * tip_rest[..., None, :]).sum(-1) + tip_transforms[..., 3]
-        joints = torch.cat([heads[:joint_count], tips], dim=0).movedim(0, -2)
+        joints = torch.cat([output_heads[:joint_count], tips], dim=0).movedim(0, -2)
 
         hand_rest = self._rest_vertices(shape, self.hand_vertex_ids)
         if self.has_pose_correctives:
