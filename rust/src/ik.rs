@@ -235,7 +235,7 @@ pub fn solve_chain(
     pole: Option<Vec3>,
 ) -> Result<SolvedChain, IkError> {
     let finite = |v: Vec3| v.iter().all(|c| c.is_finite());
-    if !(finite(root) && finite(mid) && finite(end) && finite(target) && pole.map_or(true, finite)) {
+    if !(finite(root) && finite(mid) && finite(end) && finite(target) && pole.is_none_or(finite)) {
         return Err(IkError::NonFinite { chain });
     }
     let upper = sub(mid, root);
@@ -415,6 +415,7 @@ struct Lanes {
 /// lane loop into vector code. One chain at a time is bound by the latency of its dozen
 /// dependent square roots and divisions; independent chains side by side hide it.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
 fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes) {
     for l in 0..LANES {
         let v = |k: usize| [input[k][0][l], input[k][1][l], input[k][2][l]];
@@ -444,8 +445,7 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
         let reach = target_distance.max(shortest).min(longest);
         let cos_root = ((upper_length * upper_length + reach * reach - lower_length * lower_length)
             / (2.0 * upper_length * reach))
-            .max(-1.0)
-            .min(1.0);
+            .clamp(-1.0, 1.0);
         let sin_root = sine_at_root(upper_length, lower_length, reach);
         let (bend, bend_ok) = if POLE {
             let offset = sub(pole, root);
@@ -493,6 +493,7 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
 /// Solves one task's chains: blocks of [`LANES`] through the lane kernel, the leftover and the
 /// irregular lanes one by one. Returns the task's first error.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
 fn solve_task<T: IkScalar, const POLE: bool>(chains: &Chains<'_, T>, out: &mut TaskOut<'_, T>) -> Option<IkError> {
     let count = out.reached.len();
     let blocks = count / LANES;
