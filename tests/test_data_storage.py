@@ -265,3 +265,12 @@ def test_two_runs_never_write_one_dataset(tmp_path):
     (out / ".lock").write_text(finished.stdout.strip())  # left by a process that is gone
     index = data.build_dataset(out, RandomSource(), n=2, seed=0, progress=False)
     assert index.complete and not (out / ".lock").exists()
+
+
+def test_dataloader_workers_read_their_own_memory_maps(tmp_path):
+    data.write_dataset(tmp_path / "ds", [random_sequence(seed) for seed in range(10)], shard_size=3)
+    dataset = data.GraspMotionDataset(tmp_path / "ds", "all")
+    dataset[0]  # the parent has a map open; workers must not inherit it through pickling
+    loader = torch.utils.data.DataLoader(dataset, batch_size=4, num_workers=1, collate_fn=data.collate_sequences)
+    seeds = sorted(int(seed) for batch in loader for seed in batch["seed"])
+    assert seeds == list(range(10))
