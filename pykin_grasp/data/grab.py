@@ -376,7 +376,7 @@ class GrabLoader:
         # objects.load moved the file's vertices by obj.offset; undo that inside the pose.
         object_pose[:3, 3] = sequence.object_transl[grasp] - rotation @ obj.offset
         # GOAL's split is by object alone; the seed only names the clip, stably across runs.
-        seed = zlib_crc(f"{sequence.subject}/{Path(path).stem}")
+        seed = _stable_hash(f"{sequence.subject}/{Path(path).stem}")
         return {
             "X": X,
             "joints": joints.astype(np.float32),
@@ -402,7 +402,7 @@ class GrabLoader:
                 yield item
 
 
-def zlib_crc(text: str) -> int:
+def _stable_hash(text: str) -> int:
     """A stable 32-bit number of ``text`` (Python's ``hash`` changes between runs)."""
     import zlib
 
