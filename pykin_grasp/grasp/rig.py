@@ -1,12 +1,12 @@
 """What the grasp optimisation needs to know about a body model, read once from its interface.
 
 The optimisation moves a few joints and leaves the rest at the standing pose:
-* the chain from the pelvis up to the right shoulder (spine, neck-side bones, collar), shoulder,
-  elbow and wrist, each as a free local rotation ``R0 exp(w)``;
+* the chain from the pelvis up to the right wrist (spine, collar, shoulder, elbow, wrist), each
+  as a free local rotation ``R exp(w)`` on top of the closed-form reach ``R``;
 * each finger joint as a hinge, ``R0 exp(theta a)``, whose axis ``a`` is found numerically at the
-  standing pose as the local axis that curls the finger tip fastest towards the palm; the thumb
-  joints stay free rotations because opposition is not a hinge;
-* the root's horizontal position and its yaw. The legs are never moved, so the feet keep the
+  standing pose as the local axis that curls the finger tip fastest towards the palm (the thumb:
+  towards the space in front of the palm, which makes it oppose the fingers);
+* the root's horizontal position (its yaw is fixed by the stance). The legs are never moved, so the feet keep the
   standing pose's flat contact with the ground exactly.
 
 Everything here works from the public body-model interface (``joint_names``, ``parents``,
@@ -43,7 +43,7 @@ class GraspRig:
         standing: the standing pose, batch shape ().
         standing_joints: (J, 3) joints of the standing pose, metres.
         standing_hand_vertices: (Vh, 3) right-hand vertices of the standing pose.
-        free_joints: skeleton joints moved as free rotations (spine..wrist, thumb).
+        free_joints: skeleton joints moved as free rotations (spine..wrist).
         hinge_joints: finger joints moved as hinges.
         hinge_axes: (H, 3) local hinge axes, unit.
         hinge_finger: (H,) which finger (index into FINGERS) each hinge bends.

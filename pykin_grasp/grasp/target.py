@@ -4,19 +4,25 @@ licensed data; optimisation needs no data and works on any mesh).
 
 How it goes, for K candidate grasp frames at once (one batch):
 1. stance: for each frame, stand facing the object with the right shoulder an arm's reach
-   behind the palm target, pushed back if the torso would touch the table;
-2. reach (no geometry queries): root position and yaw, spine-to-wrist rotations, so that the
-   palm centre and axes meet the frame, the body stays clear of the table and balanced;
-3. grasp: the fingers (hinges, thumb free) and the arm together, adding finger-pad contact and
-   hand-object non-penetration through ``geometry.signed_distance_torch``, and finger-finger
-   separation;
-4. keep the candidate with the best contact and penetration, and measure it.
-The legs are never moved (see ``rig``), so the feet stay flat where the standing pose has them.
+   behind the palm target, stepped back until the torso is clear of the table;
+2. reach, in closed form: lean the spine forward just enough for the shoulder to reach, solve
+   the arm by two-bone IK (``geometry.two_bone_ik``) and turn the wrist so the palm frame lands
+   exactly on the grasp frame;
+3. close each finger (a hinge per joint) until its pad meets the surface, one batched look over
+   curl angles, fingers closed in turn and kept a finger's width apart;
+4. refine with Adam (arm, spine, root position, finger hinges): pad contact, hand-object
+   non-penetration (signed distance of the hand vertices through
+   ``geometry.signed_distance_torch``), palm on the frame, table clearance of body joints and
+   hand, centre of the body over the feet, finger-finger separation, a prior towards the reach;
+5. close the fingers once more, finely, from where the refinement left them; keep the candidate
+   with the best contact and penetration, and measure it.
+The legs are never moved, so the feet keep the standing pose's flat contact with the ground.
 """
 
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -101,7 +107,8 @@ class GraspSettings:
         candidates: grasp frames tried at once.
         grasp_steps: Adam steps after the closed-form reach and the finger closing.
         curl_samples: curl angles looked at when closing the fingers.
-        learning_rate: Adam step size for rotations (rad); translations use a tenth of it (m).
+        learning_rate: scale of the Adam steps: arm rotations take 0.1x (rad), the root 0.02x (m),
+            finger hinges 0.5x (rad).
         palm_gap: skin-to-surface gap the palm aims for, m.
     """
 
@@ -112,14 +119,17 @@ class GraspSettings:
     palm_gap: float = 0.004
 
 
-_RIG_CACHE: dict[tuple[int, bytes], GraspRig] = {}
+# One rig per (body model, shape): building it costs about 15 body-model Jacobians. The weak
+# reference makes sure a new model that reuses a dead one's id() never gets its rig.
+_RIG_CACHE: dict[tuple[int, bytes], tuple[weakref.ref, GraspRig]] = {}
 
 
 def _rig_for(body_model, shape: torch.Tensor) -> GraspRig:
     key = (id(body_model), shape.detach().cpu().numpy().tobytes())
-    if key not in _RIG_CACHE:
-        _RIG_CACHE[key] = build_rig(body_model, shape)
-    return _RIG_CACHE[key]
+    cached = _RIG_CACHE.get(key)
+    if cached is None or cached[0]() is not body_model:
+        _RIG_CACHE[key] = (weakref.ref(body_model), build_rig(body_model, shape))
+    return _RIG_CACHE[key][1]
 
 
 def _yaw_of(vector_xy: np.ndarray) -> float:
@@ -180,7 +190,7 @@ def target_pose(
     _check_reach(scene, rig, shoulder, elbow, wrist)
 
     # 1. stance per candidate
-    centre0, normal0, _, _ = palm_frame(joints0, rig.wrist, rig.finger_bases)
+    centre0, _, _, _ = palm_frame(joints0, rig.wrist, rig.finger_bases)
     palm_offset = rig.palm_half_thickness + settings.palm_gap
     palm_targets = frames.points + frames.normals * palm_offset
     arm_length = float(
@@ -233,7 +243,6 @@ def target_pose(
     }
     object_rotation = torch.tensor(scene.object_pose[:3, :3], dtype=torch.float32)
     object_translation = torch.tensor(scene.object_pose[:3, 3], dtype=torch.float32)
-    feet_centre0 = None
 
     def pose_matrices() -> tuple[torch.Tensor, torch.Tensor]:
         """(K, 3) translations and (K, slots, 3, 3) local rotations of the candidates' poses."""
