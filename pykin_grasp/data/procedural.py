@@ -366,7 +366,10 @@ def synthesize_motion(
     start_frame = int(np.argmax(after))  # where the path leaves the reference, continuously
     path[after] = relative[start_frame] + reach[after, None] * (goal - relative[start_frame])
     wrist_target = pelvis + np.einsum("tij,tj->ti", turn, path)
-    pole = _bend_poles(joints[:, shoulder], joints[:, elbow], joints[:, wrist], -np.broadcast_to([0.0, 0.0, 1.0], (T, 3)), 0.3)
+    # A straight arm bends its elbow backwards (hanging) or downwards (held out in front).
+    elbow_out = -forward - np.array([0.0, 0.0, 0.5])
+    elbow_out /= np.linalg.norm(elbow_out, axis=-1, keepdims=True)
+    pole = _bend_poles(joints[:, shoulder], joints[:, elbow], joints[:, wrist], elbow_out, 0.3)
     ik = geometry.two_bone_ik(joints[:, shoulder].copy(), joints[:, elbow].copy(), joints[:, wrist].copy(), wrist_target, pole)
     shoulder_world = np.asarray(ik.root_rotation) @ world[:, shoulder]
     elbow_world = np.asarray(ik.mid_rotation) @ world[:, elbow]
@@ -479,8 +482,8 @@ def load_body_model(settings: ProceduralSettings):
 def make_grasp_scene(body_model, seed: int, settings: ProceduralSettings = ProceduralSettings()) -> GraspScene:
     """Draw an object, its placement on a table, a body shape, and solve the target pose.
 
-    A placement whose target pose is only a best effort (``report.reached`` False) is redrawn,
-    up to three times; the last one is kept otherwise.
+    A placement whose target pose is only a best effort (``report.reached`` False) or out of
+    reach (``target_pose`` raises) is redrawn, up to three times; the last best effort is kept.
     """
     from pykin_grasp import grasp, objects
 
@@ -489,6 +492,7 @@ def make_grasp_scene(body_model, seed: int, settings: ProceduralSettings = Proce
     name = names[int(rng.integers(len(names)))]
     obj = _load_object(name)
     shape = body_model.random_shapes(1, seed=int(seed % 2**31))[0]
+    target = None
     for _ in range(3):
         scene = objects.place_on_table(
             obj,
@@ -498,10 +502,16 @@ def make_grasp_scene(body_model, seed: int, settings: ProceduralSettings = Proce
             yaw=float(rng.uniform(-np.pi, np.pi)),
             seed=int(seed % 2**31),
         )
-        target = grasp.target_pose(body_model, scene, shape=shape, seed=int(seed % 2**31), settings=grasp.GraspSettings(**dict(settings.grasp)))
+        try:
+            solved = grasp.target_pose(body_model, scene, shape=shape, seed=int(seed % 2**31), settings=grasp.GraspSettings(**dict(settings.grasp)))
+        except ValueError:  # out of reach for this character: draw another placement
+            continue
+        placed, target = scene, solved
         if target.report.reached:
             break
-    return GraspScene(name, scene, character_of(body_model, shape), target, int(seed), settings.split.split_of(name, int(seed)))
+    if target is None:
+        raise ValueError(f"no reachable placement of {name!r} for this character in 3 draws (seed {seed})")
+    return GraspScene(name, placed, character_of(body_model, shape), target, int(seed), settings.split.split_of(name, int(seed)))
 
 
 def _start_pose(character: Character, root_xy: np.ndarray, heading: float, rng: np.random.Generator, settings: ProceduralSettings):
