@@ -168,7 +168,6 @@ class BodyModel(torch.nn.Module):
         self.bone_parents = list(bone_parents)
         self.slot_count = 1 + len(BODY_ROLES) - 1 + len(HAND_ROLES)
 
-        # The fast path poses only the bones the joints and the hand vertices depend on.
         # Hand vertices are ordered by the bone that carries them most, so that each such
         # group is a contiguous block for the grouped skinning of `forward`.
         hand_vertex_ids, hand_faces = hand_vertex_ids.to(torch.int64), hand_faces.to(torch.int64)
@@ -178,6 +177,7 @@ class BodyModel(torch.nn.Module):
         new_position[order] = torch.arange(len(order))
         hand_vertex_ids, hand_faces = hand_vertex_ids[order], new_position[hand_faces]
         hand_weights = vertex_bone_weights[hand_vertex_ids]
+        # The fast path poses only the bones the joints and the hand vertices depend on.
         needed = set(joint_bones) | set(tip_bones)
         needed |= set(torch.nonzero(hand_weights.abs().sum(0) > 0).flatten().tolist())
         for bone in list(needed):
@@ -191,9 +191,7 @@ class BodyModel(torch.nn.Module):
         # Bones without a slot read the appended identity (slot index slot_count).
         slots = [self.slot_count if s < 0 else s for s in slot_of_bone]
         self.register_buffer("slot_of_bone", torch.tensor(slots, dtype=torch.int64), persistent=False)
-        self.register_buffer(
-            "joint_fast_positions", torch.tensor([position[b] for b in joint_bones]), persistent=False
-        )
+        self.joint_bone_count = len(joint_bones)
         self.register_buffer("tip_bones", torch.tensor(tip_bones, dtype=torch.int64), persistent=False)
         self.register_buffer("tip_vertex_ids", torch.tensor(tip_vertex_ids, dtype=torch.int64), persistent=False)
         self.register_buffer("hand_vertex_ids", hand_vertex_ids, persistent=False)
@@ -202,7 +200,6 @@ class BodyModel(torch.nn.Module):
         self.register_buffer("hand_bone_weights", hand_weights[:, self.fast_bones].clone(), persistent=False)
         # The bones that skin the hand (positions among the fast bones) and their weights alone.
         skinning = torch.nonzero(self.hand_bone_weights.abs().sum(0) > 0).flatten()
-        self.register_buffer("hand_skin_positions", skinning, persistent=False)
         self.register_buffer("hand_skin_weights", self.hand_bone_weights[:, skinning].clone(), persistent=False)
         self.hand_skin_groups = kinematics.skinning_groups(self.hand_skin_weights)
         # Skinning transforms are computed for these fast bones only (hand bones, then tip bones);
@@ -418,7 +415,7 @@ class BodyModel(torch.nn.Module):
         output_heads = heads.index_select(0, self.output_anchors) + kinematics.apply_rotations(
             output_rotations, output_offsets
         )
-        joint_count = len(self.joint_fast_positions)
+        joint_count = self.joint_bone_count
         transforms = kinematics.skinning_transforms(
             output_rotations[joint_count:],
             output_heads[joint_count:],
