@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from pykin_grasp import body, data
 from pykin_grasp.data import gait, procedural
@@ -181,3 +183,31 @@ def test_make_dataset_command_reports_bad_arguments(tmp_path, capsys):
     data.write_dataset(tmp_path / "y", [], shard_size=1)
     assert cli.main(["make-dataset", "--out", str(tmp_path / "y"), "--n", "2", "--no-progress"]) == 2
     assert "pass resume=True (--resume)" in capsys.readouterr().err
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    distance=st.floats(0.0, 2.6),
+    direction=st.floats(-np.pi, np.pi),
+    start_heading=st.floats(-np.pi, np.pi),
+    goal_heading=st.floats(-np.pi, np.pi),
+    seed=st.integers(0, 2**16),
+)
+def test_random_walks_keep_the_invariants(anny_body, character, distance, direction, start_heading, goal_heading, seed):
+    rng = np.random.default_rng(seed)
+    start = procedural._start_pose(character, np.zeros(2), start_heading, rng, procedural.ProceduralSettings())
+    goal_xy = distance * np.array([-np.sin(direction), np.cos(direction)])
+    target = moved_standing_target(character, goal_xy, goal_heading)
+    motion = procedural.synthesize_motion(anny_body, character, start, target, np.r_[goal_xy * 1.2, 0.9], rng)
+    X, joints, contacts = motion["X"], motion["joints"], motion["contacts"]
+    assert np.isfinite(X).all() and np.isfinite(joints).all()
+    np.testing.assert_array_equal(X[-1], target.to_vector().numpy())
+    assert 1.0 <= len(X) / FPS <= procedural.MAX_SECONDS
+    feet = [chain[k] for chain in anny_body.leg_chains for k in (2, 3)]
+    assert joints[:, feet, 2].min() > -0.01
+    for side, chain in enumerate(anny_body.leg_chains):
+        planted = (contacts[1:, side] > 0) & (contacts[:-1, side] > 0)
+        speed = np.linalg.norm(np.diff(joints[:, [chain[2], chain[3]], :2], axis=0), axis=-1) * FPS
+        assert speed[planted].max(initial=0.0) < 0.01
+    bones = np.linalg.norm(joints[:, 1:] - joints[:, anny_body.parents[1:]], axis=-1)
+    assert (bones.max(0) - bones.min(0)).max() < 1e-5

@@ -75,7 +75,7 @@ class GaitSettings:
     step_length: float = 0.55
     turn_per_step: float = np.radians(50.0)
     step_time: float = 0.5
-    min_step_time: float = 0.36
+    min_step_time: float = 0.33
     max_walk_time: float = 4.0
     swing_fraction: float = 0.75
     clearance: tuple[float, float] = (0.03, 0.08)

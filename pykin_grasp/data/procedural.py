@@ -30,6 +30,7 @@ from .format import FPS
 from .splits import SplitRule
 from .storage import sequence_seed
 
+MAX_SECONDS = 5.0  # longest sequence the generator aims for
 # Held-out objects of the procedural library, mirroring GOAL's GRAB split.
 PROCEDURAL_SPLIT = SplitRule(test_objects=("camera", "binoculars"), val_objects=("toothpaste",), val_fraction=0.05, test_fraction=0.05)
 
@@ -282,6 +283,8 @@ def synthesize_motion(
     steps, step_time = gait.walk_duration(joints0[0, :2], heading0, joints1[0, :2], heading1, gait_settings)
     walk_time = steps * step_time
     reach_time = float(rng.uniform(*settings.reach_time))
+    # Keep the whole sequence within MAX_SECONDS: a long walk gets a brisker reach.
+    reach_time = max(0.6, min(reach_time, (MAX_SECONDS - walk_time) / 0.55))
     reach_start = max(0.2, walk_time - 0.45 * reach_time)
     total_time = max(reach_start + reach_time, walk_time + 0.25)
     T = int(round(total_time * fps)) + 1
