@@ -1,9 +1,10 @@
-//! Nearest neighbours between point sets: a balanced kd-tree over the reference points.
+//! Nearest neighbours between point sets: a bounding-box tree over the reference points.
 //!
-//! The tree is implicit (node `k` has children `2k + 1` and `2k + 2`, and a node's point range
-//! follows from its parent's by halving), so building it is one `select_nth` per level and the
-//! points end up stored in leaf order, contiguous for the leaf scans. Queries run in short runs,
-//! each starting from the previous query's answer, which is near for coherent query sets.
+//! Built in linear time: the points are radix-sorted along a Morton (Z-order) curve, cut into
+//! leaves of consecutive points, and a perfect binary tree of tight boxes is laid over the
+//! leaves (heap order, root 1, children 2i and 2i+1). Tight boxes prune far better than
+//! kd-tree split planes for query points away from the reference set (the other side of an
+//! object), and queries start from the previous query's answer.
 
 use parry3d::math::Vector;
 use rayon::prelude::*;
@@ -11,17 +12,93 @@ use rayon::prelude::*;
 use crate::coords::{check_finite, to_vector, Scalar};
 use crate::error::{GeometryError, GeometryResult};
 
-const LEAF_POINTS: usize = 8;
-const QUERY_RUN: usize = 64;
+const LEAF_POINTS: usize = 16;
+const QUERY_RUN: usize = 4 * GROUP;
 /// Below this many queries the work is shorter than waking rayon's threads.
 const SERIAL_QUERIES: usize = 1024;
 const TRAVERSAL_STACK: usize = 64;
+const MORTON_BITS: u32 = 10;
+/// Queries answered together by [`KdTree::nearest_run`].
+const GROUP: usize = 16;
+/// Beyond this many candidate leaves a run's queries are answered one traversal each.
+const MAX_RUN_LEAVES: usize = 48;
 
 pub struct KdTree {
+    /// Reference points in Morton order.
     points: Vec<Vector>,
+    /// The same points by coordinate, padded to whole leaves with points at infinity, so that a
+    /// leaf scan is eight lanes of straight-line arithmetic the compiler vectorises.
+    leaf_x: Vec<[f32; LEAF_POINTS]>,
+    leaf_y: Vec<[f32; LEAF_POINTS]>,
+    leaf_z: Vec<[f32; LEAF_POINTS]>,
+    /// Row of each stored point in the caller's reference array.
     original: Vec<u32>,
-    split: Vec<f32>,
-    axis: Vec<u8>,
+    /// Heap-ordered boxes (index 0 unused); leaves start at `first_leaf`.
+    boxes: Vec<(Vector, Vector)>,
+    first_leaf: usize,
+}
+
+#[inline(always)]
+fn box_distance_squared(lo: Vector, hi: Vector, p: Vector) -> f32 {
+    (lo - p).max(p - hi).max(Vector::ZERO).length_squared()
+}
+
+/// Smallest lane (plain comparisons: no NaN can occur, and they compile to `minps`).
+#[inline(always)]
+fn lane_min(d: &[f32; LEAF_POINTS]) -> f32 {
+    let mut m = [f32::INFINITY; 4];
+    for chunk in d.chunks_exact(4) {
+        for k in 0..4 {
+            m[k] = if chunk[k] < m[k] { chunk[k] } else { m[k] };
+        }
+    }
+    let a = if m[0] < m[1] { m[0] } else { m[1] };
+    let b = if m[2] < m[3] { m[2] } else { m[3] };
+    if a < b { a } else { b }
+}
+
+/// Squared distance between two boxes (0 when they overlap).
+#[inline(always)]
+fn box_box_distance_squared(lo: Vector, hi: Vector, other_lo: Vector, other_hi: Vector) -> f32 {
+    (lo - other_hi).max(other_lo - hi).max(Vector::ZERO).length_squared()
+}
+
+/// Spreads the low 10 bits of `v` so that two zero bits separate each.
+fn spread_bits(v: u32) -> u32 {
+    let mut x = v & 0x3ff;
+    x = (x | (x << 16)) & 0x30000ff;
+    x = (x | (x << 8)) & 0x300f00f;
+    x = (x | (x << 4)) & 0x30c30c3;
+    (x | (x << 2)) & 0x9249249
+}
+
+/// Orders `keys` (30-bit codes) by LSD radix sort, three passes of 10 bits; returns the
+/// permutation. Linear time, and stable, so equal codes keep their input order.
+fn radix_order(keys: &[u32]) -> Vec<u32> {
+    let mut order: Vec<u32> = (0..keys.len() as u32).collect();
+    let mut scratch = vec![0u32; keys.len()];
+    let mut counts = [0usize; 1 << MORTON_BITS];
+    for pass in 0..3 {
+        let shift = pass * MORTON_BITS;
+        let digit = |i: u32| ((keys[i as usize] >> shift) & ((1 << MORTON_BITS) - 1)) as usize;
+        counts.fill(0);
+        for &i in &order {
+            counts[digit(i)] += 1;
+        }
+        let mut total = 0;
+        for c in counts.iter_mut() {
+            let n = *c;
+            *c = total;
+            total += n;
+        }
+        for &i in &order {
+            let d = digit(i);
+            scratch[counts[d]] = i;
+            counts[d] += 1;
+        }
+        std::mem::swap(&mut order, &mut scratch);
+    }
+    order
 }
 
 impl KdTree {
@@ -37,96 +114,176 @@ impl KdTree {
             });
         }
         check_finite(reference, "reference")?;
-        let mut items: Vec<(Vector, u32)> = reference
-            .iter()
-            .enumerate()
-            .map(|(i, p)| (to_vector(p), i as u32))
-            .collect();
-        let leaves = reference.len().div_ceil(LEAF_POINTS).next_power_of_two();
-        let mut split = vec![0f32; 2 * leaves];
-        let mut axis = vec![0u8; 2 * leaves];
-        let mut work = vec![(0usize, 0usize, items.len())];
-        while let Some((node, start, end)) = work.pop() {
-            if end - start <= LEAF_POINTS {
-                continue;
+        let original = radix_order(&morton_codes(reference));
+        let points: Vec<Vector> = original.iter().map(|&i| to_vector(&reference[i as usize])).collect();
+
+        let leaves = points.len().div_ceil(LEAF_POINTS);
+        let first_leaf = leaves.next_power_of_two();
+        // Padding leaves keep an empty (inverted) box, which no query ever enters.
+        let empty = (Vector::splat(f32::MAX), Vector::splat(f32::MIN));
+        let mut boxes = vec![empty; 2 * first_leaf];
+        for (leaf, chunk) in points.chunks(LEAF_POINTS).enumerate() {
+            let b = &mut boxes[first_leaf + leaf];
+            for p in chunk {
+                b.0 = b.0.min(*p);
+                b.1 = b.1.max(*p);
             }
-            let range = &mut items[start..end];
-            let (mut lo, mut hi) = (Vector::splat(f32::MAX), Vector::splat(f32::MIN));
-            for (p, _) in range.iter() {
-                lo = lo.min(*p);
-                hi = hi.max(*p);
-            }
-            let extent = hi - lo;
-            let a = if extent.x >= extent.y && extent.x >= extent.z {
-                0
-            } else if extent.y >= extent.z {
-                1
-            } else {
-                2
-            };
-            let half = range.len() / 2;
-            range.select_nth_unstable_by(half, |p, q| p.0[a].total_cmp(&q.0[a]));
-            split[node] = range[half].0[a];
-            axis[node] = a as u8;
-            let mid = start + half;
-            work.push((2 * node + 1, start, mid));
-            work.push((2 * node + 2, mid, end));
         }
-        let (points, original) = items.into_iter().unzip();
+        for node in (1..first_leaf).rev() {
+            let (l, r) = (boxes[2 * node], boxes[2 * node + 1]);
+            boxes[node] = (l.0.min(r.0), l.1.max(r.1));
+        }
+        let far = [f32::INFINITY; LEAF_POINTS];
+        let (mut leaf_x, mut leaf_y, mut leaf_z) =
+            (vec![far; leaves], vec![far; leaves], vec![far; leaves]);
+        for (slot, p) in points.iter().enumerate() {
+            let (leaf, lane) = (slot / LEAF_POINTS, slot % LEAF_POINTS);
+            leaf_x[leaf][lane] = p.x;
+            leaf_y[leaf][lane] = p.y;
+            leaf_z[leaf][lane] = p.z;
+        }
         Ok(KdTree {
             points,
+            leaf_x,
+            leaf_y,
+            leaf_z,
             original,
-            split,
-            axis,
+            boxes,
+            first_leaf,
         })
     }
 
-    /// (squared distance, leaf-order slot) of the reference point nearest to `p`, starting the
+    /// Squared distances from `p` to the eight lanes of `leaf` (padding lanes give infinity).
+    #[inline(always)]
+    fn leaf_distances(&self, leaf: usize, p: Vector) -> [f32; LEAF_POINTS] {
+        let (xs, ys, zs) = (&self.leaf_x[leaf], &self.leaf_y[leaf], &self.leaf_z[leaf]);
+        let mut d = [0f32; LEAF_POINTS];
+        for k in 0..LEAF_POINTS {
+            let (dx, dy, dz) = (xs[k] - p.x, ys[k] - p.y, zs[k] - p.z);
+            d[k] = dx * dx + dy * dy + dz * dz;
+        }
+        d
+    }
+
+    /// (squared distance, stored slot) of the reference point nearest to `p`, starting the
     /// search from `hint` (any slot is correct; a near one is fast).
     #[inline]
     fn nearest(&self, p: Vector, hint: u32) -> (f32, u32) {
         let mut best_slot = hint;
         let mut best = (self.points[hint as usize] - p).length_squared();
-        let mut stack = [(0u32, 0u32, 0u32, 0f32); TRAVERSAL_STACK];
+        let mut stack = [(0u32, 0f32); TRAVERSAL_STACK];
         let mut depth = 0;
-        let (mut node, mut start, mut end) = (0usize, 0usize, self.points.len());
+        let mut node = 1usize;
         loop {
-            if end - start <= LEAF_POINTS {
-                for slot in start..end {
-                    let d = (self.points[slot] - p).length_squared();
-                    if d < best {
-                        best = d;
-                        best_slot = slot as u32;
-                    }
+            if node >= self.first_leaf {
+                let leaf = node - self.first_leaf;
+                let d = self.leaf_distances(leaf, p);
+                let nearest = lane_min(&d);
+                if nearest < best {
+                    best = nearest;
+                    let lane = d.iter().position(|&x| x == nearest).unwrap_or(0);
+                    best_slot = (leaf * LEAF_POINTS + lane) as u32;
                 }
             } else {
-                let mid = start + (end - start) / 2;
-                let gap = p[self.axis[node] as usize] - self.split[node];
-                let (near, far) = if gap < 0.0 {
-                    ((2 * node + 1, start, mid), (2 * node + 2, mid, end))
+                let (left, right) = (2 * node, 2 * node + 1);
+                let dl = box_distance_squared(self.boxes[left].0, self.boxes[left].1, p);
+                let dr = box_distance_squared(self.boxes[right].0, self.boxes[right].1, p);
+                let (near, far, d_near, d_far) = if dl <= dr {
+                    (left, right, dl, dr)
                 } else {
-                    ((2 * node + 2, mid, end), (2 * node + 1, start, mid))
+                    (right, left, dr, dl)
                 };
-                let bound = gap * gap;
-                if bound < best {
-                    stack[depth] = (far.0 as u32, far.1 as u32, far.2 as u32, bound);
+                if d_far < best {
+                    stack[depth] = (far as u32, d_far);
                     depth += 1;
                 }
-                (node, start, end) = near;
-                continue;
+                if d_near < best {
+                    node = near;
+                    continue;
+                }
             }
             loop {
                 if depth == 0 {
                     return (best, best_slot);
                 }
                 depth -= 1;
-                let (n, s, e, bound) = stack[depth];
+                let (n, bound) = stack[depth];
                 if bound < best {
-                    (node, start, end) = (n as usize, s as usize, e as usize);
+                    node = n as usize;
                     break;
                 }
             }
         }
+    }
+
+    /// Answers a run of consecutive (Morton-ordered, hence close) queries together: the exact
+    /// answer of the first bounds every other's by the triangle inequality, the leaves within
+    /// that bound of the run's box are gathered by one traversal, and each query then scans just
+    /// those leaves, branch-free. Falls back to one traversal per query when the run is spread
+    /// too wide for its bound to be selective.
+    fn nearest_run(
+        &self,
+        queries: &[Vector],
+        hint: u32,
+        answers: &mut [(f32, u32)],
+        leaves: &mut Vec<u32>,
+    ) -> u32 {
+        let first = self.nearest(queries[0], hint);
+        answers[0] = first;
+        let (mut lo, mut hi) = (queries[0], queries[0]);
+        let mut spread = 0f32;
+        for q in &queries[1..] {
+            lo = lo.min(*q);
+            hi = hi.max(*q);
+            spread = spread.max((*q - queries[0]).length());
+        }
+        let bound = first.0.sqrt() + spread;
+        let bound = bound * bound * (1.0 + 1e-6);
+        leaves.clear();
+        let mut stack = [0u32; TRAVERSAL_STACK];
+        let mut depth = 1;
+        stack[0] = 1;
+        while depth > 0 {
+            depth -= 1;
+            let node = stack[depth] as usize;
+            let (blo, bhi) = self.boxes[node];
+            if box_box_distance_squared(blo, bhi, lo, hi) >= bound {
+                continue;
+            }
+            if node >= self.first_leaf {
+                leaves.push((node - self.first_leaf) as u32);
+                if leaves.len() > MAX_RUN_LEAVES {
+                    break;
+                }
+            } else {
+                stack[depth] = 2 * node as u32;
+                stack[depth + 1] = 2 * node as u32 + 1;
+                depth += 2;
+            }
+        }
+        let mut hint = first.1;
+        if leaves.len() > MAX_RUN_LEAVES {
+            for (q, answer) in queries[1..].iter().zip(&mut answers[1..]) {
+                *answer = self.nearest(*q, hint);
+                hint = answer.1;
+            }
+            return hint;
+        }
+        for (q, answer) in queries[1..].iter().zip(&mut answers[1..]) {
+            let (mut best, mut best_leaf) = (f32::INFINITY, leaves[0]);
+            for &leaf in leaves.iter() {
+                let nearest = lane_min(&self.leaf_distances(leaf as usize, *q));
+                if nearest < best {
+                    best = nearest;
+                    best_leaf = leaf;
+                }
+            }
+            let d = self.leaf_distances(best_leaf as usize, *q);
+            let lane = d.iter().position(|&x| x == best).unwrap_or(0);
+            *answer = (best, best_leaf * LEAF_POINTS as u32 + lane as u32);
+            hint = answer.1;
+        }
+        hint
     }
 
     /// For each query point, the distance to its nearest reference point and that point's index.
@@ -137,26 +294,57 @@ impl KdTree {
         indices: &mut [i64],
     ) -> GeometryResult<()> {
         check_finite(queries, "query")?;
-        let run = |queries: &[[T; 3]], distances: &mut [T], indices: &mut [i64]| {
+        if queries.is_empty() {
+            return Ok(());
+        }
+        // Answer the queries along their own Morton curve, so that each starts from the answer
+        // of a near neighbour; write the answers back in the caller's order afterwards.
+        let order = radix_order(&morton_codes(queries));
+        let mut answers = vec![(0f32, 0u32); queries.len()];
+        let run = |indices: &[u32], answers: &mut [(f32, u32)]| {
             let mut hint = 0;
-            for (i, q) in queries.iter().enumerate() {
-                let (d2, slot) = self.nearest(to_vector(q), hint);
-                hint = slot;
-                distances[i] = T::from_f32(d2.sqrt());
-                indices[i] = self.original[slot as usize] as i64;
+            let mut leaves = Vec::with_capacity(MAX_RUN_LEAVES + 1);
+            let mut points = [Vector::ZERO; GROUP];
+            for (indices, answers) in indices.chunks(GROUP).zip(answers.chunks_mut(GROUP)) {
+                for (p, &i) in points.iter_mut().zip(indices) {
+                    *p = to_vector(&queries[i as usize]);
+                }
+                hint = self.nearest_run(&points[..indices.len()], hint, answers, &mut leaves);
             }
         };
         if queries.len() <= SERIAL_QUERIES {
-            run(queries, distances, indices);
+            run(&order, &mut answers);
         } else {
-            queries
+            order
                 .par_chunks(QUERY_RUN)
-                .zip(distances.par_chunks_mut(QUERY_RUN))
-                .zip(indices.par_chunks_mut(QUERY_RUN))
-                .for_each(|((q, d), i)| run(q, d, i));
+                .zip(answers.par_chunks_mut(QUERY_RUN))
+                .for_each(|(indices, answers)| run(indices, answers));
+        }
+        for (&i, &(d2, slot)) in order.iter().zip(&answers) {
+            distances[i as usize] = T::from_f32(d2.sqrt());
+            indices[i as usize] = self.original[slot as usize] as i64;
         }
         Ok(())
     }
+}
+
+/// 30-bit Morton codes of points over their own bounding box.
+fn morton_codes<T: Scalar>(points: &[[T; 3]]) -> Vec<u32> {
+    let (mut lo, mut hi) = (Vector::splat(f32::MAX), Vector::splat(f32::MIN));
+    for p in points {
+        let p = to_vector(p);
+        lo = lo.min(p);
+        hi = hi.max(p);
+    }
+    let cells = ((1u32 << MORTON_BITS) - 1) as f32;
+    let scale = Vector::splat(cells) / (hi - lo).max(Vector::splat(f32::MIN_POSITIVE));
+    points
+        .iter()
+        .map(|p| {
+            let q = ((to_vector(p) - lo) * scale).min(Vector::splat(cells));
+            spread_bits(q.x as u32) | (spread_bits(q.y as u32) << 1) | (spread_bits(q.z as u32) << 2)
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -71,7 +71,7 @@ impl Mesh {
         }
         let checked_faces = validate_faces(faces, vertices.len())?;
         let vertices: Vec<Vector> = vertices.iter().map(to_vector).collect();
-        let (neighbours, watertight) = edge_topology(&checked_faces);
+        let (neighbours, watertight) = edge_topology(&checked_faces, vertices.len());
         Ok(Mesh {
             vertices,
             faces: checked_faces,
@@ -330,43 +330,75 @@ pub(crate) fn validate_faces(faces: &[[i64; 3]], num_vertices: usize) -> Geometr
         .collect()
 }
 
-/// Face neighbours across each edge, and whether the mesh is watertight: every directed edge
-/// appears exactly once and its reverse exactly once (closed, consistently oriented).
-pub(crate) fn edge_topology(faces: &[[u32; 3]]) -> (Vec<[u32; 3]>, Result<(), String>) {
-    let key = |a: u32, b: u32| ((a as u64) << 32) | b as u64;
-    let mut directed: Vec<(u64, u32)> = Vec::with_capacity(3 * faces.len());
-    for (f, face) in faces.iter().enumerate() {
+/// Face neighbours across each edge, and whether the mesh is watertight: every undirected edge
+/// is used by exactly two faces, once in each direction (closed, consistently oriented).
+///
+/// Linear time: half-edges are bucketed by their smaller vertex (a counting sort), and each
+/// bucket, a handful of entries, is matched by its larger vertex.
+pub(crate) fn edge_topology(
+    faces: &[[u32; 3]],
+    num_vertices: usize,
+) -> (Vec<[u32; 3]>, Result<(), String>) {
+    let mut bucket_start = vec![0u32; num_vertices + 1];
+    for face in faces {
         for e in 0..3 {
-            directed.push((key(face[e], face[(e + 1) % 3]), f as u32));
+            bucket_start[face[e].min(face[(e + 1) % 3]) as usize + 1] += 1;
         }
     }
-    directed.sort_unstable();
-    let mut watertight = Ok(());
-    let mut neighbours = vec![[NO_NEIGHBOUR; 3]; faces.len()];
-    let count_of = |k: u64| {
-        let start = directed.partition_point(|(d, _)| *d < k);
-        let end = directed.partition_point(|(d, _)| *d <= k);
-        (start, end - start)
-    };
+    for v in 0..num_vertices {
+        bucket_start[v + 1] += bucket_start[v];
+    }
+    // (larger vertex, half-edge = 3 * face + edge), grouped by smaller vertex.
+    let mut entries = vec![(0u32, 0u32); 3 * faces.len()];
+    let mut cursor = bucket_start.clone();
     for (f, face) in faces.iter().enumerate() {
         for e in 0..3 {
             let (a, b) = (face[e], face[(e + 1) % 3]);
-            let (_, same) = count_of(key(a, b));
-            let (start, reverse) = count_of(key(b, a));
-            if same == 1 && reverse == 1 {
-                neighbours[f][e] = directed[start].1;
-            } else if watertight.is_ok() {
-                watertight = Err(if reverse == 0 && same == 1 {
-                    format!("edge ({a}, {b}) of face {f} is on a boundary (a hole)")
-                } else if same > 1 {
-                    format!(
-                        "edge ({a}, {b}) is used {same} times in the same direction \
-                         (inconsistent winding or a non-manifold edge)"
-                    )
-                } else {
-                    format!("edge ({a}, {b}) is shared by more than two faces (non-manifold)")
-                });
+            let at = &mut cursor[a.min(b) as usize];
+            entries[*at as usize] = (a.max(b), (3 * f + e) as u32);
+            *at += 1;
+        }
+    }
+    let forward = |half_edge: u32| {
+        let face = &faces[half_edge as usize / 3];
+        let e = half_edge as usize % 3;
+        face[e] < face[(e + 1) % 3]
+    };
+    let mut neighbours = vec![[NO_NEIGHBOUR; 3]; faces.len()];
+    let mut watertight = Ok(());
+    for v in 0..num_vertices {
+        let bucket = &mut entries[bucket_start[v] as usize..bucket_start[v + 1] as usize];
+        bucket.sort_unstable();
+        let mut start = 0;
+        while start < bucket.len() {
+            let other = bucket[start].0;
+            let mut end = start + 1;
+            while end < bucket.len() && bucket[end].0 == other {
+                end += 1;
             }
+            let group = &bucket[start..end];
+            let problem = match group {
+                [(_, h0), (_, h1)] if forward(*h0) != forward(*h1) => {
+                    neighbours[*h0 as usize / 3][*h0 as usize % 3] = *h1 / 3;
+                    neighbours[*h1 as usize / 3][*h1 as usize % 3] = *h0 / 3;
+                    None
+                }
+                [(_, h)] => Some(format!(
+                    "edge ({v}, {other}) of face {} is on a boundary (a hole)",
+                    h / 3
+                )),
+                [_, _] => Some(format!(
+                    "edge ({v}, {other}) is used twice in the same direction (inconsistent winding)"
+                )),
+                _ => Some(format!(
+                    "edge ({v}, {other}) is shared by {} faces (non-manifold)",
+                    group.len()
+                )),
+            };
+            if let (Some(problem), true) = (problem, watertight.is_ok()) {
+                watertight = Err(problem);
+            }
+            start = end;
         }
     }
     (neighbours, watertight)

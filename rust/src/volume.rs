@@ -49,7 +49,7 @@ pub fn intersection_volumes<T: Scalar>(
     check_finite(frames, "frames_vertices")?;
     let faces = validate_faces(faces, num_vertices)?;
     // The topology is shared by all frames, so one check covers them.
-    edge_topology(&faces)
+    edge_topology(&faces, num_vertices)
         .1
         .map_err(|reason| GeometryError::NotWatertight {
             what: "intersection volume (frames mesh)",
