@@ -22,8 +22,11 @@ SMPLX_PARENTS = [
 ]  # fmt: skip
 
 
-def write_synthetic_smplx(folder, seed=0):
-    """SMPLX_NEUTRAL.npz (+ MANO_SMPLX_vertex_ids.pkl) with random values in SMPL-X's format."""
+def write_synthetic_smplx(folder, seed=0, mano_ids=True):
+    """SMPLX_NEUTRAL.npz (+ MANO_SMPLX_vertex_ids.pkl) with random values in SMPL-X's format.
+
+    The sphere's cap z > 0.6 plays the right hand: its vertices are skinned to the right
+    wrist and fingers only, the others to the other joints."""
     rng = np.random.default_rng(seed)
     sphere = trimesh.creation.icosphere(subdivisions=5)  # 10242 vertices
     vertex_count, joint_count = 10475, 55
@@ -33,10 +36,16 @@ def write_synthetic_smplx(folder, seed=0):
     for joint in range(joint_count):
         chosen = rng.choice(len(sphere.vertices), size=12, replace=False)
         regressor[joint, chosen] = rng.dirichlet(np.ones(12))
+    hand = np.nonzero(sphere.vertices[:, 2] > 0.6)[0]
+    hand_joints = np.array([21] + list(range(40, 55)))
+    body_joints, hand_set = np.setdiff1d(np.arange(joint_count), hand_joints), set(hand.tolist())
     weights = np.zeros((vertex_count, joint_count))
     for vertex in range(vertex_count):
-        chosen = rng.choice(joint_count, size=4, replace=False)
+        pool = hand_joints if vertex in hand_set else body_joints
+        chosen = rng.choice(pool, size=4, replace=False)
         weights[vertex, chosen] = rng.dirichlet(np.ones(4))
+    weights[len(sphere.vertices):] = 0.0
+    weights[len(sphere.vertices):, 0] = 1.0  # unused vertices, kept off the hand
     kintree = np.array([[2**32 - 1] + SMPLX_PARENTS[1:], list(range(joint_count))], dtype=np.int64)
     faces_count = len(sphere.faces)
     np.savez(
@@ -57,9 +66,9 @@ def write_synthetic_smplx(folder, seed=0):
         dynamic_lmk_faces_idx=rng.integers(0, faces_count, size=(79, 17)),
         dynamic_lmk_bary_coords=rng.dirichlet(np.ones(3), size=(79, 17)),
     )
-    hand = np.nonzero(sphere.vertices[:, 2] > 0.6)[0]
-    with open(folder / "MANO_SMPLX_vertex_ids.pkl", "wb") as file:
-        pickle.dump({"right_hand": hand, "left_hand": np.nonzero(sphere.vertices[:, 2] < -0.6)[0]}, file)
+    if mano_ids:
+        with open(folder / "MANO_SMPLX_vertex_ids.pkl", "wb") as file:
+            pickle.dump({"right_hand": hand, "left_hand": np.nonzero(sphere.vertices[:, 2] < -0.6)[0]}, file)
     return folder
 
 
@@ -109,6 +118,14 @@ def test_hand_mesh_is_watertight(smplx_folder):
     out = bm.forward(random_pose(bm, 1, seed=3))
     mesh = trimesh.Trimesh(out.hand_vertices[0].numpy(), bm.hand_faces.numpy(), process=False)
     assert mesh.is_watertight and mesh.is_winding_consistent
+
+
+def test_without_mano_ids_the_hand_comes_from_the_skinning_weights(tmp_path):
+    (tmp_path / "derived").mkdir()
+    (tmp_path / "with_ids").mkdir()
+    derived = body.load("smplx", model_path=write_synthetic_smplx(tmp_path / "derived", seed=2, mano_ids=False))
+    from_file = body.load("smplx", model_path=write_synthetic_smplx(tmp_path / "with_ids", seed=2))
+    assert set(derived.hand_vertex_ids.tolist()) == set(from_file.hand_vertex_ids.tolist())
 
 
 def test_the_env_var_finds_the_model(smplx_folder, monkeypatch):

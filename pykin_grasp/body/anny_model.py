@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 
 import torch
 
@@ -89,12 +90,18 @@ def anny_instance():
     """
     global _ANNY_INSTANCE
     if _ANNY_INSTANCE is None:
-        logger.info(
-            "Loading the Anny body model, once per process "
-            "(the very first load builds Anny's cache and takes about a minute)"
+        import anny
+        from anny.paths import get_anny_cache_path
+
+        cache = get_anny_cache_path()
+        # A missing cache is the slow case the user should hear about without configuring logging.
+        first_build = cache is None or not any(Path(cache).glob("*/build_compact_model_data_*"))
+        logger.log(
+            logging.WARNING if first_build else logging.INFO,
+            "Loading the Anny body model, once per process%s",
+            f" (building Anny's cache in {cache}: about a minute, once)" if first_build else "",
         )
         started = time.perf_counter()
-        import anny
 
         _ANNY_INSTANCE = anny.Anny(skinning_method="lbs").eval()
         logger.info("Anny loaded in %.1f s", time.perf_counter() - started)

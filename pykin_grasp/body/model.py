@@ -250,6 +250,25 @@ class BodyModel(torch.nn.Module):
         self.register_buffer("skin_bones", torch.tensor(outputs[len(joint_bones):]), persistent=False)
         self.register_buffer("vertex_bone_weights", vertex_bone_weights, persistent=False)
 
+    def _apply(self, fn, recurse=True):
+        """Move the index tensors kept outside buffers too, so `.to(device)` moves everything."""
+        module = super()._apply(fn, recurse)
+
+        def move_levels(levels: kinematics.DepthLevels) -> kinematics.DepthLevels:
+            return kinematics.DepthLevels(
+                order=fn(levels.order),
+                inverse=fn(levels.inverse),
+                slices=levels.slices,
+                parent_positions=tuple(fn(positions) for positions in levels.parent_positions),
+            )
+
+        self.levels, self.chain_levels = move_levels(self.levels), move_levels(self.chain_levels)
+        self.hand_skin_groups = tuple(
+            kinematics.SkinningGroup(group.first, group.last, fn(group.bones), fn(group.weights))
+            for group in self.hand_skin_groups
+        )
+        return module
+
     # ---- what a backend provides -------------------------------------------------------
 
     def _rest_skeleton(self, shape: torch.Tensor) -> RestSkeleton:
