@@ -24,9 +24,9 @@ from test_body_smplx import write_synthetic_smplx
 
 smplx = pytest.importorskip("smplx")
 
-FRAMES = 121  # 1 s at 120 fps
-LIFT_START = 91  # the object rises 1.5 mm per frame from here: 4 mm is passed at frame 93
-GRASP_FRAME = 93
+FRAMES = 61  # 0.5 s at 120 fps
+LIFT_START = 45  # the object rises 1.5 mm per frame from here: 4 mm is passed at frame 47
+GRASP_FRAME = 47
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ def write_sequence(root, smplx_dir, name, subject="s1", gender="male", lifted=Tr
     }
     contact_object = np.zeros((FRAMES, 500), dtype=np.int64)
     for label in hand_ids:
-        contact_object[80:, label % 500] = label
+        contact_object[40:, label % 500] = label
     table_params = {"transl": np.tile([0.8, 0.3, 0.0], (FRAMES, 1)), "global_orient": np.zeros((FRAMES, 3))}
     rhand = {"params": {"global_orient": np.zeros((FRAMES, 3)), "hand_pose": np.zeros((FRAMES, 24)), "transl": np.zeros((FRAMES, 3)), "fullpose": body_params["fullpose"][:, 120:]}}
     lhand = {"params": {"global_orient": np.zeros((FRAMES, 3)), "hand_pose": np.zeros((FRAMES, 24)), "transl": np.zeros((FRAMES, 3)), "fullpose": body_params["fullpose"][:, 75:120]}}
@@ -151,7 +151,7 @@ def test_converted_joints_match_smplx_on_grabs_parameters(grab_root, smplx_dir):
     item, clip = loader.convert(path)
     sequence = data.check_sequence(item)
     T = len(clip.frames)
-    assert sequence["length"] == T == 24
+    assert sequence["length"] == T == 12
     assert sequence["X"].shape == (T, 225) and sequence["joints"].shape == (T, 42, 3)
     # The loader's Z-up joints are GRAB's world positions, as smplx computes them.
     np.testing.assert_allclose(item["joints"][:, :37], reference[clip.frames], atol=2e-5)
@@ -223,7 +223,7 @@ def test_malformed_files_name_the_file_and_the_key(grab_root, smplx_dir, tmp_pat
     with np.load(path, allow_pickle=True) as npz:
         body = npz["body"].item()
     body["params"]["fullpose"] = body["params"]["fullpose"][:, :99]
-    with pytest.raises(ValueError, match=r"mug_lift_1\.npz: body\['params'\]\['fullpose'\] must be a \(121, 165\)"):
+    with pytest.raises(ValueError, match=r"mug_lift_1\.npz: body\['params'\]\['fullpose'\] must be a \(61, 165\)"):
         grab.read_grab_sequence(rewrite(path, tmp_path, body=np.array(body, dtype=object)))
     body["params"]["fullpose"] = np.zeros((FRAMES, 165))
     del body["params"]["transl"]

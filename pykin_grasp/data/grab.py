@@ -279,6 +279,9 @@ def _grab_pose(sequence: GrabSequence, frames: np.ndarray, body_model, betas: np
     return pose, shape
 
 
+_SMPLX_CACHE: dict[tuple[str, int, str], Any] = {}
+
+
 class GrabLoader:
     """Reads a GRAB download and converts its clips to sequences (``data.format``).
 
@@ -306,11 +309,16 @@ class GrabLoader:
         return sorted((self.root / "grab").glob("*/*.npz"))
 
     def body_model(self, gender: str):
-        """The SMPL-X model of ``gender``, loaded once."""
+        """The SMPL-X model of ``gender``, loaded once per process (the files are large)."""
         if gender not in self._models:
             from pykin_grasp import body
+            from pykin_grasp.body.smplx_model import find_smplx_file
 
-            self._models[gender] = body.load("smplx", model_path=self.model_path, gender=gender)
+            path = find_smplx_file(self.model_path, gender)
+            key = (str(path.resolve()), path.stat().st_mtime_ns, gender)
+            if key not in _SMPLX_CACHE:
+                _SMPLX_CACHE[key] = body.load("smplx", model_path=path, gender=gender)
+            self._models[gender] = _SMPLX_CACHE[key]
         return self._models[gender]
 
     def betas(self, sequence: GrabSequence, count: int) -> np.ndarray:
