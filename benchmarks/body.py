@@ -65,9 +65,9 @@ def main() -> None:
     shapes = body_model.random_shapes(args.sequences, seed=1)
 
     # The two agree before anything is timed.
-    native = body_model.to_native(body.Pose(*(f[0, :4] for f in pose._fields())), shapes[0])
+    native = body_model.to_native(pose[0, :4], shapes[0])
     reference = peer(**native)["vertices"].float()
-    ours = body_model.forward(body.Pose(*(f[0, :4] for f in pose._fields())), shapes[0]).hand_vertices
+    ours = body_model.forward(pose[0, :4], shapes[0]).hand_vertices
     error = (ours - reference[:, body_model.hand_vertex_ids]).abs().max().item()
     assert error < 1e-4, f"hand vertices differ from Anny's by {error} m"
 
@@ -78,7 +78,7 @@ def main() -> None:
         total = 0.0
         with torch.no_grad():
             for sequence in range(args.sequences):
-                one = body.Pose(*(field[sequence] for field in pose._fields()))
+                one = pose[sequence]
                 native = body_model.to_native(one, shapes[sequence])
                 started = time.perf_counter()
                 peer(**native)

@@ -59,8 +59,18 @@ def test_pose_vector_round_trip(anny_body):
     vector = pose.to_vector()
     assert vector.shape == (4, 5, 225)
     back = body.Pose.from_vector(vector, anny_body)
-    for original, restored in zip(pose._fields(), back._fields()):
+    for original, restored in zip(pose.fields(), back.fields()):
         assert torch.equal(original, restored)
+
+
+def test_pose_indexing_and_reshape(anny_body):
+    pose = random_pose(anny_body, (4, 5), seed=1)
+    assert torch.equal(pose[2, 3].body_pose, pose.body_pose[2, 3])
+    assert pose[:, 1:3].batch_shape == (4, 2)
+    flat = pose.reshape(20)
+    assert torch.equal(flat[7].hand_pose, pose[1, 2].hand_pose)
+    with pytest.raises(IndexError, match="leading dims"):
+        pose[0, 0, 0]
 
 
 def test_gradients_flow_through_pose_and_translation(anny_body):

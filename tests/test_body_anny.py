@@ -34,7 +34,7 @@ def test_joints_and_hand_vertices_match_annys_own_forward(anny_body):
     shapes = anny_body.random_shapes(3, seed=4)
     pose = random_pose(anny_body, (3, 2), seed=0)
     ours = anny_body.forward(pose, shapes, vertices=True)
-    flat = body.Pose(*(field.reshape(6, *field.shape[2:]) for field in pose._fields()))
+    flat = pose.reshape(6)
     reference = anny_body.anny_model(**anny_body.to_native(flat, shapes.repeat_interleave(2, 0)))
     heads = reference["bone_poses"][..., :3, 3].float().reshape(3, 2, -1, 3)
     vertices = reference["vertices"].float().reshape(3, 2, -1, 3)
@@ -48,7 +48,7 @@ def test_joints_and_hand_vertices_match_annys_own_forward(anny_body):
 def test_one_shape_broadcasts_over_any_leading_dims(anny_body):
     pose = random_pose(anny_body, (2, 3), seed=1)
     batched = anny_body.forward(pose).joints
-    single = anny_body.forward(body.Pose(*(f[1, 2] for f in pose._fields()))).joints
+    single = anny_body.forward(pose[1, 2]).joints
     torch.testing.assert_close(batched[1, 2], single, atol=1e-6, rtol=0)
 
 

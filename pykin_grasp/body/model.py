@@ -367,7 +367,7 @@ class BodyModel(torch.nn.Module):
         transl[:, 2] = -vertices[..., 2].amin(-1)
         pose = Pose(transl, pose.root_orient, pose.body_pose, pose.hand_pose)
         if not batch:
-            pose = Pose(*(field[0] for field in pose._fields()))
+            pose = pose[0]
         return pose
 
     def bone_lengths(self, shape: torch.Tensor) -> torch.Tensor:

@@ -80,6 +80,30 @@ class Pose:
     def device(self) -> torch.device:
         return self.transl.device
 
+    def fields(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(transl, root_orient, body_pose, hand_pose)."""
+        return self._fields()
+
+    def __getitem__(self, index) -> "Pose":
+        """Index the leading dims only, e.g. `pose[3]`, `pose[:, 10:20]`."""
+        if not isinstance(index, tuple):
+            index = (index,)
+        if any(item is Ellipsis or item is None for item in index) or len(index) > len(self.batch_shape):
+            raise IndexError(
+                f"a Pose indexes its {len(self.batch_shape)} leading dims with ints, slices or "
+                f"tensors (no Ellipsis/None), got {index!r}"
+            )
+        return Pose(*(field[index] for field in self._fields()))
+
+    def reshape(self, *batch_shape: int) -> "Pose":
+        """The same poses with leading dims `batch_shape` (as `torch.reshape`, -1 allowed)."""
+        return Pose(
+            self.transl.reshape(*batch_shape, 3),
+            self.root_orient.reshape(*batch_shape, 6),
+            self.body_pose.reshape(*batch_shape, *self.body_pose.shape[-2:]),
+            self.hand_pose.reshape(*batch_shape, *self.hand_pose.shape[-2:]),
+        )
+
     def to(self, *args, **kwargs) -> "Pose":
         """A copy on another device / dtype (same arguments as `torch.Tensor.to`)."""
         return Pose(*(field.to(*args, **kwargs) for field in self._fields()))
