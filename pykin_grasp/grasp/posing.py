@@ -30,7 +30,19 @@ class FixedShapePosing:
         shape = body_model._check_shape(shape)
         if shape.shape[0] != 1:
             raise ValueError(f"FixedShapePosing poses one character: shape must be (S,) or (1, S), got {tuple(shape.shape)}")
-        fast = body_model.fast_bones
+        # Which bones to pose, read from the model's rig description only (bone parents, the
+        # pose slot driving each bone, tip bones, skinning weights), not from its kernels' buffers.
+        parents = list(body_model.bone_parents)
+        joint_bones = _joint_bones(body_model, shape, parents)
+        tip_bones = [int(b) for b in body_model.tip_bones.tolist()]
+        hand_weights = body_model.vertex_bone_weights[body_model.hand_vertex_ids]
+        needed = set(joint_bones) | set(tip_bones) | set(torch.nonzero(hand_weights.abs().sum(0) > 0).flatten().tolist())
+        for bone in list(needed):
+            while bone > 0:
+                bone = parents[bone]
+                needed.add(bone)
+        fast = torch.tensor(sorted(needed))
+        position = {int(bone): i for i, bone in enumerate(fast.tolist())}
         with torch.no_grad():
             rest = body_model._rest_skeleton(shape)
             self.rest_root_head = rest.heads[0, 0]
@@ -40,17 +52,16 @@ class FixedShapePosing:
             self.tip_rest = body_model._rest_vertices(shape, body_model.tip_vertex_ids)[0]
             self.hand_rest = body_model._rest_vertices(shape, body_model.hand_vertex_ids)[0]
         self.slot_of_fast_bone = body_model.slot_of_bone[fast]
-        position = {int(bone): i for i, bone in enumerate(fast.tolist())}
-        self.fast_parents = [-1] + [position[body_model.bone_parents[int(b)]] for b in fast.tolist()[1:]]
+        self.fast_parents = [-1] + [position[parents[int(b)]] for b in fast.tolist()[1:]]
         self.levels = _depth_levels(self.fast_parents)
         position_in_level = {bone: i for level in self.levels for i, bone in enumerate(level.tolist())}
         self.parent_positions = [
             torch.tensor([position_in_level[self.fast_parents[bone]] for bone in level.tolist()]) for level in self.levels[1:]
         ]
         self.level_inverse = torch.argsort(torch.cat(self.levels))
-        self.joint_positions = body_model.joint_fast_positions
-        self.tip_positions = torch.tensor([position[int(bone)] for bone in body_model.tip_bones.tolist()])
-        self.hand_weights = body_model.hand_bone_weights
+        self.joint_positions = torch.tensor([position[b] for b in joint_bones])
+        self.tip_positions = torch.tensor([position[b] for b in tip_bones])
+        self.hand_weights = hand_weights[:, fast].contiguous()
         # SMPL-X adds pose blendshapes to the rest vertices; Anny does not
         self.has_pose_corrections = type(body_model)._pose_corrected is not BodyModel._pose_corrected
 
@@ -98,6 +109,41 @@ class FixedShapePosing:
         blended = (self.hand_weights @ transforms).unflatten(-1, (3, 4))
         hand_vertices = (blended[..., :3] @ hand_rest[..., None])[..., 0] + blended[..., 3]
         return joints, hand_vertices
+
+
+def _joint_bones(body_model, shape: torch.Tensor, parents: list[int]) -> list[int]:
+    """The bone whose head is each body/hand joint: joint j is driven by pose slot j, and of the
+    bones that slot drives it is the one whose head, posed at the rest pose, is where the model's
+    own forward puts the joint."""
+    with torch.no_grad():
+        rest = body_model._rest_skeleton(shape)
+        heads = [None] * len(parents)
+        world = [None] * len(parents)
+        heads[0] = rest.heads[0, 0]
+        world[0] = torch.eye(3, dtype=heads[0].dtype)
+        for bone in range(1, len(parents)):
+            parent = parents[bone]
+            chain = []
+            while heads[bone] is None:
+                chain.append(bone)
+                bone = parents[bone]
+            for child in reversed(chain):
+                parent = parents[child]
+                world[child] = world[parent]
+                heads[child] = heads[parent] + world[parent] @ rest.offsets[0, child]
+        heads = torch.stack(heads)
+        joints = body_model.forward(body_model.rest_pose(), shape).joints
+    slots = body_model.slot_of_bone
+    chosen = []
+    for joint in range(body_model.slot_count):
+        candidates = torch.nonzero(slots == joint).flatten()
+        if len(candidates) == 0:
+            raise ValueError(f"the body model drives no bone with pose slot {joint}")
+        gaps = (heads[candidates] - joints[joint]).norm(dim=-1)
+        if gaps.min() > 1e-4:
+            raise ValueError(f"no bone of pose slot {joint} has its head at joint {joint} (gap {float(gaps.min()):.2e} m)")
+        chosen.append(int(candidates[gaps.argmin()]))
+    return chosen
 
 
 def _depth_levels(parents: list[int]) -> list[torch.Tensor]:

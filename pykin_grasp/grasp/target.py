@@ -59,7 +59,7 @@ class GraspReport:
         reached: >= 3 of the 4 contact fingers touch, the exact penetration is under 1.5 cm^3 and
             the body is clear of the table; False marks a best effort.
         candidate: index of the chosen grasp frame; candidate_kind "side" or "top".
-        candidate_scores: final score of every candidate (lower is better).
+        candidate_scores: final score of every candidate (lower is better; inf: not refined).
     """
 
     contact_mm: dict[str, float]
@@ -107,6 +107,7 @@ class GraspSettings:
         candidates: grasp frames tried at once.
         grasp_steps: Adam steps after the closed-form reach and the finger closing.
         curl_samples: curl angles looked at when closing the fingers.
+        refined_candidates: how many of the candidates, best first after the closing, are refined.
         learning_rate: scale of the Adam steps: arm rotations take 0.1x (rad), the root 0.02x (m),
             finger hinges 0.5x (rad).
         palm_gap: skin-to-surface gap the palm aims for, m.
@@ -115,6 +116,7 @@ class GraspSettings:
     candidates: int = 4
     grasp_steps: int = 30
     curl_samples: int = 16
+    refined_candidates: int = 2
     learning_rate: float = 0.04
     palm_gap: float = 0.004
 
@@ -346,6 +348,18 @@ def target_pose(
         terms["penetration"] = (torch.relu(0.0005 - signed) ** 2).sum(-1) / 0.001**2
         return terms
 
+    # only the most promising candidates after the closing are refined: the refinement is the
+    # expensive part, and it rarely reorders candidates that far apart
+    with torch.no_grad():
+        early = losses()
+        early_scores = early["contact"] + early["penetration"] + early.get("table", 0.0)
+    survivors = torch.argsort(early_scores)[: min(settings.refined_candidates, count)].sort().values
+    candidate_ids = survivors.tolist()
+    count = len(candidate_ids)
+    initial, transl, moved_rest, feet_centre0 = initial[survivors], transl[survivors], moved_rest[survivors], feet_centre0[survivors]
+    targets = {name: value[survivors] for name, value in targets.items()}
+    variables = {name: value.detach()[survivors].clone().requires_grad_(True) for name, value in variables.items()}
+
     optimizer = torch.optim.Adam(
         [
             # a shoulder turn of 0.004 rad moves the hand 2-3 mm: the arm must take small steps
@@ -372,18 +386,33 @@ def target_pose(
         )
         terms = losses()
     scores = (terms["contact"] + terms["penetration"] + terms["palm"] + terms.get("table", 0.0)).tolist()
+    # a thin wall (a mug's, a glass's) can pass between hand vertices unseen by the vertex term:
+    # the voxel volume of the whole hand mesh catches it
+    with torch.no_grad():
+        final_transl, final_rotations = pose_matrices()
+        _, final_hands = posing(final_transl, final_rotations)
+    began = time.perf_counter()
+    hand_faces = np.asarray(body_model.hand_faces)
+    for index, hand in enumerate(final_hands.numpy().astype(np.float64)):
+        volume = measure.penetration_volume_voxel_cm3(scene, hand, hand_faces)
+        scores[index] += 1000.0 * max(0.0, volume - 0.5)
+    geometry_time[0] += time.perf_counter() - began
     if not np.all(np.isfinite(scores)):
         raise FloatingPointError("the grasp optimisation produced NaN; please report the scene and seed")
-    best = int(np.argmin(scores))
+    best_refined = int(np.argmin(scores))
+    best = candidate_ids[best_refined]
+    all_scores = [float("inf")] * len(frames)
+    for candidate, score in zip(candidate_ids, scores):
+        all_scores[candidate] = score
     with torch.no_grad():
         transl, rotations = pose_matrices()
-        pose = Pose.from_matrices(transl[best], rotations[best], body_count)
+        pose = Pose.from_matrices(transl[best_refined], rotations[best_refined], body_count)
         # the final numbers come from the body model's own forward, not from the cached path
         output = body_model.forward(pose, shape)
     joints = output.joints.detach()
     hand_vertices = output.hand_vertices.detach()
     report = _measure(
-        scene, rig, body_model, joints, hand_vertices, targets["centre"][best], frames, best, scores,
+        scene, rig, body_model, joints, hand_vertices, targets["centre"][best_refined], frames, best, all_scores,
         steps, history, started, geometry_time[0],
     )
     return GraspTarget(pose=pose, joints=joints, hand_vertices=hand_vertices, frames=frames, report=report)
