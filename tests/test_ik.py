@@ -217,3 +217,21 @@ def test_bad_shapes_and_dtypes_are_rejected(change, error, message):
     arrays = dict(zip(["root", "mid", "end", "target"], random_chains(rng, 10)))
     with pytest.raises(error, match=message):
         two_bone_ik(**change(arrays))
+
+
+def test_targets_nearly_behind_the_chain_keep_the_bend_plane():
+    # 16 chains so that the vector kernel sees whole blocks; swings within a few degrees of a
+    # half turn are handed to the careful one-chain path
+    angles = np.radians(np.linspace(175.0, 180.0, 16))
+    root = np.tile([0.0, 0.0, 1.0], (16, 1))
+    mid = np.tile([0.08, 0.0, 0.55], (16, 1))
+    end = np.tile([0.0, 0.0, 0.1], (16, 1))
+    # the old chain points down (-z); targets swing towards +z inside the x-z bend plane
+    target = root + 0.6 * np.column_stack([np.sin(angles), np.zeros(16), -np.cos(angles)])
+    solution = two_bone_ik(root, mid, end, target)
+    assert solution.reached.all()
+    np.testing.assert_allclose(solution.end, target, atol=1e-12)
+    np.testing.assert_allclose(solution.mid[:, 1], 0.0, atol=1e-12)
+    new_mid, new_end = rebuild(root, mid, end, solution)
+    np.testing.assert_allclose(new_end, target, atol=1e-10)
+    assert_rotations(solution.root_rotation, 1e-10)

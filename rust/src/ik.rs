@@ -443,10 +443,20 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
         let shortest = (upper_length - lower_length).abs();
         let longest = upper_length + lower_length;
         let reach = target_distance.max(shortest).min(longest);
+        // sine_at_root's formula, sharing the one division with the cosine.
+        let inverse_twice_product = 1.0 / (2.0 * upper_length * reach);
         let cos_root = ((upper_length * upper_length + reach * reach - lower_length * lower_length)
-            / (2.0 * upper_length * reach))
+            * inverse_twice_product)
             .clamp(-1.0, 1.0);
-        let sin_root = sine_at_root(upper_length, lower_length, reach);
+        let sine_product = (reach + lower_length - upper_length)
+            * (upper_length + lower_length - reach)
+            * (upper_length + reach - lower_length)
+            * (upper_length + reach + lower_length);
+        let sin_root = if reach >= longest || reach <= shortest {
+            0.0
+        } else {
+            sine_product.max(0.0).sqrt() * inverse_twice_product
+        };
         let (bend, bend_ok) = if POLE {
             let offset = sub(pole, root);
             let across = perpendicular(offset, axis);
@@ -459,7 +469,10 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
             let cos = dot(old_x, axis);
             let k = cross(old_x, axis);
             let swung = add(add(scale(old_y, cos), cross(k, old_y)), scale(k, dot(k, old_y) / (1.0 + cos)));
-            (unit(perpendicular(swung, axis)), cos > -1.0 + 1e-12)
+            // A rotation keeps old_y unit and perpendicular to the new axis; its rounding grows
+            // like 1/(1 + cos), so swings within ~2.5 degrees of a half turn go to the careful
+            // one-chain solver, which re-orthonormalises.
+            (swung, cos > -1.0 + 1e-3)
         };
         let new_upper_dir = add(scale(axis, cos_root), scale(bend, sin_root));
         let new_mid = add(root, scale(new_upper_dir, upper_length));
@@ -504,10 +517,14 @@ fn solve_task<T: IkScalar, const POLE: bool>(chains: &Chains<'_, T>, out: &mut T
         let chain0 = out.first + local0;
         let mut input = [[[0.0; LANES]; 3]; 5];
         for (k, source) in sources.iter().enumerate().take(if POLE { 5 } else { 4 }) {
-            let values = &source[3 * chain0..3 * (chain0 + LANES)];
+            // Widen the block in one vector pass, then de-interleave in f64.
+            let mut wide = [0.0f64; 3 * LANES];
+            for (w, v) in wide.iter_mut().zip(&source[3 * chain0..3 * (chain0 + LANES)]) {
+                *w = v.to_f64();
+            }
             for l in 0..LANES {
                 for axis in 0..3 {
-                    input[k][axis][l] = values[3 * l + axis].to_f64();
+                    input[k][axis][l] = wide[3 * l + axis];
                 }
             }
         }
