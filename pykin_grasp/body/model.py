@@ -282,8 +282,8 @@ class BodyModel(torch.nn.Module):
     def _pose_corrected(
         self, rest_vertices: torch.Tensor, vertex_ids: torch.Tensor | None, rotations: torch.Tensor
     ) -> torch.Tensor:
-        """Vertex-major rest vertices (V', ..., 3) plus pose-dependent corrections (none unless
-        the backend has them) for (..., 1 + Jb + Jh, 3, 3) pose rotations."""
+        """Rest vertices (..., V', 3) plus pose-dependent corrections (none unless the backend
+        has them) for (..., 1 + Jb + Jh, 3, 3) pose rotations; batch-major, broadcasting."""
         return rest_vertices
 
     def default_shape(self) -> torch.Tensor:
@@ -413,6 +413,10 @@ class BodyModel(torch.nn.Module):
             tensor = tensor.reshape(tensor.shape[0], shape_count, *([1] * extra), *tensor.shape[2:])
             return tensor[:, 0] if len(batch_shape) == 0 else tensor
 
+        def spread_batch_major(tensor: torch.Tensor) -> torch.Tensor:
+            tensor = tensor.reshape(shape_count, *([1] * extra), *tensor.shape[1:])
+            return tensor[0] if len(batch_shape) == 0 else tensor
+
         rest = self._rest_skeleton(shape)
         rotations = pose.rotation_matrices()
         identity = torch.eye(3, dtype=self.dtype, device=self.device).expand(1, *batch_shape, 3, 3)
@@ -450,7 +454,8 @@ class BodyModel(torch.nn.Module):
 
         hand_rest = self._rest_vertices(shape, self.hand_vertex_ids)
         if self.has_pose_correctives:
-            hand_rest = self._pose_corrected(spread(hand_rest), self.hand_vertex_ids, rotations)
+            hand_rest = self._pose_corrected(spread_batch_major(hand_rest), self.hand_vertex_ids, rotations)
+            hand_rest = hand_rest.movedim(-2, 0)
             hand_vertices = kinematics.linear_blend_skinning(
                 hand_rest, self.hand_skin_weights, transforms.index_select(0, self.hand_skin_rows)
             )
@@ -468,7 +473,11 @@ class BodyModel(torch.nn.Module):
                 self.levels, slot_rotations.index_select(0, self.slot_of_bone), offsets, root_position
             )
             transforms_all = kinematics.skinning_transforms(rotations_all, heads_all, heads_rest, rotation_offsets)
-            mesh_rest = self._pose_corrected(spread(self._rest_vertices(shape, None)), None, rotations)
+            mesh_rest = self._rest_vertices(shape, None)
+            if self.has_pose_correctives:
+                mesh_rest = self._pose_corrected(spread_batch_major(mesh_rest), None, rotations).movedim(-2, 0)
+            else:
+                mesh_rest = spread(mesh_rest)
             all_vertices = kinematics.linear_blend_skinning(
                 mesh_rest, self.vertex_bone_weights, transforms_all
             ).movedim(0, -2)

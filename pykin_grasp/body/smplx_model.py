@@ -193,7 +193,7 @@ class SmplxBodyModel(BodyModel):
     def _pose_corrected(self, rest_vertices, vertex_ids, rotations):
         """SMPL-X's pose blend shapes: (R - I) of the 54 non-root joints, in SMPL-X's Y-up frame.
 
-        rest_vertices: (V', ..., 3) vertex-major; rotations: (..., 37, 3, 3) the pose's."""
+        rest_vertices: (..., V', 3); rotations: (..., 37, 3, 3) the pose's."""
         identity = torch.eye(3, dtype=self.dtype, device=self.device)
         slots = torch.cat([rotations, identity.expand(*rotations.shape[:-3], 1, 3, 3)], dim=-3)
         local = slots.index_select(-3, self.slot_of_bone[1:])
@@ -201,7 +201,7 @@ class SmplxBodyModel(BodyModel):
         features = (native - identity).flatten(-3)
         dirs = self.pose_dirs if vertex_ids is None else self.pose_dirs[:, vertex_ids]
         offsets = (features @ dirs.flatten(1)).reshape(*features.shape[:-1], dirs.shape[1], 3)
-        return rest_vertices + offsets.movedim(-2, 0)
+        return rest_vertices + offsets
 
     def to_native(self, pose: Pose, shape: torch.Tensor | None = None) -> dict:
         """Keyword arguments of an `smplx.SMPLX` (use_pca=False, flat_hand_mean=True) forward.
