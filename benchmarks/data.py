@@ -9,7 +9,10 @@ at the same length. Both are scored with the project's metrics: SKATING (cm/s) a
 ratio, foot-ground penetration (cm), and hand-object penetration at the last frame (INTER-VOLUME
 V1, voxel and exact, cm^3; the last frame is the target pose in both).
 
-    python benchmarks/data.py [--groups 3] [--starts 8] [--seed 0]
+The storage part writes ``--storage`` random sequences and times opening the dataset and
+reading random items through its memory maps, against np.load of every shard (eager).
+
+    python benchmarks/data.py [--groups 3] [--starts 8] [--seed 0] [--storage 5000]
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import pathlib
 import statistics
 import time
 
@@ -52,12 +56,73 @@ def last_frame_penetration(body_model, item: dict) -> tuple[float, float]:
     return volume.v1_cm3, volume.exact_v1_cm3
 
 
+def storage_benchmark(count: int) -> None:
+    """Open and read a dataset of ``count`` sequences (random content, 90 frames, Anny's sizes):
+    the memory-mapped ``GraspMotionDataset`` against loading every shard eagerly with np.load."""
+    import tempfile
+
+    def anonymous_mb() -> float:
+        """Private (anonymous) resident memory: what must fit in RAM. File-backed pages of a
+        memory map are page cache the kernel can drop, so they are not counted."""
+        for line in pathlib.Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("RssAnon:"):
+                return int(line.split()[1]) / 1024
+        return float("nan")
+
+    from pykin_grasp import data
+
+    rng = np.random.default_rng(0)
+    T, D, J = 90, 225, 42
+
+    def sequences():
+        for seed in range(count):
+            X = rng.standard_normal((T, D), dtype=np.float32)
+            yield {
+                "X": X, "joints": rng.standard_normal((T, J, 3), dtype=np.float32), "contacts": np.ones((T, 2), np.float32),
+                "bone_lengths": np.ones(J - 1, np.float32), "shape": np.zeros(11, np.float32), "object_name": "mug",
+                "object_pose": np.eye(4, dtype=np.float32), "table": np.array([0.8, 1.0, 0.6], np.float32),
+                "target_X": X[-1], "seed": seed, "length": T, "split": "train",
+            }  # fmt: skip
+
+    with tempfile.TemporaryDirectory() as folder:
+        t0 = time.perf_counter()
+        data.write_dataset(folder, sequences(), shard_size=256)
+        write_s = time.perf_counter() - t0
+        size_mb = sum(f.stat().st_size for f in pathlib.Path(folder).rglob("*.npy")) / 1e6
+        rss0 = anonymous_mb()
+        t0 = time.perf_counter()
+        dataset = data.GraspMotionDataset(folder, "train")
+        open_s = time.perf_counter() - t0
+        order = rng.permutation(len(dataset))[:500]
+        times = []
+        for i in order:
+            t0 = time.perf_counter()
+            dataset[int(i)]
+            times.append(time.perf_counter() - t0)
+        rss_lazy = anonymous_mb()
+        t0 = time.perf_counter()
+        eager = [np.load(path) for path in sorted(pathlib.Path(folder).rglob("*.npy"))]
+        eager_s = time.perf_counter() - t0
+        rss_eager = anonymous_mb()
+        del eager
+    print(f"\nstorage: {count} sequences x {T} frames, {size_mb:.0f} MB of .npy, written in {write_s:.1f} s")
+    print(f"{'open GraspMotionDataset (split labels only)':<48}{open_s * 1e3:>10.1f} ms")
+    print(f"{'one random item (memory-mapped), median':<48}{statistics.median(times) * 1e3:>10.2f} ms")
+    print(f"{'private memory after 500 random items':<48}{rss_lazy - rss0:>10.0f} MB more")
+    print(f"{'peer: np.load of every shard (eager)':<48}{eager_s * 1e3:>10.0f} ms, {rss_eager - rss_lazy:.0f} MB more")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--groups", type=int, default=3, help="target poses to solve (default 3)")
     parser.add_argument("--starts", type=int, default=8, help="sequences per target pose (default 8)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--storage", type=int, default=5000, help="sequences in the storage benchmark (0 = skip)")
     args = parser.parse_args()
+    if args.storage:
+        storage_benchmark(args.storage)
+    if args.groups < 1 or args.starts < 1:
+        return
 
     from pykin_grasp.data import procedural
     from pykin_grasp.data.storage import sequence_seed
