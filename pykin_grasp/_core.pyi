@@ -2,6 +2,39 @@
 
 __version__: str
 
+# Geometry core (wrapped by pykin_grasp.geometry): coordinates are (N, 3) C-contiguous float32 or
+# float64 arrays, faces (F, 3) C-contiguous int64; results come back in the query's dtype.
+import numpy as _np
+
+class Mesh:
+    def __init__(self, vertices: _np.ndarray, faces: _np.ndarray) -> None: ...
+    @property
+    def is_watertight(self) -> bool: ...
+    @property
+    def watertight_problem(self) -> str | None: ...
+    @property
+    def num_vertices(self) -> int: ...
+    @property
+    def num_faces(self) -> int: ...
+    def vertices(self) -> _np.ndarray: ...
+    def faces(self) -> _np.ndarray: ...
+    def prepare(self) -> None: ...
+    def closest_points(self, points: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray]:
+        """-> (closest (N, 3), distances (N,), faces (N,) int64)"""
+    def signed_distance(
+        self, points: _np.ndarray, with_gradient: bool = False
+    ) -> _np.ndarray | tuple[_np.ndarray, _np.ndarray]:
+        """-> signed (N,), negative inside [, gradient (N, 3) outward unit direction]"""
+    def contains(self, points: _np.ndarray) -> _np.ndarray: ...
+    def voxel_volume(self, pitch: float) -> float: ...
+
+def intersection_volume(solid: Mesh, object: Mesh, pitch: float) -> float: ...
+def intersection_volumes(
+    frames_vertices: _np.ndarray, faces: _np.ndarray, object: Mesh, pitch: float
+) -> _np.ndarray: ...
+def nearest_neighbors(query: _np.ndarray, reference: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray]:
+    """-> (distances (N,), indices (N,) int64); query and reference share one dtype"""
+
 # Two-bone IK (wrapped by pykin_grasp.geometry.two_bone_ik): all (N, 3) C-contiguous, one float
 # dtype; returns (mid (N, 3), end (N, 3), root_rotation (N, 3, 3), mid_rotation (N, 3, 3), reached (N,) bool).
 import numpy

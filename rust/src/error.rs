@@ -11,7 +11,7 @@ pub enum GeometryError {
         expected: &'static str,
         got: String,
     },
-    #[error("{what} must be finite: entry {index} is {value} (remove NaN/Inf first)")]
+    #[error("{what} must be finite (and within float32 range): entry {index} is {value} (remove NaN/Inf first)")]
     NonFinite {
         what: &'static str,
         index: usize,

@@ -453,3 +453,89 @@ fn pseudo_normals(
         vertex_normals.iter().map(|n| n.to_f32()).collect(),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The unit cube [0, 1]³ as 12 outward-facing triangles.
+    fn cube() -> (Vec<[f64; 3]>, Vec<[i64; 3]>) {
+        let vertices = (0..8)
+            .map(|k| [(k & 1) as f64, ((k >> 1) & 1) as f64, ((k >> 2) & 1) as f64])
+            .collect();
+        let faces = vec![
+            [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6],
+            [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7],
+            [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5],
+        ];
+        (vertices, faces)
+    }
+
+    /// Signed distance to the unit cube, negative inside.
+    fn cube_sdf(p: [f64; 3]) -> f64 {
+        let q: Vec<f64> = p.iter().map(|c| (c - 0.5).abs() - 0.5).collect();
+        let outside = q.iter().map(|c| c.max(0.0).powi(2)).sum::<f64>().sqrt();
+        outside + q.iter().cloned().fold(f64::MIN, f64::max).min(0.0)
+    }
+
+    #[test]
+    fn signed_distance_of_a_cube_matches_the_analytic_one() {
+        let (vertices, faces) = cube();
+        let mesh = Mesh::new(&vertices, &faces).unwrap();
+        assert!(mesh.is_watertight());
+        let mut points = Vec::new();
+        for i in 0..9 {
+            for j in 0..9 {
+                for k in 0..9 {
+                    // Includes points exactly above edges and corners, where the sign comes
+                    // from edge and vertex pseudo-normals.
+                    points.push([i as f64 * 0.25 - 0.5, j as f64 * 0.25 - 0.5, k as f64 * 0.25 - 0.5 + 0.01]);
+                }
+            }
+        }
+        let mut signed = vec![0.0; points.len()];
+        let mut gradients = vec![[0.0; 3]; points.len()];
+        mesh.signed_distance(&points, &mut signed, Some(&mut gradients)).unwrap();
+        for (p, (s, g)) in points.iter().zip(signed.iter().zip(&gradients)) {
+            assert!((s - cube_sdf(*p)).abs() < 1e-6, "{p:?}: {s} vs {}", cube_sdf(*p));
+            let length = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+            assert!((length - 1.0).abs() < 1e-5);
+        }
+        let mut inside = vec![false; points.len()];
+        mesh.contains(&points, &mut inside).unwrap();
+        for (p, is_inside) in points.iter().zip(&inside) {
+            assert_eq!(*is_inside, cube_sdf(*p) < 0.0, "{p:?}");
+        }
+    }
+
+    #[test]
+    fn open_or_misoriented_meshes_are_not_watertight() {
+        let (vertices, mut faces) = cube();
+        let open = Mesh::new(&vertices, &faces[1..]).unwrap();
+        assert!(!open.is_watertight());
+        let mut signed = [0.0];
+        let err = open.signed_distance(&[[0.5, 0.5, 0.5]], &mut signed, None).unwrap_err();
+        assert!(matches!(err, GeometryError::NotWatertight { .. }));
+        faces[0] = [faces[0][0], faces[0][2], faces[0][1]];
+        let flipped = Mesh::new(&vertices, &faces).unwrap();
+        assert!(!flipped.is_watertight());
+    }
+
+    #[test]
+    fn bad_faces_and_coordinates_are_named() {
+        let (vertices, faces) = cube();
+        let mut bad = faces.clone();
+        bad[3] = [0, 8, 1];
+        assert!(matches!(
+            Mesh::new(&vertices, &bad),
+            Err(GeometryError::FaceIndexOutOfRange { face: 3, index: 8, .. })
+        ));
+        bad[3] = [1, 1, 2];
+        assert!(matches!(Mesh::new(&vertices, &bad), Err(GeometryError::DegenerateFace { face: 3, .. })));
+        let mut nan = vertices.clone();
+        nan[2][1] = f64::NAN;
+        assert!(matches!(Mesh::new(&nan, &faces), Err(GeometryError::NonFinite { index: 2, .. })));
+        let empty: Vec<[f64; 3]> = Vec::new();
+        assert!(matches!(Mesh::new(&empty, &faces), Err(GeometryError::EmptyMesh { .. })));
+    }
+}
