@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import platform
 import time
 from dataclasses import asdict, dataclass, field
@@ -310,8 +311,6 @@ def device_name(device: torch.device | str = "cpu") -> str:
                     break
     except OSError:
         pass
-    import os
-
     return f"CPU {model} ({os.cpu_count()} cores)"
 
 
