@@ -235,3 +235,26 @@ def test_targets_nearly_behind_the_chain_keep_the_bend_plane():
     new_mid, new_end = rebuild(root, mid, end, solution)
     np.testing.assert_allclose(new_end, target, atol=1e-10)
     assert_rotations(solution.root_rotation, 1e-10)
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), dtype=st.sampled_from([np.float32, np.float64]))
+def test_property_with_poles_in_both_dtypes(seed, dtype):
+    rng = np.random.default_rng(seed)
+    root, mid, end, _ = random_chains(rng, 24, np.float64)
+    upper = np.linalg.norm(mid - root, axis=1)
+    lower = np.linalg.norm(end - mid, axis=1)
+    direction = rng.normal(size=(24, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    fraction = rng.uniform(0.05, 0.95, 24)
+    distance = np.abs(upper - lower) + fraction * (upper + lower - np.abs(upper - lower))
+    target = root + direction * distance[:, None]
+    pole = root + rng.normal(size=(24, 3))
+    arrays = [a.astype(dtype) for a in (root, mid, end, target, pole)]
+    solution = two_bone_ik(*arrays[:4], pole=arrays[4])
+    tolerance = 1e-9 if dtype == np.float64 else 2e-5
+    root, mid, end, target = (a.astype(np.float64) for a in arrays[:4])
+    assert solution.reached.all()
+    np.testing.assert_allclose(solution.end, target, atol=tolerance)
+    np.testing.assert_allclose(np.linalg.norm(solution.mid - root, axis=1), np.linalg.norm(mid - root, axis=1), atol=tolerance)
+    np.testing.assert_allclose(np.linalg.norm(solution.end - solution.mid, axis=1), np.linalg.norm(end - mid, axis=1), atol=tolerance)

@@ -241,3 +241,18 @@ def test_hand_object_bad_input_raises():
         metrics.inter_volume(vertices[None], faces, "a can")
     with pytest.raises(ValueError, match="at least 1 frames"):
         metrics.inter_volume(np.zeros((0, 5, 3)), faces, can)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), frames=st.integers(3, 24), scale=st.floats(1e-3, 10.0))
+def test_property_pskl_is_non_negative_and_zero_on_itself(seed, frames, scale):
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(2, frames, 3, 3)) * scale
+    b = rng.normal(size=(3, frames + 2, 3, 3))
+    result = metrics.pskl_j(a, b)
+    assert result.generated_to_reference >= -1e-12 and result.reference_to_generated >= -1e-12
+    assert metrics.pskl_j(a, a).generated_to_reference == pytest.approx(0.0, abs=1e-12)
