@@ -37,12 +37,10 @@ def nearest_neighbors(query: _np.ndarray, reference: _np.ndarray) -> tuple[_np.n
 
 # Two-bone IK (wrapped by pykin_grasp.geometry.two_bone_ik): all (N, 3) C-contiguous, one float
 # dtype; returns (mid (N, 3), end (N, 3), root_rotation (N, 3, 3), mid_rotation (N, 3, 3), reached (N,) bool).
-import numpy
-
 def two_bone_ik(
-    root: numpy.ndarray,
-    mid: numpy.ndarray,
-    end: numpy.ndarray,
-    target: numpy.ndarray,
-    pole: numpy.ndarray | None = None,
-) -> tuple[numpy.ndarray, numpy.ndarray, numpy.ndarray, numpy.ndarray, numpy.ndarray]: ...
+    root: _np.ndarray,
+    mid: _np.ndarray,
+    end: _np.ndarray,
+    target: _np.ndarray,
+    pole: _np.ndarray | None = None,
+) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]: ...
