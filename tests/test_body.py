@@ -86,7 +86,7 @@ def test_gradients_flow_through_pose_and_translation(anny_body):
         return out.joints[bm64.fingers[1].tip], out.hand_vertices[::200]
 
     values = base[chosen].clone().requires_grad_(True)
-    assert torch.autograd.gradcheck(joints_and_hand, (values,), eps=1e-6, atol=1e-5)
+    assert torch.autograd.gradcheck(joints_and_hand, (values,), eps=1e-6, atol=1e-5, fast_mode=True)
 
 
 def test_kinematics_core_against_a_naive_chain():

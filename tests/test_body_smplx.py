@@ -52,8 +52,9 @@ def write_synthetic_smplx(folder, seed=0, mano_ids=True):
         folder / "SMPLX_NEUTRAL.npz",
         v_template=vertices,
         f=sphere.faces.astype(np.uint32),
-        shapedirs=rng.normal(scale=0.01, size=(vertex_count, 3, 400)),
-        posedirs=rng.normal(scale=0.005, size=(vertex_count, 3, 486)),
+        # 10 shape + 10 expression directions (as in SMPL-X v1.0 files) keep the file small.
+        shapedirs=rng.normal(scale=0.01, size=(vertex_count, 3, 20)).astype(np.float32),
+        posedirs=rng.normal(scale=0.005, size=(vertex_count, 3, 486)).astype(np.float32),
         J_regressor=regressor,
         kintree_table=kintree,
         weights=weights,
@@ -149,3 +150,20 @@ def test_corrupt_or_foreign_files_raise_value_error(tmp_path):
     np.savez(tmp_path / "SMPLX_NEUTRAL.npz", v_template=np.zeros((10, 3)))
     with pytest.raises(ValueError, match="lacks"):
         body.load("smplx", model_path=tmp_path)
+
+
+def test_bone_lengths_and_gradients(smplx_folder):
+    bm = body.load("smplx", model_path=smplx_folder, dtype=torch.float64)
+    shapes = bm.random_shapes(2, seed=5)
+    joints = bm.forward(random_pose(bm, 2, seed=6, scale=1.0), shapes).joints
+    lengths = torch.linalg.norm(joints[:, 1:] - joints[:, bm.parents[1:]], dim=-1)
+    torch.testing.assert_close(lengths, bm.bone_lengths(shapes), atol=1e-9, rtol=0)
+
+    base = random_pose(bm, 1, seed=7, scale=0.3).to_vector()[0]
+    chosen = torch.tensor([1, 5, 9 + 6 * 20 + 2, 9 + 6 * 22 + 4])  # transl, root, right wrist, a finger
+
+    def joints_and_hand(values):
+        out = bm.forward(body.Pose.from_vector(base.index_put((chosen,), values), bm), shapes[:1])
+        return out.joints[bm.fingers[0].tip], out.hand_vertices[::40]
+
+    assert torch.autograd.gradcheck(joints_and_hand, (base[chosen].clone().requires_grad_(True),), eps=1e-6, atol=1e-5, fast_mode=True)

@@ -160,6 +160,8 @@ class SmplxBodyModel(BodyModel):
         # posedirs: (V, 3, 486) -> (486, V, 3), the output axis turned; the features stay in SMPL-X's frame.
         pose_dirs = as64("posedirs").permute(2, 0, 1) @ to_z_up.T
         self.register_buffer("pose_dirs", pose_dirs.contiguous(), persistent=False)
+        # The hand's columns, gathered once: a strided gather of them costs more than the product.
+        self.register_buffer("hand_pose_dirs", pose_dirs[:, self.hand_vertex_ids].flatten(1).contiguous(), persistent=False)
         self.register_buffer("joint_regressor", as64("J_regressor"), persistent=False)
         self.register_buffer("y_up_to_z_up", to_z_up.clone(), persistent=False)
         self.register_buffer("parent_of_bone", torch.tensor([0] + parents[1:]), persistent=False)
@@ -199,8 +201,13 @@ class SmplxBodyModel(BodyModel):
         local = slots.index_select(-3, self.slot_of_bone[1:])
         native = self.y_up_to_z_up.T @ local @ self.y_up_to_z_up
         features = (native - identity).flatten(-3)
-        dirs = self.pose_dirs if vertex_ids is None else self.pose_dirs[:, vertex_ids]
-        offsets = (features @ dirs.flatten(1)).reshape(*features.shape[:-1], dirs.shape[1], 3)
+        if vertex_ids is None:
+            dirs = self.pose_dirs.flatten(1)
+        elif vertex_ids is self.hand_vertex_ids:
+            dirs = self.hand_pose_dirs
+        else:
+            dirs = self.pose_dirs[:, vertex_ids].flatten(1)
+        offsets = (features @ dirs).reshape(*features.shape[:-1], -1, 3)
         return rest_vertices + offsets
 
     def to_native(self, pose: Pose, shape: torch.Tensor | None = None) -> dict:
