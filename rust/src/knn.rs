@@ -247,7 +247,8 @@ impl KdTree {
             depth -= 1;
             let node = stack[depth] as usize;
             let (blo, bhi) = self.boxes[node];
-            if box_box_distance_squared(blo, bhi, lo, hi) >= bound {
+            // Strict: a leaf exactly at the bound may hold the answer (a distance of zero).
+            if box_box_distance_squared(blo, bhi, lo, hi) > bound {
                 continue;
             }
             if node >= self.first_leaf {
@@ -262,7 +263,7 @@ impl KdTree {
             }
         }
         let mut hint = first.1;
-        if leaves.len() > MAX_RUN_LEAVES {
+        if leaves.is_empty() || leaves.len() > MAX_RUN_LEAVES {
             for (q, answer) in queries[1..].iter().zip(&mut answers[1..]) {
                 *answer = self.nearest(*q, hint);
                 hint = answer.1;
@@ -381,5 +382,20 @@ mod tests {
     fn empty_reference_is_an_error() {
         let empty: Vec<[f32; 3]> = Vec::new();
         assert_eq!(KdTree::build(&empty).err(), Some(GeometryError::EmptyReference));
+    }
+}
+
+#[cfg(test)]
+mod run_tests {
+    use super::*;
+
+    #[test]
+    fn coincident_queries_and_reference_points_are_answered() {
+        let reference = [[0.0f32, 0.0, 0.0]];
+        let queries = vec![[0.0f32, 0.0, 0.0]; 40];
+        let mut d = vec![1.0f32; 40];
+        let mut i = vec![7i64; 40];
+        KdTree::build(&reference).unwrap().query(&queries, &mut d, &mut i).unwrap();
+        assert!(d.iter().all(|&x| x == 0.0) && i.iter().all(|&x| x == 0));
     }
 }
