@@ -48,16 +48,23 @@ def main(argv=None) -> None:
     scenes = _scenes(arguments.poses)
     grasp.target_pose(body_model, scenes[0], seed=0)  # builds the rig once (hinge axes, cached posing)
 
-    totals, geometry_shares, passed, records = [], [], 0, []
+    configurations = {
+        "default (4 candidates, 2 refined)": grasp.GraspSettings(),
+        "4 candidates, all 4 refined": grasp.GraspSettings(refined_candidates=4),
+    }
+    # the configurations alternate scene by scene, so that a noisy machine slows both alike
+    summary = {label: ([], [], 0) for label in configurations}
     for scene in scenes:
-        target = grasp.target_pose(body_model, scene, seed=0)
-        report = target.report
-        totals.append(report.time_s)
-        geometry_shares.append(report.geometry_time_s / report.time_s)
-        passed += report.reached
-        print(f"{scene.obj.name:11s} table {scene.table.height:.2f} m  {report.time_s * 1000:7.1f} ms  "
-              f"geometry {100 * report.geometry_time_s / report.time_s:4.1f}%  fingers {report.fingers_in_contact}/4  "
-              f"penetration {report.penetration_exact_cm3:.2f} cm3")
+        for label, settings in configurations.items():
+            report = grasp.target_pose(body_model, scene, seed=0, settings=settings).report
+            times, shares, reached = summary[label]
+            times.append(report.time_s)
+            shares.append(report.geometry_time_s / report.time_s)
+            summary[label] = (times, shares, reached + report.reached)
+            print(f"{scene.obj.name:11s} table {scene.table.height:.2f} m  {label[:18]:18s} {report.time_s * 1000:7.1f} ms  "
+                  f"geometry {100 * report.geometry_time_s / report.time_s:4.1f}%  fingers {report.fingers_in_contact}/4  "
+                  f"penetration {report.penetration_exact_cm3:.2f} cm3")
+    totals, geometry_shares, passed = summary["default (4 candidates, 2 refined)"]
 
     # record the query point sets of each pose, then replay them on both backends
     original = geometry.signed_distance_torch
@@ -102,8 +109,11 @@ def main(argv=None) -> None:
     total = float(np.median(totals))
     outside_geometry = float(np.median([t * (1 - s) for t, s in zip(totals, geometry_shares)]))
     print()
-    print(f"machine: {platform.machine()}, {torch.get_num_threads()} torch thread(s), {len(scenes)} poses, "
-          f"{passed}/{len(scenes)} reached (>= 3 fingers within 5 mm, < 1.5 cm3)")
+    print(f"machine: {platform.machine()}, {torch.get_num_threads()} torch thread(s), {len(scenes)} poses")
+    for label, (times, shares, reached) in summary.items():
+        print(f"{label:36s} median {1000 * np.median(times):7.1f} ms per pose, geometry {100 * np.median(shares):4.1f}%, "
+              f"{reached}/{len(scenes)} reached (>= 3 fingers within 5 mm, < 1.5 cm3)")
+    print("peer comparison below: default settings")
     print(f"{'':34s}{'project':>12s}{'peer (trimesh)':>16s}{'ratio':>8s}")
     print(f"{'signed-distance query, median':34s}{1000 * np.median(project_query):10.2f}ms"
           f"{1000 * np.median(peer_query):14.2f}ms{np.median(peer_query) / np.median(project_query):7.1f}x")
