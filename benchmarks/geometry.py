@@ -74,7 +74,8 @@ def main() -> None:
     hand32 = hand_vertices.astype(np.float32)
 
     print(
-        f"machine: {platform.machine()}, {os.cpu_count()} logical CPUs, {platform.processor() or ''}; "
+        f"machine: {platform.machine()}, {os.cpu_count()} logical CPUs, "
+        f"load average {os.getloadavg()[0]:.1f} at start (other work on the machine slows both sides); "
         f"mug {len(mug_faces)} triangles, hand {len(hand_vertices)} vertices; open3d: "
         f"{o3d.__version__ if o3d else 'not importable'}"
     )
@@ -157,6 +158,7 @@ def main() -> None:
         f"volume check, frame 0: project {geo.intersection_volumes(frames_vertices[:1], hand_faces, mug)[0] * 1e6:.2f} cm³, "
         f"trimesh voxels {trimesh_voxels() * 1e6:.2f} cm³, manifold3d exact {exact * 1e6:.2f} cm³"
     )
+    print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 
 if __name__ == "__main__":
