@@ -52,14 +52,11 @@ fn detached<T: Send>(
 fn describe(value: &Bound<'_, PyAny>) -> String {
     match (value.getattr("dtype"), value.getattr("shape")) {
         (Ok(dtype), Ok(shape)) => format!("an array of dtype {dtype} and shape {shape}"),
-        _ => format!(
-            "{}",
-            value
-                .get_type()
-                .name()
-                .map(|n| n.to_string())
-                .unwrap_or_else(|_| "an object".into())
-        ),
+        _ => value
+            .get_type()
+            .name()
+            .map(|n| n.to_string())
+            .unwrap_or_else(|_| "an object".into()),
     }
 }
 

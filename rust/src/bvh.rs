@@ -258,7 +258,11 @@ impl TriangleBvh {
     /// The nearest point of the mesh to `p`. `hint` is a leaf-order slot to start from (the
     /// answer of a nearby query makes a tight first bound); any slot is correct, only speed varies.
     pub fn nearest(&self, p: Vector, hint: u32) -> Nearest {
-        let hint = if (hint as usize) < self.triangles.len() { hint } else { 0 };
+        let hint = if (hint as usize) < self.triangles.len() {
+            hint
+        } else {
+            0
+        };
         // Candidates are ranked by the distance-only test; only the winner is projected with
         // parry, which also names the feature (face, edge, vertex) the sign needs.
         let mut best_slot = hint;
@@ -336,9 +340,8 @@ fn sah_split(
         d.x * d.y + d.y * d.z + d.z * d.x
     };
     let scale = SAH_BINS as f32 / extent;
-    let bin_of = |t: u32| {
-        (((centroids[t as usize][axis] - origin) * scale) as usize).min(SAH_BINS - 1)
-    };
+    let bin_of =
+        |t: u32| (((centroids[t as usize][axis] - origin) * scale) as usize).min(SAH_BINS - 1);
     let mut bins = [empty; SAH_BINS];
     for &t in range.iter() {
         let bin = &mut bins[bin_of(t)];
@@ -430,7 +433,9 @@ mod tests {
         let bvh = TriangleBvh::build(&vertices, &faces);
         let mut state = 12345u64;
         let mut uniform = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (state >> 40) as f32 / (1u64 << 24) as f32
         };
         for k in 0..500 {
@@ -463,4 +468,3 @@ mod tests {
         assert!((got.distance_squared - 1.0).abs() < 1e-6);
     }
 }
-

@@ -17,7 +17,9 @@ pub enum GeometryError {
         index: usize,
         value: f64,
     },
-    #[error("a mesh needs at least one vertex and one face, got {vertices} vertices and {faces} faces")]
+    #[error(
+        "a mesh needs at least one vertex and one face, got {vertices} vertices and {faces} faces"
+    )]
     EmptyMesh { vertices: usize, faces: usize },
     #[error("faces[{face}] = {indices:?} refers to vertex {index}, but vertex indices must lie in [0, {num_vertices})")]
     FaceIndexOutOfRange {
@@ -26,15 +28,23 @@ pub enum GeometryError {
         index: i64,
         num_vertices: usize,
     },
-    #[error("faces[{face}] = {indices:?} is degenerate: a face needs three distinct vertex indices")]
+    #[error(
+        "faces[{face}] = {indices:?} is degenerate: a face needs three distinct vertex indices"
+    )]
     DegenerateFace { face: usize, indices: [i64; 3] },
     #[error("{what} needs a watertight mesh (every edge shared by exactly two faces with opposite orientation); {reason}")]
     NotWatertight { what: &'static str, reason: String },
     #[error("pitch must be a finite number > 0 (metres), got {0}")]
     InvalidPitch(f64),
     #[error("pitch {pitch} m would need {cells} voxel columns over the object (limit {limit}); use a larger pitch")]
-    LatticeTooLarge { pitch: f64, cells: u128, limit: u128 },
-    #[error("reference points must not be empty: nearest neighbours need at least one reference point")]
+    LatticeTooLarge {
+        pitch: f64,
+        cells: u128,
+        limit: u128,
+    },
+    #[error(
+        "reference points must not be empty: nearest neighbours need at least one reference point"
+    )]
     EmptyReference,
 }
 

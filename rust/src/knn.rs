@@ -54,13 +54,20 @@ fn lane_min(d: &[f32; LEAF_POINTS]) -> f32 {
     }
     let a = if m[0] < m[1] { m[0] } else { m[1] };
     let b = if m[2] < m[3] { m[2] } else { m[3] };
-    if a < b { a } else { b }
+    if a < b {
+        a
+    } else {
+        b
+    }
 }
 
 /// Squared distance between two boxes (0 when they overlap).
 #[inline(always)]
 fn box_box_distance_squared(lo: Vector, hi: Vector, other_lo: Vector, other_hi: Vector) -> f32 {
-    (lo - other_hi).max(other_lo - hi).max(Vector::ZERO).length_squared()
+    (lo - other_hi)
+        .max(other_lo - hi)
+        .max(Vector::ZERO)
+        .length_squared()
 }
 
 /// Spreads the low 10 bits of `v` so that two zero bits separate each.
@@ -115,7 +122,10 @@ impl KdTree {
         }
         check_finite(reference, "reference")?;
         let original = radix_order(&morton_codes(reference));
-        let points: Vec<Vector> = original.iter().map(|&i| to_vector(&reference[i as usize])).collect();
+        let points: Vec<Vector> = original
+            .iter()
+            .map(|&i| to_vector(&reference[i as usize]))
+            .collect();
 
         let leaves = points.len().div_ceil(LEAF_POINTS);
         let first_leaf = leaves.next_power_of_two();
@@ -343,7 +353,9 @@ fn morton_codes<T: Scalar>(points: &[[T; 3]]) -> Vec<u32> {
         .iter()
         .map(|p| {
             let q = ((to_vector(p) - lo) * scale).min(Vector::splat(cells));
-            spread_bits(q.x as u32) | (spread_bits(q.y as u32) << 1) | (spread_bits(q.z as u32) << 2)
+            spread_bits(q.x as u32)
+                | (spread_bits(q.y as u32) << 1)
+                | (spread_bits(q.z as u32) << 2)
         })
         .collect()
 }
@@ -356,12 +368,18 @@ mod tests {
     fn matches_brute_force_with_duplicates_and_clusters() {
         let mut state = 7u64;
         let mut uniform = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (state >> 40) as f64 / (1u64 << 24) as f64
         };
-        let mut reference: Vec<[f64; 3]> = (0..997).map(|_| [uniform(), uniform(), 0.01 * uniform()]).collect();
+        let mut reference: Vec<[f64; 3]> = (0..997)
+            .map(|_| [uniform(), uniform(), 0.01 * uniform()])
+            .collect();
         reference.extend_from_slice(&reference[..50].to_vec());
-        let queries: Vec<[f64; 3]> = (0..3000).map(|_| [uniform() * 1.2 - 0.1, uniform(), uniform() - 0.5]).collect();
+        let queries: Vec<[f64; 3]> = (0..3000)
+            .map(|_| [uniform() * 1.2 - 0.1, uniform(), uniform() - 0.5])
+            .collect();
         let tree = KdTree::build(&reference).unwrap();
         let mut d = vec![0.0; queries.len()];
         let mut idx = vec![0i64; queries.len()];
@@ -373,7 +391,10 @@ mod tests {
             };
             let best = reference.iter().map(dist).fold(f32::MAX, f32::min);
             let got = dist(&reference[idx[k] as usize]);
-            assert!(got <= best * (1.0 + 1e-6) + 1e-12, "query {k}: {got} vs {best}");
+            assert!(
+                got <= best * (1.0 + 1e-6) + 1e-12,
+                "query {k}: {got} vs {best}"
+            );
             assert!((d[k] as f32 - got.sqrt()).abs() < 1e-6);
         }
     }
@@ -381,7 +402,10 @@ mod tests {
     #[test]
     fn empty_reference_is_an_error() {
         let empty: Vec<[f32; 3]> = Vec::new();
-        assert_eq!(KdTree::build(&empty).err(), Some(GeometryError::EmptyReference));
+        assert_eq!(
+            KdTree::build(&empty).err(),
+            Some(GeometryError::EmptyReference)
+        );
     }
 }
 
@@ -395,7 +419,10 @@ mod run_tests {
         let queries = vec![[0.0f32, 0.0, 0.0]; 40];
         let mut d = vec![1.0f32; 40];
         let mut i = vec![7i64; 40];
-        KdTree::build(&reference).unwrap().query(&queries, &mut d, &mut i).unwrap();
+        KdTree::build(&reference)
+            .unwrap()
+            .query(&queries, &mut d, &mut i)
+            .unwrap();
         assert!(d.iter().all(|&x| x == 0.0) && i.iter().all(|&x| x == 0));
     }
 }

@@ -196,7 +196,10 @@ impl Mesh {
             points,
             |p, hint| {
                 let answer = self.signed_nearest(accel, p, hint);
-                ((answer.signed_distance, answer.gradient), answer.nearest.slot)
+                (
+                    (answer.signed_distance, answer.gradient),
+                    answer.nearest.slot,
+                )
             },
             |i, (distance, gradient): (f32, Vector)| {
                 signed[i] = T::from_f32(distance);
@@ -209,7 +212,11 @@ impl Mesh {
     }
 
     /// Whether each point lies strictly inside the solid (points on the surface are not).
-    pub fn contains<T: Scalar>(&self, points: &[[T; 3]], inside: &mut [bool]) -> GeometryResult<()> {
+    pub fn contains<T: Scalar>(
+        &self,
+        points: &[[T; 3]],
+        inside: &mut [bool],
+    ) -> GeometryResult<()> {
         self.require_watertight("contains")?;
         check_finite(points, "points")?;
         let accel = self.accel();
@@ -306,7 +313,10 @@ fn coherent_order<T: Scalar>(points: &[[T; 3]]) -> Vec<u32> {
     keys.into_iter().map(|k| k as u32).collect()
 }
 
-pub(crate) fn validate_faces(faces: &[[i64; 3]], num_vertices: usize) -> GeometryResult<Vec<[u32; 3]>> {
+pub(crate) fn validate_faces(
+    faces: &[[i64; 3]],
+    num_vertices: usize,
+) -> GeometryResult<Vec<[u32; 3]>> {
     faces
         .iter()
         .enumerate()
@@ -464,9 +474,18 @@ mod tests {
             .map(|k| [(k & 1) as f64, ((k >> 1) & 1) as f64, ((k >> 2) & 1) as f64])
             .collect();
         let faces = vec![
-            [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6],
-            [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7],
-            [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5],
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
         ];
         (vertices, faces)
     }
@@ -489,15 +508,24 @@ mod tests {
                 for k in 0..9 {
                     // Includes points exactly above edges and corners, where the sign comes
                     // from edge and vertex pseudo-normals.
-                    points.push([i as f64 * 0.25 - 0.5, j as f64 * 0.25 - 0.5, k as f64 * 0.25 - 0.5 + 0.01]);
+                    points.push([
+                        i as f64 * 0.25 - 0.5,
+                        j as f64 * 0.25 - 0.5,
+                        k as f64 * 0.25 - 0.5 + 0.01,
+                    ]);
                 }
             }
         }
         let mut signed = vec![0.0; points.len()];
         let mut gradients = vec![[0.0; 3]; points.len()];
-        mesh.signed_distance(&points, &mut signed, Some(&mut gradients)).unwrap();
+        mesh.signed_distance(&points, &mut signed, Some(&mut gradients))
+            .unwrap();
         for (p, (s, g)) in points.iter().zip(signed.iter().zip(&gradients)) {
-            assert!((s - cube_sdf(*p)).abs() < 1e-6, "{p:?}: {s} vs {}", cube_sdf(*p));
+            assert!(
+                (s - cube_sdf(*p)).abs() < 1e-6,
+                "{p:?}: {s} vs {}",
+                cube_sdf(*p)
+            );
             let length = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
             assert!((length - 1.0).abs() < 1e-5);
         }
@@ -514,7 +542,9 @@ mod tests {
         let open = Mesh::new(&vertices, &faces[1..]).unwrap();
         assert!(!open.is_watertight());
         let mut signed = [0.0];
-        let err = open.signed_distance(&[[0.5, 0.5, 0.5]], &mut signed, None).unwrap_err();
+        let err = open
+            .signed_distance(&[[0.5, 0.5, 0.5]], &mut signed, None)
+            .unwrap_err();
         assert!(matches!(err, GeometryError::NotWatertight { .. }));
         faces[0] = [faces[0][0], faces[0][2], faces[0][1]];
         let flipped = Mesh::new(&vertices, &faces).unwrap();
@@ -528,14 +558,27 @@ mod tests {
         bad[3] = [0, 8, 1];
         assert!(matches!(
             Mesh::new(&vertices, &bad),
-            Err(GeometryError::FaceIndexOutOfRange { face: 3, index: 8, .. })
+            Err(GeometryError::FaceIndexOutOfRange {
+                face: 3,
+                index: 8,
+                ..
+            })
         ));
         bad[3] = [1, 1, 2];
-        assert!(matches!(Mesh::new(&vertices, &bad), Err(GeometryError::DegenerateFace { face: 3, .. })));
+        assert!(matches!(
+            Mesh::new(&vertices, &bad),
+            Err(GeometryError::DegenerateFace { face: 3, .. })
+        ));
         let mut nan = vertices.clone();
         nan[2][1] = f64::NAN;
-        assert!(matches!(Mesh::new(&nan, &faces), Err(GeometryError::NonFinite { index: 2, .. })));
+        assert!(matches!(
+            Mesh::new(&nan, &faces),
+            Err(GeometryError::NonFinite { index: 2, .. })
+        ));
         let empty: Vec<[f64; 3]> = Vec::new();
-        assert!(matches!(Mesh::new(&empty, &faces), Err(GeometryError::EmptyMesh { .. })));
+        assert!(matches!(
+            Mesh::new(&empty, &faces),
+            Err(GeometryError::EmptyMesh { .. })
+        ));
     }
 }

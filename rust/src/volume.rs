@@ -39,11 +39,14 @@ pub fn intersection_volumes<T: Scalar>(
             faces: faces.len(),
         });
     }
-    if frames.len() % num_vertices != 0 {
+    if !frames.len().is_multiple_of(num_vertices) {
         return Err(GeometryError::Shape {
             what: "frames_vertices",
             expected: "(T, V, 3)",
-            got: format!("{} points, not a multiple of V = {num_vertices}", frames.len()),
+            got: format!(
+                "{} points, not a multiple of V = {num_vertices}",
+                frames.len()
+            ),
         });
     }
     check_finite(frames, "frames_vertices")?;

@@ -39,10 +39,15 @@ impl ColumnWindow {
         let nx = (i1 - i0 + 1.0).max(0.0);
         let ny = (j1 - j0 + 1.0).max(0.0);
         let cells = nx * ny;
-        if !(cells <= MAX_COLUMNS as f64) || i0.abs() > 1e15 || j0.abs() > 1e15 {
+        // `is_nan` as well: a NaN count must not slip past the limit.
+        if cells.is_nan() || cells > MAX_COLUMNS as f64 || i0.abs() > 1e15 || j0.abs() > 1e15 {
             return Err(GeometryError::LatticeTooLarge {
                 pitch,
-                cells: if cells.is_finite() { cells as u128 } else { u128::MAX },
+                cells: if cells.is_finite() {
+                    cells as u128
+                } else {
+                    u128::MAX
+                },
                 limit: MAX_COLUMNS,
             });
         }
@@ -93,7 +98,8 @@ pub struct Scratch {
 /// centre lies, bit for bit.
 #[inline(always)]
 fn edge_function(u: [f64; 2], v: [f64; 2], p: [f64; 2]) -> f64 {
-    let raw = |u: [f64; 2], v: [f64; 2]| (v[0] - u[0]) * (p[1] - u[1]) - (v[1] - u[1]) * (p[0] - u[0]);
+    let raw =
+        |u: [f64; 2], v: [f64; 2]| (v[0] - u[0]) * (p[1] - u[1]) - (v[1] - u[1]) * (p[0] - u[0]);
     if (u[0], u[1]) <= (v[0], v[1]) {
         raw(u, v)
     } else {
@@ -121,7 +127,10 @@ fn rasterise<F: Fn(u32) -> DVec3>(
     if window.len() == 0 {
         return;
     }
-    let (wi1, wj1) = (window.i0 + window.nx as i64 - 1, window.j0 + window.ny as i64 - 1);
+    let (wi1, wj1) = (
+        window.i0 + window.nx as i64 - 1,
+        window.j0 + window.ny as i64 - 1,
+    );
     for face in faces {
         let (a, mut b, mut c) = (vertex(face[0]), vertex(face[1]), vertex(face[2]));
         let a2 = [a.x, a.y];
@@ -338,15 +347,14 @@ impl SolidVoxels {
         for i in 0..window.nx {
             for j in 0..window.ny {
                 let local = i * window.ny + j;
-                let column = &scratch.sorted
-                    [scratch.column_start[local] as usize..scratch.column_start[local + 1] as usize];
+                let column = &scratch.sorted[scratch.column_start[local] as usize
+                    ..scratch.column_start[local + 1] as usize];
                 if column.is_empty() {
                     continue;
                 }
                 let object_column = (window.i0 - self.window.i0) as usize + i;
-                let object_column = object_column * self.window.ny
-                    + (window.j0 - self.window.j0) as usize
-                    + j;
+                let object_column =
+                    object_column * self.window.ny + (window.j0 - self.window.j0) as usize + j;
                 let object_runs = &self.runs[self.column_start[object_column] as usize
                     ..self.column_start[object_column + 1] as usize];
                 if object_runs.is_empty() {
@@ -381,9 +389,18 @@ mod tests {
             ));
         }
         let faces = vec![
-            [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], // z- / z+
-            [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7], // y- / y+
-            [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5], // x- / x+
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6], // z- / z+
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7], // y- / y+
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5], // x- / x+
         ];
         (vertices, faces)
     }
@@ -401,8 +418,7 @@ mod tests {
                 })
                 .count() as u64
         };
-        let expected =
-            centres(0.013, 0.118) * centres(-0.021, 0.047) * centres(0.002, 0.061);
+        let expected = centres(0.013, 0.118) * centres(-0.021, 0.047) * centres(0.002, 0.061);
         assert_eq!(voxels.voxel_count(), expected);
     }
 
