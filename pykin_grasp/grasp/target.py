@@ -471,6 +471,16 @@ def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_le
     rotations = trial[torch.arange(count), chosen]
 
     with torch.no_grad():
+        # the free arm keeps hanging as it did upright instead of swinging back with the lean
+        from pykin_grasp.body.model import ROLES
+
+        left_shoulder = ROLES.index("left_shoulder")
+        _, upright_world = rig.posing(transl, trial[:, 0], world_rotations=True)
+        _, leaned_world = rig.posing(transl, rotations, world_rotations=True)
+        left_parent = body_model.parents[left_shoulder]
+        rotations[:, rig.matrix_slot(left_shoulder)] = (
+            leaned_world[:, left_parent].transpose(-1, -2) @ upright_world[:, left_shoulder]
+        )
         joints, world = rig.posing(transl, rotations, world_rotations=True)
         goal_position, _ = wrist_goal(joints, world)
         down_back = torch.tensor([0.0, 0.0, -0.3]) - 0.15 * _turned(forward_rest, yaw)
