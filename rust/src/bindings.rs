@@ -21,7 +21,7 @@ use pyo3::types::PyTuple;
 
 use crate::coords::Scalar;
 use crate::error::{GeometryError, GeometryResult};
-use crate::knn::KdTree;
+use crate::knn::PointTree;
 use crate::mesh::Mesh;
 
 fn geometry_error(error: GeometryError) -> PyErr {
@@ -373,7 +373,7 @@ fn nearest_neighbors_typed<'py, T: Element + Scalar>(
     let mut distances = vec![T::from_f32(0.0); query.len()];
     let mut indices = vec![0i64; query.len()];
     detached(py, || {
-        KdTree::build(reference)?.query(query, &mut distances, &mut indices)
+        PointTree::build(reference)?.query(query, &mut distances, &mut indices)
     })?;
     PyTuple::new(
         py,

@@ -18,12 +18,12 @@ const QUERY_RUN: usize = 4 * GROUP;
 const SERIAL_QUERIES: usize = 1024;
 const TRAVERSAL_STACK: usize = 64;
 const MORTON_BITS: u32 = 10;
-/// Queries answered together by [`KdTree::nearest_run`].
+/// Queries answered together by [`PointTree::nearest_run`].
 const GROUP: usize = 16;
 /// Beyond this many candidate leaves a run's queries are answered one traversal each.
 const MAX_RUN_LEAVES: usize = 48;
 
-pub struct KdTree {
+pub struct PointTree {
     /// Reference points in Morton order.
     points: Vec<Vector>,
     /// The same points by coordinate, padded to whole leaves with points at infinity, so that a
@@ -108,7 +108,7 @@ fn radix_order(keys: &[u32]) -> Vec<u32> {
     order
 }
 
-impl KdTree {
+impl PointTree {
     pub fn build<T: Scalar>(reference: &[[T; 3]]) -> GeometryResult<Self> {
         if reference.is_empty() {
             return Err(GeometryError::EmptyReference);
@@ -152,7 +152,7 @@ impl KdTree {
             leaf_y[leaf][lane] = p.y;
             leaf_z[leaf][lane] = p.z;
         }
-        Ok(KdTree {
+        Ok(PointTree {
             points,
             leaf_x,
             leaf_y,
@@ -380,7 +380,7 @@ mod tests {
         let queries: Vec<[f64; 3]> = (0..3000)
             .map(|_| [uniform() * 1.2 - 0.1, uniform(), uniform() - 0.5])
             .collect();
-        let tree = KdTree::build(&reference).unwrap();
+        let tree = PointTree::build(&reference).unwrap();
         let mut d = vec![0.0; queries.len()];
         let mut idx = vec![0i64; queries.len()];
         tree.query(&queries, &mut d, &mut idx).unwrap();
@@ -403,7 +403,7 @@ mod tests {
     fn empty_reference_is_an_error() {
         let empty: Vec<[f32; 3]> = Vec::new();
         assert_eq!(
-            KdTree::build(&empty).err(),
+            PointTree::build(&empty).err(),
             Some(GeometryError::EmptyReference)
         );
     }
@@ -419,7 +419,7 @@ mod run_tests {
         let queries = vec![[0.0f32, 0.0, 0.0]; 40];
         let mut d = vec![1.0f32; 40];
         let mut i = vec![7i64; 40];
-        KdTree::build(&reference)
+        PointTree::build(&reference)
             .unwrap()
             .query(&queries, &mut d, &mut i)
             .unwrap();
