@@ -49,8 +49,8 @@ def main(argv=None) -> None:
     grasp.target_pose(body_model, scenes[0], seed=0)  # builds the rig once (hinge axes, cached posing)
 
     configurations = {
-        "default (4 candidates, 2 refined)": grasp.GraspSettings(),
-        "4 candidates, all 4 refined": grasp.GraspSettings(refined_candidates=4),
+        "default (4 candidates, all refined)": grasp.GraspSettings(),
+        "4 candidates, best 2 refined": grasp.GraspSettings(refined_candidates=2),
     }
     # the configurations alternate scene by scene, so that a noisy machine slows both alike
     summary = {label: ([], [], 0) for label in configurations}
@@ -64,7 +64,7 @@ def main(argv=None) -> None:
             print(f"{scene.obj.name:11s} table {scene.table.height:.2f} m  {label[:18]:18s} {report.time_s * 1000:7.1f} ms  "
                   f"geometry {100 * report.geometry_time_s / report.time_s:4.1f}%  fingers {report.fingers_in_contact}/4  "
                   f"penetration {report.penetration_exact_cm3:.2f} cm3")
-    totals, geometry_shares, passed = summary["default (4 candidates, 2 refined)"]
+    totals, geometry_shares, passed = summary["default (4 candidates, all refined)"]
 
     # record the query point sets of each pose, then replay them on both backends
     original = geometry.signed_distance_torch

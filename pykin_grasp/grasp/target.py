@@ -116,7 +116,7 @@ class GraspSettings:
     candidates: int = 4
     grasp_steps: int = 30
     curl_samples: int = 16
-    refined_candidates: int = 2
+    refined_candidates: int = 4
     learning_rate: float = 0.04
     palm_gap: float = 0.004
 
