@@ -15,8 +15,11 @@ from pykin_grasp import grasp, objects
 from pykin_grasp.grasp.rig import CONTACT_FINGERS
 
 # (object, object seed, direction from the character (rad), table height (m), object yaw (rad)):
-# tables from 0.52 to 0.99 m, objects ahead, to the left and to the right of the character
+# tables from 0.52 to 1.10 m, objects ahead, to the left, to the right and behind the character
 CASES = [
+    ("can", 2, 2.8, 1.08, 0.5),
+    ("donut", 3, -2.5, 0.55, 1.0),
+    ("toothpaste", 1, -0.2, 1.10, 2.0),
     ("mug", 0, 0.33, 0.66, -2.88),
     ("bottle", 1, -1.16, 0.99, 2.59),
     ("bowl", 3, 1.04, 0.99, -3.12),
