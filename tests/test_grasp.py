@@ -157,3 +157,12 @@ def test_bad_input_raises(anny_body):
         grasp.target_pose(anny_body, scene, init_pose=np.zeros(3))
     with pytest.raises(ValueError, match="shape"):
         grasp.target_pose(anny_body, scene, shape=torch.full((1, anny_body.shape_size), float("nan")))
+
+
+def test_another_body_shape_grasps_too(anny_body):
+    shape = anny_body.random_shapes(1, seed=1)
+    scene = objects.place_on_table(objects.load("bottle", seed=0), distance=1.0, direction=0.5, height=0.8, yaw=0.0)
+    target = grasp.target_pose(anny_body, scene, shape=shape, seed=0)
+    assert target.report.reached
+    again = anny_body.forward(target.pose, shape)
+    torch.testing.assert_close(again.hand_vertices, target.hand_vertices)
