@@ -51,5 +51,10 @@ from pykin_grasp.data import command as _make_dataset_command  # noqa: E402
 
 register("make-dataset", _make_dataset_command.HELP, _make_dataset_command.add_arguments, _make_dataset_command.run)
 
+# demo: the main job end to end on the default body model and data (pykin_grasp/demo.py).
+from pykin_grasp import demo as _demo_command  # noqa: E402
+
+register("demo", _demo_command.HELP, _demo_command.add_arguments, _demo_command.run)
+
 if __name__ == "__main__":
     sys.exit(main())

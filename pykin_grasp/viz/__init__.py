@@ -1,0 +1,76 @@
+"""Pictures of motions a person can look at: PNG strips of skeletons beside their objects.
+
+matplotlib is optional (``pip install "pykin-grasp[viz]"``) and is imported only when drawing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["draw_sequences"]
+
+
+def _pyplot():
+    try:
+        import matplotlib
+    except ImportError as error:  # optional dependency: fail only when used
+        raise ImportError('drawing needs matplotlib: pip install "pykin-grasp[viz]"') from error
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def draw_sequences(items, parents, feet, path, frames_per_row=6):
+    """Write a PNG with one row per sequence: the skeleton at ``frames_per_row`` instants from the
+    start to the final grasp, the object's surface samples, the table top, the feet's tracks and
+    a red dot on each foot labelled in contact.
+
+    Args:
+        items: sequences in the dataset item format ("joints" (T, J, 3), "contacts" (T, 2),
+            "object_name", "object_pose" (4, 4), "table").
+        parents: (J,) parent index of each joint (-1 for the root). feet: the two foot joints.
+        path: where to write the PNG.
+
+    Returns:
+        path.
+    """
+    plt = _pyplot()
+
+    from pykin_grasp import objects
+
+    fig = plt.figure(figsize=(2.6 * frames_per_row, 2.9 * len(items)))
+    for row, item in enumerate(items):
+        joints = np.asarray(item["joints"])
+        contacts = np.asarray(item["contacts"])
+        T = len(joints)
+        obj = objects.load(str(item["object_name"]))
+        pose = np.asarray(item["object_pose"], dtype=np.float64)
+        points = obj.points[::6] @ pose[:3, :3].T + pose[:3, 3]
+        low = np.minimum(joints.reshape(-1, 3).min(0), points.min(0))
+        high = np.maximum(joints.reshape(-1, 3).max(0), points.max(0))
+        centre, half = (low + high) / 2, max((high - low).max() / 2, 0.9)
+        table = np.asarray(item["table"])
+        for column, t in enumerate(np.linspace(0, T - 1, frames_per_row).round().astype(int)):
+            ax = fig.add_subplot(len(items), frames_per_row, row * frames_per_row + column + 1, projection="3d")
+            for joint, parent in enumerate(parents):
+                if parent >= 0:
+                    ax.plot(*joints[t, [parent, joint]].T, color="tab:blue", lw=1.3)
+            for side, foot in enumerate(feet):
+                ax.plot(*joints[: t + 1, foot].T, color="tab:gray", lw=0.6)
+                if contacts[t, side] > 0:
+                    ax.scatter(*joints[t, foot], s=12, color="tab:red")
+            ax.scatter(*points.T, s=1, color="tab:orange")
+            if np.isfinite(table).all():
+                ax.scatter(*points[:, :2].mean(0), table[0], marker="s", s=20, color="tab:brown")
+            ax.set_xlim(centre[0] - half, centre[0] + half)
+            ax.set_ylim(centre[1] - half, centre[1] + half)
+            ax.set_zlim(0, 2 * half)
+            ax.set_xticks([]), ax.set_yticks([]), ax.set_zticks([])
+            ax.view_init(elev=20, azim=-70)
+            label = f"{item['object_name']} " if column == 0 else ""
+            ax.set_title(f"{label}t = {t / 30:.2f} s" + (" (target)" if t == T - 1 else ""), fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
