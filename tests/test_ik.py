@@ -258,3 +258,17 @@ def test_property_with_poles_in_both_dtypes(seed, dtype):
     np.testing.assert_allclose(solution.end, target, atol=tolerance)
     np.testing.assert_allclose(np.linalg.norm(solution.mid - root, axis=1), np.linalg.norm(mid - root, axis=1), atol=tolerance)
     np.testing.assert_allclose(np.linalg.norm(solution.end - solution.mid, axis=1), np.linalg.norm(end - mid, axis=1), atol=tolerance)
+
+
+def test_the_core_itself_refuses_fortran_order_rather_than_scrambling():
+    from pykin_grasp import _core
+
+    rng = np.random.default_rng(7)
+    root, mid, end, target = (np.ascontiguousarray(a) for a in random_chains(rng, 5))
+    _core.two_bone_ik(root, mid, end, target)
+    with pytest.raises(ValueError, match="C-contiguous"):
+        _core.two_bone_ik(np.asfortranarray(root), mid, end, target)
+    with pytest.raises(ValueError, match="C-contiguous"):
+        _core.two_bone_ik(root, mid, end, target, pole=np.asfortranarray(target + 1.0))
+    with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
+        _core.two_bone_ik(root[:, :2].copy(), mid, end, target)

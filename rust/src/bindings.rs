@@ -422,9 +422,9 @@ fn ik_slice<'a, T: numpy::Element>(
     name: &str,
     array: &'a numpy::PyReadonlyArray2<'_, T>,
 ) -> PyResult<&'a [T]> {
-    array.as_slice().map_err(|_| {
-        pyo3::exceptions::PyValueError::new_err(format!("{name} must be a C-contiguous (N, 3) array"))
-    })
+    // `triples` checks the shape and C order: `as_slice` alone would also accept a
+    // Fortran-ordered array and read its columns as rows.
+    Ok(triples(name, array)?.as_flattened())
 }
 
 fn two_bone_ik_typed<'py, T>(
