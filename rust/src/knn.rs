@@ -21,7 +21,7 @@ const MORTON_BITS: u32 = 10;
 /// Queries answered together by [`PointTree::nearest_run`].
 const GROUP: usize = 16;
 /// Beyond this many candidate leaves a run's queries are answered one traversal each.
-const MAX_RUN_LEAVES: usize = 48;
+const MAX_RUN_LEAVES: usize = 64;
 
 pub struct PointTree {
     /// Reference points in Morton order.
@@ -177,7 +177,7 @@ impl PointTree {
 
     /// (squared distance, stored slot) of the reference point nearest to `p`, starting the
     /// search from `hint` (any slot is correct; a near one is fast).
-    #[inline]
+    #[inline(always)]
     fn nearest(&self, p: Vector, hint: u32) -> (f32, u32) {
         let mut best_slot = hint;
         let mut best = (self.points[hint as usize] - p).length_squared();
@@ -226,11 +226,36 @@ impl PointTree {
         }
     }
 
+    /// (squared distance, stored slot) of the point of `leaves` nearest to `p`. Each lane keeps
+    /// its own minimum and the leaf it came from, so the scan has no horizontal minimum and no
+    /// branch per leaf; the lanes are reduced once at the end.
+    #[inline(always)]
+    fn nearest_among(&self, leaves: &[u32], p: Vector) -> (f32, u32) {
+        let mut best = [f32::INFINITY; LEAF_POINTS];
+        let mut best_leaf = [leaves[0]; LEAF_POINTS];
+        for &leaf in leaves {
+            let d = self.leaf_distances(leaf as usize, p);
+            for k in 0..LEAF_POINTS {
+                let nearer = d[k] < best[k];
+                best[k] = if nearer { d[k] } else { best[k] };
+                best_leaf[k] = if nearer { leaf } else { best_leaf[k] };
+            }
+        }
+        let mut lane = 0;
+        for k in 1..LEAF_POINTS {
+            if best[k] < best[lane] {
+                lane = k;
+            }
+        }
+        (best[lane], best_leaf[lane] * LEAF_POINTS as u32 + lane as u32)
+    }
+
     /// Answers a run of consecutive (Morton-ordered, hence close) queries together: the exact
     /// answer of the first bounds every other's by the triangle inequality, the leaves within
     /// that bound of the run's box are gathered by one traversal, and each query then scans just
     /// those leaves, branch-free. Falls back to one traversal per query when the run is spread
     /// too wide for its bound to be selective.
+    #[inline(always)]
     fn nearest_run(
         &self,
         queries: &[Vector],
@@ -281,20 +306,50 @@ impl PointTree {
             return hint;
         }
         for (q, answer) in queries[1..].iter().zip(&mut answers[1..]) {
-            let (mut best, mut best_leaf) = (f32::INFINITY, leaves[0]);
-            for &leaf in leaves.iter() {
-                let nearest = lane_min(&self.leaf_distances(leaf as usize, *q));
-                if nearest < best {
-                    best = nearest;
-                    best_leaf = leaf;
-                }
-            }
-            let d = self.leaf_distances(best_leaf as usize, *q);
-            let lane = d.iter().position(|&x| x == best).unwrap_or(0);
-            *answer = (best, best_leaf * LEAF_POINTS as u32 + lane as u32);
+            *answer = self.nearest_among(leaves, *q);
             hint = answer.1;
         }
         hint
+    }
+
+    /// Answers `queries[indices]` into `answers`, [`GROUP`] at a time.
+    #[inline(always)]
+    fn answer_runs<T: Scalar>(&self, queries: &[[T; 3]], indices: &[u32], answers: &mut [(f32, u32)]) {
+        let mut hint = 0;
+        let mut leaves = Vec::with_capacity(MAX_RUN_LEAVES + 1);
+        let mut points = [Vector::ZERO; GROUP];
+        for (indices, answers) in indices.chunks(GROUP).zip(answers.chunks_mut(GROUP)) {
+            for (p, &i) in points.iter_mut().zip(indices) {
+                *p = to_vector(&queries[i as usize]);
+            }
+            hint = self.nearest_run(&points[..indices.len()], hint, answers, &mut leaves);
+        }
+    }
+
+    /// [`Self::answer_runs`] compiled for the widest vector unit this CPU has (checked at run
+    /// time): the leaf scans are 16 lanes, which fill one AVX-512 register but spill from SSE.
+    fn answer_runs_dispatch<T: Scalar>(&self, queries: &[[T; 3]], indices: &[u32], answers: &mut [(f32, u32)]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+            unsafe fn avx512<T: Scalar>(tree: &PointTree, q: &[[T; 3]], i: &[u32], a: &mut [(f32, u32)]) {
+                tree.answer_runs(q, i, a)
+            }
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2<T: Scalar>(tree: &PointTree, q: &[[T; 3]], i: &[u32], a: &mut [(f32, u32)]) {
+                tree.answer_runs(q, i, a)
+            }
+            // SAFETY: each variant runs only on a CPU that reports the features it was built for.
+            unsafe {
+                if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl") {
+                    return avx512(self, queries, indices, answers);
+                }
+                if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                    return avx2(self, queries, indices, answers);
+                }
+            }
+        }
+        self.answer_runs(queries, indices, answers)
     }
 
     /// For each query point, the distance to its nearest reference point and that point's index.
@@ -313,15 +368,7 @@ impl PointTree {
         let order = radix_order(&morton_codes(queries));
         let mut answers = vec![(0f32, 0u32); queries.len()];
         let run = |indices: &[u32], answers: &mut [(f32, u32)]| {
-            let mut hint = 0;
-            let mut leaves = Vec::with_capacity(MAX_RUN_LEAVES + 1);
-            let mut points = [Vector::ZERO; GROUP];
-            for (indices, answers) in indices.chunks(GROUP).zip(answers.chunks_mut(GROUP)) {
-                for (p, &i) in points.iter_mut().zip(indices) {
-                    *p = to_vector(&queries[i as usize]);
-                }
-                hint = self.nearest_run(&points[..indices.len()], hint, answers, &mut leaves);
-            }
+            self.answer_runs_dispatch(queries, indices, answers)
         };
         if queries.len() <= SERIAL_QUERIES {
             run(&order, &mut answers);
