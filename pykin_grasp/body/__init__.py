@@ -5,6 +5,8 @@
     bm = body.load("smplx", model_path=None)  # model_path, else $PYKIN_GRASP_SMPLX_DIR
     pose = bm.standing_pose()
     out = bm.forward(pose, bm.default_shape())   # BodyOutput(joints, hand_vertices, vertices)
+    shaped = bm.with_shape(bm.default_shape())   # one shape posed many times: the shape work once
+    out = shaped.forward(pose)                   # the same BodyOutput as bm.forward(pose, shape)
 
 World Z-up, ground z = 0, metres; rotations are 6D (first two rows of the matrix).
 """
@@ -15,13 +17,15 @@ import copy
 
 import torch
 
-from pykin_grasp.body.model import ROLES, BodyModel, BodyOutput, Finger
+from pykin_grasp.body.model import ROLES, BodyModel, BodyOutput, Finger, RestSkeleton, ShapedBody
 from pykin_grasp.body.pose import Pose, matrix_to_rotation_6d, rotation_6d_to_matrix
 
 __all__ = [
     "load",
     "BodyModel",
     "BodyOutput",
+    "ShapedBody",
+    "RestSkeleton",
     "Finger",
     "Pose",
     "ROLES",

@@ -222,8 +222,24 @@ def skinning_groups(bone_weights: torch.Tensor) -> tuple[SkinningGroup, ...]:
     return tuple(groups)
 
 
+def shared_skinning_features(rest_vertices: torch.Tensor, groups: tuple[SkinningGroup, ...]) -> tuple[torch.Tensor, ...]:
+    """Phi of `skin_shared_rest_vertices`, one (Bs, Vg, 4 Ng) block per group: it depends on the
+    rest vertices (Bs, V, 3) and the weights only, so a fixed shape computes it once."""
+    shape_count = rest_vertices.shape[0]
+    homogeneous = torch.cat([rest_vertices, torch.ones_like(rest_vertices[..., :1])], dim=-1)
+    features = []
+    for group in groups:
+        weights = group.weights.to(device=rest_vertices.device, dtype=rest_vertices.dtype)
+        block = weights[None, :, :, None] * homogeneous[:, group.first : group.last, None, :]
+        features.append(block.reshape(shape_count, group.last - group.first, 4 * len(group.bones)))
+    return tuple(features)
+
+
 def skin_shared_rest_vertices(
-    rest_vertices: torch.Tensor, groups: tuple[SkinningGroup, ...], transforms: torch.Tensor
+    rest_vertices: torch.Tensor,
+    groups: tuple[SkinningGroup, ...],
+    transforms: torch.Tensor,
+    features: tuple[torch.Tensor, ...] | None = None,
 ) -> torch.Tensor:
     """Linear blend skinning of many poses of the same rest vertices, as matrix products.
 
@@ -237,25 +253,23 @@ def skin_shared_rest_vertices(
         rest_vertices: (Bs, V, 3) rest vertices of Bs shapes, metres.
         groups: from `skinning_groups` of the (V, N) weights; they must cover the V vertices.
         transforms: (N, Bs, M, 3, 4) bone-major transforms, M poses per shape.
+        features: `shared_skinning_features(rest_vertices, groups)` if already computed.
     Returns:
         (Bs, M, V, 3) posed vertices, metres.
     """
     shape_count, vertex_count = rest_vertices.shape[:2]
     pose_count = transforms.shape[2]
-    homogeneous = torch.cat([rest_vertices, torch.ones_like(rest_vertices[..., :1])], dim=-1)
+    if features is None:
+        features = shared_skinning_features(rest_vertices, groups)
     device = transforms.device
     # One gather for every group's bones (one scatter-add in the backward), then split.
     group_bones = torch.cat([group.bones for group in groups]).to(device)
     group_transforms = transforms.index_select(0, group_bones).split([len(g.bones) for g in groups], dim=0)
     posed = []
-    for group, bone_transforms in zip(groups, group_transforms):
-        weights = group.weights.to(device=device, dtype=transforms.dtype)
-        bone_count = len(group.bones)
-        features = weights[None, :, :, None] * homogeneous[:, group.first : group.last, None, :]
-        features = features.reshape(shape_count, group.last - group.first, 4 * bone_count)
+    for group, block, bone_transforms in zip(groups, features, group_transforms):
         # (Ng, Bs, M, 3, 4) -> (Bs, Ng, 4, M, 3) -> (Bs, 4 Ng, 3 M)
-        stacked = bone_transforms.permute(1, 0, 4, 2, 3).reshape(shape_count, 4 * bone_count, 3 * pose_count)
-        posed.append(torch.bmm(features, stacked))
+        stacked = bone_transforms.permute(1, 0, 4, 2, 3).reshape(shape_count, 4 * len(group.bones), 3 * pose_count)
+        posed.append(torch.bmm(block, stacked))
     if groups[-1].last != vertex_count:
         raise ValueError(f"the skinning groups cover {groups[-1].last} vertices, not {vertex_count}")
     return torch.cat(posed, dim=1).reshape(shape_count, vertex_count, pose_count, 3).transpose(1, 2)

@@ -11,7 +11,7 @@ first), 15 right-hand joints, then 5 right fingertips (thumb..pinky), J = 42.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -68,17 +68,21 @@ class Finger:
 
 @dataclass
 class BodyOutput:
-    """What `BodyModel.forward` returns (world Z-up, metres).
+    """What `BodyModel.forward` and `ShapedBody.forward` return (world Z-up, metres).
 
     Attributes:
         joints: (..., J, 3) joint positions, in `BodyModel.joint_names` order.
-        hand_vertices: (..., Vh, 3) the right-hand vertices (`BodyModel.hand_vertex_ids`).
+        hand_vertices: (..., Vh, 3) the right-hand vertices (`BodyModel.hand_vertex_ids`); None
+            only from `ShapedBody.forward_matrices(..., hand=False)`.
         vertices: (..., V, 3) the full mesh, or None unless `vertices=True` was asked.
+        joint_rotations: (..., J - 5, 3, 3) world rotations of the bones the body and hand joints'
+            pose rotations drive (fingertips have none).
     """
 
     joints: torch.Tensor
-    hand_vertices: torch.Tensor
+    hand_vertices: torch.Tensor | None
     vertices: torch.Tensor | None = None
+    joint_rotations: torch.Tensor | None = None
 
 
 @dataclass
@@ -335,7 +339,8 @@ class BodyModel(torch.nn.Module):
         batch = () if shape.shape[0] == 1 else (shape.shape[0],)
         pose = self.rest_pose(batch)
         with torch.no_grad():
-            joints = self.forward(pose, shape).joints.reshape(-1, self.joint_count, 3)
+            shaped = self.with_shape(shape)
+            joints = shaped.forward(pose).joints.reshape(-1, self.joint_count, 3)
         rotations = pose.rotation_matrices().reshape(-1, self.slot_count, 3, 3).clone()
         down = torch.tensor([0.0, 0.0, -1.0], dtype=self.dtype, device=self.device)
 
@@ -354,7 +359,7 @@ class BodyModel(torch.nn.Module):
         # G being the (shoulder's) world rotation above it.
         pose = Pose.from_matrices(pose.transl.reshape(-1, 3), rotations, len(self.body_joints) - 1)
         with torch.no_grad():
-            joints = self.forward(pose, shape).joints.reshape(-1, self.joint_count, 3)
+            joints = shaped.forward(pose).joints.reshape(-1, self.joint_count, 3)
         for side in ("left", "right"):
             shoulder, elbow, wrist = (ROLES.index(f"{side}_{part}") for part in ("shoulder", "elbow", "wrist"))
             world = toward_down(joints[:, wrist] - joints[:, elbow], _RELAXED_FOREARM_ANGLE)
@@ -362,7 +367,7 @@ class BodyModel(torch.nn.Module):
             rotations[:, elbow] = above.transpose(-1, -2) @ world @ above
         pose = Pose.from_matrices(pose.transl.reshape(-1, 3), rotations, len(self.body_joints) - 1)
         with torch.no_grad():
-            vertices = self.forward(pose, shape, vertices=True).vertices
+            vertices = shaped.forward(pose, vertices=True).vertices
         transl = pose.transl.clone()
         transl[:, 2] = -vertices[..., 2].amin(-1)
         pose = Pose(transl, pose.root_orient, pose.body_pose, pose.hand_pose)
@@ -381,11 +386,43 @@ class BodyModel(torch.nn.Module):
         joints = self.forward(self.rest_pose((shape.shape[0],)), shape).joints
         return torch.linalg.norm(joints[:, 1:] - joints[:, self.parents[1:]], dim=-1)
 
+    def with_shape(self, shape: torch.Tensor | None = None) -> ShapedBody:
+        """This model with its shape work done once, to pose one (or Bs) fixed shapes many times.
+
+        The rest skeleton and the rest hand and fingertip vertices depend on the shape only
+        (Anny's phenotype blendshapes are most of a small batch's cost), so they are computed
+        here once; `ShapedBody.forward` then gives exactly what `forward(pose, shape)` gives.
+        If `shape` requires grad, the rest data keep its graph: sum the losses of several
+        poses before one `backward()`, or call `with_shape` again for each backward.
+
+        Args:
+            shape: (S,) or (1, S) for one character, or (Bs, S); default `default_shape()`.
+        Returns:
+            a `ShapedBody` holding the shape's rest data.
+        """
+        shape = self._check_shape(self.default_shape() if shape is None else shape)
+        rest = self._rest_skeleton(shape)
+        hand_rest = self._rest_vertices(shape, self.hand_vertex_ids)
+        return ShapedBody(
+            model=self,
+            shape=shape,
+            rest=rest,
+            chain_offsets=torch.einsum("kn,bnd->bkd", self.chain_paths, rest.offsets),
+            output_offsets=torch.einsum("kn,bnd->bkd", self.output_paths, rest.offsets),
+            tip_rest=self._rest_vertices(shape, self.tip_vertex_ids),
+            hand_rest=hand_rest,
+            hand_skin_features=None
+            if self.has_pose_correctives
+            else kinematics.shared_skinning_features(hand_rest, self.hand_skin_groups),
+        )
+
     def forward(self, pose: Pose, shape: torch.Tensor | None = None, vertices: bool = False) -> BodyOutput:
         """Joints and right-hand vertices of poses; the full mesh too if `vertices`.
 
         Differentiable w.r.t. the pose (and the shape). The joints and the hand vertices take
-        a fast path that poses only the bones they depend on and skins only the hand.
+        a fast path that poses only the bones they depend on and skins only the hand. The same
+        as `with_shape(shape).forward(pose, vertices)`: to pose one shape many times, keep the
+        `ShapedBody` instead, which skips the shape work on every call.
 
         Args:
             pose: a Pose with leading dims (...) = (B, ...) or any, of this model's dtype/device.
@@ -393,95 +430,11 @@ class BodyModel(torch.nn.Module):
                 the pose; default `default_shape()`.
             vertices: also compute the full mesh (for viewing and export).
         Returns:
-            BodyOutput with joints (..., J, 3), hand_vertices (..., Vh, 3), vertices (..., V, 3).
+            BodyOutput with joints (..., J, 3), joint_rotations (..., J - 5, 3, 3),
+            hand_vertices (..., Vh, 3), vertices (..., V, 3).
         """
         self._check_pose(pose)
-        shape = self._check_shape(self.default_shape() if shape is None else shape)
-        batch_shape = pose.batch_shape
-        shape_count = shape.shape[0]
-        if shape_count > 1 and (len(batch_shape) == 0 or batch_shape[0] != shape_count):
-            raise ValueError(
-                f"shape has {shape_count} rows, so the pose's first leading dim must be {shape_count}, "
-                f"got pose leading dims {tuple(batch_shape)}"
-            )
-        # The core works bone-major (see kinematics.py): per-shape tensors (Bs, N, ...) become
-        # (N, Bs, 1, ..., ...) so that they broadcast over the pose's leading dims (B, ...).
-        extra = max(len(batch_shape) - 1, 0)
-
-        def spread(tensor: torch.Tensor) -> torch.Tensor:
-            tensor = tensor.movedim(1, 0)
-            tensor = tensor.reshape(tensor.shape[0], shape_count, *([1] * extra), *tensor.shape[2:])
-            return tensor[:, 0] if len(batch_shape) == 0 else tensor
-
-        def spread_batch_major(tensor: torch.Tensor) -> torch.Tensor:
-            tensor = tensor.reshape(shape_count, *([1] * extra), *tensor.shape[1:])
-            return tensor[0] if len(batch_shape) == 0 else tensor
-
-        rest = self._rest_skeleton(shape)
-        rotations = pose.rotation_matrices()
-        identity = torch.eye(3, dtype=self.dtype, device=self.device).expand(1, *batch_shape, 3, 3)
-        slot_rotations = torch.cat([rotations.movedim(-3, 0), identity], dim=0)
-
-        heads_rest = spread(rest.heads)
-        offsets = spread(rest.offsets)
-        rotation_offsets = None if rest.rotation_offsets is None else spread(rest.rotation_offsets)
-        root_position = pose.transl + heads_rest[0]
-        # The chain over the driven bones, then the joint and skinning bones read off it.
-        world_rotations, heads = kinematics.forward_kinematics(
-            self.chain_levels,
-            slot_rotations.index_select(0, self.slot_of_bone[self.chain_bones]),
-            spread(torch.einsum("kn,bnd->bkd", self.chain_paths, rest.offsets)),
-            root_position,
-        )
-        output_rotations = world_rotations.index_select(0, self.output_anchors)
-        output_offsets = spread(torch.einsum("kn,bnd->bkd", self.output_paths, rest.offsets))
-        output_heads = heads.index_select(0, self.output_anchors) + kinematics.apply_rotations(
-            output_rotations, output_offsets
-        )
-        joint_count = self.joint_bone_count
-        transforms = kinematics.skinning_transforms(
-            output_rotations[joint_count:],
-            output_heads[joint_count:],
-            heads_rest[self.skin_bones],
-            None if rotation_offsets is None else rotation_offsets[self.skin_bones],
-        )
-
-        # Fingertips ride their distal bone rigidly: skinning with a single weight of 1.
-        tip_rest = spread(self._rest_vertices(shape, self.tip_vertex_ids))
-        tip_transforms = transforms.index_select(0, self.tip_skin_positions)
-        tips = (tip_transforms[..., :3] * tip_rest[..., None, :]).sum(-1) + tip_transforms[..., 3]
-        joints = torch.cat([output_heads[:joint_count], tips], dim=0).movedim(0, -2)
-
-        hand_rest = self._rest_vertices(shape, self.hand_vertex_ids)
-        if self.has_pose_correctives:
-            hand_rest = self._pose_corrected(spread_batch_major(hand_rest), self.hand_vertex_ids, rotations)
-            hand_rest = hand_rest.movedim(-2, 0)
-            hand_vertices = kinematics.linear_blend_skinning(
-                hand_rest, self.hand_skin_weights, transforms.index_select(0, self.hand_skin_rows)
-            )
-            hand_vertices = hand_vertices.movedim(0, -2)
-        else:
-            # Rest vertices shared by all poses of a shape: skinning is one product per shape.
-            hand_transforms = transforms.index_select(0, self.hand_skin_rows)
-            per_shape = hand_transforms.reshape(len(self.hand_skin_rows), shape_count, -1, 3, 4)
-            hand_vertices = kinematics.skin_shared_rest_vertices(hand_rest, self.hand_skin_groups, per_shape)
-            hand_vertices = hand_vertices.reshape(*batch_shape, -1, 3)
-
-        all_vertices = None
-        if vertices:
-            rotations_all, heads_all = kinematics.forward_kinematics(
-                self.levels, slot_rotations.index_select(0, self.slot_of_bone), offsets, root_position
-            )
-            transforms_all = kinematics.skinning_transforms(rotations_all, heads_all, heads_rest, rotation_offsets)
-            mesh_rest = self._rest_vertices(shape, None)
-            if self.has_pose_correctives:
-                mesh_rest = self._pose_corrected(spread_batch_major(mesh_rest), None, rotations).movedim(-2, 0)
-            else:
-                mesh_rest = spread(mesh_rest)
-            all_vertices = kinematics.linear_blend_skinning(
-                mesh_rest, self.vertex_bone_weights, transforms_all
-            ).movedim(0, -2)
-        return BodyOutput(joints=joints, hand_vertices=hand_vertices, vertices=all_vertices)
+        return self.with_shape(shape)._pose_matrices(pose.transl, pose.rotation_matrices(), True, vertices)
 
     # ---- input checks ------------------------------------------------------------------
 
@@ -513,6 +466,175 @@ class BodyModel(torch.nn.Module):
         if not torch.isfinite(shape).all():
             raise ValueError("shape holds NaN or Inf values")
         return shape.to(dtype=self.dtype, device=self.device)
+
+
+@dataclass(eq=False)
+class ShapedBody:
+    """A body model with Bs fixed shapes, posed many times (build it with `BodyModel.with_shape`).
+
+    Attributes:
+        model: the `BodyModel`.
+        shape: (Bs, S) the shape parameters, the model's dtype/device.
+        rest: the shapes' `RestSkeleton` (N bones).
+        chain_offsets: (Bs, Nd, 3) summed rest offsets of the Nd driven bones' paths.
+        output_offsets: (Bs, No, 3) summed rest offsets from each joint/skinning bone's driven
+            anchor to it.
+        tip_rest: (Bs, 5, 3) rest fingertip vertices, metres.
+        hand_rest: (Bs, Vh, 3) rest right-hand vertices, metres.
+        hand_skin_features: the hand's `kinematics.shared_skinning_features`, or None where
+            the rest vertices change with the pose (SMPL-X's pose correctives).
+    """
+
+    model: BodyModel
+    shape: torch.Tensor
+    rest: RestSkeleton
+    chain_offsets: torch.Tensor
+    output_offsets: torch.Tensor
+    tip_rest: torch.Tensor
+    hand_rest: torch.Tensor
+    hand_skin_features: tuple[torch.Tensor, ...] | None
+    # (Bs, V, 3) rest vertices of the full mesh, computed on the first `vertices=True`.
+    _mesh_rest: torch.Tensor | None = field(default=None, repr=False)
+
+    @property
+    def shape_count(self) -> int:
+        return self.shape.shape[0]
+
+    def forward(self, pose: Pose, vertices: bool = False) -> BodyOutput:
+        """Exactly `model.forward(pose, shape, vertices)`, without redoing the shape work.
+
+        Args:
+            pose: a Pose with leading dims (...) = (B, ...) or any (B = Bs if Bs > 1), of the
+                model's dtype/device.
+            vertices: also compute the full mesh (V vertices).
+        Returns:
+            BodyOutput with joints (..., J, 3), joint_rotations (..., J - 5, 3, 3),
+            hand_vertices (..., Vh, 3), vertices (..., V, 3) or None.
+        """
+        self.model._check_pose(pose)
+        return self._pose_matrices(pose.transl, pose.rotation_matrices(), True, vertices)
+
+    def forward_matrices(
+        self, transl: torch.Tensor, rotations: torch.Tensor, *, hand: bool = True, vertices: bool = False
+    ) -> BodyOutput:
+        """`forward` of a pose given as rotation matrices (no 6D round trip), for optimisers.
+
+        Args:
+            transl: (..., 3) root translations, metres (as `Pose.transl`).
+            rotations: (..., 1 + Jb + Jh, 3, 3) root, body and hand local rotations (as
+                `Pose.rotation_matrices()`), the same leading dims.
+            hand: also skin the right-hand vertices (else `hand_vertices` is None).
+            vertices: also compute the full mesh.
+        Returns:
+            BodyOutput as `forward`.
+        """
+        model = self.model
+        for name, value in (("transl", transl), ("rotations", rotations)):
+            if not isinstance(value, torch.Tensor):
+                raise TypeError(f"{name} must be a torch.Tensor, got {type(value).__name__}")
+            if value.dtype != model.dtype or value.device != model.device:
+                raise TypeError(f"{name} is {value.dtype} on {value.device}, the body model {model.dtype} on {model.device}")
+        if transl.dim() < 1 or transl.shape[-1] != 3:
+            raise ValueError(f"transl must have shape (..., 3), got {tuple(transl.shape)}")
+        if tuple(rotations.shape) != (*transl.shape[:-1], model.slot_count, 3, 3):
+            raise ValueError(
+                f"rotations must have shape (..., {model.slot_count}, 3, 3) with the leading dims of "
+                f"transl {tuple(transl.shape[:-1])}, got {tuple(rotations.shape)}"
+            )
+        if not (torch.isfinite(transl).all() and torch.isfinite(rotations).all()):
+            raise ValueError("transl or rotations hold NaN or Inf values")
+        return self._pose_matrices(transl, rotations, hand, vertices)
+
+    def _pose_matrices(self, transl: torch.Tensor, rotations: torch.Tensor, hand: bool, vertices: bool) -> BodyOutput:
+        """The one posing path of the package; inputs already checked."""
+        model, rest = self.model, self.rest
+        batch_shape = transl.shape[:-1]
+        shape_count = self.shape_count
+        if shape_count > 1 and (len(batch_shape) == 0 or batch_shape[0] != shape_count):
+            raise ValueError(
+                f"shape has {shape_count} rows, so the pose's first leading dim must be {shape_count}, "
+                f"got pose leading dims {tuple(batch_shape)}"
+            )
+        # The core works bone-major (see kinematics.py): per-shape tensors (Bs, N, ...) become
+        # (N, Bs, 1, ..., ...) so that they broadcast over the pose's leading dims (B, ...).
+        extra = max(len(batch_shape) - 1, 0)
+
+        def spread(tensor: torch.Tensor) -> torch.Tensor:
+            tensor = tensor.movedim(1, 0)
+            tensor = tensor.reshape(tensor.shape[0], shape_count, *([1] * extra), *tensor.shape[2:])
+            return tensor[:, 0] if len(batch_shape) == 0 else tensor
+
+        def spread_batch_major(tensor: torch.Tensor) -> torch.Tensor:
+            tensor = tensor.reshape(shape_count, *([1] * extra), *tensor.shape[1:])
+            return tensor[0] if len(batch_shape) == 0 else tensor
+
+        identity = torch.eye(3, dtype=model.dtype, device=model.device).expand(1, *batch_shape, 3, 3)
+        slot_rotations = torch.cat([rotations.movedim(-3, 0), identity], dim=0)
+
+        heads_rest = spread(rest.heads)
+        rotation_offsets = None if rest.rotation_offsets is None else spread(rest.rotation_offsets)
+        root_position = transl + heads_rest[0]
+        # The chain over the driven bones, then the joint and skinning bones read off it.
+        world_rotations, heads = kinematics.forward_kinematics(
+            model.chain_levels,
+            slot_rotations.index_select(0, model.slot_of_bone[model.chain_bones]),
+            spread(self.chain_offsets),
+            root_position,
+        )
+        output_rotations = world_rotations.index_select(0, model.output_anchors)
+        output_heads = heads.index_select(0, model.output_anchors) + kinematics.apply_rotations(
+            output_rotations, spread(self.output_offsets)
+        )
+        joint_count = model.joint_bone_count
+        transforms = kinematics.skinning_transforms(
+            output_rotations[joint_count:],
+            output_heads[joint_count:],
+            heads_rest[model.skin_bones],
+            None if rotation_offsets is None else rotation_offsets[model.skin_bones],
+        )
+
+        # Fingertips ride their distal bone rigidly: skinning with a single weight of 1.
+        tip_rest = spread(self.tip_rest)
+        tip_transforms = transforms.index_select(0, model.tip_skin_positions)
+        tips = (tip_transforms[..., :3] * tip_rest[..., None, :]).sum(-1) + tip_transforms[..., 3]
+        joints = torch.cat([output_heads[:joint_count], tips], dim=0).movedim(0, -2)
+        joint_rotations = output_rotations[:joint_count].movedim(0, -3)
+
+        hand_vertices = None
+        if hand and model.has_pose_correctives:
+            hand_rest = model._pose_corrected(spread_batch_major(self.hand_rest), model.hand_vertex_ids, rotations)
+            hand_rest = hand_rest.movedim(-2, 0)
+            hand_vertices = kinematics.linear_blend_skinning(
+                hand_rest, model.hand_skin_weights, transforms.index_select(0, model.hand_skin_rows)
+            )
+            hand_vertices = hand_vertices.movedim(0, -2)
+        elif hand:
+            # Rest vertices shared by all poses of a shape: skinning is one product per shape.
+            hand_transforms = transforms.index_select(0, model.hand_skin_rows)
+            per_shape = hand_transforms.reshape(len(model.hand_skin_rows), shape_count, -1, 3, 4)
+            hand_vertices = kinematics.skin_shared_rest_vertices(
+                self.hand_rest, model.hand_skin_groups, per_shape, self.hand_skin_features
+            )
+            hand_vertices = hand_vertices.reshape(*batch_shape, -1, 3)
+
+        all_vertices = None
+        if vertices:
+            rotations_all, heads_all = kinematics.forward_kinematics(
+                model.levels, slot_rotations.index_select(0, model.slot_of_bone), spread(rest.offsets), root_position
+            )
+            transforms_all = kinematics.skinning_transforms(rotations_all, heads_all, heads_rest, rotation_offsets)
+            if self._mesh_rest is None:
+                self._mesh_rest = model._rest_vertices(self.shape, None)
+            if model.has_pose_correctives:
+                mesh_rest = model._pose_corrected(spread_batch_major(self._mesh_rest), None, rotations).movedim(-2, 0)
+            else:
+                mesh_rest = spread(self._mesh_rest)
+            all_vertices = kinematics.linear_blend_skinning(
+                mesh_rest, model.vertex_bone_weights, transforms_all
+            ).movedim(0, -2)
+        return BodyOutput(
+            joints=joints, hand_vertices=hand_vertices, vertices=all_vertices, joint_rotations=joint_rotations
+        )
 
 
 def _axis_angle_to_matrix(rotation_vectors: torch.Tensor) -> torch.Tensor:

@@ -54,6 +54,8 @@ class EvaluationScene:
         table: (3,) (height, size_x, size_y) in metres, all NaN without a table.
         reference_X: (T, D) the sequence's own motion, or None; only the ``data`` method reads it.
         fps: frames per second.
+        shaped_body: ``body_model.with_shape(shape)`` (a ``body.ShapedBody``), or None; a method
+            posing the character many times uses it to skip the shape work on every forward.
     """
 
     body_model: Any
@@ -64,6 +66,7 @@ class EvaluationScene:
     table: np.ndarray
     reference_X: torch.Tensor | None = None
     fps: float = 30.0
+    shaped_body: Any = None
 
 
 MotionMethod = Callable[[torch.Tensor, torch.Tensor, EvaluationScene, int], Any]
@@ -347,7 +350,8 @@ def _sequence_metrics(index, item, motion_X, generate_s, scene, target_joints, r
     started = time.perf_counter()
     bm = scene.body_model
     with torch.no_grad():
-        output = bm.forward(Pose.from_vector(motion_X, bm), scene.shape)
+        shaped = scene.shaped_body if scene.shaped_body is not None else bm.with_shape(scene.shape)
+        output = shaped.forward(Pose.from_vector(motion_X, bm))
     joints = output.joints.double().numpy()
     hand_vertices = output.hand_vertices.double().numpy()
     mjd = end_mjd(joints[-1:], target_joints[None], bm.body_joints, bm.hand_joints)
@@ -459,6 +463,9 @@ def evaluate(
         length = int(item.get("length", X.shape[0]))
         target_X = _as_tensor(f"sequence {index} target_X", item["target_X"], dtype)
         shape = _as_tensor(f"sequence {index} shape", item["shape"], dtype)
+        # Every forward of this sequence (reference, target, each method's motion) poses one shape.
+        with torch.no_grad():
+            shaped = body_model.with_shape(shape)
         scene = EvaluationScene(
             body_model=body_model,
             shape=shape,
@@ -468,12 +475,13 @@ def evaluate(
             table=np.asarray(item.get("table", np.full(3, np.nan)), dtype=np.float64),
             reference_X=X[:length],
             fps=fps,
+            shaped_body=shaped,
         )
         with torch.no_grad():
-            target_joints = body_model.forward(Pose.from_vector(target_X, body_model), shape).joints.double().numpy()
-            standing = body_model.forward(body_model.standing_pose(shape), shape).joints
+            target_joints = shaped.forward(Pose.from_vector(target_X, body_model)).joints.double().numpy()
+            standing = shaped.forward(body_model.standing_pose(shape)).joints
+            reference_joints = shaped.forward(Pose.from_vector(X[:length], body_model)).joints.double().numpy()
         rest_foot_height = float(standing[list(body_model.feet), 2].double().min())
-        reference_joints = body_model.forward(Pose.from_vector(X[:length], body_model), shape).joints.detach().double().numpy()
         prepared.append((index, item, X[0], target_X, scene, length, target_joints, rest_foot_height, reference_joints))
 
     reference_set = [p[-1] for p in prepared]
