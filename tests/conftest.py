@@ -9,3 +9,12 @@ def anny_body():
     from pykin_grasp import body
 
     return body.load("anny")
+
+
+@pytest.fixture(scope="session")
+def synthetic_smplx_dir(tmp_path_factory):
+    """A folder with a synthetic SMPLX_NEUTRAL.npz (+ MANO ids), written once for the session
+    (`smplx_synthetic.write_synthetic_smplx`, seed 0). Read it only: copy or link it to change it."""
+    from smplx_synthetic import write_synthetic_smplx
+
+    return write_synthetic_smplx(tmp_path_factory.mktemp("synthetic_smplx"))

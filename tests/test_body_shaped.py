@@ -5,12 +5,12 @@ import torch
 
 from pykin_grasp import body
 
-from test_body_smplx import random_pose, write_synthetic_smplx
+from test_body_smplx import random_pose
 
 
 @pytest.fixture(scope="module")
-def smplx_body(tmp_path_factory):
-    return body.load("smplx", write_synthetic_smplx(tmp_path_factory.mktemp("smplx")))
+def smplx_body(synthetic_smplx_dir):
+    return body.load("smplx", synthetic_smplx_dir)
 
 
 @pytest.fixture(params=["anny", "smplx"])

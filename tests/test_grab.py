@@ -8,6 +8,7 @@ model of the body tests.
 
 from __future__ import annotations
 
+import os
 import shutil
 
 import numpy as np
@@ -20,7 +21,6 @@ from scipy.spatial.transform import Rotation
 from pykin_grasp import data
 from pykin_grasp.data import grab
 
-from test_body_smplx import write_synthetic_smplx
 
 smplx = pytest.importorskip("smplx")
 
@@ -30,10 +30,19 @@ GRASP_FRAME = 47
 
 
 @pytest.fixture(scope="module")
-def smplx_dir(tmp_path_factory):
-    folder = write_synthetic_smplx(tmp_path_factory.mktemp("smplx"))
-    for gender in ("MALE", "FEMALE"):
-        shutil.copy(folder / "SMPLX_NEUTRAL.npz", folder / f"SMPLX_{gender}.npz")
+def smplx_dir(tmp_path_factory, synthetic_smplx_dir):
+    """The session's synthetic SMPL-X model, linked (not rewritten) under all three genders."""
+    folder = tmp_path_factory.mktemp("smplx")
+    for name, source in (
+        ("SMPLX_NEUTRAL.npz", "SMPLX_NEUTRAL.npz"),
+        ("SMPLX_MALE.npz", "SMPLX_NEUTRAL.npz"),
+        ("SMPLX_FEMALE.npz", "SMPLX_NEUTRAL.npz"),
+        ("MANO_SMPLX_vertex_ids.pkl", "MANO_SMPLX_vertex_ids.pkl"),
+    ):
+        try:
+            os.link(synthetic_smplx_dir / source, folder / name)
+        except OSError:  # another filesystem, or no hard links: copy
+            shutil.copy(synthetic_smplx_dir / source, folder / name)
     return folder
 
 
