@@ -102,7 +102,7 @@ def test_feet_stay_on_the_ground_and_the_body_clear_of_the_table(case, results, 
 @pytest.mark.parametrize("case", [case[0] for case in CASES])
 def test_pose_is_finite_and_reported_as_reached(case, results):
     _, target = results[case]
-    for field in target.pose._fields():
+    for field in target.pose.fields():
         assert torch.isfinite(field).all()
     assert torch.isfinite(target.joints).all() and torch.isfinite(target.hand_vertices).all()
     assert target.report.reached

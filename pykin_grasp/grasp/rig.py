@@ -136,7 +136,7 @@ def _unit(vectors: torch.Tensor) -> torch.Tensor:
 def build_rig(body_model, shape: torch.Tensor) -> GraspRig:
     """Read a body model's structure and measure its hand at the standing pose (about 10 forwards)."""
     standing = body_model.standing_pose(shape)
-    standing = Pose(*(field.detach().to(torch.float32) for field in standing._fields()))
+    standing = Pose(*(field.detach().to(torch.float32) for field in standing.fields()))
     posing = FixedShapePosing(body_model, shape)
     with torch.no_grad():
         joints, hand_vertices = posing(standing.transl[None], standing.rotation_matrices()[None])

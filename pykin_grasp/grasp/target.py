@@ -407,7 +407,8 @@ def target_pose(
     with torch.no_grad():
         transl, rotations = pose_matrices()
         pose = Pose.from_matrices(transl[best_refined], rotations[best_refined], body_count)
-        # the final numbers come from the body model's own forward, not from the cached path
+        # the final numbers come from the body model's forward of the returned 6D pose, its
+        # rest data rebuilt from the shape rather than read from the rig's cached ShapedBody
         output = body_model.forward(pose, shape)
     joints = output.joints.detach()
     hand_vertices = output.hand_vertices.detach()
