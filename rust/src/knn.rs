@@ -247,7 +247,10 @@ impl PointTree {
                 lane = k;
             }
         }
-        (best[lane], best_leaf[lane] * LEAF_POINTS as u32 + lane as u32)
+        (
+            best[lane],
+            best_leaf[lane] * LEAF_POINTS as u32 + lane as u32,
+        )
     }
 
     /// Answers a run of consecutive (Morton-ordered, hence close) queries together: the exact
@@ -314,7 +317,12 @@ impl PointTree {
 
     /// Answers `queries[indices]` into `answers`, [`GROUP`] at a time.
     #[inline(always)]
-    fn answer_runs<T: Scalar>(&self, queries: &[[T; 3]], indices: &[u32], answers: &mut [(f32, u32)]) {
+    fn answer_runs<T: Scalar>(
+        &self,
+        queries: &[[T; 3]],
+        indices: &[u32],
+        answers: &mut [(f32, u32)],
+    ) {
         let mut hint = 0;
         let mut leaves = Vec::with_capacity(MAX_RUN_LEAVES + 1);
         let mut points = [Vector::ZERO; GROUP];
@@ -328,15 +336,30 @@ impl PointTree {
 
     /// [`Self::answer_runs`] compiled for the widest vector unit this CPU has (checked at run
     /// time): the leaf scans are 16 lanes, which fill one AVX-512 register but spill from SSE.
-    fn answer_runs_dispatch<T: Scalar>(&self, queries: &[[T; 3]], indices: &[u32], answers: &mut [(f32, u32)]) {
+    fn answer_runs_dispatch<T: Scalar>(
+        &self,
+        queries: &[[T; 3]],
+        indices: &[u32],
+        answers: &mut [(f32, u32)],
+    ) {
         #[cfg(target_arch = "x86_64")]
         {
             #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
-            unsafe fn avx512<T: Scalar>(tree: &PointTree, q: &[[T; 3]], i: &[u32], a: &mut [(f32, u32)]) {
+            unsafe fn avx512<T: Scalar>(
+                tree: &PointTree,
+                q: &[[T; 3]],
+                i: &[u32],
+                a: &mut [(f32, u32)],
+            ) {
                 tree.answer_runs(q, i, a)
             }
             #[target_feature(enable = "avx2,fma")]
-            unsafe fn avx2<T: Scalar>(tree: &PointTree, q: &[[T; 3]], i: &[u32], a: &mut [(f32, u32)]) {
+            unsafe fn avx2<T: Scalar>(
+                tree: &PointTree,
+                q: &[[T; 3]],
+                i: &[u32],
+                a: &mut [(f32, u32)],
+            ) {
                 tree.answer_runs(q, i, a)
             }
             // SAFETY: each variant runs only on a CPU that reports the features it was built for.
