@@ -12,7 +12,7 @@ use parry3d::math::Vector;
 use parry3d::shape::FeatureId;
 use rayon::prelude::*;
 
-use crate::bvh::{Nearest, TriangleBvh};
+use crate::bvh::{Nearest, TriangleBvh, PACKET};
 use crate::coords::{check_finite, from_vector, to_vector, Scalar};
 use crate::error::{GeometryError, GeometryResult};
 use crate::voxel::SolidVoxels;
@@ -132,11 +132,9 @@ impl Mesh {
         check_finite(points, "points")?;
         let accel = self.accel();
         for_each_query(
+            &accel.bvh,
             points,
-            |p, hint| {
-                let nearest = accel.bvh.nearest(p, hint);
-                (nearest, nearest.slot)
-            },
+            |_, nearest| nearest,
             |i, nearest: Nearest| {
                 closest[i] = from_vector(nearest.point);
                 distances[i] = T::from_f32(nearest.distance_squared.sqrt());
@@ -146,8 +144,8 @@ impl Mesh {
         Ok(())
     }
 
-    fn signed_nearest(&self, accel: &Accel, p: Vector, hint: u32) -> SignedNearest {
-        let nearest = accel.bvh.nearest(p, hint);
+    /// The sign and gradient at `p`, whose nearest surface point is `nearest`.
+    fn signed_nearest(&self, accel: &Accel, p: Vector, nearest: Nearest) -> SignedNearest {
         let face = accel.bvh.face_of(nearest.slot);
         let normal = match nearest.feature {
             FeatureId::Vertex(corner) => {
@@ -193,13 +191,11 @@ impl Mesh {
         check_finite(points, "points")?;
         let accel = self.accel();
         for_each_query(
+            &accel.bvh,
             points,
-            |p, hint| {
-                let answer = self.signed_nearest(accel, p, hint);
-                (
-                    (answer.signed_distance, answer.gradient),
-                    answer.nearest.slot,
-                )
+            |p, nearest| {
+                let answer = self.signed_nearest(accel, p, nearest);
+                (answer.signed_distance, answer.gradient)
             },
             |i, (distance, gradient): (f32, Vector)| {
                 signed[i] = T::from_f32(distance);
@@ -221,11 +217,9 @@ impl Mesh {
         check_finite(points, "points")?;
         let accel = self.accel();
         for_each_query(
+            &accel.bvh,
             points,
-            |p, hint| {
-                let answer = self.signed_nearest(accel, p, hint);
-                (answer.signed_distance < 0.0, answer.nearest.slot)
-            },
+            |p, nearest| self.signed_nearest(accel, p, nearest).signed_distance < 0.0,
             |i, is_inside| inside[i] = is_inside,
         );
         Ok(())
@@ -246,15 +240,18 @@ impl Mesh {
     }
 }
 
-/// Answers every query point with `answer(point, hint) -> (result, slot)` on all cores, then
-/// hands each result to `write(index, result)` in the caller's order.
+/// Finds every query point's nearest surface point on all cores, turns it into a result with
+/// `answer(point, nearest)`, then hands each result to `write(index, result)` in the caller's
+/// order.
 ///
-/// Large batches are answered in Morton (Z-curve) order and in runs, each query starting from
-/// the slot that answered the previous one: neighbouring queries have neighbouring answers, so
-/// the first bound is nearly tight and most of the BVH is pruned at once.
+/// Batches are answered in Morton (Z-curve) order, in runs, [`PACKET`] neighbouring queries
+/// per traversal, each packet starting from the slot that answered the previous one:
+/// neighbouring queries have neighbouring answers, so the first bound is nearly tight and
+/// most of the BVH is pruned at once.
 fn for_each_query<T: Scalar, R: Copy + Send + Sync>(
+    bvh: &TriangleBvh,
     points: &[[T; 3]],
-    answer: impl Fn(Vector, u32) -> (R, u32) + Sync,
+    answer: impl Fn(Vector, Nearest) -> R + Sync,
     mut write: impl FnMut(usize, R),
 ) {
     if points.is_empty() {
@@ -267,10 +264,16 @@ fn for_each_query<T: Scalar, R: Copy + Send + Sync>(
         .zip(answers.par_chunks_mut(QUERY_RUN))
         .for_each(|(indices, answers)| {
             let mut hint = 0;
-            for (slot, &i) in answers.iter_mut().zip(indices) {
-                let (result, next_hint) = answer(to_vector(&points[i as usize]), hint);
-                *slot = Some(result);
-                hint = next_hint;
+            for (answers, indices) in answers.chunks_mut(PACKET).zip(indices.chunks(PACKET)) {
+                // A short last packet repeats its last point in the spare lanes.
+                let packet: [Vector; PACKET] = std::array::from_fn(|k| {
+                    to_vector(&points[indices[k.min(indices.len() - 1)] as usize])
+                });
+                let nearest = bvh.nearest_packet(&packet, hint);
+                for (k, slot) in answers.iter_mut().enumerate() {
+                    *slot = Some(answer(packet[k], nearest[k]));
+                }
+                hint = nearest[indices.len() - 1].slot;
             }
         });
     for (&i, result) in order.iter().zip(answers) {
