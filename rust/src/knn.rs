@@ -4,7 +4,8 @@
 //! leaves of consecutive points, and a perfect binary tree of tight boxes is laid over the
 //! leaves (heap order, root 1, children 2i and 2i+1). Tight boxes prune far better than
 //! kd-tree split planes for query points away from the reference set (the other side of an
-//! object), and queries start from the previous query's answer.
+//! object). Queries go down the tree [`GROUP`] at a time (neighbours along their own Morton
+//! curve, one per vector lane), starting from the previous group's answer.
 
 use parry3d::math::Vector;
 use rayon::prelude::*;
@@ -18,16 +19,15 @@ const QUERY_RUN: usize = 4 * GROUP;
 const SERIAL_QUERIES: usize = 1024;
 const TRAVERSAL_STACK: usize = 64;
 const MORTON_BITS: u32 = 10;
-/// Queries answered together by [`PointTree::nearest_run`].
+/// Queries answered together by [`PointTree::nearest_packet`], one per vector lane (one
+/// AVX-512 register of f32).
 const GROUP: usize = 16;
-/// Beyond this many candidate leaves a run's queries are answered one traversal each.
-const MAX_RUN_LEAVES: usize = 64;
 
 pub struct PointTree {
     /// Reference points in Morton order.
     points: Vec<Vector>,
-    /// The same points by coordinate, padded to whole leaves with points at infinity, so that a
-    /// leaf scan is eight lanes of straight-line arithmetic the compiler vectorises.
+    /// The same points by coordinate, padded to whole leaves with points at infinity (never
+    /// nearer than a real point).
     leaf_x: Vec<[f32; LEAF_POINTS]>,
     leaf_y: Vec<[f32; LEAF_POINTS]>,
     leaf_z: Vec<[f32; LEAF_POINTS]>,
@@ -36,38 +36,6 @@ pub struct PointTree {
     /// Heap-ordered boxes (index 0 unused); leaves start at `first_leaf`.
     boxes: Vec<(Vector, Vector)>,
     first_leaf: usize,
-}
-
-#[inline(always)]
-fn box_distance_squared(lo: Vector, hi: Vector, p: Vector) -> f32 {
-    (lo - p).max(p - hi).max(Vector::ZERO).length_squared()
-}
-
-/// Smallest lane (plain comparisons: no NaN can occur, and they compile to `minps`).
-#[inline(always)]
-fn lane_min(d: &[f32; LEAF_POINTS]) -> f32 {
-    let mut m = [f32::INFINITY; 4];
-    for chunk in d.chunks_exact(4) {
-        for k in 0..4 {
-            m[k] = if chunk[k] < m[k] { chunk[k] } else { m[k] };
-        }
-    }
-    let a = if m[0] < m[1] { m[0] } else { m[1] };
-    let b = if m[2] < m[3] { m[2] } else { m[3] };
-    if a < b {
-        a
-    } else {
-        b
-    }
-}
-
-/// Squared distance between two boxes (0 when they overlap).
-#[inline(always)]
-fn box_box_distance_squared(lo: Vector, hi: Vector, other_lo: Vector, other_hi: Vector) -> f32 {
-    (lo - other_hi)
-        .max(other_lo - hi)
-        .max(Vector::ZERO)
-        .length_squared()
 }
 
 /// Spreads the low 10 bits of `v` so that two zero bits separate each.
@@ -163,156 +131,78 @@ impl PointTree {
         })
     }
 
-    /// Squared distances from `p` to the eight lanes of `leaf` (padding lanes give infinity).
+    /// (squared distance, stored slot) of the reference points nearest to [`GROUP`] queries at
+    /// once (close together: consecutive along a Morton curve). One traversal enters a node if
+    /// it may hold something nearer for any query; a leaf's points are compared with all
+    /// queries at once, one query per vector lane, without branches.
     #[inline(always)]
-    fn leaf_distances(&self, leaf: usize, p: Vector) -> [f32; LEAF_POINTS] {
-        let (xs, ys, zs) = (&self.leaf_x[leaf], &self.leaf_y[leaf], &self.leaf_z[leaf]);
-        let mut d = [0f32; LEAF_POINTS];
-        for k in 0..LEAF_POINTS {
-            let (dx, dy, dz) = (xs[k] - p.x, ys[k] - p.y, zs[k] - p.z);
-            d[k] = dx * dx + dy * dy + dz * dz;
-        }
-        d
-    }
-
-    /// (squared distance, stored slot) of the reference point nearest to `p`, starting the
-    /// search from `hint` (any slot is correct; a near one is fast).
-    #[inline(always)]
-    fn nearest(&self, p: Vector, hint: u32) -> (f32, u32) {
-        let mut best_slot = hint;
-        let mut best = (self.points[hint as usize] - p).length_squared();
-        let mut stack = [(0u32, 0f32); TRAVERSAL_STACK];
+    fn nearest_packet(&self, queries: &[Vector; GROUP], hint: u32) -> [(f32, u32); GROUP] {
+        let qx: [f32; GROUP] = std::array::from_fn(|k| queries[k].x);
+        let qy: [f32; GROUP] = std::array::from_fn(|k| queries[k].y);
+        let qz: [f32; GROUP] = std::array::from_fn(|k| queries[k].z);
+        let start = self.points[hint as usize];
+        let mut best: [f32; GROUP] = std::array::from_fn(|k| (start - queries[k]).length_squared());
+        let mut best_slot = [hint; GROUP];
+        let box_hit = |(lo, hi): (Vector, Vector), best: &[f32; GROUP]| {
+            let mut hit = false;
+            let mut nearest = f32::INFINITY;
+            for k in 0..GROUP {
+                let gx = (lo.x - qx[k]).max(qx[k] - hi.x).max(0.0);
+                let gy = (lo.y - qy[k]).max(qy[k] - hi.y).max(0.0);
+                let gz = (lo.z - qz[k]).max(qz[k] - hi.z).max(0.0);
+                let d = gx * gx + gy * gy + gz * gz;
+                hit |= d < best[k];
+                nearest = nearest.min(d);
+            }
+            (hit, nearest)
+        };
+        let mut stack = [0u32; TRAVERSAL_STACK];
         let mut depth = 0;
         let mut node = 1usize;
         loop {
             if node >= self.first_leaf {
                 let leaf = node - self.first_leaf;
-                let d = self.leaf_distances(leaf, p);
-                let nearest = lane_min(&d);
-                if nearest < best {
-                    best = nearest;
-                    let lane = d.iter().position(|&x| x == nearest).unwrap_or(0);
-                    best_slot = (leaf * LEAF_POINTS + lane) as u32;
+                let (xs, ys, zs) = (&self.leaf_x[leaf], &self.leaf_y[leaf], &self.leaf_z[leaf]);
+                for lane in 0..LEAF_POINTS {
+                    let slot = (leaf * LEAF_POINTS + lane) as u32;
+                    for k in 0..GROUP {
+                        let (dx, dy, dz) = (xs[lane] - qx[k], ys[lane] - qy[k], zs[lane] - qz[k]);
+                        let d = dx * dx + dy * dy + dz * dz;
+                        let nearer = d < best[k];
+                        best[k] = if nearer { d } else { best[k] };
+                        best_slot[k] = if nearer { slot } else { best_slot[k] };
+                    }
                 }
             } else {
                 let (left, right) = (2 * node, 2 * node + 1);
-                let dl = box_distance_squared(self.boxes[left].0, self.boxes[left].1, p);
-                let dr = box_distance_squared(self.boxes[right].0, self.boxes[right].1, p);
-                let (near, far, d_near, d_far) = if dl <= dr {
-                    (left, right, dl, dr)
+                let (hit_left, near_left) = box_hit(self.boxes[left], &best);
+                let (hit_right, near_right) = box_hit(self.boxes[right], &best);
+                let (near, far, hit_near, hit_far) = if near_left <= near_right {
+                    (left, right, hit_left, hit_right)
                 } else {
-                    (right, left, dr, dl)
+                    (right, left, hit_right, hit_left)
                 };
-                if d_far < best {
-                    stack[depth] = (far as u32, d_far);
+                if hit_far {
+                    stack[depth] = far as u32;
                     depth += 1;
                 }
-                if d_near < best {
+                if hit_near {
                     node = near;
                     continue;
                 }
             }
             loop {
                 if depth == 0 {
-                    return (best, best_slot);
+                    return std::array::from_fn(|k| (best[k], best_slot[k]));
                 }
                 depth -= 1;
-                let (n, bound) = stack[depth];
-                if bound < best {
-                    node = n as usize;
+                let candidate = stack[depth] as usize;
+                if box_hit(self.boxes[candidate], &best).0 {
+                    node = candidate;
                     break;
                 }
             }
         }
-    }
-
-    /// (squared distance, stored slot) of the point of `leaves` nearest to `p`. Each lane keeps
-    /// its own minimum and the leaf it came from, so the scan has no horizontal minimum and no
-    /// branch per leaf; the lanes are reduced once at the end.
-    #[inline(always)]
-    fn nearest_among(&self, leaves: &[u32], p: Vector) -> (f32, u32) {
-        let mut best = [f32::INFINITY; LEAF_POINTS];
-        let mut best_leaf = [leaves[0]; LEAF_POINTS];
-        for &leaf in leaves {
-            let d = self.leaf_distances(leaf as usize, p);
-            for k in 0..LEAF_POINTS {
-                let nearer = d[k] < best[k];
-                best[k] = if nearer { d[k] } else { best[k] };
-                best_leaf[k] = if nearer { leaf } else { best_leaf[k] };
-            }
-        }
-        let mut lane = 0;
-        for k in 1..LEAF_POINTS {
-            if best[k] < best[lane] {
-                lane = k;
-            }
-        }
-        (
-            best[lane],
-            best_leaf[lane] * LEAF_POINTS as u32 + lane as u32,
-        )
-    }
-
-    /// Answers a run of consecutive (Morton-ordered, hence close) queries together: the exact
-    /// answer of the first bounds every other's by the triangle inequality, the leaves within
-    /// that bound of the run's box are gathered by one traversal, and each query then scans just
-    /// those leaves, branch-free. Falls back to one traversal per query when the run is spread
-    /// too wide for its bound to be selective.
-    #[inline(always)]
-    fn nearest_run(
-        &self,
-        queries: &[Vector],
-        hint: u32,
-        answers: &mut [(f32, u32)],
-        leaves: &mut Vec<u32>,
-    ) -> u32 {
-        let first = self.nearest(queries[0], hint);
-        answers[0] = first;
-        let (mut lo, mut hi) = (queries[0], queries[0]);
-        let mut spread = 0f32;
-        for q in &queries[1..] {
-            lo = lo.min(*q);
-            hi = hi.max(*q);
-            spread = spread.max((*q - queries[0]).length());
-        }
-        let bound = first.0.sqrt() + spread;
-        let bound = bound * bound * (1.0 + 1e-6);
-        leaves.clear();
-        let mut stack = [0u32; TRAVERSAL_STACK];
-        let mut depth = 1;
-        stack[0] = 1;
-        while depth > 0 {
-            depth -= 1;
-            let node = stack[depth] as usize;
-            let (blo, bhi) = self.boxes[node];
-            // Strict: a leaf exactly at the bound may hold the answer (a distance of zero).
-            if box_box_distance_squared(blo, bhi, lo, hi) > bound {
-                continue;
-            }
-            if node >= self.first_leaf {
-                leaves.push((node - self.first_leaf) as u32);
-                if leaves.len() > MAX_RUN_LEAVES {
-                    break;
-                }
-            } else {
-                stack[depth] = 2 * node as u32;
-                stack[depth + 1] = 2 * node as u32 + 1;
-                depth += 2;
-            }
-        }
-        let mut hint = first.1;
-        if leaves.is_empty() || leaves.len() > MAX_RUN_LEAVES {
-            for (q, answer) in queries[1..].iter().zip(&mut answers[1..]) {
-                *answer = self.nearest(*q, hint);
-                hint = answer.1;
-            }
-            return hint;
-        }
-        for (q, answer) in queries[1..].iter().zip(&mut answers[1..]) {
-            *answer = self.nearest_among(leaves, *q);
-            hint = answer.1;
-        }
-        hint
     }
 
     /// Answers `queries[indices]` into `answers`, [`GROUP`] at a time.
@@ -324,18 +214,23 @@ impl PointTree {
         answers: &mut [(f32, u32)],
     ) {
         let mut hint = 0;
-        let mut leaves = Vec::with_capacity(MAX_RUN_LEAVES + 1);
         let mut points = [Vector::ZERO; GROUP];
         for (indices, answers) in indices.chunks(GROUP).zip(answers.chunks_mut(GROUP)) {
             for (p, &i) in points.iter_mut().zip(indices) {
                 *p = to_vector(&queries[i as usize]);
             }
-            hint = self.nearest_run(&points[..indices.len()], hint, answers, &mut leaves);
+            // A short last group repeats its last point in the spare lanes.
+            for k in indices.len()..GROUP {
+                points[k] = points[indices.len() - 1];
+            }
+            let packet = self.nearest_packet(&points, hint);
+            answers.copy_from_slice(&packet[..indices.len()]);
+            hint = packet[indices.len() - 1].1;
         }
     }
 
     /// [`Self::answer_runs`] compiled for the widest vector unit this CPU has (checked at run
-    /// time): the leaf scans are 16 lanes, which fill one AVX-512 register but spill from SSE.
+    /// time): the 16 lanes fill one AVX-512 register but spill from SSE.
     fn answer_runs_dispatch<T: Scalar>(
         &self,
         queries: &[[T; 3]],
