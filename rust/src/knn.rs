@@ -19,9 +19,10 @@ const QUERY_RUN: usize = 4 * GROUP;
 const SERIAL_QUERIES: usize = 1024;
 const TRAVERSAL_STACK: usize = 64;
 const MORTON_BITS: u32 = 10;
-/// Queries answered together by [`PointTree::nearest_packet`], one per vector lane (one
-/// AVX-512 register of f32).
-const GROUP: usize = 16;
+/// Queries answered together by [`PointTree::nearest_packet`], one per vector lane (one AVX2
+/// register of f32). 16 and 32 were slower: a wider packet spreads further and its queries
+/// share fewer leaves.
+const GROUP: usize = 8;
 
 pub struct PointTree {
     /// Reference points in Morton order.
@@ -230,7 +231,7 @@ impl PointTree {
     }
 
     /// [`Self::answer_runs`] compiled for the widest vector unit this CPU has (checked at run
-    /// time): the 16 lanes fill one AVX-512 register but spill from SSE.
+    /// time): the lanes fit one AVX2 register but take two SSE ones.
     fn answer_runs_dispatch<T: Scalar>(
         &self,
         queries: &[[T; 3]],
