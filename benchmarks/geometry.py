@@ -14,24 +14,14 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import time
 
 import numpy as np
 import trimesh
 
+from timing import median_ms  # benchmarks/timing.py (scripts run from this folder)
+
 from pykin_grasp import geometry as geo
 from pykin_grasp.geometry import reference_meshes
-
-
-def median_ms(function, repeats: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        function()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times) * 1e3)
 
 
 def try_open3d():

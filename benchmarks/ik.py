@@ -12,11 +12,11 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
-import time
 
 import numpy as np
 import torch
+
+from timing import median_ms  # benchmarks/timing.py (scripts run from this folder)
 
 from pykin_grasp.geometry import two_bone_ik
 
@@ -86,16 +86,6 @@ def analytic_ik(root, mid, end, target, lib):
     return lib.stack(new_mid, -1), lib.stack(new_end, -1), root_rotation, mid_rotation, reached
 
 
-def median_ms(function, repeats):
-    function()  # warm-up: page in, build caches
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times) * 1e3
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--chains", type=int, default=1_000_000)
@@ -151,7 +141,9 @@ def main() -> None:
             print(f"{f'  (torch with {torch_threads} threads)':<34}{ms:>10.1f}")
     print(f"{'numpy, vectorised':<34}{numpy_ms:>10.1f}{numpy_ms / core_ms:>18.1f}")
     print(f"{'(output write floor: numpy ones)':<34}{floor_ms:>10.1f}")
-    print(f"target <= 10 ms: {'met' if core_ms <= 10 else 'NOT met'}")
+    # The target is for 1e6 chains; scale it so that a smaller run is not called "met".
+    target_ms = 10.0 * n / 1_000_000
+    print(f"target <= {target_ms:g} ms for {n:,} chains (10 ms per 1e6): {'met' if core_ms <= target_ms else 'NOT met'}")
 
 
 if __name__ == "__main__":

@@ -16,28 +16,18 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
-import time
 
 import numpy as np
 import torch
 import trimesh
+
+from timing import median_ms  # benchmarks/timing.py (scripts run from this folder)
 
 from pykin_grasp import body, metrics, objects
 from pykin_grasp.body import Pose
 
 FRAMES = 60
 PITCH = 0.005
-
-
-def median_ms(function, repeats):
-    function()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times) * 1e3
 
 
 def make_sequence(bm):
