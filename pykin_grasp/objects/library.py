@@ -61,6 +61,12 @@ def _torus(major_radius: float, minor_radius: float) -> Manifold:
     return manifold3d.CrossSection([circle]).revolve(circular_segments=ROUND_SEGMENTS)
 
 
+def _rest_on_ground(solid: Manifold) -> Manifold:
+    """``solid`` moved along z so that its lowest point is at z = 0 (the object frame's floor)."""
+    lowest = solid.bounding_box()[2]
+    return solid.translate((0.0, 0.0, -lowest))
+
+
 def _cylinder_along(axis: str, length: float, radius: float) -> Manifold:
     """Cylinder of ``length`` along ``axis`` ('x' or 'y'), centred at the origin."""
     cylinder = Manifold.cylinder(length, radius, circular_segments=ROUND_SEGMENTS, center=True)
@@ -198,8 +204,7 @@ def hammer(rng: np.random.Generator) -> Manifold:
         (length / 2 - head_size / 2, head_length / 2, 0.0)
     )
     solid = handle + head + face
-    lowest = solid.bounding_box()[2]
-    return solid.translate((0.0, 0.0, -lowest))
+    return _rest_on_ground(solid)
 
 
 def camera(rng: np.random.Generator) -> Manifold:
@@ -231,8 +236,7 @@ def toothpaste(rng: np.random.Generator) -> Manifold:
     tube = Manifold.batch_hull([round_end, flat_end])
     cap = _cylinder_along("x", 0.022, radius * 0.7).translate((-length / 2 - 0.011 + 0.001, 0.0, 0.0))
     solid = tube + cap
-    lowest = solid.bounding_box()[2]
-    return solid.translate((0.0, 0.0, -lowest))
+    return _rest_on_ground(solid)
 
 
 def binoculars(rng: np.random.Generator) -> Manifold:
@@ -250,8 +254,7 @@ def binoculars(rng: np.random.Generator) -> Manifold:
         barrels = barrels + barrel + eyepiece
     bridge = Manifold.cube((spacing, barrel_length * 0.55, barrel_radius * 0.9), center=True)
     solid = barrels + bridge
-    lowest = solid.bounding_box()[2]
-    return solid.translate((0.0, 0.0, -lowest))
+    return _rest_on_ground(solid)
 
 
 LIBRARY: dict[str, ObjectSpec] = {
