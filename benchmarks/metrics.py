@@ -48,15 +48,19 @@ def make_sequence(bm):
     return joints, hand_in_mug, mug, bm.bone_lengths(shape)[0].numpy()
 
 
-def project_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints):
-    last = joints[-1:]
-    metrics.end_mjd(last, target_joints[None], bm.body_joints, bm.hand_joints)
+def motion_metrics(bm, joints, bone_lengths, reference_set, target_joints):
+    """The metrics that both ways compute alike (no mesh involved)."""
+    metrics.end_mjd(joints[-1:], target_joints[None], bm.body_joints, bm.hand_joints)
     metrics.pskl_j([joints], reference_set)
     feet = joints[:, list(bm.feet)]
     metrics.skating(feet)
     metrics.foot_ground(feet)
     metrics.bone_length_drift(joints, bm.parents, bone_lengths)
     metrics.jerk(joints)
+
+
+def project_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints):
+    motion_metrics(bm, joints, bone_lengths, reference_set, target_joints)
     volume = metrics.inter_volume(hand, faces, mug, pitch=PITCH, exact=False)
     metrics.fingertip_distances(joints[-1, [f.tip for f in bm.fingers]], mug)
     return volume
@@ -75,13 +79,7 @@ def peer_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, target
     # the peers voxelise the object inside their metric, for every sequence
     object_points = mug.mesh.voxelized(pitch=PITCH).fill().points
     volumes = peer_volumes(hand, faces, object_points)
-    metrics.end_mjd(joints[-1:], target_joints[None], bm.body_joints, bm.hand_joints)
-    metrics.pskl_j([joints], reference_set)
-    feet = joints[:, list(bm.feet)]
-    metrics.skating(feet)
-    metrics.foot_ground(feet)
-    metrics.bone_length_drift(joints, bm.parents, bone_lengths)
-    metrics.jerk(joints)
+    motion_metrics(bm, joints, bone_lengths, reference_set, target_joints)
     trimesh.proximity.signed_distance(mug.mesh, joints[-1, [f.tip for f in bm.fingers]])
     return volumes
 
