@@ -100,7 +100,7 @@ def main() -> None:
     # Chamfer: nearest neighbours both ways between the hand and 4096 points on the mug.
     surface = np.asarray(mug_trimesh.sample(4096, seed=0), dtype=np.float32)
 
-    def chamfer_ours():
+    def chamfer_two_calls():
         geo.nearest_neighbors(hand32, surface)
         geo.nearest_neighbors(surface, hand32)
 
@@ -110,9 +110,21 @@ def main() -> None:
         cKDTree(surface).query(hand32)
         cKDTree(hand32).query(surface)
 
-    ours = median_ms(chamfer_ours, repeats)
+    ours = median_ms(lambda: geo.chamfer(hand32, surface), repeats * 10)
+    two_calls = median_ms(chamfer_two_calls, repeats * 10)
     peer = median_ms(chamfer_scipy, repeats)
-    report("chamfer 775 <-> 4096, both ways", ours, "scipy cKDTree (build+query)", peer, 0.5)
+    report("chamfer 775 <-> 4096, both ways", ours, "scipy cKDTree (build+query)", peer, 0.5, "(geo.chamfer)")
+    if o3d is not None:
+        hand_cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(hand32.astype(np.float64)))
+        mug_cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(surface.astype(np.float64)))
+
+        def chamfer_open3d():
+            hand_cloud.compute_point_cloud_distance(mug_cloud)
+            mug_cloud.compute_point_cloud_distance(hand_cloud)
+
+        peer = median_ms(chamfer_open3d, repeats)
+        report("chamfer 775 <-> 4096, both ways", ours, "open3d compute_point_cloud_distance", peer, 0.5, "(geo.chamfer)")
+    report("chamfer, as two nearest_neighbors", two_calls, "scipy cKDTree (build+query)", median_ms(chamfer_scipy, repeats), 0.5)
 
     # Voxel intersection volume at 5 mm, the hand moved every frame.
     frames = 100

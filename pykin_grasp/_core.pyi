@@ -35,6 +35,9 @@ def intersection_volumes(
 def nearest_neighbors(query: _np.ndarray, reference: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray]:
     """-> (distances (N,), indices (N,) int64); query and reference share one dtype"""
 
+def chamfer(a: _np.ndarray, b: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]:
+    """-> (a_distances (N,), a_indices (N,) int64, b_distances (M,), b_indices (M,) int64)"""
+
 # Two-bone IK (wrapped by pykin_grasp.geometry.two_bone_ik): all (N, 3) C-contiguous, one float
 # dtype; returns (mid (N, 3), end (N, 3), root_rotation (N, 3, 3), mid_rotation (N, 3, 3), reached (N,) bool).
 def two_bone_ik(

@@ -404,11 +404,44 @@ fn nearest_neighbors<'py>(
     }
 }
 
+fn chamfer_typed<'py, T: Element + Scalar>(
+    py: Python<'py>,
+    a: &[[T; 3]],
+    b: &[[T; 3]],
+) -> PyResult<Bound<'py, PyTuple>> {
+    let (mut a_distances, mut a_indices) = (vec![T::from_f32(0.0); a.len()], vec![0i64; a.len()]);
+    let (mut b_distances, mut b_indices) = (vec![T::from_f32(0.0); b.len()], vec![0i64; b.len()]);
+    detached(py, || {
+        crate::knn::chamfer(a, b, &mut a_distances, &mut a_indices, &mut b_distances, &mut b_indices)
+    })?;
+    PyTuple::new(
+        py,
+        [
+            a_distances.into_pyarray(py).into_any(),
+            a_indices.into_pyarray(py).into_any(),
+            b_distances.into_pyarray(py).into_any(),
+            b_indices.into_pyarray(py).into_any(),
+        ],
+    )
+}
+
+/// chamfer(a (N, 3), b (M, 3), same dtype, N, M >= 1) -> (a_distances (N,), a_indices (N,),
+/// b_distances (M,), b_indices (M,)): nearest neighbours of a in b and of b in a.
+#[pyfunction]
+fn chamfer<'py>(py: Python<'py>, a: &Bound<'py, PyAny>, b: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
+    match (coordinates2("a", a)?, coordinates2("b", b)?) {
+        (Coordinates2::F32(a), Coordinates2::F32(b)) => chamfer_typed(py, triples("a", &a)?, triples("b", &b)?),
+        (Coordinates2::F64(a), Coordinates2::F64(b)) => chamfer_typed(py, triples("a", &a)?, triples("b", &b)?),
+        _ => Err(PyTypeError::new_err("a and b must have the same dtype (both float32 or both float64)")),
+    }
+}
+
 fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyMesh>()?;
     m.add_function(wrap_pyfunction!(intersection_volume, m)?)?;
     m.add_function(wrap_pyfunction!(intersection_volumes, m)?)?;
     m.add_function(wrap_pyfunction!(nearest_neighbors, m)?)?;
+    m.add_function(wrap_pyfunction!(chamfer, m)?)?;
     Ok(())
 }
 // --------------------------------------------------------------------- end of geometry core --
