@@ -36,11 +36,13 @@ def nearest_neighbors(query: _np.ndarray, reference: _np.ndarray) -> tuple[_np.n
     """-> (distances (N,), indices (N,) int64); query and reference share one dtype"""
 
 # Two-bone IK (wrapped by pykin_grasp.geometry.two_bone_ik): all (N, 3) C-contiguous, one float
-# dtype; returns (mid (N, 3), end (N, 3), root_rotation (N, 3, 3), mid_rotation (N, 3, 3), reached (N,) bool).
+# dtype; returns (mid (N, 3), end (N, 3), root_rotation (N, 3, 3), mid_rotation (N, 3, 3), reached (N,) bool),
+# written into ``out`` (the same five arrays, C-contiguous, writeable) when it is given.
 def two_bone_ik(
     root: _np.ndarray,
     mid: _np.ndarray,
     end: _np.ndarray,
     target: _np.ndarray,
     pole: _np.ndarray | None = None,
+    out: tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray] | None = None,
 ) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]: ...

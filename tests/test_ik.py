@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pykin_grasp.geometry.ik import two_bone_ik
+from pykin_grasp.geometry.ik import TwoBoneIK, two_bone_ik
 
 
 def random_chains(rng, n, dtype=np.float64):
@@ -272,3 +272,113 @@ def test_the_core_itself_refuses_fortran_order_rather_than_scrambling():
         _core.two_bone_ik(root, mid, end, target, pole=np.asfortranarray(target + 1.0))
     with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
         _core.two_bone_ik(root[:, :2].copy(), mid, end, target)
+
+
+def test_out_reuses_the_callers_arrays_and_matches_a_fresh_call():
+    rng = np.random.default_rng(10)
+    for dtype in (np.float32, np.float64):
+        first = random_chains(rng, 1000, dtype)
+        second = random_chains(rng, 1000, dtype)
+        out = two_bone_ik(*first)
+        arrays = [out.mid, out.end, out.root_rotation, out.mid_rotation, out.reached]
+        returned = two_bone_ik(*second, out=out)
+        assert returned is out
+        assert all(a is b for a, b in zip(arrays, [out.mid, out.end, out.root_rotation, out.mid_rotation, out.reached]))
+        fresh = two_bone_ik(*second)
+        for name in ("mid", "end", "root_rotation", "mid_rotation", "reached"):
+            np.testing.assert_array_equal(getattr(out, name), getattr(fresh, name))
+        # with poles too, and on arrays the caller allocated
+        pole = second[0] + rng.normal(size=(1000, 3)).astype(dtype)
+        own = TwoBoneIK(
+            mid=np.empty((1000, 3), dtype),
+            end=np.empty((1000, 3), dtype),
+            root_rotation=np.empty((1000, 3, 3), dtype),
+            mid_rotation=np.empty((1000, 3, 3), dtype),
+            reached=np.empty(1000, bool),
+        )
+        two_bone_ik(*second, pole=pole, out=own)
+        fresh = two_bone_ik(*second, pole=pole)
+        np.testing.assert_array_equal(own.root_rotation, fresh.root_rotation)
+        np.testing.assert_array_equal(own.end, fresh.end)
+
+
+def _outputs(n, dtype=np.float64, **changes):
+    arrays = dict(
+        mid=np.zeros((n, 3), dtype),
+        end=np.zeros((n, 3), dtype),
+        root_rotation=np.zeros((n, 3, 3), dtype),
+        mid_rotation=np.zeros((n, 3, 3), dtype),
+        reached=np.zeros(n, bool),
+    )
+    arrays.update(changes)
+    return TwoBoneIK(**arrays)
+
+
+def _read_only(shape):
+    array = np.zeros(shape)
+    array.flags.writeable = False
+    return array
+
+
+@pytest.mark.parametrize(
+    "make_out, error, message",
+    [
+        (lambda inputs: (np.zeros((10, 3)),) * 5, TypeError, "out must be a TwoBoneIK"),
+        (lambda inputs: _outputs(10, mid=np.zeros((10, 3), np.float32)), TypeError, r"out.mid must have dtype float64"),
+        (lambda inputs: _outputs(10, reached=np.zeros(10, np.int8)), TypeError, r"out.reached must have dtype bool"),
+        (lambda inputs: _outputs(10, root_rotation=[[0.0] * 9] * 10), TypeError, r"out.root_rotation must be a numpy array"),
+        (lambda inputs: _outputs(9), ValueError, r"out.mid must have shape \(10, 3\)"),
+        (lambda inputs: _outputs(10, mid_rotation=np.zeros((10, 9))), ValueError, r"out.mid_rotation must have shape \(10, 3, 3\)"),
+        (lambda inputs: _outputs(10, end=np.zeros((3, 10)).T), ValueError, "out.end must be C-contiguous"),
+        (lambda inputs: _outputs(10, root_rotation=_read_only((10, 3, 3))), ValueError, "out.root_rotation must be writeable"),
+        (lambda inputs: _outputs(10, mid=inputs["target"]), ValueError, "out.mid shares memory with the input target"),
+        (lambda inputs: _outputs(10, end=inputs["root"]), ValueError, "out.end shares memory with the input root"),
+        (lambda inputs: _outputs(10, mid=np.zeros((10, 3)), end=None), TypeError, "out.end must be a numpy array"),
+    ],
+)
+def test_bad_out_is_rejected(make_out, error, message):
+    rng = np.random.default_rng(11)
+    inputs = dict(zip(["root", "mid", "end", "target"], random_chains(rng, 10)))
+    with pytest.raises(error, match=message):
+        two_bone_ik(**inputs, out=make_out(inputs))
+
+
+def test_out_arrays_sharing_memory_with_each_other_are_rejected():
+    rng = np.random.default_rng(12)
+    inputs = random_chains(rng, 10)
+    shared = np.zeros((10, 3))
+    with pytest.raises(ValueError, match="out.mid and out.end share memory"):
+        two_bone_ik(*inputs, out=_outputs(10, mid=shared, end=shared))
+    rotations = np.zeros((10, 3, 3))
+    with pytest.raises(ValueError, match="out.root_rotation and out.mid_rotation share memory"):
+        two_bone_ik(*inputs, out=_outputs(10, root_rotation=rotations, mid_rotation=rotations))
+
+
+def test_the_core_refuses_out_arrays_that_overlap_the_inputs():
+    # the wrapper checks first; the core must refuse too rather than read what it overwrites
+    from pykin_grasp import _core
+
+    rng = np.random.default_rng(13)
+    root, mid, end, target = random_chains(rng, 10)
+    out = _outputs(10)
+    arrays = (out.mid, out.end, out.root_rotation, out.mid_rotation, out.reached)
+    _core.two_bone_ik(root, mid, end, target, out=arrays)
+    with pytest.raises(ValueError, match="out.mid must be a writeable array"):
+        _core.two_bone_ik(root, mid, end, target, out=(target,) + arrays[1:])
+    with pytest.raises(ValueError, match=r"output root_rotation must hold 90 values"):
+        _core.two_bone_ik(root, mid, end, target, out=arrays[:2] + (np.zeros((5, 3, 3)),) + arrays[3:])
+
+
+def test_a_failed_call_with_out_raises_and_leaves_the_arrays_unspecified_but_usable():
+    rng = np.random.default_rng(14)
+    root, mid, end, target = random_chains(rng, 100)
+    out = two_bone_ik(root, mid, end, target)
+    broken = target.copy()
+    broken[42, 0] = np.nan
+    with pytest.raises(ValueError, match="chain 42: .*finite"):
+        two_bone_ik(root, mid, end, broken, out=out)
+    # documented as unspecified after a failure; a later good call overwrites every value
+    two_bone_ik(root, mid, end, target, out=out)
+    fresh = two_bone_ik(root, mid, end, target)
+    np.testing.assert_array_equal(out.mid_rotation, fresh.mid_rotation)
+    np.testing.assert_array_equal(out.reached, fresh.reached)

@@ -51,7 +51,37 @@ def _as_chain_points(name: str, value: object, dtype: np.dtype | None) -> np.nda
     return np.ascontiguousarray(array)
 
 
-def two_bone_ik(root, mid, end, target, pole=None) -> TwoBoneIK:
+_OUTPUT_FIELDS = ("mid", "end", "root_rotation", "mid_rotation", "reached")
+
+
+def _check_out(out: object, count: int, dtype: np.dtype, inputs: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+    if not isinstance(out, TwoBoneIK):
+        raise TypeError(f"out must be a TwoBoneIK (the result of an earlier call), got {type(out).__name__}")
+    shapes = {"mid": (count, 3), "end": (count, 3), "root_rotation": (count, 3, 3), "mid_rotation": (count, 3, 3), "reached": (count,)}
+    arrays = tuple(getattr(out, name) for name in _OUTPUT_FIELDS)
+    for name, array in zip(_OUTPUT_FIELDS, arrays):
+        if not isinstance(array, np.ndarray):
+            raise TypeError(f"out.{name} must be a numpy array, got {type(array).__name__}")
+        expected_dtype = np.dtype(bool) if name == "reached" else dtype
+        if array.dtype != expected_dtype:
+            raise TypeError(f"out.{name} must have dtype {expected_dtype} (like the inputs), got {array.dtype}")
+        if array.shape != shapes[name]:
+            raise ValueError(f"out.{name} must have shape {shapes[name]}, got {array.shape}")
+        if not array.flags.c_contiguous:
+            raise ValueError(f"out.{name} must be C-contiguous")
+        if not array.flags.writeable:
+            raise ValueError(f"out.{name} must be writeable")
+        for input_name, given in zip(("root", "mid", "end", "target", "pole"), inputs):
+            if np.shares_memory(array, given):
+                raise ValueError(f"out.{name} shares memory with the input {input_name}; the outputs must be separate arrays")
+    for i, first in enumerate(_OUTPUT_FIELDS):
+        for j in range(i + 1, len(arrays)):
+            if np.shares_memory(arrays[i], arrays[j]):
+                raise ValueError(f"out.{first} and out.{_OUTPUT_FIELDS[j]} share memory; the outputs must be separate arrays")
+    return arrays
+
+
+def two_bone_ik(root, mid, end, target, pole=None, out: TwoBoneIK | None = None) -> TwoBoneIK:
     """Moves each chain's middle and end joints so that the end reaches the target.
 
     Both bone lengths are kept exactly. Without ``pole`` each chain keeps its bend plane, carried
@@ -67,15 +97,21 @@ def two_bone_ik(root, mid, end, target, pole=None) -> TwoBoneIK:
         end: (N, 3) same dtype, current end joints (ankle/wrist).
         target: (N, 3) same dtype, where each end joint should go.
         pole: optional (N, 3) same dtype, points the middle joints should bend towards.
+        out: optional :class:`TwoBoneIK` of an earlier call with the same N and dtype, whose
+            arrays (C-contiguous, writeable, sharing no memory with the inputs or each other)
+            are overwritten with this solution: a per-frame loop that reuses them allocates and
+            page-faults nothing. If the call raises, their contents are unspecified.
 
     Returns:
-        :class:`TwoBoneIK` in the input dtype (computed in float64 either way).
+        :class:`TwoBoneIK` in the input dtype (``out`` itself when given).
 
     Raises:
-        TypeError: a non-float dtype, or dtypes that differ.
+        TypeError: a non-float dtype, or dtypes that differ; an ``out`` that is not a
+            TwoBoneIK or whose arrays have another dtype than the inputs (bool for ``reached``).
         ValueError: shapes other than a common (N, 3); NaN/Inf; a bone shorter than 1e-9 m;
             a straight (or flat-folded) chain that must bend to reach its target but has no bend
-            plane and no usable ``pole``.
+            plane and no usable ``pole``; an ``out`` array of the wrong shape, not C-contiguous,
+            read-only or sharing memory.
     """
     root_array = _as_chain_points("root", root, None)
     arrays = [root_array] + [
@@ -88,5 +124,8 @@ def two_bone_ik(root, mid, end, target, pole=None) -> TwoBoneIK:
     for name, array in zip(("mid", "end", "target", "pole"), arrays[1:]):
         if array.shape[0] != count:
             raise ValueError(f"{name} must have shape ({count}, 3) like root, got {array.shape}")
+    if out is not None:
+        _core.two_bone_ik(*arrays, out=_check_out(out, count, root_array.dtype, arrays))
+        return out
     new_mid, new_end, root_rotation, mid_rotation, reached = _core.two_bone_ik(*arrays)
     return TwoBoneIK(mid=new_mid, end=new_end, root_rotation=root_rotation, mid_rotation=mid_rotation, reached=reached)

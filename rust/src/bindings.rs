@@ -427,6 +427,33 @@ fn ik_slice<'a, T: numpy::Element>(
     Ok(triples(name, array)?.as_flattened())
 }
 
+/// The five output arrays of one call, either fresh or the caller's (`out=`).
+struct IkOutputs<'py, T: numpy::Element> {
+    mid: numpy::PyReadwriteArray2<'py, T>,
+    end: numpy::PyReadwriteArray2<'py, T>,
+    root_rotation: numpy::PyReadwriteArray3<'py, T>,
+    mid_rotation: numpy::PyReadwriteArray3<'py, T>,
+    reached: numpy::PyReadwriteArray1<'py, bool>,
+}
+
+/// Extraction fails on a wrong dtype or rank, a read-only array, or one that overlaps an input
+/// (the numpy crate tracks the inputs' read borrows).
+fn ik_output_error(name: &str) -> PyErr {
+    PyValueError::new_err(format!(
+        "out.{name} must be a writeable array of the inputs' dtype (bool for reached), not sharing memory with any input or other output"
+    ))
+}
+
+fn ik_output_slice<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
+    name: &str,
+    array: &'a mut numpy::PyReadwriteArray<'_, T, D>,
+) -> PyResult<&'a mut [T]> {
+    if !array.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!("out.{name} must be C-contiguous")));
+    }
+    array.as_slice_mut().map_err(|_| PyValueError::new_err(format!("out.{name} must be an aligned, C-contiguous array")))
+}
+
 fn two_bone_ik_typed<'py, T>(
     py: Python<'py>,
     root: &Bound<'py, PyAny>,
@@ -434,11 +461,12 @@ fn two_bone_ik_typed<'py, T>(
     end: &Bound<'py, PyAny>,
     target: &Bound<'py, PyAny>,
     pole: Option<&Bound<'py, PyAny>>,
+    out: Option<&Bound<'py, pyo3::types::PyTuple>>,
 ) -> PyResult<Bound<'py, pyo3::types::PyTuple>>
 where
     T: numpy::Element + crate::ik::IkScalar,
 {
-    use numpy::{PyArray1, PyArray2, PyArray3, PyArrayMethods, PyReadonlyArray2};
+    use numpy::{PyArray1, PyArray2, PyArray3, PyReadonlyArray2};
     let read = |name: &str, value: &Bound<'py, PyAny>| -> PyResult<PyReadonlyArray2<'py, T>> {
         value.extract::<PyReadonlyArray2<'py, T>>().map_err(|_| {
             pyo3::exceptions::PyTypeError::new_err(format!(
@@ -450,13 +478,32 @@ where
         (read("root", root)?, read("mid", mid)?, read("end", end)?, read("target", target)?);
     let pole = pole.map(|p| read("pole", p)).transpose()?;
     let n = root.as_array().nrows();
-    // Zeroed numpy buffers (not Rust Vecs): numpy asks the kernel for huge pages on large
-    // arrays, which makes first-touch page faults on the ~100 MB of output of 1e6 chains cheap.
-    let new_mid = PyArray2::<T>::zeros(py, [n, 3], false);
-    let new_end = PyArray2::<T>::zeros(py, [n, 3], false);
-    let root_rotation = PyArray3::<T>::zeros(py, [n, 3, 3], false);
-    let mid_rotation = PyArray3::<T>::zeros(py, [n, 3, 3], false);
-    let reached = PyArray1::<bool>::zeros(py, [n], false);
+    let arrays: [Bound<'py, PyAny>; 5] = match out {
+        Some(given) => {
+            if given.len() != 5 {
+                return Err(PyValueError::new_err(
+                    "out must be (mid, end, root_rotation, mid_rotation, reached)",
+                ));
+            }
+            [given.get_item(0)?, given.get_item(1)?, given.get_item(2)?, given.get_item(3)?, given.get_item(4)?]
+        }
+        // Zeroed numpy buffers (not Rust Vecs): numpy asks the kernel for huge pages on large
+        // arrays, which makes first-touch page faults on the ~100 MB of output of 1e6 chains cheap.
+        None => [
+            PyArray2::<T>::zeros(py, [n, 3], false).into_any(),
+            PyArray2::<T>::zeros(py, [n, 3], false).into_any(),
+            PyArray3::<T>::zeros(py, [n, 3, 3], false).into_any(),
+            PyArray3::<T>::zeros(py, [n, 3, 3], false).into_any(),
+            PyArray1::<bool>::zeros(py, [n], false).into_any(),
+        ],
+    };
+    let mut writes = IkOutputs {
+        mid: arrays[0].extract().map_err(|_| ik_output_error("mid"))?,
+        end: arrays[1].extract().map_err(|_| ik_output_error("end"))?,
+        root_rotation: arrays[2].extract().map_err(|_| ik_output_error("root_rotation"))?,
+        mid_rotation: arrays[3].extract().map_err(|_| ik_output_error("mid_rotation"))?,
+        reached: arrays[4].extract().map_err(|_| ik_output_error("reached"))?,
+    };
     {
         let chains = crate::ik::Chains {
             root: ik_slice("root", &root)?,
@@ -465,30 +512,27 @@ where
             target: ik_slice("target", &target)?,
             pole: pole.as_ref().map(|p| ik_slice("pole", p)).transpose()?,
         };
-        // SAFETY: the output arrays were created just above and are not shared yet.
-        let out = unsafe {
-            crate::ik::SolutionMut {
-                mid: new_mid.as_slice_mut()?,
-                end: new_end.as_slice_mut()?,
-                root_rotation: root_rotation.as_slice_mut()?,
-                mid_rotation: mid_rotation.as_slice_mut()?,
-                reached: reached.as_slice_mut()?,
-            }
+        // The lengths (and so the shapes, given C order) are checked by `two_bone_ik_into`.
+        let solution = crate::ik::SolutionMut {
+            mid: ik_output_slice("mid", &mut writes.mid)?,
+            end: ik_output_slice("end", &mut writes.end)?,
+            root_rotation: ik_output_slice("root_rotation", &mut writes.root_rotation)?,
+            mid_rotation: ik_output_slice("mid_rotation", &mut writes.mid_rotation)?,
+            reached: ik_output_slice("reached", &mut writes.reached)?,
         };
-        py.detach(|| crate::ik::two_bone_ik_into(chains, out))
+        py.detach(|| crate::ik::two_bone_ik_into(chains, solution))
             .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?;
     }
-    pyo3::types::PyTuple::new(
-        py,
-        [new_mid.into_any(), new_end.into_any(), root_rotation.into_any(), mid_rotation.into_any(), reached.into_any()],
-    )
+    drop(writes);
+    PyTuple::new(py, arrays)
 }
 
-/// two_bone_ik(root, mid, end, target, pole=None) -> (mid, end, root_rotation, mid_rotation, reached)
+/// two_bone_ik(root, mid, end, target, pole=None, out=None) -> (mid, end, root_rotation, mid_rotation, reached)
 ///
-/// All inputs (N, 3) C-contiguous, all float32 or all float64; outputs in the same dtype.
+/// All inputs (N, 3) C-contiguous, all float32 or all float64; outputs in the same dtype,
+/// written into `out` = (mid, end, root_rotation, mid_rotation, reached) when given (returned).
 #[pyfunction]
-#[pyo3(signature = (root, mid, end, target, pole=None))]
+#[pyo3(signature = (root, mid, end, target, pole=None, out=None))]
 fn two_bone_ik<'py>(
     py: Python<'py>,
     root: &Bound<'py, PyAny>,
@@ -496,11 +540,12 @@ fn two_bone_ik<'py>(
     end: &Bound<'py, PyAny>,
     target: &Bound<'py, PyAny>,
     pole: Option<&Bound<'py, PyAny>>,
+    out: Option<&Bound<'py, pyo3::types::PyTuple>>,
 ) -> PyResult<Bound<'py, pyo3::types::PyTuple>> {
     if root.extract::<numpy::PyReadonlyArray2<'py, f32>>().is_ok() {
-        two_bone_ik_typed::<f32>(py, root, mid, end, target, pole)
+        two_bone_ik_typed::<f32>(py, root, mid, end, target, pole, out)
     } else {
-        two_bone_ik_typed::<f64>(py, root, mid, end, target, pole)
+        two_bone_ik_typed::<f64>(py, root, mid, end, target, pole, out)
     }
 }
 // ------------------------------------------------------------------------ end of two-bone IK --
