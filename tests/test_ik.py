@@ -143,6 +143,35 @@ def test_float32_and_float64_agree():
     np.testing.assert_array_equal(solution32.reached, solution64.reached)
 
 
+def test_float32_arithmetic_stays_within_its_stated_bound():
+    # float32 input is solved in float32 arithmetic (float64 near degenerate cases). Its bound:
+    # a few float32 ulps (eps = 1.2e-7) for each of the dozen-odd dependent operations on unit
+    # vectors, amplified at most 3.6x where the swing nears a half turn: 16 eps on rotation
+    # entries, 16 eps times the chain's size (|root| + both bones) on positions.
+    rng = np.random.default_rng(15)
+    root, mid, end, target = random_chains(rng, 200_000, np.float32)
+    pole = root + rng.normal(size=root.shape).astype(np.float32)
+    eps = float(np.finfo(np.float32).eps)
+    as64 = [a.astype(np.float64) for a in (root, mid, end, target, pole)]
+    upper, lower = np.linalg.norm(as64[1] - as64[0], axis=1), np.linalg.norm(as64[2] - as64[1], axis=1)
+    size = np.linalg.norm(as64[0], axis=1) + upper + lower
+    for poles in ({}, {"pole": pole}):
+        solution32 = two_bone_ik(root, mid, end, target, **poles)
+        solution64 = two_bone_ik(*as64[:4], **({"pole": as64[4]} if poles else {}))
+        np.testing.assert_array_equal(solution32.reached, solution64.reached)
+        for name in ("mid", "end"):
+            error = np.abs(getattr(solution32, name) - getattr(solution64, name)).max(axis=1)
+            assert (error <= 16 * eps * size).all(), f"{name}: worst {error.max():.2e}"
+        for name in ("root_rotation", "mid_rotation"):
+            error = np.abs(getattr(solution32, name) - getattr(solution64, name)).max()
+            assert error <= 16 * eps, f"{name}: worst {error:.2e}"
+        # the invariants, to the same bound: bone lengths kept, a reached end on its target
+        new_mid, new_end = (getattr(solution32, name).astype(np.float64) for name in ("mid", "end"))
+        np.testing.assert_array_less(np.abs(np.linalg.norm(new_mid - as64[0], axis=1) - upper), 16 * eps * size)
+        np.testing.assert_array_less(np.abs(np.linalg.norm(new_end - new_mid, axis=1) - lower), 16 * eps * size)
+        np.testing.assert_array_equal(solution32.end[solution32.reached], target[solution32.reached])
+
+
 def test_non_contiguous_and_fortran_inputs_are_read_correctly():
     rng = np.random.default_rng(6)
     root, mid, end, target = random_chains(rng, 100)

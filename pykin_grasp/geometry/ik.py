@@ -103,7 +103,12 @@ def two_bone_ik(root, mid, end, target, pole=None, out: TwoBoneIK | None = None)
             page-faults nothing. If the call raises, their contents are unspecified.
 
     Returns:
-        :class:`TwoBoneIK` in the input dtype (``out`` itself when given).
+        :class:`TwoBoneIK` in the input dtype (``out`` itself when given). float64 input is
+        solved in float64. float32 input is solved in float32 where that is well conditioned
+        (the cancelling lengths and normals in float64) and in float64 near the degenerate
+        cases; it agrees with the float64 solution of the same chains to 16 float32 ulps
+        (1.9e-6) on rotation entries and that times the chain's size (``|root|`` + both bones)
+        on positions, with the same ``reached``; a reached end equals the target exactly.
 
     Raises:
         TypeError: a non-float dtype, or dtypes that differ; an ``out`` that is not a

@@ -10,8 +10,15 @@
 //! ones and share how they move the bend-plane normal, so the middle joint's rotation relative
 //! to the root's is a pure hinge about the bend axis -- what a skinned knee or elbow expects.
 //!
-//! All arithmetic is in f64 whatever the storage type, so float32 and float64 inputs agree to
-//! float32 rounding.
+//! float64 storage is solved in f64. float32 storage is solved by a float32 lane kernel (16
+//! chains per AVX-512 register) whose cancelling quantities -- squared lengths, the sine at the
+//! root, the bend-plane and pole normals -- are formed in f64 from the exact differences of the
+//! f32 inputs; chains near a degenerate case where f32 rounding would be amplified (a swing
+//! within ~16 degrees of a half turn, a target within 1e-4 of the full or folded reach, nearly
+//! straight chains, poles near the root-target line, non-finite input) are solved again in
+//! f64. float32 results agree with the f64 solution of the same chains to 16 f32 ulps (16 x
+//! 1.2e-7 = 1.9e-6) on rotation entries and to that times the chain's size (|root| + both
+//! bones) on positions; a reached end is the target itself.
 
 use rayon::prelude::*;
 
@@ -65,10 +72,13 @@ impl IkError {
     }
 }
 
-/// Storage types the solver reads and writes (it computes in f64).
+/// Storage types the solver reads and writes.
 pub trait IkScalar: Copy + Send + Sync + 'static {
     fn to_f64(self) -> f64;
     fn from_f64(value: f64) -> Self;
+    /// The values as f32 where the storage is f32 (which takes the float32 lane kernel).
+    fn as_f32(values: &[Self]) -> Option<&[f32]>;
+    fn as_f32_mut(values: &mut [Self]) -> Option<&mut [f32]>;
 }
 
 impl IkScalar for f32 {
@@ -80,6 +90,12 @@ impl IkScalar for f32 {
     fn from_f64(value: f64) -> Self {
         value as f32
     }
+    fn as_f32(values: &[Self]) -> Option<&[f32]> {
+        Some(values)
+    }
+    fn as_f32_mut(values: &mut [Self]) -> Option<&mut [f32]> {
+        Some(values)
+    }
 }
 
 impl IkScalar for f64 {
@@ -90,6 +106,12 @@ impl IkScalar for f64 {
     #[inline(always)]
     fn from_f64(value: f64) -> Self {
         value
+    }
+    fn as_f32(_: &[Self]) -> Option<&[f32]> {
+        None
+    }
+    fn as_f32_mut(_: &mut [Self]) -> Option<&mut [f32]> {
+        None
     }
 }
 
@@ -570,6 +592,383 @@ fn solve_task<T: IkScalar, const POLE: bool>(chains: &Chains<'_, T>, out: &mut T
     None
 }
 
+/// Chains solved side by side by the float32 lane kernel: one AVX-512 register of f32.
+const LANES_F32: usize = 16;
+/// The float32 kernel's margins: lanes closer than these to a degenerate case, where f32
+/// rounding is amplified (see [`solve_lanes_f32`]), go to the careful f64 [`solve_chain`].
+/// Sine of the angle between the bones, and between the pole offset and the root-target line:
+/// a clear margin above the f64 solver's [`STRAIGHT_SINE`], so that both take the same case.
+const F32_MIN_BEND_SINE: f32 = 1e-4;
+/// `|old_x + axis|^2 = 2 (1 + cos swing)`: swings within ~16 degrees of a half turn.
+const F32_MIN_HALF_TURN_GAP: f32 = 0.08;
+/// Relative distance (of the full length) of the target from the reach limits, and of the
+/// pole from the root-target line: inside it the f32 and f64 decisions could differ.
+const F32_DECISION_MARGIN: f32 = 1e-4;
+
+type Vec3f = [f32; 3];
+
+#[inline(always)]
+fn sub_f32(a: Vec3f, b: Vec3f) -> Vec3f {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+#[inline(always)]
+fn add_f32(a: Vec3f, b: Vec3f) -> Vec3f {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+#[inline(always)]
+fn scale_f32(a: Vec3f, s: f32) -> Vec3f {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+#[inline(always)]
+fn dot_f32(a: Vec3f, b: Vec3f) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+#[inline(always)]
+fn cross_f32(a: Vec3f, b: Vec3f) -> Vec3f {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+/// `b - a` in f64, where the difference of two f32 values is exact.
+#[inline(always)]
+fn exact_difference(a: Vec3f, b: Vec3f) -> Vec3 {
+    [b[0] as f64 - a[0] as f64, b[1] as f64 - a[1] as f64, b[2] as f64 - a[2] as f64]
+}
+#[inline(always)]
+fn to_f32(v: Vec3) -> Vec3f {
+    [v[0] as f32, v[1] as f32, v[2] as f32]
+}
+#[inline(always)]
+fn frame_rotation_f32(old_x: Vec3f, old_z: Vec3f, new_x: Vec3f, new_z: Vec3f) -> [f32; 9] {
+    let old_y = cross_f32(old_z, old_x);
+    let new_y = cross_f32(new_z, new_x);
+    let mut r = [0.0; 9];
+    for i in 0..3 {
+        for j in 0..3 {
+            r[3 * i + j] = new_x[i] * old_x[j] + new_y[i] * old_y[j] + new_z[i] * old_z[j];
+        }
+    }
+    r
+}
+
+/// Outputs of the float32 lane kernel, structure-of-arrays like [`Lanes`].
+struct LanesF32 {
+    values: [[f32; LANES_F32]; 24],
+    reached: [bool; LANES_F32],
+    regular: [bool; LANES_F32],
+}
+
+/// [`solve_lanes`] in f32 for float32 storage: 16 chains per AVX-512 register and f32 square
+/// roots and divisions, several times the f64 throughput. Where f32 rounding would be amplified
+/// the lane is marked irregular and solved again by [`solve_chain`] in f64:
+/// - the triangle (the angle at the root) is ill-conditioned near full stretch or fold, where
+///   the sine goes like the square root of the gap; its squared lengths and sine^2 are formed
+///   in f64 from the exact f64 differences of the f32 inputs, and targets within
+///   [`F32_DECISION_MARGIN`] of a reach limit go to f64 (so `reached` agrees with it too);
+/// - the old bend direction, `upper` minus its part along root->end, loses digits as the chain
+///   straightens (below [`F32_MIN_BEND_SINE`]);
+/// - the smallest swing is ill-conditioned near a half turn (its axis is undefined there);
+///   it is the reflection pair through `old_x` and `h = old_x + axis`, whose `1 / |h|^2`
+///   computed from `h` itself is accurate to a few f32 ulps, and only the sensitivity of the
+///   swing to the rounded directions, ~1/|h|, is left: swings with `|h|^2` below
+///   [`F32_MIN_HALF_TURN_GAP`] go to f64.
+///
+/// What is left is a few dozen dependent f32 operations on unit vectors and lengths: errors of
+/// a few f32 ulps (1.2e-7) of the chain's size, see the float32 tests.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
+fn solve_lanes_f32<const POLE: bool>(input: &[[[f32; LANES_F32]; 3]; 5], out: &mut LanesF32) {
+    for l in 0..LANES_F32 {
+        let v = |k: usize| [input[k][0][l], input[k][1][l], input[k][2][l]];
+        let (root, mid, end, target, pole) = (v(0), v(1), v(2), v(3), v(4));
+        let mut finite_probe = 0.0;
+        for point in [root, mid, end, target, pole].iter().take(if POLE { 5 } else { 4 }) {
+            finite_probe += (point[0] + point[1] + point[2]) * 0.0;
+        }
+        // The quantities that cancel -- squared lengths, sine^2 at the root, the bend-plane
+        // normal -- come from the exact f64 differences; the rest is f32.
+        let upper_exact = exact_difference(root, mid);
+        let lower_exact = exact_difference(mid, end);
+        let upper_squared = dot(upper_exact, upper_exact);
+        let lower_squared = dot(lower_exact, lower_exact);
+        let target_squared = dot(exact_difference(root, target), exact_difference(root, target));
+        let normal = to_f32(cross(lower_exact, upper_exact));
+        let upper_length = (upper_squared as f32).sqrt();
+        let lower_length = (lower_squared as f32).sqrt();
+        let target_distance = (target_squared as f32).sqrt();
+        let upper = to_f32(upper_exact);
+        let lower = to_f32(lower_exact);
+        let inverse_upper = 1.0 / upper_length;
+        let inverse_lower = 1.0 / lower_length;
+        let upper_dir = scale_f32(upper, inverse_upper);
+        let lower_dir = scale_f32(lower, inverse_lower);
+        let root_to_end = sub_f32(end, root);
+        let root_to_end_length = dot_f32(root_to_end, root_to_end).sqrt();
+        let old_x = scale_f32(root_to_end, 1.0 / root_to_end_length);
+        // lower x upper is the old bend-plane normal (old_x x old_y); old_y = normal x old_x is
+        // perpendicular to old_x to f32 rounding however straight the chain.
+        let normal_length = dot_f32(normal, normal).sqrt();
+        let old_normal = scale_f32(normal, 1.0 / normal_length);
+        let old_y = cross_f32(old_normal, old_x);
+        let to_target = sub_f32(target, root);
+        let axis = scale_f32(to_target, 1.0 / target_distance);
+
+        let shortest = (upper_length - lower_length).abs();
+        let longest = upper_length + lower_length;
+        let margin = F32_DECISION_MARGIN * longest;
+        let too_far = target_distance >= longest;
+        let too_close = target_distance <= shortest;
+        let clear_of_limits = (target_distance - longest).abs() > margin && (target_distance - shortest).abs() > margin;
+        let reached = !too_far && !too_close;
+        let reach = target_distance.max(shortest).min(longest);
+        // Law of cosines at the root for a reachable target; 1 - cos^2 as
+        // (4 u^2 d^2 - (u^2 + d^2 - l^2)^2) / (4 u^2 d^2) in f64, where it cancels.
+        let cosine_numerator = upper_squared + target_squared - lower_squared;
+        let sine_numerator = (4.0 * upper_squared * target_squared - cosine_numerator * cosine_numerator).max(0.0);
+        let inverse_twice_product = 1.0 / (2.0 * upper_length * target_distance);
+        // The lower bone's angle to the axis by the same law at the end joint, rather than
+        // (end - mid) / lower, which loses digits when the lower bone is much the shorter.
+        let end_cosine_numerator = target_squared + lower_squared - upper_squared;
+        let inverse_twice_end_product = inverse_twice_product * upper_length * inverse_lower;
+        let sine = (sine_numerator as f32).sqrt();
+        let (cos_root, sin_root, cos_end, sin_end) = if reached {
+            (
+                (cosine_numerator as f32 * inverse_twice_product).clamp(-1.0, 1.0),
+                sine * inverse_twice_product,
+                (end_cosine_numerator as f32 * inverse_twice_end_product).clamp(-1.0, 1.0),
+                sine * inverse_twice_end_product,
+            )
+        } else if too_far {
+            (1.0, 0.0, 1.0, 0.0) // stretched
+        } else if upper_length >= lower_length {
+            (1.0, 0.0, -1.0, 0.0) // folded, the upper bone along the axis
+        } else {
+            (-1.0, 0.0, 1.0, 0.0) // folded, the upper bone pointing back past the root
+        };
+
+        let (bend, bend_ok) = if POLE {
+            // The pole's side of the axis from the normal to_target x offset, formed in f64
+            // like the bend-plane normal: offset minus its part along the (rounded) axis would
+            // lose digits as the pole nears the root-target line.
+            let offset_exact = exact_difference(root, pole);
+            let pole_normal = to_f32(cross(exact_difference(root, target), offset_exact));
+            let pole_normal_length = dot_f32(pole_normal, pole_normal).sqrt();
+            let bend = cross_f32(scale_f32(pole_normal, 1.0 / pole_normal_length), axis);
+            // |pole_normal| / |to_target| is the pole's distance from the root-target line.
+            let across_length = pole_normal_length / target_distance;
+            let offset_length = (dot(offset_exact, offset_exact) as f32).sqrt();
+            (bend, across_length > F32_MIN_BEND_SINE * offset_length && across_length > margin)
+        } else {
+            // Reflect through the plane normal to old_x (which leaves old_y alone), then through
+            // the one normal to h = old_x + axis: the smallest rotation old_x -> axis.
+            let h = add_f32(old_x, axis);
+            let h_squared = dot_f32(h, h);
+            (sub_f32(old_y, scale_f32(h, 2.0 * dot_f32(axis, old_y) / h_squared)), h_squared > F32_MIN_HALF_TURN_GAP)
+        };
+        let new_upper_dir = add_f32(scale_f32(axis, cos_root), scale_f32(bend, sin_root));
+        let mid_offset = scale_f32(new_upper_dir, upper_length);
+        let end_offset = scale_f32(axis, reach);
+        let new_mid = add_f32(root, mid_offset);
+        // A reached end is the target itself, not the target rebuilt from its direction.
+        let new_end = if reached { target } else { add_f32(root, end_offset) };
+        let new_lower_dir = sub_f32(scale_f32(axis, cos_end), scale_f32(bend, sin_end));
+        let new_normal = cross_f32(axis, bend);
+        let root_rotation = frame_rotation_f32(upper_dir, old_normal, new_upper_dir, new_normal);
+        let mid_rotation = frame_rotation_f32(lower_dir, old_normal, new_lower_dir, new_normal);
+        let min_length = MIN_BONE_LENGTH as f32;
+        out.regular[l] = finite_probe == 0.0
+            && upper_length >= min_length
+            && lower_length >= min_length
+            && root_to_end_length >= min_length
+            && target_distance >= min_length
+            && normal_length > F32_MIN_BEND_SINE * upper_length * lower_length
+            && clear_of_limits
+            && bend_ok;
+        out.reached[l] = reached;
+        for k in 0..3 {
+            out.values[k][l] = new_mid[k];
+            out.values[3 + k][l] = new_end[k];
+        }
+        for k in 0..9 {
+            out.values[6 + k][l] = root_rotation[k];
+            out.values[15 + k][l] = mid_rotation[k];
+        }
+    }
+}
+
+/// `[x0, y0, z0, x1, ...]` (48 values) as three 16-lane columns.
+#[inline(always)]
+fn deinterleave3(values: &[f32]) -> [[f32; LANES_F32]; 3] {
+    let values: &[f32; 3 * LANES_F32] = values.try_into().expect("a block of 16 points");
+    let mut columns = [[0.0; LANES_F32]; 3];
+    for l in 0..LANES_F32 {
+        for axis in 0..3 {
+            columns[axis][l] = values[3 * l + axis];
+        }
+    }
+    columns
+}
+
+/// Three 16-lane columns interleaved into `out` (48 values), written in one pass.
+#[inline(always)]
+fn interleave3(columns: &[[f32; LANES_F32]; 3], out: &mut [f32]) {
+    let out: &mut [f32; 3 * LANES_F32] = out.try_into().expect("a block of 16 points");
+    for l in 0..LANES_F32 {
+        for axis in 0..3 {
+            out[3 * l + axis] = columns[axis][l];
+        }
+    }
+}
+
+/// Nine 16-lane columns (row-major 3x3 entries) interleaved into `out` (144 values) as two
+/// rounds of [`interleave3`]: entry `3 i + c` of chain `l` goes to `9 l + 3 i + c`, i.e. the
+/// columns `c, 3 + c, 6 + c` interleave into `u_c[3 l + i]`, and the `u_c` interleave again.
+/// Written directly as a stride-9 loop, LLVM makes it 18 scatters, slower than the solve.
+#[inline(always)]
+fn interleave9(columns: &[[f32; LANES_F32]], out: &mut [f32]) {
+    let mut rows = [[0.0; 3 * LANES_F32]; 3];
+    for (c, row) in rows.iter_mut().enumerate() {
+        interleave3(&[columns[c], columns[3 + c], columns[6 + c]], row);
+    }
+    for (chunk, out_chunk) in out.chunks_exact_mut(3 * LANES_F32).enumerate() {
+        let part = |c: usize| -> [f32; LANES_F32] { rows[c][LANES_F32 * chunk..LANES_F32 * (chunk + 1)].try_into().unwrap() };
+        interleave3(&[part(0), part(1), part(2)], out_chunk);
+    }
+}
+
+/// The lane values' interleave into the outputs with AVX-512 two-source permutes: the generic
+/// loops above compile to stack round trips that stall store forwarding.
+#[cfg(target_arch = "x86_64")]
+mod interleave_avx512 {
+    use super::LANES_F32;
+    use std::arch::x86_64::*;
+
+    /// Permute indices for output vector `j` of a stride-3 interleave of `a, b, c`: first
+    /// `a`/`b` (16 + lane picks `b`; the `c` slots are filled next), then `c` into its slots.
+    const fn stride3_indices(j: usize) -> [[i32; 16]; 2] {
+        let mut indices = [[0; 16]; 2];
+        let mut i = 0;
+        while i < 16 {
+            let position = 16 * j + i;
+            let lane = (position / 3) as i32;
+            indices[0][i] = if position % 3 == 1 { 16 + lane } else { lane };
+            indices[1][i] = if position % 3 == 2 { 16 + lane } else { i as i32 };
+            i += 1;
+        }
+        indices
+    }
+    const STRIDE3: [[[i32; 16]; 2]; 3] = [stride3_indices(0), stride3_indices(1), stride3_indices(2)];
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn interleave3(a: __m512, b: __m512, c: __m512) -> [__m512; 3] {
+        let permute = |j: usize| {
+            // SAFETY: the index arrays are 16 i32s, one unaligned 512-bit load.
+            let (first, second) = unsafe {
+                (_mm512_loadu_epi32(STRIDE3[j][0].as_ptr()), _mm512_loadu_epi32(STRIDE3[j][1].as_ptr()))
+            };
+            _mm512_permutex2var_ps(_mm512_permutex2var_ps(a, first, b), second, c)
+        };
+        [permute(0), permute(1), permute(2)]
+    }
+
+    /// Writes `vectors` to `out` (16 values each).
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn store(vectors: &[__m512], out: &mut [f32]) {
+        assert_eq!(out.len(), 16 * vectors.len());
+        for (k, vector) in vectors.iter().enumerate() {
+            // SAFETY: `out` holds 16 values per vector (checked above).
+            unsafe { _mm512_storeu_ps(out.as_mut_ptr().add(16 * k), *vector) };
+        }
+    }
+
+    /// One block's lane values (`[mid xyz, end xyz, root rotation 9, mid rotation 9]`, 16 lanes
+    /// each) interleaved into the block's outputs. A 3x3 rotation is two rounds of the stride-3
+    /// interleave: entry `3 i + c` of chain `l` goes to `9 l + 3 i + c`, so the entries
+    /// `c, 3 + c, 6 + c` interleave into `u_c[3 l + i]`, and `u_0, u_1, u_2` interleave again.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn store_block(
+        values: &[[f32; LANES_F32]; 24],
+        mid: &mut [f32],
+        end: &mut [f32],
+        root_rotation: &mut [f32],
+        mid_rotation: &mut [f32],
+    ) {
+        // SAFETY: each row is 16 f32s, one unaligned 512-bit load.
+        let v = |k: usize| unsafe { _mm512_loadu_ps(values[k].as_ptr()) };
+        store(&interleave3(v(0), v(1), v(2)), mid);
+        store(&interleave3(v(3), v(4), v(5)), end);
+        for (first, out) in [(6, root_rotation), (15, mid_rotation)] {
+            let u = [0, 1, 2].map(|c| interleave3(v(first + c), v(first + 3 + c), v(first + 6 + c)));
+            for m in 0..3 {
+                store(&interleave3(u[0][m], u[1][m], u[2][m]), &mut out[48 * m..48 * (m + 1)]);
+            }
+        }
+    }
+}
+
+/// One block's lane values interleaved into its outputs (see [`interleave_avx512::store_block`]).
+#[inline(always)]
+fn store_block<const AVX512: bool>(
+    values: &[[f32; LANES_F32]; 24],
+    mid: &mut [f32],
+    end: &mut [f32],
+    root_rotation: &mut [f32],
+    mid_rotation: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if AVX512 {
+        // SAFETY: AVX512 is only set by the variant compiled for (and run on) AVX-512 CPUs.
+        unsafe { interleave_avx512::store_block(values, mid, end, root_rotation, mid_rotation) };
+        return;
+    }
+    let [mid_x, mid_y, mid_z, end_x, end_y, end_z, rotations @ ..] = values;
+    interleave3(&[*mid_x, *mid_y, *mid_z], mid);
+    interleave3(&[*end_x, *end_y, *end_z], end);
+    interleave9(&rotations[..9], root_rotation);
+    interleave9(&rotations[9..], mid_rotation);
+}
+
+/// [`solve_task`] for float32 storage, through [`solve_lanes_f32`]; the lane values are
+/// interleaved straight into the outputs.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
+fn solve_task_f32<const POLE: bool, const AVX512: bool>(chains: &Chains<'_, f32>, out: &mut TaskOut<'_, f32>) -> Option<IkError> {
+    let count = out.reached.len();
+    let blocks = count / LANES_F32;
+    let sources = [chains.root, chains.mid, chains.end, chains.target, chains.pole.unwrap_or(chains.root)];
+    let mut lanes = LanesF32 { values: [[0.0; LANES_F32]; 24], reached: [false; LANES_F32], regular: [false; LANES_F32] };
+    for block in 0..blocks {
+        let local0 = block * LANES_F32;
+        let chain0 = out.first + local0;
+        let mut input = [[[0.0; LANES_F32]; 3]; 5];
+        for k in 0..if POLE { 5 } else { 4 } {
+            input[k] = deinterleave3(&sources[k][3 * chain0..3 * (chain0 + LANES_F32)]);
+        }
+        solve_lanes_f32::<POLE>(&input, &mut lanes);
+        let mid = &mut out.mid[3 * local0..3 * (local0 + LANES_F32)];
+        let end = &mut out.end[3 * local0..3 * (local0 + LANES_F32)];
+        let root_rotation = &mut out.root_rotation[9 * local0..9 * (local0 + LANES_F32)];
+        let mid_rotation = &mut out.mid_rotation[9 * local0..9 * (local0 + LANES_F32)];
+        store_block::<AVX512>(&lanes.values, mid, end, root_rotation, mid_rotation);
+        out.reached[local0..local0 + LANES_F32].copy_from_slice(&lanes.reached);
+        for l in 0..LANES_F32 {
+            if !lanes.regular[l] {
+                match solve_one(chains, chain0 + l) {
+                    Ok(solved) => out.store(local0 + l, &solved),
+                    Err(error) => return Some(error),
+                }
+            }
+        }
+    }
+    for local in blocks * LANES_F32..count {
+        match solve_one(chains, out.first + local) {
+            Ok(solved) => out.store(local, &solved),
+            Err(error) => return Some(error),
+        }
+    }
+    None
+}
+
 /// [`solve_task`] compiled for the best vector unit this CPU has (checked at run time, so one
 /// binary runs everywhere).
 fn solve_task_dispatch<T: IkScalar>(chains: &Chains<'_, T>, out: &mut TaskOut<'_, T>) -> Option<IkError> {
@@ -577,11 +976,11 @@ fn solve_task_dispatch<T: IkScalar>(chains: &Chains<'_, T>, out: &mut TaskOut<'_
     {
         #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
         unsafe fn avx512<T: IkScalar, const POLE: bool>(c: &Chains<'_, T>, o: &mut TaskOut<'_, T>) -> Option<IkError> {
-            solve_task::<T, POLE>(c, o)
+            solve_task_for_storage::<T, POLE, true>(c, o)
         }
         #[target_feature(enable = "avx2,fma")]
         unsafe fn avx2<T: IkScalar, const POLE: bool>(c: &Chains<'_, T>, o: &mut TaskOut<'_, T>) -> Option<IkError> {
-            solve_task::<T, POLE>(c, o)
+            solve_task_for_storage::<T, POLE, false>(c, o)
         }
         let has_pole = chains.pole.is_some();
         // SAFETY: each variant runs only on a CPU that reports the features it was built for.
@@ -595,10 +994,30 @@ fn solve_task_dispatch<T: IkScalar>(chains: &Chains<'_, T>, out: &mut TaskOut<'_
         }
     }
     if chains.pole.is_some() {
-        solve_task::<T, true>(chains, out)
+        solve_task_for_storage::<T, true, false>(chains, out)
     } else {
-        solve_task::<T, false>(chains, out)
+        solve_task_for_storage::<T, false, false>(chains, out)
     }
+}
+
+/// The float32 lane kernel for float32 storage, the f64 one otherwise.
+#[inline(always)]
+fn solve_task_for_storage<T: IkScalar, const POLE: bool, const AVX512: bool>(chains: &Chains<'_, T>, out: &mut TaskOut<'_, T>) -> Option<IkError> {
+    let single_chains = (T::as_f32(chains.root), T::as_f32(chains.mid), T::as_f32(chains.end), T::as_f32(chains.target));
+    if let (Some(root), Some(mid), Some(end), Some(target)) = single_chains {
+        let single = Chains { root, mid, end, target, pole: chains.pole.and_then(T::as_f32) };
+        let single_out = (
+            T::as_f32_mut(out.mid),
+            T::as_f32_mut(out.end),
+            T::as_f32_mut(out.root_rotation),
+            T::as_f32_mut(out.mid_rotation),
+        );
+        if let (Some(mid), Some(end), Some(root_rotation), Some(mid_rotation)) = single_out {
+            let mut single_out = TaskOut { first: out.first, mid, end, root_rotation, mid_rotation, reached: out.reached };
+            return solve_task_f32::<POLE, AVX512>(&single, &mut single_out);
+        }
+    }
+    solve_task::<T, POLE>(chains, out)
 }
 
 /// Solves every chain into `out`, in parallel. On failure `out` is partly written and the
@@ -803,6 +1222,112 @@ mod tests {
             solve_chain(2, ROOT, MID, END, END, Some([0.0, f64::INFINITY, 0.0])).unwrap_err(),
             IkError::NonFinite { chain: 2 }
         );
+    }
+
+    /// The float32 lane kernel against the f64 one-chain solver on the same (f32) chains.
+    /// Bound: f32 rounding (eps = 1.2e-7) of the dozen-odd dependent operations after the
+    /// exact f64 differences, a few eps each, times at most 1/|old_x + axis| < 3.6 where the
+    /// swing nears its cut-off: 16 eps for unit-length rotation entries and 16 eps times the
+    /// chain's size (|root| + both bones) for positions.
+    fn assert_f32_matches_f64(chains: &[[Vec3; 5]], with_pole: bool) {
+        let columns: Vec<Vec<f32>> =
+            (0..5).map(|k| chains.iter().flat_map(|c| c[k].map(|v| v as f32)).collect()).collect();
+        let single = two_bone_ik(Chains {
+            root: &columns[0],
+            mid: &columns[1],
+            end: &columns[2],
+            target: &columns[3],
+            pole: with_pole.then_some(&columns[4][..]),
+        })
+        .unwrap();
+        let eps = f32::EPSILON as f64;
+        for i in 0..chains.len() {
+            let [root, mid, end, target, pole] = [0, 1, 2, 3, 4].map(|k| read3(&columns[k], i));
+            let s = solve_chain(i, root, mid, end, target, with_pole.then_some(pole)).unwrap();
+            let size = norm(root).max(norm(target)) + norm(sub(mid, root)) + norm(sub(end, mid));
+            let worst = |got: &[f32], want: &[f64]| got.iter().zip(want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+            let position_error = worst(&single.mid[3 * i..3 * i + 3], &s.mid).max(worst(&single.end[3 * i..3 * i + 3], &s.end));
+            let rotation_error = worst(&single.root_rotation[9 * i..9 * i + 9], &s.root_rotation)
+                .max(worst(&single.mid_rotation[9 * i..9 * i + 9], &s.mid_rotation));
+            assert!(position_error <= 16.0 * eps * size, "chain {i}: positions off by {position_error:e} ({:?})", chains[i]);
+            assert!(rotation_error <= 16.0 * eps, "chain {i}: rotations off by {rotation_error:e} ({:?})", chains[i]);
+            assert_eq!(single.reached[i], s.reached, "chain {i}: reached differs ({:?})", chains[i]);
+        }
+    }
+
+    fn random_generator(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed;
+        move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        }
+    }
+
+    #[test]
+    fn float32_kernel_matches_the_f64_solver_on_random_chains() {
+        let mut next = random_generator(7);
+        let mut point = |scale: f64| [next() * scale, next() * scale, next() * scale];
+        let chains: Vec<[Vec3; 5]> = (0..50_000)
+            .map(|_| {
+                let root = point(2.0);
+                let mid = add(root, point(0.6));
+                let end = add(mid, point(0.6));
+                [root, mid, end, add(root, point(0.8)), add(root, point(1.0))]
+            })
+            .collect();
+        assert_f32_matches_f64(&chains, false);
+        assert_f32_matches_f64(&chains, true);
+    }
+
+    #[test]
+    fn float32_kernel_hands_near_degenerate_chains_to_f64() {
+        let mut next = random_generator(11);
+        let mut chains = vec![];
+        for i in 0..4000 {
+            let root = [next(), next(), next()];
+            let upper = scale(unit([next(), next(), next()]), 0.2 + 0.3 * next().abs());
+            let kink = [next(), next(), next()];
+            let lower_length = 0.2 + 0.3 * next().abs();
+            // bend sines from 1e-1 down to 1e-5, past the f32 kernel's cut-off: nearly straight
+            // chains (and nearly folded ones); still bent enough for f64 (1e-6)
+            let bend = 10f64.powi(-1 - (i % 5) as i32);
+            let along = if i % 2 == 0 { 1.0 } else { -1.0 };
+            let lower = scale(unit(add(scale(unit(upper), along), scale(unit(perpendicular(kink, unit(upper))), bend))), lower_length);
+            let mid = add(root, upper);
+            let end = add(mid, lower);
+            let old_x = unit(sub(end, root));
+            let longest = norm(upper) + lower_length;
+            let shortest = (norm(upper) - lower_length).abs();
+            let direction = unit([next(), next(), next()]);
+            let target = match i % 5 {
+                // targets at and around the reach limits
+                0 => add(root, scale(direction, longest * (1.0 + 1e-6 * next()))),
+                1 => add(root, scale(direction, shortest * (1.0 + 1e-6 * next()))),
+                2 => add(root, scale(direction, longest * (1.0 - 1e-3 * next().abs()))),
+                // swings near a half turn: the target nearly behind the chain
+                _ => add(root, scale(unit(add(scale(old_x, -1.0), scale(direction, 0.5 * next().abs().powi(3)))), 0.5 * longest)),
+            };
+            // poles near the root-target line
+            let pole = add(root, add(scale(unit(sub(target, root)), next()), scale(direction, 1e-4 * next().powi(2))));
+            chains.push([root, mid, end, target, pole]);
+        }
+        // tiny bones, one much shorter than the other
+        for i in 0..500 {
+            let root = [next(), next(), next()];
+            let mid = add(root, scale(unit([next(), next(), next()]), 1e-3 * (1 + i % 3) as f64));
+            let end = add(mid, scale(unit([next(), next(), next()]), 0.3));
+            chains.push([root, mid, end, add(root, [next() * 0.3, next() * 0.3, next() * 0.3]), add(root, [next(), next(), next()])]);
+        }
+        assert_f32_matches_f64(&chains, false);
+        assert_f32_matches_f64(&chains, true);
+        // straight chains (bend sine 0 to 1e-6: no bend plane of their own) take the pole's
+        for (i, chain) in chains.iter_mut().enumerate().take(1000) {
+            let [root, mid, end, ..] = *chain;
+            let straight = scale(unit(sub(mid, root)), norm(sub(end, mid)) * if i % 2 == 0 { 1.0 } else { -1.0 });
+            chain[2] = add(add(mid, straight), scale([next(), next(), next()], 1e-7 * (i % 11) as f64));
+            chain[4] = add(root, [next(), next(), next()]);
+        }
+        assert_f32_matches_f64(&chains[..1000], true);
     }
 
     #[test]
