@@ -860,14 +860,16 @@ mod interleave_avx512 {
     #[inline]
     #[target_feature(enable = "avx512f")]
     fn interleave3(a: __m512, b: __m512, c: __m512) -> [__m512; 3] {
-        let permute = |j: usize| {
-            // SAFETY: the index arrays are 16 i32s, one unaligned 512-bit load.
+        // (No closures here: they would not inherit the target features and stay calls.)
+        let mut out = [a; 3];
+        for (j, vector) in out.iter_mut().enumerate() {
+            // SAFETY: the index arrays are 16 i32s, one unaligned 512-bit load each.
             let (first, second) = unsafe {
                 (_mm512_loadu_epi32(STRIDE3[j][0].as_ptr()), _mm512_loadu_epi32(STRIDE3[j][1].as_ptr()))
             };
-            _mm512_permutex2var_ps(_mm512_permutex2var_ps(a, first, b), second, c)
-        };
-        [permute(0), permute(1), permute(2)]
+            *vector = _mm512_permutex2var_ps(_mm512_permutex2var_ps(a, first, b), second, c);
+        }
+        out
     }
 
     /// Writes `vectors` to `out` (16 values each).
@@ -893,17 +895,63 @@ mod interleave_avx512 {
         root_rotation: &mut [f32],
         mid_rotation: &mut [f32],
     ) {
-        // SAFETY: each row is 16 f32s, one unaligned 512-bit load.
-        let v = |k: usize| unsafe { _mm512_loadu_ps(values[k].as_ptr()) };
-        store(&interleave3(v(0), v(1), v(2)), mid);
-        store(&interleave3(v(3), v(4), v(5)), end);
+        let mut v = [_mm512_setzero_ps(); 24];
+        for (vector, row) in v.iter_mut().zip(values) {
+            // SAFETY: each row is 16 f32s, one unaligned 512-bit load.
+            *vector = unsafe { _mm512_loadu_ps(row.as_ptr()) };
+        }
+        store(&interleave3(v[0], v[1], v[2]), mid);
+        store(&interleave3(v[3], v[4], v[5]), end);
         for (first, out) in [(6, root_rotation), (15, mid_rotation)] {
-            let u = [0, 1, 2].map(|c| interleave3(v(first + c), v(first + 3 + c), v(first + 6 + c)));
+            let mut u = [[v[0]; 3]; 3];
+            for (c, u_c) in u.iter_mut().enumerate() {
+                *u_c = interleave3(v[first + c], v[first + 3 + c], v[first + 6 + c]);
+            }
             for m in 0..3 {
                 store(&interleave3(u[0][m], u[1][m], u[2][m]), &mut out[48 * m..48 * (m + 1)]);
             }
         }
     }
+}
+
+/// Solves the chains `pending` (at most [`LANES`], increasing) with the f64 lane kernel, its
+/// irregular lanes with [`solve_chain`], into `out`. Returns the first error.
+#[inline(always)]
+#[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
+fn solve_in_f64_lanes<const POLE: bool>(chains: &Chains<'_, f32>, out: &mut TaskOut<'_, f32>, pending: &[usize]) -> Option<IkError> {
+    let sources = [chains.root, chains.mid, chains.end, chains.target, chains.pole.unwrap_or(chains.root)];
+    let mut input = [[[0.0; LANES]; 3]; 5];
+    for l in 0..LANES {
+        // Unused lanes repeat the first chain.
+        let chain = pending[if l < pending.len() { l } else { 0 }];
+        for k in 0..if POLE { 5 } else { 4 } {
+            let point = read3(sources[k], chain);
+            for axis in 0..3 {
+                input[k][axis][l] = point[axis];
+            }
+        }
+    }
+    let mut lanes = Lanes { values: [[0.0; LANES]; 24], reached: [false; LANES], regular: [false; LANES] };
+    solve_lanes::<POLE>(&input, &mut lanes);
+    for (l, &chain) in pending.iter().enumerate() {
+        let solved = if lanes.regular[l] {
+            let value = |k: usize| lanes.values[k][l];
+            SolvedChain {
+                mid: [value(0), value(1), value(2)],
+                end: [value(3), value(4), value(5)],
+                root_rotation: std::array::from_fn(|k| value(6 + k)),
+                mid_rotation: std::array::from_fn(|k| value(15 + k)),
+                reached: lanes.reached[l],
+            }
+        } else {
+            match solve_one(chains, chain) {
+                Ok(solved) => solved,
+                Err(error) => return Some(error),
+            }
+        };
+        out.store(chain - out.first, &solved);
+    }
+    None
 }
 
 /// One block's lane values interleaved into its outputs (see [`interleave_avx512::store_block`]).
@@ -937,6 +985,11 @@ fn solve_task_f32<const POLE: bool, const AVX512: bool>(chains: &Chains<'_, f32>
     let blocks = count / LANES_F32;
     let sources = [chains.root, chains.mid, chains.end, chains.target, chains.pole.unwrap_or(chains.root)];
     let mut lanes = LanesF32 { values: [[0.0; LANES_F32]; 24], reached: [false; LANES_F32], regular: [false; LANES_F32] };
+    // Chains the f32 kernel handed back (a few percent), solved 8 at a time by the f64 kernel:
+    // one at a time by solve_chain they cost half as much as all the others together. Errors
+    // still come out lowest chain first: only the f64 pass finds them, and it goes in order.
+    let mut pending = [0usize; LANES];
+    let mut pending_count = 0;
     for block in 0..blocks {
         let local0 = block * LANES_F32;
         let chain0 = out.first + local0;
@@ -953,11 +1006,20 @@ fn solve_task_f32<const POLE: bool, const AVX512: bool>(chains: &Chains<'_, f32>
         out.reached[local0..local0 + LANES_F32].copy_from_slice(&lanes.reached);
         for l in 0..LANES_F32 {
             if !lanes.regular[l] {
-                match solve_one(chains, chain0 + l) {
-                    Ok(solved) => out.store(local0 + l, &solved),
-                    Err(error) => return Some(error),
+                pending[pending_count] = chain0 + l;
+                pending_count += 1;
+                if pending_count == LANES {
+                    if let Some(error) = solve_in_f64_lanes::<POLE>(chains, out, &pending) {
+                        return Some(error);
+                    }
+                    pending_count = 0;
                 }
             }
+        }
+    }
+    if pending_count > 0 {
+        if let Some(error) = solve_in_f64_lanes::<POLE>(chains, out, &pending[..pending_count]) {
+            return Some(error);
         }
     }
     for local in blocks * LANES_F32..count {
@@ -1371,6 +1433,17 @@ mod tests {
         broken[3 * 9_000] = f64::NAN;
         let err = two_bone_ik(Chains { mid: &broken, ..chains }).unwrap_err();
         assert_eq!(err, IkError::NonFinite { chain: 9_000 });
+        // float32 storage: bad chains reach the f64 solvers in batches, still lowest first
+        let broken_f32: Vec<f32> = broken.iter().map(|&v| v as f32).collect();
+        let single_chains = Chains { root: &as_f32[0], mid: &broken_f32, end: &as_f32[2], target: &as_f32[3], pole: None };
+        assert_eq!(two_bone_ik(single_chains).unwrap_err(), IkError::NonFinite { chain: 9_000 });
+        let mut zero_first = as_f32[1].clone();
+        zero_first[3 * 15_000..3 * 15_000 + 3].copy_from_slice(&as_f32[0][3 * 15_000..3 * 15_000 + 3]);
+        zero_first[3 * 15_007] = f32::INFINITY;
+        assert_eq!(
+            two_bone_ik(Chains { mid: &zero_first, ..single_chains }).unwrap_err(),
+            IkError::ZeroLengthBone { chain: 15_000, bone: Bone::Upper }
+        );
         let short = &arrays[3][..30];
         assert!(matches!(two_bone_ik(Chains { target: short, ..chains }), Err(IkError::Shape { .. })));
     }
