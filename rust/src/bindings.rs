@@ -454,6 +454,29 @@ fn ik_output_slice<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
     array.as_slice_mut().map_err(|_| PyValueError::new_err(format!("out.{name} must be an aligned, C-contiguous array")))
 }
 
+/// Maps every page of a fresh output buffer up front, with one madvise(MADV_POPULATE_WRITE):
+/// the kernel zero-fills them in one pass (~6 ms for the ~100 MB of 1e6 chains here) instead of
+/// both solver threads taking, and contending on, page faults as they first write them (which
+/// made the fresh-output solve ~3x slower than writing into reused arrays). Harmless where the
+/// kernel lacks it (before Linux 5.14): the pages then fault in as before.
+fn populate_for_writing<T>(values: &mut [T]) {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: sysconf has no preconditions.
+        let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(1) as usize;
+        let start = values.as_mut_ptr() as usize;
+        let end = start + std::mem::size_of_val(values);
+        let (first, last) = (start.next_multiple_of(page), end / page * page);
+        if last > first {
+            // SAFETY: the whole pages [first, last) lie inside `values`, which is borrowed
+            // mutably; MADV_POPULATE_WRITE maps them without changing their contents.
+            unsafe { libc::madvise(first as *mut libc::c_void, last - first, libc::MADV_POPULATE_WRITE) };
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = values;
+}
+
 fn two_bone_ik_typed<'py, T>(
     py: Python<'py>,
     root: &Bound<'py, PyAny>,
@@ -488,7 +511,8 @@ where
             [given.get_item(0)?, given.get_item(1)?, given.get_item(2)?, given.get_item(3)?, given.get_item(4)?]
         }
         // Zeroed numpy buffers (not Rust Vecs): numpy asks the kernel for huge pages on large
-        // arrays, which makes first-touch page faults on the ~100 MB of output of 1e6 chains cheap.
+        // arrays, which makes the page faults on the ~100 MB of output of 1e6 chains cheaper;
+        // they are mapped before the solve (`populate_for_writing`).
         None => [
             PyArray2::<T>::zeros(py, [n, 3], false).into_any(),
             PyArray2::<T>::zeros(py, [n, 3], false).into_any(),
@@ -520,7 +544,16 @@ where
             mid_rotation: ik_output_slice("mid_rotation", &mut writes.mid_rotation)?,
             reached: ik_output_slice("reached", &mut writes.reached)?,
         };
-        py.detach(|| crate::ik::two_bone_ik_into(chains, solution))
+        let fresh = out.is_none();
+        py.detach(|| {
+            if fresh {
+                populate_for_writing(solution.root_rotation);
+                populate_for_writing(solution.mid_rotation);
+                populate_for_writing(solution.mid);
+                populate_for_writing(solution.end);
+            }
+            crate::ik::two_bone_ik_into(chains, solution)
+        })
             .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?;
     }
     drop(writes);
