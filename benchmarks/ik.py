@@ -2,7 +2,9 @@
 torch (float32) and numpy, the way a user would write it without the core.
 
 Every implementation returns the new middle/end joints, both world rotations (N, 3, 3) and the
-reached flags; the peers' answers are checked against the core's before timing.
+reached flags; the peers' answers are checked against the core's before timing. The core is timed
+with fresh outputs and with ``out=`` (the arrays of an earlier call reused, as a per-frame loop
+would), beside numpy's floors for writing that much output, fresh and preallocated.
 
     python benchmarks/ik.py [--chains 1000000] [--repeats 9]
 """
@@ -115,9 +117,20 @@ def main() -> None:
         agree = float(np.mean(answer[4] == ours.reached))
         print(f"check {name} (float64, 100k chains): max |difference| to the core {worst:.1e}, reached agrees on {agree:.4%}")
 
+    # The core's float32 path computes in float32 where that is well conditioned: how far it is
+    # from its own float64 answer on the same chains (its stated bound: 16 float32 ulps).
+    single = two_bone_ik(*[a[:100_000] for a in (root, mid, end, target)])
+    worst32 = max(
+        float(np.abs(getattr(single, name) - getattr(ours, name)).max())
+        for name in ("mid", "end", "root_rotation", "mid_rotation")
+    )
+    print(f"check core float32 vs its float64 (same 100k chains): max |difference| {worst32:.1e}, reached agrees: {bool((single.reached == ours.reached).all())}")
+
     threads = torch.get_num_threads()
-    print(f"two-bone IK, {n:,} chains, float32 in/out; {platform.machine()}, {os.cpu_count()} cores")
+    print(f"two-bone IK, {n:,} chains, float32 in/out; {platform.machine()}, {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f}")
     core_ms = median_ms(lambda: two_bone_ik(root, mid, end, target), args.repeats)
+    reused = two_bone_ik(root, mid, end, target)
+    core_out_ms = median_ms(lambda: two_bone_ik(root, mid, end, target, out=reused), args.repeats)
     # torch's OpenMP pool spins badly when the 2 cores are shared, so both thread counts are
     # timed and the better one is the peer.
     torch_ms_by_threads = {}
@@ -128,23 +141,29 @@ def main() -> None:
     best_threads = min(torch_ms_by_threads, key=torch_ms_by_threads.get)
     torch_ms = torch_ms_by_threads[best_threads]
     numpy_ms = median_ms(lambda: analytic_ik(root, mid, end, target, np), args.repeats)
-    # The floor: allocating and writing the 97 MB of float32 output once, nothing computed.
-    floor_ms = median_ms(
-        lambda: [np.ones((n, 3), np.float32), np.ones((n, 3), np.float32), np.ones((n, 3, 3), np.float32), np.ones((n, 3, 3), np.float32)],
-        args.repeats,
-    )
-    print(f"{'implementation':<34}{'median ms':>10}{'core is x faster':>18}")
-    print(f"{'pykin_grasp (Rust, rayon, SIMD)':<34}{core_ms:>10.1f}{'':>18}")
-    print(f"{f'torch float32, vectorised ({best_threads} thr)':<34}{torch_ms:>10.1f}{torch_ms / core_ms:>18.1f}")
+    # The floors, nothing computed: writing the 97 MB of float32 output (and the reached flags)
+    # once with numpy, into fresh arrays (page faults included) and into preallocated ones.
+    shapes = [((n, 3), np.float32), ((n, 3), np.float32), ((n, 3, 3), np.float32), ((n, 3, 3), np.float32), ((n,), bool)]
+    fresh_floor_ms = median_ms(lambda: [np.ones(shape, dtype) for shape, dtype in shapes], args.repeats)
+    preallocated = [np.empty(shape, dtype) for shape, dtype in shapes]
+    preallocated_floor_ms = median_ms(lambda: [a.fill(1) for a in preallocated], args.repeats)
+    load_after = os.getloadavg()[0]
+
+    print(f"{'implementation':<40}{'median ms':>10}{'core is x faster':>18}")
+    print(f"{'pykin_grasp (Rust, rayon, SIMD), fresh':<40}{core_ms:>10.1f}{'':>18}")
+    print(f"{'pykin_grasp, out= reused arrays':<40}{core_out_ms:>10.1f}{'':>18}")
+    print(f"{f'torch float32, vectorised ({best_threads} thr)':<40}{torch_ms:>10.1f}{torch_ms / core_ms:>18.1f}")
     for torch_threads, ms in torch_ms_by_threads.items():
         if torch_threads != best_threads:
-            print(f"{f'  (torch with {torch_threads} threads)':<34}{ms:>10.1f}")
-    print(f"{'numpy, vectorised':<34}{numpy_ms:>10.1f}{numpy_ms / core_ms:>18.1f}")
-    print(f"{'(output write floor: numpy ones)':<34}{floor_ms:>10.1f}")
+            print(f"{f'  (torch with {torch_threads} threads)':<40}{ms:>10.1f}")
+    print(f"{'numpy, vectorised':<40}{numpy_ms:>10.1f}{numpy_ms / core_ms:>18.1f}")
+    print(f"{'(write floor: numpy ones, fresh)':<40}{fresh_floor_ms:>10.1f}")
+    print(f"{'(write floor: numpy fill, preallocated)':<40}{preallocated_floor_ms:>10.1f}")
+    print(f"core / floor: fresh {core_ms / fresh_floor_ms:.2f}, out= {core_out_ms / preallocated_floor_ms:.2f}; load average after {load_after:.2f}")
     # The issue's target is for 1e6 chains; scale it so that a smaller run is not called "met".
     target_ms = 10.0 * n / 1_000_000
-    print(f"target <= {target_ms:g} ms for {n:,} chains (10 ms per 1e6): {'met' if core_ms <= target_ms else 'NOT met'}")
-
+    for label, ms in (("fresh outputs", core_ms), ("out= reused", core_out_ms)):
+        print(f"target <= {target_ms:g} ms for {n:,} chains (10 ms per 1e6), {label}: {'met' if ms <= target_ms else 'NOT met'} ({ms:.1f} ms)")
 
 if __name__ == "__main__":
     main()
