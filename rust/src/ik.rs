@@ -694,8 +694,9 @@ fn solve_lanes_f32<const POLE: bool>(input: &[[[f32; LANES_F32]; 3]; 5], out: &m
         let upper_length = (upper_squared as f32).sqrt();
         let lower_length = (lower_squared as f32).sqrt();
         let target_distance = (target_squared as f32).sqrt();
-        let upper = to_f32(upper_exact);
-        let lower = to_f32(lower_exact);
+        // (The f32 differences are the exact ones rounded, without converting those.)
+        let upper = sub_f32(mid, root);
+        let lower = sub_f32(end, mid);
         let inverse_upper = 1.0 / upper_length;
         let inverse_lower = 1.0 / lower_length;
         let upper_dir = scale_f32(upper, inverse_upper);
