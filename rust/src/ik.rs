@@ -15,10 +15,11 @@
 //! root, the bend-plane and pole normals -- are formed in f64 from the exact differences of the
 //! f32 inputs; chains near a degenerate case where f32 rounding would be amplified (a swing
 //! within ~16 degrees of a half turn, a target within 1e-4 of the full or folded reach, nearly
-//! straight chains, poles near the root-target line, non-finite input) are solved again in
-//! f64. float32 results agree with the f64 solution of the same chains to 16 f32 ulps (16 x
-//! 1.2e-7 = 1.9e-6) on rotation entries and to that times the chain's size (|root| + both
-//! bones) on positions; a reached end is the target itself.
+//! straight chains, poles near the root-target line, lengths beyond 1e15 whose f32 products
+//! could overflow, non-finite input) are solved again in f64. float32 results agree with the
+//! f64 solution of the same chains to 16 f32 ulps (16 x 1.2e-7 = 1.9e-6) on rotation entries
+//! and to that times the chain's size (|root| + both bones) on positions; a reached end is the
+//! target itself.
 
 use rayon::prelude::*;
 
@@ -601,6 +602,9 @@ const LANES_F32: usize = 16;
 const F32_MIN_BEND_SINE: f32 = 1e-4;
 /// `|old_x + axis|^2 = 2 (1 + cos swing)`: swings within ~16 degrees of a half turn.
 const F32_MIN_HALF_TURN_GAP: f32 = 0.08;
+/// Lengths (bones, root-target and root-pole distances) beyond which f32 products of them could
+/// overflow: such chains are solved in f64.
+const F32_MAX_LENGTH: f32 = 1e15;
 /// Relative distance (of the full length) of the target from the reach limits, and of the
 /// pole from the root-target line: inside it the f32 and f64 decisions could differ.
 const F32_DECISION_MARGIN: f32 = 1e-4;
@@ -756,7 +760,10 @@ fn solve_lanes_f32<const POLE: bool>(input: &[[[f32; LANES_F32]; 3]; 5], out: &m
             // |pole_normal| / |to_target| is the pole's distance from the root-target line.
             let across_length = pole_normal_length / target_distance;
             let offset_length = (dot(offset_exact, offset_exact) as f32).sqrt();
-            (bend, across_length > F32_MIN_BEND_SINE * offset_length && across_length > margin)
+            (
+                bend,
+                across_length > F32_MIN_BEND_SINE * offset_length && across_length > margin && offset_length <= F32_MAX_LENGTH,
+            )
         } else {
             // Reflect through the plane normal to old_x (which leaves old_y alone), then through
             // the one normal to h = old_x + axis: the smallest rotation old_x -> axis.
@@ -780,6 +787,7 @@ fn solve_lanes_f32<const POLE: bool>(input: &[[[f32; LANES_F32]; 3]; 5], out: &m
             && lower_length >= min_length
             && root_to_end_length >= min_length
             && target_distance >= min_length
+            && upper_length.max(lower_length).max(target_distance) <= F32_MAX_LENGTH
             && normal_length > F32_MIN_BEND_SINE * upper_length * lower_length
             && clear_of_limits
             && bend_ok;
@@ -1391,6 +1399,26 @@ mod tests {
             chain[4] = add(root, [next(), next(), next()]);
         }
         assert_f32_matches_f64(&chains[..1000], true);
+    }
+
+    #[test]
+    fn float32_kernel_hands_chains_with_huge_lengths_to_f64() {
+        // valid f32 input whose squares would overflow f32: far targets, far poles, long bones
+        let mut next = random_generator(13);
+        let chains: Vec<[Vec3; 5]> = (0..64)
+            .map(|i| {
+                let huge = 10f64.powi(16 + (i % 4) * 3);
+                let root = [next(), next(), next()];
+                let bone = if i % 8 == 7 { huge } else { 0.4 };
+                let mid = add(root, scale([next(), next(), next()], bone));
+                let end = add(mid, scale([next(), next(), next()], bone));
+                let target = add(root, scale([next(), next(), next()], if i % 2 == 0 { huge } else { 0.5 }));
+                let pole = add(root, scale([next(), next(), next()], if i % 4 == 1 { huge } else { 1.0 }));
+                [root, mid, end, target, pole]
+            })
+            .collect();
+        assert_f32_matches_f64(&chains, false);
+        assert_f32_matches_f64(&chains, true);
     }
 
     #[test]
