@@ -1312,7 +1312,7 @@ mod tests {
         })
         .unwrap();
         let eps = f32::EPSILON as f64;
-        for i in 0..chains.len() {
+        for (i, chain) in chains.iter().enumerate() {
             let [root, mid, end, target, pole] = [0, 1, 2, 3, 4].map(|k| read3(&columns[k], i));
             let s = solve_chain(i, root, mid, end, target, with_pole.then_some(pole)).unwrap();
             let size = norm(root).max(norm(target)) + norm(sub(mid, root)) + norm(sub(end, mid));
@@ -1320,9 +1320,9 @@ mod tests {
             let position_error = worst(&single.mid[3 * i..3 * i + 3], &s.mid).max(worst(&single.end[3 * i..3 * i + 3], &s.end));
             let rotation_error = worst(&single.root_rotation[9 * i..9 * i + 9], &s.root_rotation)
                 .max(worst(&single.mid_rotation[9 * i..9 * i + 9], &s.mid_rotation));
-            assert!(position_error <= 16.0 * eps * size, "chain {i}: positions off by {position_error:e} ({:?})", chains[i]);
-            assert!(rotation_error <= 16.0 * eps, "chain {i}: rotations off by {rotation_error:e} ({:?})", chains[i]);
-            assert_eq!(single.reached[i], s.reached, "chain {i}: reached differs ({:?})", chains[i]);
+            assert!(position_error <= 16.0 * eps * size, "chain {i}: positions off by {position_error:e} ({chain:?})");
+            assert!(rotation_error <= 16.0 * eps, "chain {i}: rotations off by {rotation_error:e} ({chain:?})");
+            assert_eq!(single.reached[i], s.reached, "chain {i}: reached differs ({chain:?})");
         }
     }
 
@@ -1361,7 +1361,7 @@ mod tests {
             let lower_length = 0.2 + 0.3 * next().abs();
             // bend sines from 1e-1 down to 1e-5, past the f32 kernel's cut-off: nearly straight
             // chains (and nearly folded ones); still bent enough for f64 (1e-6)
-            let bend = 10f64.powi(-1 - (i % 5) as i32);
+            let bend = 10f64.powi(-1 - i % 5);
             let along = if i % 2 == 0 { 1.0 } else { -1.0 };
             let lower = scale(unit(add(scale(unit(upper), along), scale(unit(perpendicular(kink, unit(upper))), bend))), lower_length);
             let mid = add(root, upper);
@@ -1399,6 +1399,57 @@ mod tests {
             chain[4] = add(root, [next(), next(), next()]);
         }
         assert_f32_matches_f64(&chains[..1000], true);
+    }
+
+    #[test]
+    fn float32_path_without_avx512_gives_the_same_answers() {
+        let mut next = random_generator(17);
+        let columns: Vec<Vec<f32>> = (0..5).map(|_| (0..3 * 5000).map(|_| next() as f32).collect()).collect();
+        for pole in [None, Some(&columns[4][..])] {
+            let chains = Chains { root: &columns[0], mid: &columns[1], end: &columns[2], target: &columns[3], pole };
+            let dispatched = two_bone_ik(chains).unwrap();
+            let n = 5000;
+            let (mut mid, mut end, mut root_rotation, mut mid_rotation) = (vec![0.0; 3 * n], vec![0.0; 3 * n], vec![0.0; 9 * n], vec![0.0; 9 * n]);
+            let mut reached = vec![false; n];
+            let mut out = TaskOut { first: 0, mid: &mut mid, end: &mut end, root_rotation: &mut root_rotation, mid_rotation: &mut mid_rotation, reached: &mut reached };
+            let error = if pole.is_some() {
+                solve_task_for_storage::<f32, true, false>(&chains, &mut out)
+            } else {
+                solve_task_for_storage::<f32, false, false>(&chains, &mut out)
+            };
+            assert!(error.is_none());
+            assert_eq!((mid, end, reached), (dispatched.mid, dispatched.end, dispatched.reached));
+            assert_eq!((root_rotation, mid_rotation), (dispatched.root_rotation, dispatched.mid_rotation));
+        }
+    }
+
+    #[test]
+    fn block_interleave_writes_rows_in_chain_order() {
+        let values: [[f32; LANES_F32]; 24] = std::array::from_fn(|k| std::array::from_fn(|l| (100 * k + l) as f32));
+        let check = |avx512: bool| {
+            let (mut mid, mut end) = ([0.0; 48], [0.0; 48]);
+            let (mut root_rotation, mut mid_rotation) = ([0.0; 144], [0.0; 144]);
+            if avx512 {
+                store_block::<true>(&values, &mut mid, &mut end, &mut root_rotation, &mut mid_rotation);
+            } else {
+                store_block::<false>(&values, &mut mid, &mut end, &mut root_rotation, &mut mid_rotation);
+            }
+            for l in 0..LANES_F32 {
+                for axis in 0..3 {
+                    assert_eq!(mid[3 * l + axis], values[axis][l]);
+                    assert_eq!(end[3 * l + axis], values[3 + axis][l]);
+                }
+                for k in 0..9 {
+                    assert_eq!(root_rotation[9 * l + k], values[6 + k][l], "avx512 {avx512}, chain {l}, entry {k}");
+                    assert_eq!(mid_rotation[9 * l + k], values[15 + k][l]);
+                }
+            }
+        };
+        check(false); // the generic path other CPUs take
+        #[cfg(target_arch = "x86_64")]
+        if is_x86_feature_detected!("avx512f") {
+            check(true);
+        }
     }
 
     #[test]
