@@ -665,7 +665,8 @@ mod tests {
         let mut reference: Vec<[f64; 3]> = (0..997)
             .map(|_| [uniform(), uniform(), 0.01 * uniform()])
             .collect();
-        reference.extend_from_slice(&reference[..50].to_vec());
+        let duplicates = reference[..50].to_vec();
+        reference.extend_from_slice(&duplicates);
         let queries: Vec<[f64; 3]> = (0..3000)
             .map(|_| [uniform() * 1.2 - 0.1, uniform(), uniform() - 0.5])
             .collect();
