@@ -69,7 +69,7 @@ def test_chamfer_matches_ckdtree_both_ways(dtype):
 @pytest.mark.parametrize("sizes", [(1, 1), (1, 500), (5000, 3), (2000, 9000)])
 def test_chamfer_equals_nearest_neighbors_each_way(sizes):
     # Spread-out clouds (groups of queries far apart, so some take the one-at-a-time path),
-    # one set far from the other, and sizes on both sides of the two-thread threshold.
+    # one set far from the other, and sets from 1 point to more than the serial threshold (8192).
     rng = np.random.default_rng(sum(sizes))
     a = rng.normal(size=(sizes[0], 3)) * [1.0, 0.2, 0.05]
     b = rng.normal(size=(sizes[1], 3)) * 0.3 + [0.5, 2.0, 0.0]

@@ -72,7 +72,7 @@ class Chamfer:
 def chamfer(a, b) -> Chamfer:
     """Nearest neighbours of ``a`` in ``b`` and of ``b`` in ``a`` (the terms of a chamfer
     distance), in one call: each set is sorted and built into a tree once and serves as the
-    other's queries; the two directions run on two threads when the sets are large enough.
+    other's queries.
     Same answers as ``nearest_neighbors(a, b)`` and ``nearest_neighbors(b, a)``.
 
     Args:

@@ -33,8 +33,6 @@ const MAX_LEVELS: usize = 8;
 const QUERY_RUN: usize = 512;
 /// Below this many queries the work (~50 ns each) is shorter than waking rayon's threads.
 const SERIAL_QUERIES: usize = 8192;
-/// Points (both sets together) from which [`chamfer`] runs its two halves on two threads.
-const PARALLEL_CHAMFER: usize = 2048;
 const MORTON_BITS: u32 = 10;
 /// Most leaves a group of queries scans together; a group needing more goes one query at a time.
 const GROUP_LEAVES: usize = 128;
@@ -596,8 +594,7 @@ impl PointTree {
 /// Nearest neighbours both ways between two point sets (the two halves of a chamfer distance):
 /// `a_distances[i]`/`a_indices[i]` the distance from `a[i]` to its nearest point of `b` and that
 /// point's row, `b_distances`/`b_indices` the same from `b` to `a`. Each set is sorted and
-/// built into a tree once, and serves as the other's queries in that order; the two halves run
-/// on two threads when there is enough work.
+/// built into a tree once, and serves as the other's queries in that order.
 pub fn chamfer<T: Scalar>(
     a: &[[T; 3]],
     b: &[[T; 3]],
@@ -606,21 +603,12 @@ pub fn chamfer<T: Scalar>(
     b_distances: &mut [T],
     b_indices: &mut [i64],
 ) -> GeometryResult<()> {
-    let (tree_a, tree_b) = if a.len() + b.len() >= PARALLEL_CHAMFER {
-        rayon::join(|| PointTree::build(a), || PointTree::build(b))
-    } else {
-        (PointTree::build(a), PointTree::build(b))
-    };
-    let (tree_a, tree_b) = (tree_a?, tree_b?);
-    if a.len() + b.len() >= PARALLEL_CHAMFER {
-        rayon::join(
-            || tree_b.query_tree(&tree_a, a_distances, a_indices),
-            || tree_a.query_tree(&tree_b, b_distances, b_indices),
-        );
-    } else {
-        tree_b.query_tree(&tree_a, a_distances, a_indices);
-        tree_a.query_tree(&tree_b, b_distances, b_indices);
-    }
+    let (tree_a, tree_b) = (PointTree::build(a)?, PointTree::build(b)?);
+    // Both halves on this thread: handing one to a rayon thread measured no faster here (its
+    // wake-up costs about what the ~0.2 ms half saves), and a `join` from outside the pool,
+    // which hands both over and waits, was slower.
+    tree_b.query_tree(&tree_a, a_distances, a_indices);
+    tree_a.query_tree(&tree_b, b_distances, b_indices);
     Ok(())
 }
 
