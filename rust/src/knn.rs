@@ -14,7 +14,8 @@
 //! bound and scans the ones that pass, 16 points per instruction, into a running minimum per
 //! lane. That is independent work the CPU overlaps, where a tree descent per query is a chain of
 //! dependent minimum-and-branch steps (it measured 2-3x slower). Groups too spread out for
-//! [`GROUP_LEAVES`] leaves, and CPUs without AVX-512, descend per query, nearest box first.
+//! [`GROUP_LEAVES`] leaves descend per query, nearest box first. CPUs without AVX-512 run the
+//! same algorithm written over 16-lane arrays (the compiler picks their vectors).
 //!
 //! [`chamfer`] answers both directions between two sets: each is sorted and built once and its
 //! tree order serves directly as the other's query order.
@@ -100,6 +101,16 @@ fn lanes_min(values: &Lanes) -> f32 {
         width /= 2;
     }
     a[0]
+}
+
+/// Bit `k` set where `test(values[k])`.
+#[inline(always)]
+fn lanes_mask(values: &Lanes, test: impl Fn(f32) -> bool) -> u32 {
+    let mut mask = 0u32;
+    for (k, v) in values.iter().enumerate() {
+        mask |= (test(*v) as u32) << k;
+    }
+    mask
 }
 
 /// The first lane holding `value` (which one of the lanes must hold).
@@ -287,19 +298,9 @@ impl PointTree {
         }
     }
 
-    /// Answers `queries` (in order, close ones next to each other) into `answers`, each
-    /// starting from the previous answer, with `nearest` (one of the kernels).
-    #[inline(always)]
-    fn answer_run(&self, queries: &[Vector], answers: &mut [(f32, u32)], nearest: impl Fn(&Self, Vector, u32) -> (f32, u32)) {
-        let mut hint = 0;
-        for (&q, answer) in queries.iter().zip(answers.iter_mut()) {
-            *answer = nearest(self, q, hint);
-            hint = answer.1;
-        }
-    }
-
-    /// [`Self::answer_run`] with the fastest kernel this CPU runs (checked at run time): the
-    /// AVX-512 one, else the portable one compiled for AVX2, else for the baseline.
+    /// Answers `queries` (in Morton order) into `answers` with the fastest kernel this CPU runs
+    /// (checked at run time): the AVX-512 one, else the portable one compiled for AVX2 (about
+    /// 2.4x slower here: its lane masks compile to byte extracts), else for the baseline.
     fn answer_run_dispatch(&self, queries: &[Vector], answers: &mut [(f32, u32)]) {
         #[cfg(target_arch = "x86_64")]
         {
@@ -310,8 +311,9 @@ impl PointTree {
             }
             #[target_feature(enable = "avx2,fma")]
             unsafe fn avx2(tree: &PointTree, q: &[Vector], a: &mut [(f32, u32)]) {
-                tree.answer_run(q, a, PointTree::nearest)
+                tree.answer_groups(q, a)
             }
+
             // SAFETY: each variant runs only on a CPU that reports the features it was built for.
             unsafe {
                 if is_x86_feature_detected!("avx512f") {
@@ -322,7 +324,7 @@ impl PointTree {
                 }
             }
         }
-        self.answer_run(queries, answers, PointTree::nearest)
+        self.answer_groups(queries, answers)
     }
 
     /// (squared distance, stored slot) of the nearest reference point of each of `queries`,
@@ -346,6 +348,111 @@ impl PointTree {
         for (&row, &(d2, slot)) in rows.iter().zip(answers) {
             distances[row as usize] = T::from_f32(d2.sqrt());
             indices[row as usize] = self.original[slot as usize] as i64;
+        }
+    }
+
+    /// [`Self::answer_groups_avx512`] written over 16-lane arrays, for any CPU: the compiler
+    /// turns the lane loops into whatever vectors it has (two AVX2 registers, four NEON ones).
+    #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
+    fn answer_groups(&self, queries: &[Vector], answers: &mut [(f32, u32)]) {
+        let mut candidates = [0u32; CANDIDATES];
+        let mut boxes = [[0.0f32; CANDIDATES]; 6];
+        let mut pending: Vec<(usize, usize)> = Vec::with_capacity(WIDTH * MAX_LEVELS);
+        let mut hint = 0;
+        for (group, answers) in queries.chunks(WIDTH).zip(answers.chunks_mut(WIDTH)) {
+            let anchor = self.points[hint as usize];
+            let (mut lo, mut hi) = (group[0], group[0]);
+            let mut bound = 0.0f32;
+            for q in group {
+                (lo, hi) = (lo.min(*q), hi.max(*q));
+                bound = max(bound, (*q - anchor).length_squared());
+            }
+            let (glo, ghi) = ([lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z]);
+            let mut count = 0;
+            let mut overflow = false;
+            pending.clear();
+            pending.push((self.levels.len() - 1, 0));
+            while let Some((level, node)) = pending.pop() {
+                let wide = &self.levels[level][node];
+                let mut d = [0.0f32; WIDTH];
+                for axis in 0..3 {
+                    for k in 0..WIDTH {
+                        let gap = max(max(wide.lo[axis][k] - ghi[axis], glo[axis] - wide.hi[axis][k]), 0.0);
+                        d[k] += gap * gap;
+                    }
+                }
+                let mut near = lanes_mask(&d, |x| x <= bound);
+                if level == 0 && count + near.count_ones() as usize > GROUP_LEAVES {
+                    overflow = true;
+                    break;
+                }
+                while near != 0 {
+                    let lane = near.trailing_zeros() as usize;
+                    near &= near - 1;
+                    let child = node * WIDTH + lane;
+                    if level == 0 {
+                        candidates[count] = child as u32;
+                        for axis in 0..3 {
+                            boxes[axis][count] = wide.lo[axis][lane];
+                            boxes[3 + axis][count] = wide.hi[axis][lane];
+                        }
+                        count += 1;
+                    } else {
+                        pending.push((level - 1, child));
+                    }
+                }
+            }
+            if overflow {
+                for (q, answer) in group.iter().zip(answers.iter_mut()) {
+                    *answer = self.nearest(*q, hint);
+                    hint = answer.1;
+                }
+                continue;
+            }
+            let blocks = count.div_ceil(WIDTH);
+            let (lows, highs) = boxes.split_at_mut(3);
+            for (low, high) in lows.iter_mut().zip(highs) {
+                low[count..blocks * WIDTH].fill(f32::INFINITY);
+                high[count..blocks * WIDTH].fill(f32::NEG_INFINITY);
+            }
+            let first_slot = hint;
+            for (q, answer) in group.iter().zip(answers.iter_mut()) {
+                let qc = [q.x, q.y, q.z];
+                let start = (*q - anchor).length_squared();
+                let mut nearest = [start; WIDTH];
+                let mut nearest_leaf = [u32::MAX; WIDTH];
+                for block in 0..blocks {
+                    let mut d = [0.0f32; WIDTH];
+                    for axis in 0..3 {
+                        let (blo, bhi) = (&boxes[axis][block * WIDTH..][..WIDTH], &boxes[3 + axis][block * WIDTH..][..WIDTH]);
+                        for k in 0..WIDTH {
+                            let gap = max(max(blo[k] - qc[axis], qc[axis] - bhi[k]), 0.0);
+                            d[k] += gap * gap;
+                        }
+                    }
+                    let mut near = lanes_mask(&d, |x| x < start);
+                    while near != 0 {
+                        let leaf = candidates[block * WIDTH + near.trailing_zeros() as usize] as usize;
+                        near &= near - 1;
+                        let d = self.point_distances(leaf, *q);
+                        for k in 0..WIDTH {
+                            let nearer = d[k] < nearest[k];
+                            nearest[k] = if nearer { d[k] } else { nearest[k] };
+                            nearest_leaf[k] = if nearer { leaf as u32 } else { nearest_leaf[k] };
+                        }
+                    }
+                }
+                let best = lanes_min(&nearest);
+                let lane = first_lane_equal(&nearest, best);
+                // A lane never beaten keeps the anchor point.
+                *answer = if nearest_leaf[lane] == u32::MAX {
+                    (best, first_slot)
+                } else {
+                    (best, nearest_leaf[lane] * WIDTH as u32 + lane as u32)
+                };
+            }
+            hint = answers[answers.len() - 1].1;
         }
     }
 
@@ -733,8 +840,9 @@ mod tests {
     }
 
     #[test]
-    fn portable_kernel_matches_brute_force() {
-        // The descent used on CPUs without AVX-512 (and by no path on this one otherwise).
+    fn portable_kernels_match_brute_force() {
+        // The group scan and the per-query descent used on CPUs without AVX-512 (on this one
+        // only through these direct calls).
         let mut state = 3u64;
         let mut uniform = || {
             state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
@@ -743,13 +851,19 @@ mod tests {
         for size in [1usize, 17, 300, 5000] {
             let reference: Vec<[f32; 3]> = (0..size).map(|_| [uniform(), uniform(), 0.2 * uniform()]).collect();
             let tree = PointTree::build(&reference).unwrap();
-            let queries: Vec<Vector> = (0..200).map(|_| Vector::new(uniform() * 1.4 - 0.2, uniform(), uniform() - 0.5)).collect();
-            let mut answers = vec![(0.0, 0); queries.len()];
-            tree.answer_run(&queries, &mut answers, PointTree::nearest);
-            for (q, &(d2, slot)) in queries.iter().zip(&answers) {
+            // Clustered queries (groups that pass) and scattered ones (groups that overflow).
+            let mut queries: Vec<[f32; 3]> = (0..200).map(|_| [uniform() * 1.4 - 0.2, uniform(), uniform() - 0.5]).collect();
+            queries.extend((0..400).map(|_| [0.5 + 0.02 * uniform(), 0.5 + 0.02 * uniform(), 0.3]));
+            let sorted: Vec<Vector> = radix_order(&morton_codes(&queries)).iter().map(|&i| to_vector(&queries[i as usize])).collect();
+            let mut grouped = vec![(0.0, 0); sorted.len()];
+            tree.answer_groups(&sorted, &mut grouped);
+            for (k, q) in sorted.iter().enumerate() {
                 let best = reference.iter().map(|r| (to_vector(r) - *q).length_squared()).fold(f32::MAX, f32::min);
-                assert_eq!(d2, best, "size {size}");
-                assert_eq!((tree.points[slot as usize] - *q).length_squared(), best);
+                let descended = tree.nearest(*q, 0);
+                for (d2, slot) in [grouped[k], descended] {
+                    assert_eq!(d2, best, "size {size}");
+                    assert_eq!((tree.points[slot as usize] - *q).length_squared(), best);
+                }
             }
         }
     }
