@@ -171,6 +171,104 @@ pub fn radix_order(keys: &[u32]) -> Vec<u32> {
     pairs.into_iter().map(|pair| pair as u32).collect()
 }
 
+/// The leaves a group of queries has to scan, with their boxes by coordinate (lo x, y, z,
+/// hi x, y, z) 16 to a block, the last block padded with empty boxes. Reused from group to
+/// group (no allocation per group).
+struct GroupCandidates {
+    leaves: [u32; CANDIDATES],
+    boxes: [[f32; CANDIDATES]; 6],
+    count: usize,
+    /// The walk's stack of (level, node).
+    pending: Vec<(usize, usize)>,
+}
+
+/// Mask of `node`'s children whose box comes within squared distance `bound` of the box
+/// `lo..hi`.
+#[inline(always)]
+fn near_children(node: &WideNode, lo: [f32; 3], hi: [f32; 3], bound: f32) -> u32 {
+    let mut d = [0.0f32; WIDTH];
+    for axis in 0..3 {
+        for (k, d) in d.iter_mut().enumerate() {
+            let gap = max(max(node.lo[axis][k] - hi[axis], lo[axis] - node.hi[axis][k]), 0.0);
+            *d += gap * gap;
+        }
+    }
+    lanes_mask(&d, |x| x <= bound)
+}
+
+impl GroupCandidates {
+    fn new() -> Self {
+        GroupCandidates {
+            leaves: [0; CANDIDATES],
+            boxes: [[0.0; CANDIDATES]; 6],
+            count: 0,
+            pending: Vec::with_capacity(WIDTH * MAX_LEVELS),
+        }
+    }
+
+    /// Blocks of 16 candidates.
+    fn blocks(&self) -> usize {
+        self.count.div_ceil(WIDTH)
+    }
+
+    /// Collects the leaves of `tree` whose box comes within the group's bound of the group's
+    /// box -- the bound being the farthest query's distance to `anchor`, a reference point, so
+    /// that every point nearer to some query than `anchor` is in a collected leaf. False when
+    /// more than [`GROUP_LEAVES`] leaves qualify (the group is left to per-query descents).
+    ///
+    /// `near_children(node, group_lo, group_hi, bound)` is the mask of the node's children whose
+    /// squared box-to-box distance is at most `bound`: [`near_children`], or the caller's
+    /// vector version of it.
+    #[inline(always)]
+    fn collect(
+        &mut self,
+        tree: &PointTree,
+        group: &[Vector],
+        anchor: Vector,
+        near_children: impl Fn(&WideNode, [f32; 3], [f32; 3], f32) -> u32,
+    ) -> bool {
+        let (mut lo, mut hi) = (group[0], group[0]);
+        let mut bound = 0.0f32;
+        for q in group {
+            (lo, hi) = (lo.min(*q), hi.max(*q));
+            bound = max(bound, (*q - anchor).length_squared());
+        }
+        let (glo, ghi) = ([lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z]);
+        self.count = 0;
+        self.pending.clear();
+        self.pending.push((tree.levels.len() - 1, 0));
+        while let Some((level, node)) = self.pending.pop() {
+            let wide = &tree.levels[level][node];
+            let mut near = near_children(wide, glo, ghi, bound);
+            if level == 0 && self.count + near.count_ones() as usize > GROUP_LEAVES {
+                return false;
+            }
+            while near != 0 {
+                let lane = near.trailing_zeros() as usize;
+                near &= near - 1;
+                let child = node * WIDTH + lane;
+                if level == 0 {
+                    self.leaves[self.count] = child as u32;
+                    for axis in 0..3 {
+                        self.boxes[axis][self.count] = wide.lo[axis][lane];
+                        self.boxes[3 + axis][self.count] = wide.hi[axis][lane];
+                    }
+                    self.count += 1;
+                } else {
+                    self.pending.push((level - 1, child));
+                }
+            }
+        }
+        let (count, padded) = (self.count, self.blocks() * WIDTH);
+        let (lows, highs) = self.boxes.split_at_mut(3);
+        for (low, high) in lows.iter_mut().zip(highs) {
+            low[count..padded].fill(f32::INFINITY);
+            high[count..padded].fill(f32::NEG_INFINITY);
+        }
+        true
+    }
+}
+
 impl PointTree {
     pub fn build<T: Scalar>(reference: &[[T; 3]]) -> GeometryResult<Self> {
         if reference.is_empty() {
@@ -184,11 +282,7 @@ impl PointTree {
             });
         }
         check_finite(reference, "reference")?;
-        let original = radix_order(&morton_codes(reference));
-        let points: Vec<Vector> = original
-            .iter()
-            .map(|&i| to_vector(&reference[i as usize]))
-            .collect();
+        let (original, points) = morton_sorted(reference);
 
         let leaves = points.len().div_ceil(WIDTH);
         let far = [f32::INFINITY; WIDTH];
@@ -356,75 +450,27 @@ impl PointTree {
     #[inline(always)]
     #[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
     fn answer_groups(&self, queries: &[Vector], answers: &mut [(f32, u32)]) {
-        let mut candidates = [0u32; CANDIDATES];
-        let mut boxes = [[0.0f32; CANDIDATES]; 6];
-        let mut pending: Vec<(usize, usize)> = Vec::with_capacity(WIDTH * MAX_LEVELS);
+        let mut candidates = GroupCandidates::new();
         let mut hint = 0;
         for (group, answers) in queries.chunks(WIDTH).zip(answers.chunks_mut(WIDTH)) {
-            let anchor = self.points[hint as usize];
-            let (mut lo, mut hi) = (group[0], group[0]);
-            let mut bound = 0.0f32;
-            for q in group {
-                (lo, hi) = (lo.min(*q), hi.max(*q));
-                bound = max(bound, (*q - anchor).length_squared());
-            }
-            let (glo, ghi) = ([lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z]);
-            let mut count = 0;
-            let mut overflow = false;
-            pending.clear();
-            pending.push((self.levels.len() - 1, 0));
-            while let Some((level, node)) = pending.pop() {
-                let wide = &self.levels[level][node];
-                let mut d = [0.0f32; WIDTH];
-                for axis in 0..3 {
-                    for k in 0..WIDTH {
-                        let gap = max(max(wide.lo[axis][k] - ghi[axis], glo[axis] - wide.hi[axis][k]), 0.0);
-                        d[k] += gap * gap;
-                    }
-                }
-                let mut near = lanes_mask(&d, |x| x <= bound);
-                if level == 0 && count + near.count_ones() as usize > GROUP_LEAVES {
-                    overflow = true;
-                    break;
-                }
-                while near != 0 {
-                    let lane = near.trailing_zeros() as usize;
-                    near &= near - 1;
-                    let child = node * WIDTH + lane;
-                    if level == 0 {
-                        candidates[count] = child as u32;
-                        for axis in 0..3 {
-                            boxes[axis][count] = wide.lo[axis][lane];
-                            boxes[3 + axis][count] = wide.hi[axis][lane];
-                        }
-                        count += 1;
-                    } else {
-                        pending.push((level - 1, child));
-                    }
-                }
-            }
-            if overflow {
+            let first_slot = hint;
+            let anchor = self.points[first_slot as usize];
+            if !candidates.collect(self, group, anchor, near_children) {
                 for (q, answer) in group.iter().zip(answers.iter_mut()) {
                     *answer = self.nearest(*q, hint);
                     hint = answer.1;
                 }
                 continue;
             }
-            let blocks = count.div_ceil(WIDTH);
-            let (lows, highs) = boxes.split_at_mut(3);
-            for (low, high) in lows.iter_mut().zip(highs) {
-                low[count..blocks * WIDTH].fill(f32::INFINITY);
-                high[count..blocks * WIDTH].fill(f32::NEG_INFINITY);
-            }
-            let first_slot = hint;
             for (q, answer) in group.iter().zip(answers.iter_mut()) {
                 let qc = [q.x, q.y, q.z];
                 let start = (*q - anchor).length_squared();
                 let mut nearest = [start; WIDTH];
                 let mut nearest_leaf = [u32::MAX; WIDTH];
-                for block in 0..blocks {
+                for block in 0..candidates.blocks() {
                     let mut d = [0.0f32; WIDTH];
                     for axis in 0..3 {
+                        let boxes = &candidates.boxes;
                         let (blo, bhi) = (&boxes[axis][block * WIDTH..][..WIDTH], &boxes[3 + axis][block * WIDTH..][..WIDTH]);
                         for k in 0..WIDTH {
                             let gap = max(max(blo[k] - qc[axis], qc[axis] - bhi[k]), 0.0);
@@ -433,7 +479,7 @@ impl PointTree {
                     }
                     let mut near = lanes_mask(&d, |x| x < start);
                     while near != 0 {
-                        let leaf = candidates[block * WIDTH + near.trailing_zeros() as usize] as usize;
+                        let leaf = candidates.leaves[block * WIDTH + near.trailing_zeros() as usize] as usize;
                         near &= near - 1;
                         let d = self.point_distances(leaf, *q);
                         for k in 0..WIDTH {
@@ -456,12 +502,12 @@ impl PointTree {
         }
     }
 
-    /// Answers `queries` (in Morton order) in groups of 16 neighbours: the group's first query
-    /// exactly by [`Self::nearest_avx512`], which bounds every other query's distance by its
-    /// distance to that answer; one traversal with the group's box collects the leaves that
-    /// may hold a point within that bound of any of them, and each query then scans just those
-    /// leaves, 16 points per instruction, into one running minimum per lane -- independent work
-    /// the CPU overlaps, instead of a query's chain of dependent steps down the tree.
+    /// Answers `queries` (in Morton order) in groups of 16 neighbours: the previous answer (a
+    /// reference point) bounds every query of the group, [`GroupCandidates::collect`] finds the
+    /// leaves that may hold a nearer point for any of them, and each query then box-tests those
+    /// leaves against its own bound and scans the ones that pass, 16 points per instruction,
+    /// into one running minimum per lane -- independent work the CPU overlaps, instead of a
+    /// query's chain of dependent steps down the tree.
     ///
     /// # Safety
     /// The CPU must support AVX-512F.
@@ -469,82 +515,40 @@ impl PointTree {
     #[target_feature(enable = "avx512f,fma")]
     unsafe fn answer_groups_avx512(&self, queries: &[Vector], answers: &mut [(f32, u32)]) {
         use std::arch::x86_64::*;
-        // The candidate leaves of a group and their boxes by coordinate (lo x, y, z, hi x, y, z),
-        // 16 to a block; the last block is padded with empty boxes.
-        let mut candidates = [0u32; CANDIDATES];
-        let mut boxes = [[0.0f32; CANDIDATES]; 6];
-        let mut pending: Vec<(usize, usize)> = Vec::with_capacity(WIDTH * MAX_LEVELS);
+        // [`near_children`] in one register per coordinate (the portable loops measured 5-10 %
+        // slower over the whole chamfer).
+        let near_children_avx512 = |node: &WideNode, lo: [f32; 3], hi: [f32; 3], bound: f32| {
+            let mut d = _mm512_setzero_ps();
+            for axis in 0..3 {
+                // SAFETY: each row is 16 contiguous f32.
+                let (clo, chi) = unsafe { (_mm512_loadu_ps(node.lo[axis].as_ptr()), _mm512_loadu_ps(node.hi[axis].as_ptr())) };
+                let gap = _mm512_max_ps(
+                    _mm512_max_ps(_mm512_sub_ps(clo, _mm512_set1_ps(hi[axis])), _mm512_sub_ps(_mm512_set1_ps(lo[axis]), chi)),
+                    _mm512_setzero_ps(),
+                );
+                d = _mm512_fmadd_ps(gap, gap, d);
+            }
+            u32::from(_mm512_cmp_ps_mask::<_CMP_LE_OQ>(d, _mm512_set1_ps(bound)))
+        };
+        let mut candidates = GroupCandidates::new();
         let mut hint = 0;
         for (group, answers) in queries.chunks(WIDTH).zip(answers.chunks_mut(WIDTH)) {
-            // The previous answer bounds every query of the group (it is a reference point).
             let first_slot = hint;
             let anchor = self.points[first_slot as usize];
-            let (mut lo, mut hi) = (group[0], group[0]);
-            let mut bound = 0.0f32;
-            for q in group {
-                (lo, hi) = (lo.min(*q), hi.max(*q));
-                bound = max(bound, (*q - anchor).length_squared());
-            }
-            // Leaves whose box comes within the bound of the group's box.
-            let mut count = 0;
-            pending.clear();
-            pending.push((self.levels.len() - 1, 0));
-            let (glo, ghi) = ([lo.x, lo.y, lo.z], [hi.x, hi.y, hi.z]);
-            let mut overflow = false;
-            while let Some((level, node)) = pending.pop() {
-                let wide = &self.levels[level][node];
-                let mut d = _mm512_setzero_ps();
-                for axis in 0..3 {
-                    // SAFETY: each row is 16 contiguous f32.
-                    let (clo, chi) = unsafe { (_mm512_loadu_ps(wide.lo[axis].as_ptr()), _mm512_loadu_ps(wide.hi[axis].as_ptr())) };
-                    let gap = _mm512_max_ps(
-                        _mm512_max_ps(_mm512_sub_ps(clo, _mm512_set1_ps(ghi[axis])), _mm512_sub_ps(_mm512_set1_ps(glo[axis]), chi)),
-                        _mm512_setzero_ps(),
-                    );
-                    d = _mm512_fmadd_ps(gap, gap, d);
-                }
-                let mut near = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(d, _mm512_set1_ps(bound));
-                if level == 0 && count + near.count_ones() as usize > GROUP_LEAVES {
-                    overflow = true;
-                    break;
-                }
-                while near != 0 {
-                    let lane = near.trailing_zeros() as usize;
-                    near &= near - 1;
-                    let child = node * WIDTH + lane;
-                    if level == 0 {
-                        candidates[count] = child as u32;
-                        for axis in 0..3 {
-                            boxes[axis][count] = wide.lo[axis][lane];
-                            boxes[3 + axis][count] = wide.hi[axis][lane];
-                        }
-                        count += 1;
-                    } else {
-                        pending.push((level - 1, child));
-                    }
-                }
-            }
-            if overflow {
-                // A spread-out group (or a far anchor): one query at a time.
+            if !candidates.collect(self, group, anchor, near_children_avx512) {
                 for (q, answer) in group.iter().zip(answers.iter_mut()) {
-                    // SAFETY: as above.
+                    // SAFETY: the CPU supports AVX-512F (this function's contract).
                     *answer = unsafe { self.nearest_avx512(*q, hint) };
                     hint = answer.1;
                 }
                 continue;
-            }
-            let blocks = count.div_ceil(WIDTH);
-            let (lows, highs) = boxes.split_at_mut(3);
-            for (low, high) in lows.iter_mut().zip(highs) {
-                low[count..blocks * WIDTH].fill(f32::INFINITY);
-                high[count..blocks * WIDTH].fill(f32::NEG_INFINITY);
             }
             for (q, answer) in group.iter().zip(answers.iter_mut()) {
                 let (qx, qy, qz) = (_mm512_set1_ps(q.x), _mm512_set1_ps(q.y), _mm512_set1_ps(q.z));
                 let start = (*q - anchor).length_squared();
                 let mut nearest = _mm512_set1_ps(start);
                 let mut nearest_leaf = _mm512_set1_epi32(-1);
-                for block in 0..blocks {
+                for block in 0..candidates.blocks() {
                     // This query's own test of the group's leaves: only those whose box is nearer
                     // than the anchor point are scanned.
                     let mut d = _mm512_setzero_ps();
@@ -552,8 +556,8 @@ impl PointTree {
                         // SAFETY: each block is 16 contiguous f32 inside the arrays.
                         let (blo, bhi) = unsafe {
                             (
-                                _mm512_loadu_ps(boxes[axis].as_ptr().add(block * WIDTH)),
-                                _mm512_loadu_ps(boxes[3 + axis].as_ptr().add(block * WIDTH)),
+                                _mm512_loadu_ps(candidates.boxes[axis].as_ptr().add(block * WIDTH)),
+                                _mm512_loadu_ps(candidates.boxes[3 + axis].as_ptr().add(block * WIDTH)),
                             )
                         };
                         let gap = _mm512_max_ps(_mm512_max_ps(_mm512_sub_ps(blo, c), _mm512_sub_ps(c, bhi)), _mm512_setzero_ps());
@@ -561,7 +565,7 @@ impl PointTree {
                     }
                     let mut near = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d, _mm512_set1_ps(start));
                     while near != 0 {
-                        let leaf = candidates[block * WIDTH + near.trailing_zeros() as usize] as usize;
+                        let leaf = candidates.leaves[block * WIDTH + near.trailing_zeros() as usize] as usize;
                         near &= near - 1;
                         // SAFETY: each leaf row is 16 contiguous f32.
                         let (xs, ys, zs) = unsafe {
@@ -685,8 +689,7 @@ impl PointTree {
         }
         // Answer the queries along their own Morton curve, so that each starts from the answer
         // of a near neighbour; write the answers back in the caller's order afterwards.
-        let order = radix_order(&morton_codes(queries));
-        let sorted: Vec<Vector> = order.iter().map(|&i| to_vector(&queries[i as usize])).collect();
+        let (order, sorted) = morton_sorted(queries);
         self.write_answers(&self.answer(&sorted), &order, distances, indices);
         Ok(())
     }
@@ -717,6 +720,13 @@ pub fn chamfer<T: Scalar>(
     tree_b.query_tree(&tree_a, a_distances, a_indices);
     tree_a.query_tree(&tree_b, b_distances, b_indices);
     Ok(())
+}
+
+/// The points in Morton order, and the row each came from.
+fn morton_sorted<T: Scalar>(points: &[[T; 3]]) -> (Vec<u32>, Vec<Vector>) {
+    let order = radix_order(&morton_codes(points));
+    let sorted = order.iter().map(|&i| to_vector(&points[i as usize])).collect();
+    (order, sorted)
 }
 
 /// 30-bit Morton codes of points over their own bounding box.
@@ -854,7 +864,7 @@ mod tests {
             // Clustered queries (groups that pass) and scattered ones (groups that overflow).
             let mut queries: Vec<[f32; 3]> = (0..200).map(|_| [uniform() * 1.4 - 0.2, uniform(), uniform() - 0.5]).collect();
             queries.extend((0..400).map(|_| [0.5 + 0.02 * uniform(), 0.5 + 0.02 * uniform(), 0.3]));
-            let sorted: Vec<Vector> = radix_order(&morton_codes(&queries)).iter().map(|&i| to_vector(&queries[i as usize])).collect();
+            let (_, sorted) = morton_sorted(&queries);
             let mut grouped = vec![(0.0, 0); sorted.len()];
             tree.answer_groups(&sorted, &mut grouped);
             for (k, q) in sorted.iter().enumerate() {
