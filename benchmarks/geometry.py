@@ -112,8 +112,8 @@ def main() -> None:
 
     ours = median_ms(lambda: geo.chamfer(hand32, surface), repeats * 10)
     two_calls = median_ms(chamfer_two_calls, repeats * 10)
-    peer = median_ms(chamfer_scipy, repeats)
-    report("chamfer 775 <-> 4096, both ways", ours, "scipy cKDTree (build+query)", peer, 0.5, "(geo.chamfer)")
+    scipy_ms = median_ms(chamfer_scipy, repeats)
+    report("chamfer 775 <-> 4096, both ways", ours, "scipy cKDTree (build+query)", scipy_ms, 0.5, "(geo.chamfer)")
     if o3d is not None:
         hand_cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(hand32.astype(np.float64)))
         mug_cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(surface.astype(np.float64)))
@@ -124,7 +124,7 @@ def main() -> None:
 
         peer = median_ms(chamfer_open3d, repeats)
         report("chamfer 775 <-> 4096, both ways", ours, "open3d compute_point_cloud_distance", peer, 0.5, "(geo.chamfer)")
-    report("chamfer, as two nearest_neighbors", two_calls, "scipy cKDTree (build+query)", median_ms(chamfer_scipy, repeats), 0.5)
+    report("chamfer, as two nearest_neighbors", two_calls, "scipy cKDTree (build+query)", scipy_ms, 0.5)
 
     # Voxel intersection volume at 5 mm, the hand moved every frame.
     frames = 100
