@@ -1,0 +1,461 @@
+"""The ``Motion`` value: one character's grasping motion and everything needed to rebuild its
+scene (which body, which object, which table), as every stage from the model on takes and
+returns it.
+
+    from pykin_grasp.motion import Motion
+    motion = Motion.from_item(dataset[0])     # a dataset item (see ``data.format``)
+    motion.save("walk.npz"); Motion.load("walk.npz")
+    pose = motion.pose(body_model)            # body.Pose with leading dim (T,)
+    later = motion.with_timing("p2", 0.004)   # frozen: stages return changed copies
+
+Pose vectors X are [t (3), root 6D (6), body joints 6D (Jb×6), right-hand joints 6D (Jh×6)],
+30 fps, metres, Z-up; see ``body.Pose``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+
+__all__ = ["BodyRef", "ObjectRef", "Motion", "MOTION_FORMAT_VERSION", "OBJECT_SOURCES", "table_from_array", "table_to_array"]
+
+MOTION_FORMAT_VERSION = 1
+OBJECT_SOURCES = ("procedural", "grab", "file")
+_MAGIC = "pykin-grasp motion"
+
+
+def _array(value, name: str, shape: tuple[int | None, ...], dtype=np.float32) -> np.ndarray:
+    """``value`` as a C-contiguous numpy array of ``shape`` (None = any size), or a clear error."""
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    array = np.asarray(value)
+    if array.dtype.kind not in "fiu" or array.dtype == bool:
+        raise TypeError(f"{name} must be a real-valued array, got dtype {array.dtype}")
+    if array.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, array.shape)):
+        expected = "(" + ", ".join("?" if n is None else str(n) for n in shape) + (",)" if len(shape) == 1 else ")")
+        raise ValueError(f"{name} must have shape {expected}, got {array.shape}")
+    array = np.ascontiguousarray(array, dtype=dtype)
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} contains NaN or Inf")
+    return array
+
+
+def _tensor(value, name: str, shape: tuple[int | None, ...]) -> torch.Tensor:
+    if isinstance(value, torch.Tensor):
+        if not value.is_floating_point():
+            raise TypeError(f"{name} must be a floating-point tensor, got {value.dtype}")
+        value = value.detach()
+        expected_ok = value.dim() == len(shape) and all(n is None or n == m for n, m in zip(shape, value.shape))
+        if not expected_ok:
+            expected = "(" + ", ".join("?" if n is None else str(n) for n in shape) + ")"
+            raise ValueError(f"{name} must have shape {expected}, got {tuple(value.shape)}")
+        if not torch.isfinite(value).all():
+            raise ValueError(f"{name} contains NaN or Inf")
+        return value
+    return torch.from_numpy(_array(value, name, shape))
+
+
+@dataclass(frozen=True, eq=False)
+class BodyRef:
+    """Which character a motion is for.
+
+    backend: ``body.load`` name ("anny" or "smplx"). gender: "neutral", "male" or "female"
+    (SMPL-X picks its model file by it; Anny's gender is a shape phenotype, so "neutral").
+    shape: (S,) float32 shape parameters (Anny phenotypes or SMPL-X betas).
+    model_path: the SMPL-X files the motion was made with, or None (Anny; or $PYKIN_GRASP_SMPLX_DIR).
+    """
+
+    backend: str
+    shape: np.ndarray
+    gender: str = "neutral"
+    model_path: str | None = None
+
+    def __post_init__(self):
+        from pykin_grasp.body import BACKENDS
+
+        if self.backend not in BACKENDS:
+            raise ValueError(f"BodyRef.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.gender not in ("neutral", "male", "female"):
+            raise ValueError(f"BodyRef.gender must be 'neutral', 'male' or 'female', got {self.gender!r}")
+        object.__setattr__(self, "shape", _array(self.shape, "BodyRef.shape", (None,)))
+        if self.model_path is not None:
+            object.__setattr__(self, "model_path", os.fspath(self.model_path))
+
+    def load(self, **options):
+        """The ``body.BodyModel`` this ref names (``options``: dtype, device)."""
+        from pykin_grasp import body
+
+        if self.backend == "anny":
+            return body.load("anny", **options)
+        return body.load(self.backend, self.model_path, gender=self.gender, **options)
+
+    def shape_tensor(self, dtype=torch.float32) -> torch.Tensor:
+        """(S,) the shape as a tensor."""
+        return torch.from_numpy(self.shape.copy()).to(dtype)
+
+    def __eq__(self, other) -> bool:
+        return (
+            isinstance(other, BodyRef)
+            and (self.backend, self.gender, self.model_path) == (other.backend, other.gender, other.model_path)
+            and np.array_equal(self.shape, other.shape)
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectRef:
+    """Which object a motion grasps, and where it is.
+
+    name: the object's name (a library name for ``procedural``).
+    source: "procedural" (the library, rebuilt by ``objects.load(name, seed)``), "grab" (a GRAB
+        object mesh file) or "file" (any mesh file).
+    seed: the library variant seed (procedural), else the surface-sampling seed.
+    mesh_path: the mesh file for "grab" / "file", else None.
+    pose: (4, 4) float64 object-to-world transform (column vectors), metres.
+    """
+
+    name: str
+    source: str = "procedural"
+    seed: int = 0
+    mesh_path: str | None = None
+    pose: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise TypeError(f"ObjectRef.name must be a non-empty str, got {self.name!r}")
+        if self.source not in OBJECT_SOURCES:
+            raise ValueError(f"ObjectRef.source must be one of {OBJECT_SOURCES}, got {self.source!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise TypeError(f"ObjectRef.seed must be an int >= 0, got {self.seed!r}")
+        object.__setattr__(self, "seed", int(self.seed))
+        if self.source != "procedural" and not self.mesh_path:
+            raise ValueError(f"an ObjectRef of source {self.source!r} needs the mesh_path it was loaded from")
+        if self.mesh_path is not None:
+            object.__setattr__(self, "mesh_path", os.fspath(self.mesh_path))
+        pose = _array(self.pose, "ObjectRef.pose", (4, 4), dtype=np.float64)
+        if not np.allclose(pose[3], (0, 0, 0, 1)) or not np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-4):
+            raise ValueError("ObjectRef.pose must be a rigid (4, 4) transform with last row (0, 0, 0, 1)")
+        object.__setattr__(self, "pose", pose)
+
+    def load(self, objects_dir: str | os.PathLike | None = None):
+        """The ``objects.GraspObject`` in its own frame.
+
+        ``objects_dir``: a folder to look for the mesh file in (by file name) when ``mesh_path``
+        is relative or has moved (``evaluate --objects DIR``).
+        """
+        from pykin_grasp import objects
+
+        if self.source == "procedural":
+            return objects.load(self.name, seed=self.seed)
+        path = Path(self.mesh_path)
+        if objects_dir is not None:
+            candidate = Path(objects_dir) / path.name
+            if candidate.exists() or not path.exists():
+                path = candidate
+        if not path.exists():
+            raise ValueError(
+                f"the mesh of object {self.name!r} ({self.source}) is not at {path}; pass the folder that holds "
+                f"{Path(self.mesh_path).name} as objects_dir (CLI: --objects DIR)"
+            )
+        return objects.load(path, seed=self.seed)
+
+    def key(self) -> tuple:
+        """What identifies the mesh (not its placement): equal keys load the same object."""
+        return (self.source, self.name, self.seed, self.mesh_path)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, ObjectRef) and self.key() == other.key() and np.allclose(self.pose, other.pose)
+
+
+def table_to_array(table, dtype=np.float32) -> np.ndarray:
+    """(6,) (height, size_x, size_y, center_x, center_y, yaw) of an ``objects.Table``, all NaN for None."""
+    if table is None:
+        return np.full(6, np.nan, dtype=dtype)
+    return np.array([table.height, *table.size, *table.center, table.yaw], dtype=dtype)
+
+
+def table_from_array(values) -> Any:
+    """The ``objects.Table`` of a (6,) array as :func:`table_to_array` writes it (None if all NaN)."""
+    from pykin_grasp.objects import Table
+
+    values = np.asarray(values.detach().cpu().numpy() if isinstance(values, torch.Tensor) else values, dtype=np.float64)
+    if values.shape != (6,):
+        raise ValueError(f"a table array must have shape (6,) = (height, size_x, size_y, center_x, center_y, yaw), got {values.shape}")
+    if np.isnan(values).all():
+        return None
+    if not np.isfinite(values).all():
+        raise ValueError(f"a table array must be all finite or all NaN (no table), got {values}")
+    return Table(height=float(values[0]), size=(float(values[1]), float(values[2])), center=(float(values[3]), float(values[4])), yaw=float(values[5]))
+
+
+def _scalar(value) -> Any:
+    if isinstance(value, torch.Tensor):
+        value = value.item()
+    if isinstance(value, np.ndarray):
+        value = value.item()
+    if isinstance(value, np.generic):
+        value = value.item()
+    return value
+
+
+@dataclass(frozen=True, eq=False)
+class Motion:
+    """One grasping motion.
+
+    Attributes:
+        X: (T, D) float32 pose vectors (T >= 2).
+        joints: (T, J, 3) float32 joint positions (body + right hand + fingertips), metres.
+        body: the character (:class:`BodyRef`).
+        contacts: (T, 2) float32 foot contacts (left, right): labels or planted
+            probabilities in [0, 1], or None when unknown.
+        target_X: (D,) the target pose the motion was asked to reach (default ``X[-1]``).
+        object: the grasped object and its placement (:class:`ObjectRef`), or None.
+        table: the ``objects.Table`` under it, or None.
+        fps: frames per second.
+        timings: stage name -> wall seconds spent making this motion (filled by each stage).
+        info: free JSON-able metadata (the method, the sequence's seed and split, ...).
+    """
+
+    X: torch.Tensor
+    joints: torch.Tensor
+    body: BodyRef
+    contacts: torch.Tensor | None = None
+    target_X: torch.Tensor | None = None
+    object: ObjectRef | None = None
+    table: Any = None
+    fps: float = 30.0
+    timings: Mapping[str, float] = field(default_factory=dict)
+    info: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        X = _tensor(self.X, "Motion.X", (None, None)).float()
+        if X.shape[0] < 2:
+            raise ValueError(f"Motion.X must have at least 2 frames, got shape {tuple(X.shape)}")
+        T, D = X.shape
+        joints = _tensor(self.joints, "Motion.joints", (T, None, 3)).float()
+        contacts = None if self.contacts is None else _tensor(self.contacts, "Motion.contacts", (T, 2)).float()
+        if contacts is not None and ((contacts < 0) | (contacts > 1)).any():
+            raise ValueError("Motion.contacts must lie in [0, 1] (labels or probabilities)")
+        target = X[-1].clone() if self.target_X is None else _tensor(self.target_X, "Motion.target_X", (D,)).float()
+        if not isinstance(self.body, BodyRef):
+            raise TypeError(f"Motion.body must be a BodyRef, got {type(self.body).__name__}")
+        if self.object is not None and not isinstance(self.object, ObjectRef):
+            raise TypeError(f"Motion.object must be an ObjectRef or None, got {type(self.object).__name__}")
+        if self.table is not None:
+            from pykin_grasp.objects import Table
+
+            if not isinstance(self.table, Table):
+                raise TypeError(f"Motion.table must be an objects.Table or None, got {type(self.table).__name__}")
+        if not (isinstance(self.fps, (int, float)) and np.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"Motion.fps must be a positive number, got {self.fps!r}")
+        timings = {}
+        for stage, seconds in dict(self.timings).items():
+            if not isinstance(stage, str) or not np.isfinite(float(seconds)) or float(seconds) < 0:
+                raise ValueError(f"Motion.timings must map stage names to seconds >= 0, got {stage!r}: {seconds!r}")
+            timings[stage] = float(seconds)
+        for name, value in (("X", X), ("joints", joints), ("contacts", contacts), ("target_X", target)):
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "fps", float(self.fps))
+        object.__setattr__(self, "timings", MappingProxyType(timings))
+        object.__setattr__(self, "info", MappingProxyType(dict(self.info)))
+
+    # ---- shape ---------------------------------------------------------------------------
+
+    @property
+    def length(self) -> int:
+        """T, the number of frames."""
+        return int(self.X.shape[0])
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first frame to the last."""
+        return (self.length - 1) / self.fps
+
+    def __len__(self) -> int:
+        return self.length
+
+    # ---- derived values ------------------------------------------------------------------
+
+    def pose(self, body_model=None):
+        """The motion as a ``body.Pose`` with leading dim (T,); ``body_model`` defaults to
+        ``self.body.load()``."""
+        from pykin_grasp.body import Pose
+
+        bm = self.body.load() if body_model is None else body_model
+        return Pose.from_vector(self.X.to(bm.dtype), bm)
+
+    def replace(self, **changes) -> "Motion":
+        """A copy with some fields changed (validated again), e.g. ``motion.replace(X=new_X, joints=new_joints)``."""
+        return replace(self, **changes)
+
+    def with_timing(self, stage: str, seconds: float) -> "Motion":
+        """A copy whose timings also hold ``stage`` (added to any earlier time of that stage)."""
+        timings = dict(self.timings)
+        timings[stage] = timings.get(stage, 0.0) + float(seconds)
+        return replace(self, timings=timings)
+
+    @property
+    def total_time(self) -> float:
+        """Seconds of every stage together."""
+        return float(sum(self.timings.values()))
+
+    # ---- the dataset format --------------------------------------------------------------
+
+    @classmethod
+    def from_item(cls, item: Mapping[str, Any], fps: float = 30.0) -> "Motion":
+        """The motion of a dataset item (the keys of ``data.format``)."""
+        missing = [k for k in ("X", "joints", "shape", "body_backend", "object_name", "object_pose", "table") if k not in item]
+        if missing:
+            raise ValueError(f"a dataset item needs {missing} to become a Motion (see pykin_grasp.data.format)")
+        source = str(_scalar(item.get("object_source", "procedural")))
+        mesh = _scalar(item.get("object_mesh", "")) or None
+        length = int(_scalar(item.get("length", len(item["X"]))))
+        X = item["X"][:length]
+        contacts = item.get("contacts")
+        return cls(
+            X=X,
+            joints=item["joints"][:length],
+            contacts=None if contacts is None else contacts[:length],
+            target_X=item.get("target_X"),
+            body=BodyRef(
+                backend=str(_scalar(item["body_backend"])),
+                gender=str(_scalar(item.get("body_gender", "neutral"))),
+                shape=item["shape"],
+            ),
+            object=ObjectRef(
+                name=str(_scalar(item["object_name"])),
+                source=source,
+                seed=int(_scalar(item.get("object_seed", 0))),
+                mesh_path=mesh,
+                pose=_array(item["object_pose"], "object_pose", (4, 4), dtype=np.float64),
+            ),
+            table=table_from_array(item["table"]),
+            fps=fps,
+            info={key: _scalar(item[key]) for key in ("seed", "split") if key in item},
+        )
+
+    def to_item(self, bone_lengths=None, *, seed: int | None = None, split: str | None = None) -> dict[str, Any]:
+        """This motion as a dataset item (numpy arrays; see ``data.format``).
+
+        ``bone_lengths``: (K,) the character's skeleton code, default computed by the body model.
+        ``seed`` / ``split``: default ``info["seed"]`` / ``info["split"]`` (else 0 / "train").
+        """
+        if bone_lengths is None:
+            with torch.no_grad():
+                bone_lengths = self.body.load().bone_lengths(self.body.shape_tensor())[0]
+        if self.object is None:
+            raise ValueError("a dataset item needs the grasped object: this Motion has object=None")
+        return {
+            "X": self.X.numpy().copy(),
+            "joints": self.joints.numpy().copy(),
+            "contacts": (torch.zeros(self.length, 2) if self.contacts is None else self.contacts).numpy().copy(),
+            "bone_lengths": _array(bone_lengths, "bone_lengths", (None,)),
+            "shape": self.body.shape.copy(),
+            "body_backend": self.body.backend,
+            "body_gender": self.body.gender,
+            "object_name": self.object.name,
+            "object_source": self.object.source,
+            "object_seed": self.object.seed,
+            "object_mesh": self.object.mesh_path or "",
+            "object_pose": self.object.pose.astype(np.float32),
+            "table": table_to_array(self.table),
+            "target_X": self.target_X.numpy().copy(),
+            "seed": int(self.info.get("seed", 0)) if seed is None else int(seed),
+            "length": self.length,
+            "split": str(self.info.get("split", "train")) if split is None else split,
+        }
+
+    # ---- files ---------------------------------------------------------------------------
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the motion to one ``.npz`` (atomically: a temporary file, then one rename).
+
+        Returns the path written (``.npz`` is appended when missing).
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        meta = {
+            "magic": _MAGIC,
+            "version": MOTION_FORMAT_VERSION,
+            "fps": self.fps,
+            "body": {"backend": self.body.backend, "gender": self.body.gender, "model_path": self.body.model_path},
+            "object": None
+            if self.object is None
+            else {"name": self.object.name, "source": self.object.source, "seed": self.object.seed, "mesh_path": self.object.mesh_path},
+            "timings": dict(self.timings),
+            "info": dict(self.info),
+        }
+        arrays = {
+            "meta": np.array(json.dumps(meta)),
+            "X": self.X.numpy(),
+            "joints": self.joints.numpy(),
+            "target_X": self.target_X.numpy(),
+            "shape": self.body.shape,
+            "table": table_to_array(self.table, np.float64),
+        }
+        if self.contacts is not None:
+            arrays["contacts"] = self.contacts.numpy()
+        if self.object is not None:
+            arrays["object_pose"] = self.object.pose
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(handle, "wb") as stream:
+                np.savez(stream, **arrays)
+            os.replace(temporary, path)
+        except BaseException:
+            Path(temporary).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Motion":
+        """Read a motion written by :meth:`save`; a foreign, corrupt or newer file is a ValueError."""
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"no motion file at {path}")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {key: data[key] for key in data.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+            raise ValueError(f"{path} is not a readable .npz motion file: {error}") from error
+        try:
+            meta = json.loads(str(arrays["meta"]))
+        except (KeyError, json.JSONDecodeError) as error:
+            raise ValueError(f"{path} is not a pykin-grasp motion (no readable 'meta' entry)") from error
+        if not isinstance(meta, dict) or meta.get("magic") != _MAGIC:
+            raise ValueError(f"{path} is not a pykin-grasp motion file")
+        if meta.get("version") != MOTION_FORMAT_VERSION:
+            raise ValueError(
+                f"{path} has motion format version {meta.get('version')!r}; this pykin-grasp reads version {MOTION_FORMAT_VERSION}"
+            )
+        try:
+            body_meta, object_meta = meta["body"], meta["object"]
+            obj = None
+            if object_meta is not None:
+                obj = ObjectRef(pose=arrays["object_pose"], **object_meta)
+            return cls(
+                X=arrays["X"],
+                joints=arrays["joints"],
+                contacts=arrays.get("contacts"),
+                target_X=arrays["target_X"],
+                body=BodyRef(shape=arrays["shape"], **body_meta),
+                object=obj,
+                table=table_from_array(arrays["table"]),
+                fps=meta["fps"],
+                timings=meta.get("timings", {}),
+                info=meta.get("info", {}),
+            )
+        except KeyError as error:
+            raise ValueError(f"{path}: the motion file lacks {error.args[0]!r}") from error
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{path}: invalid motion data: {error}") from error
