@@ -39,18 +39,21 @@ __all__ = [
 
 
 def _array_api(function):
-    """Let a torch function take numpy arrays too (computed in float64, returned as numpy)."""
+    """Let a torch function take numpy arrays and Python numbers too (computed in float64,
+    returned as numpy)."""
+
+    def is_plain(value):
+        return isinstance(value, (np.ndarray, np.generic, float, int)) and not isinstance(value, bool)
 
     @functools.wraps(function)
     def wrapper(*args, **kwargs):
-        if not any(isinstance(a, np.ndarray) for a in (*args, *kwargs.values())):
+        values = (*args, *kwargs.values())
+        if any(isinstance(a, torch.Tensor) for a in values) or not any(is_plain(a) for a in values):
             return function(*args, **kwargs)
 
         def to_torch(value):
-            if isinstance(value, np.ndarray):
-                return torch.from_numpy(np.ascontiguousarray(value, dtype=np.float64))
-            if isinstance(value, (float, int)) and not isinstance(value, bool):
-                return torch.tensor(float(value), dtype=torch.float64)
+            if is_plain(value):
+                return torch.from_numpy(np.array(value, dtype=np.float64, order="C"))
             return value
 
         result = function(*(to_torch(a) for a in args), **{k: to_torch(v) for k, v in kwargs.items()})
@@ -68,7 +71,10 @@ def axis_angle_to_matrix(rotation_vectors):
 @_array_api
 def matrix_to_axis_angle(matrices):
     """(..., 3, 3) rotation matrices -> (..., 3) axis * angle, angle in [0, π]."""
-    return _tf.matrix_to_axis_angle(matrices)
+    vectors = _tf.matrix_to_axis_angle(matrices)
+    # pytorch_kinematics may answer an angle in (π, 2π): the same rotation the short way round.
+    angle = vectors.norm(dim=-1, keepdim=True)
+    return torch.where(angle > math.pi, vectors * (1 - 2 * math.pi / angle.clamp_min(1e-12)), vectors)
 
 
 @_array_api
@@ -86,7 +92,8 @@ def rotation_6d_to_matrix(six_d):
 @_array_api
 def matrix_to_quaternion(matrices):
     """(..., 3, 3) -> (..., 4) unit quaternions (w, x, y, z), w >= 0."""
-    return _tf.matrix_to_quaternion(matrices)
+    quaternions = _tf.matrix_to_quaternion(matrices)
+    return torch.where(quaternions[..., :1] < 0, -quaternions, quaternions)
 
 
 @_array_api

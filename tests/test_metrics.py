@@ -30,10 +30,12 @@ def test_end_mjd_against_a_loop():
 
 
 def naive_pskl(generated, reference, fps):
-    """The definition spelled out: explicit DFT sums, loops over features."""
+    """The definition spelled out: explicit DFT sums, loops over features; unequal lengths
+    cropped to their last common frames."""
     frames = min(len(m) for m in list(generated) + list(reference))
 
     def spectra(motions):
+        motions = [m[len(m) - frames :] for m in motions]
         accelerations = [(m[2:frames] - 2 * m[1 : frames - 1] + m[: frames - 2]) * fps**2 for m in motions]
         n = frames - 2
         features = accelerations[0].shape[1] * 3
@@ -75,13 +77,13 @@ def test_pskl_of_a_set_with_itself_is_zero_and_asymmetric_between_sets():
     assert abs(different.generated_to_reference - different.reference_to_generated) > 1e-3
 
 
-def test_pskl_crops_sets_of_different_length_to_their_first_common_frames():
+def test_pskl_crops_sets_of_different_length_to_their_last_common_frames():
     rng = np.random.default_rng(4)
     generated = np.cumsum(rng.normal(size=(3, 25, 2, 3)), axis=1)
     reference = [np.cumsum(rng.normal(size=(t, 2, 3)), axis=1) for t in (18, 22)]
     result = metrics.pskl_j(generated, reference)
     assert result.frames == 18
-    cropped = metrics.pskl_j(generated[:, :18], [r[:18] for r in reference])
+    cropped = metrics.pskl_j(generated[:, -18:], [r[-18:] for r in reference])
     assert result.generated_to_reference == cropped.generated_to_reference
     assert result.reference_to_generated == cropped.reference_to_generated
     assert result.generated_to_reference == pytest.approx(naive_pskl(generated, reference, FPS)[0], rel=1e-9)

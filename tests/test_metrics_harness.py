@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from pykin_grasp import metrics
 from pykin_grasp.metrics import harness
+from pykin_grasp.motion import BodyRef, MethodContext, Motion, get_method
 
 FPS = 30.0
 
@@ -47,17 +48,26 @@ def item_of(X, target, shape, object_name="box", object_pose=None):
         "X": X,
         "target_X": target,
         "shape": shape,
+        "joints": torch.zeros(len(X), 42, 3),
+        "body_backend": "anny",
         "object_name": object_name,
         "object_pose": np.eye(4) if object_pose is None else object_pose,
-        "table": np.full(3, np.nan),
+        "table": np.full(6, np.nan),
         "length": len(X),
     }
 
 
 def test_interp_runs_from_the_initial_to_the_target_pose_by_slerp(walk):
     bm, shape, X, target = walk
-    motion = harness.interp_method(X[0], target, None_scene(bm, shape), 11)
+    result = get_method("interp")(X[0], target, None_scene(bm, shape), 11)
+    assert isinstance(result, Motion) and set(result.timings) == {"interp"}
+    motion = result.X
     assert motion.shape == (11, X.shape[1])
+    # the Motion's joints are the body model's forward of its pose vectors
+    from pykin_grasp.body import Pose as _Pose
+
+    with torch.no_grad():
+        np.testing.assert_allclose(result.joints, bm.forward(_Pose.from_vector(motion, bm), shape).joints, atol=1e-5)
     from pykin_grasp.body import Pose
 
     start, end, mid = (Pose.from_vector(v, bm).rotation_matrices().double().numpy() for v in (X[0], target, motion[5]))
@@ -72,8 +82,8 @@ def test_interp_runs_from_the_initial_to_the_target_pose_by_slerp(walk):
 
 def test_interp_smooth_starts_and_stops_at_rest(walk):
     bm, shape, X, target = walk
-    plain = harness.interp_method(X[0], target, None_scene(bm, shape), 30)
-    eased = harness.interp_smooth_method(X[0], target, None_scene(bm, shape), 30)
+    plain = get_method("interp")(X[0], target, None_scene(bm, shape), 30).X
+    eased = get_method("interp+smooth")(X[0], target, None_scene(bm, shape), 30).X
     first_plain = (plain[1] - plain[0]).abs().max()
     first_eased = (eased[1] - eased[0]).abs().max()
     last_eased = (eased[-1] - eased[-2]).abs().max()
@@ -83,13 +93,13 @@ def test_interp_smooth_starts_and_stops_at_rest(walk):
 
 
 def None_scene(bm, shape):
-    return harness.EvaluationScene(bm, shape, "none", None, np.eye(4), np.full(3, np.nan))
+    return MethodContext(bm, BodyRef("anny", shape), bm.with_shape(shape))
 
 
 def test_table_one_columns_on_hand_made_sequences(walk):
     bm, shape, X, target = walk
     items = [item_of(X, target, shape), item_of(X[:15], target, shape)]
-    report = harness.evaluate(items, ["data", "interp", "interp+smooth"], bm, object_for=lambda name: None, progress=False)
+    report = harness.evaluate(items, ["data", "interp", "interp+smooth"], bm, object_for=lambda ref: None, progress=False)
     rows = {row.method: row for row in report.rows}
     # the data glides at 1 m/s: both feet slide, SKATING = 100 cm/s
     assert rows["data"].skating_cm_s == pytest.approx(100.0, rel=1e-3)
@@ -97,6 +107,7 @@ def test_table_one_columns_on_hand_made_sequences(walk):
     assert rows["data"].pskl_gen_data == pytest.approx(0.0, abs=1e-9)
     assert rows["data"].pskl_data_gen == pytest.approx(0.0, abs=1e-9)
     assert rows["data"].pskl_frames == 15  # the sequences are cropped to the shortest
+    assert set(rows["interp"].stage_s) == {"interp"} and rows["interp"].time_s == pytest.approx(rows["interp"].stage_s["interp"])
     # interpolation ends on the target; the data does not (its last frame lacks the elbow bend)
     assert rows["interp"].end_mjd_body_mm < 0.05 and rows["interp+smooth"].end_mjd_body_mm < 0.05
     from pykin_grasp.body import Pose
@@ -135,7 +146,7 @@ def test_inter_volume_of_an_object_placed_at_the_hand(walk):
     pose = np.eye(4)
     pose[:3, :3] = Rotation.from_euler("xyz", [10, 20, 30], degrees=True).as_matrix()
     pose[:3, 3] = hand.mean(axis=0) - pose[:3, :3] @ box.mesh.centroid
-    report = harness.evaluate([item_of(X, X[-1], shape, "box", pose)], "data", bm, object_for=lambda name: box, progress=False)
+    report = harness.evaluate([item_of(X, X[-1], shape, "box", pose)], "data", bm, object_for=lambda ref: box, progress=False)
     result = report.per_sequence["data"][0]
     world_box = box.mesh.copy().apply_transform(pose)
     direct = metrics.inter_volume(hand[None], bm.hand_faces.numpy(), geometry.Mesh(world_box.vertices, world_box.faces))
@@ -153,18 +164,18 @@ def test_custom_methods_plug_in_and_bad_output_is_caught(walk):
     def hold_still(initial_X, target_X, scene, length):
         return initial_X.repeat(length, 1)
 
-    report = harness.evaluate(items, hold_still, bm, object_for=lambda name: None, progress=False)
+    report = harness.evaluate(items, hold_still, bm, object_for=lambda ref: None, progress=False)
     assert report.rows[0].method == "hold_still" and report.rows[0].skating_cm_s == 0.0
     with pytest.raises(ValueError, match="must return"):
-        harness.evaluate(items, lambda a, b, s, n: a[None, :5].repeat(n, 1), bm, object_for=lambda name: None, progress=False)
+        harness.evaluate(items, lambda a, b, s, n: a[None, :5].repeat(n, 1), bm, object_for=lambda ref: None, progress=False)
     with pytest.raises(ValueError, match="NaN"):
-        harness.evaluate(items, lambda a, b, s, n: a.repeat(n, 1) * float("nan"), bm, object_for=lambda name: None, progress=False)
+        harness.evaluate(items, lambda a, b, s, n: a.repeat(n, 1) * float("nan"), bm, object_for=lambda ref: None, progress=False)
     with pytest.raises(ValueError, match="unknown method"):
         harness.evaluate(items, "no-such-method", bm, progress=False)
-    with pytest.raises(ValueError, match="lacks"):
+    with pytest.raises(ValueError, match="needs"):
         harness.evaluate([{"X": X}], "interp", bm, progress=False)
-    with pytest.raises(ValueError, match=r"T >= 2"):
-        harness.evaluate([item_of(X[:1], target, shape)], "interp", bm, object_for=lambda name: None, progress=False)
+    with pytest.raises(ValueError, match=r"at least 2 frames"):
+        harness.evaluate([item_of(X[:1], target, shape)], "interp", bm, object_for=lambda ref: None, progress=False)
     with pytest.raises(ValueError, match="at least one sequence"):
         harness.evaluate([], "interp", bm, progress=False)
 
@@ -188,9 +199,14 @@ def test_evaluate_command_on_a_dataset_written_in_the_project_format(walk, tmp_p
                 "contacts": np.ones((frames, 2), np.float32),
                 "bone_lengths": bone_lengths.numpy(),
                 "shape": shape.numpy(),
+                "body_backend": "anny",
+                "body_gender": "neutral",
                 "object_name": "mug",
+                "object_source": "procedural",
+                "object_seed": 0,
+                "object_mesh": "",
                 "object_pose": mug_pose.astype(np.float32),
-                "table": np.full(3, np.nan, np.float32),
+                "table": np.full(6, np.nan, np.float32),
                 "target_X": target.numpy(),
                 "seed": k,
                 "length": frames,
@@ -216,3 +232,53 @@ def test_evaluate_command_on_a_dataset_written_in_the_project_format(walk, tmp_p
         cli.main(["evaluate", "--data", str(tmp_path / "dataset"), "--method", "nope"])
     with pytest.raises(SystemExit, match="no index.json"):
         cli.main(["evaluate", "--data", str(tmp_path / "missing")])
+
+
+def test_each_sequence_is_measured_against_its_own_object_mesh(walk, tmp_path):
+    """A GRAB-style sequence whose object is called "mug" but is a box from a file must be
+    measured against that box, never against the procedural library's mug."""
+    import trimesh
+
+    from pykin_grasp import geometry, objects
+    from pykin_grasp.body import Pose
+
+    bm, shape, X, target = walk
+    with torch.no_grad():
+        hand = bm.forward(Pose.from_vector(X[-1], bm), shape).hand_vertices.double().numpy()
+    box_path = tmp_path / "mug.ply"
+    trimesh.creation.box(extents=[0.07, 0.07, 0.07]).export(box_path)
+    box = objects.load(box_path)
+    pose = np.eye(4)
+    pose[:3, 3] = hand.mean(axis=0) - box.mesh.centroid
+    item = item_of(X, X[-1], shape, "mug", pose) | {"object_source": "grab", "object_mesh": str(box_path)}
+    report = harness.evaluate([item], "data", bm, progress=False, exact=True)
+    world_box = box.mesh.copy().apply_transform(pose)
+    direct = metrics.inter_volume(hand[None], bm.hand_faces.numpy(), geometry.Mesh(world_box.vertices, world_box.faces))
+    result = report.per_sequence["data"][0]
+    assert result.exact_v1_cm3 == pytest.approx(direct.exact_v1_cm3, rel=1e-3) and result.exact_v1_cm3 > 1.0
+    mug = objects.load("mug")
+    world_mug = mug.mesh.copy().apply_transform(pose)
+    library = metrics.inter_volume(hand[None], bm.hand_faces.numpy(), geometry.Mesh(world_mug.vertices, world_mug.faces))
+    assert abs(library.exact_v1_cm3 - direct.exact_v1_cm3) > 0.5  # the two meshes really differ here
+    # a moved mesh file is found through objects_dir, and a missing one is a clear error
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    box_path.rename(moved / "mug.ply")
+    again = harness.evaluate([item], "data", bm, progress=False, objects_dir=moved, exact=True)
+    assert again.per_sequence["data"][0].exact_v1_cm3 == pytest.approx(result.exact_v1_cm3, rel=1e-6)
+    with pytest.raises(ValueError, match="--objects"):
+        harness.evaluate([item], "data", bm, progress=False)
+
+
+def test_pskl_crops_unequal_lengths_to_their_last_frames():
+    rng = np.random.default_rng(0)
+    long = rng.normal(size=(30, 4, 3))
+    short = rng.normal(size=(12, 4, 3))
+    reference = [rng.normal(size=(20, 4, 3)), rng.normal(size=(25, 4, 3))]
+    cropped = metrics.pskl_j([long, short], reference)
+    by_hand = metrics.pskl_j([long[-12:], short], [r[-12:] for r in reference])
+    assert cropped.frames == 12
+    assert cropped.generated_to_reference == pytest.approx(by_hand.generated_to_reference, rel=1e-12)
+    assert cropped.reference_to_generated == pytest.approx(by_hand.reference_to_generated, rel=1e-12)
+    first = metrics.pskl_j([long[:12], short], [r[:12] for r in reference])
+    assert first.generated_to_reference != pytest.approx(cropped.generated_to_reference, rel=1e-6)

@@ -6,7 +6,7 @@ arrays, plus the evaluation harness that prints Table I for any motion source.
     metrics.pskl_j(generated, reference, fps=30)                       # PSKL(gen->ref, ref->gen)
     metrics.inter_volume(hand_vertices, hand_faces, obj)               # InterVolume(v1/v5/v10 cm^3)
     metrics.skating(foot_joints, fps=30)                               # Skating(cm/s, ratio)
-    report = metrics.evaluate(sequences, "interp", body_model, object_for)
+    report = metrics.evaluate(motions_or_items, ["interp", "interp+smooth"])   # methods: pykin_grasp.motion
 """
 
 from pykin_grasp.metrics.contact import FingertipDistances, InterVolume, fingertip_distances, inter_volume
@@ -40,14 +40,12 @@ __all__ = [
     "jerk",
     "pskl_j",
     "skating",
-    "METHODS",
     "evaluate",
     "evaluate_dataset",
-    "register_method",
 ]
 
 # The harness needs torch and the body model: load it only when one of its names is used.
-_HARNESS_NAMES = ("METHODS", "evaluate", "evaluate_dataset", "register_method")
+_HARNESS_NAMES = ("evaluate", "evaluate_dataset")
 
 
 def __getattr__(name):

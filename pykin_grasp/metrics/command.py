@@ -19,9 +19,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--method",
         action="append",
         default=None,
-        help="method name, repeatable or comma-separated (built in: data, interp, interp+smooth); default all three",
+        help="method name, repeatable or comma-separated (pykin_grasp.motion.method_names(); built in: data, interp, interp+smooth); default those three",
     )
-    parser.add_argument("--body", default="anny", choices=("anny", "smplx"), help="body model of the data (default anny)")
+    parser.add_argument(
+        "--objects",
+        type=Path,
+        default=None,
+        help="folder holding the sequences' object mesh files (GRAB objects, your meshes) when they are not where the data recorded them",
+    )
     parser.add_argument("--limit", type=int, default=None, help="evaluate only the first N sequences")
     parser.add_argument("--pitch", type=float, default=0.005, help="voxel pitch of INTER-VOLUME, metres (default 0.005)")
     parser.add_argument("--no-exact", action="store_true", help="skip the exact (manifold3d) intersection volumes")
@@ -30,12 +35,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pykin_grasp.metrics.harness import METHODS, evaluate_dataset
+    from pykin_grasp.metrics.harness import evaluate_dataset
+    from pykin_grasp.motion import method_names
 
     names = [name.strip() for group in (args.method or ["data,interp,interp+smooth"]) for name in group.split(",") if name.strip()]
-    unknown = [name for name in names if name not in METHODS]
+    unknown = [name for name in names if name not in method_names()]
     if unknown:
-        raise SystemExit(f"pykin-grasp evaluate: unknown method(s) {unknown}; choose from {sorted(METHODS)}")
+        raise SystemExit(f"pykin-grasp evaluate: unknown method(s) {unknown}; choose from {method_names()}")
     if args.limit is not None and args.limit < 1:
         raise SystemExit("pykin-grasp evaluate: --limit must be >= 1")
     if not (args.data / "index.json").is_file():
@@ -44,8 +50,8 @@ def run(args: argparse.Namespace) -> int:
         args.data,
         args.split,
         names,
-        body=args.body,
         limit=args.limit,
+        objects_dir=args.objects,
         pitch=args.pitch,
         exact=not args.no_exact,
         progress=not args.no_progress,

@@ -71,7 +71,7 @@ class PSKL:
     """Power-spectrum KL divergence of joint accelerations (natural log, nats).
 
     generated_to_reference: KL(gen || ref); reference_to_generated: KL(ref || gen).
-    frames: the common length T both sets were cropped to (their first T frames).
+    frames: the common length T both sets were cropped to (their last T frames).
     """
 
     generated_to_reference: float
@@ -98,7 +98,7 @@ def _motion_set(name: str, motions) -> list[np.ndarray]:
 
 def _acceleration_spectra(motions: list[np.ndarray], frames: int, fps: float) -> np.ndarray:
     """(frames - 2, F) per-feature power spectra of the set's accelerations, normalised to sum 1."""
-    x = np.stack([m[:frames] for m in motions])  # (N, T, J, 3)
+    x = np.stack([m[len(m) - frames :] for m in motions])  # (N, T, J, 3), end-aligned
     acceleration = (x[:, 2:] - 2.0 * x[:, 1:-1] + x[:, :-2]) * fps**2
     features = acceleration.reshape(acceleration.shape[0], acceleration.shape[1], -1)  # (N, T-2, J*3)
     power = (np.abs(np.fft.fft(features, axis=1)) ** 2).sum(axis=0) + PSKL_EPSILON
@@ -117,7 +117,8 @@ def pskl_j(generated, reference, fps: float = 30.0) -> PSKL:
     removal); |FFT|^2 is summed over the set's sequences, 1e-8 added, and each feature's spectrum
     normalised to sum 1; KL(P||Q) = sum P ln(P/Q) per feature, then the mean over features.
     Sets (and sequences) of different lengths are compared on their common length: every motion
-    is cropped to its first T = min length frames.
+    is cropped to its last T = min length frames (end-aligned, so the reach and the grasp are
+    always inside); equal lengths give the paper's definition exactly.
 
     Args:
         generated: (N, T, J, 3) array or list of (T_i, J, 3) joint positions, metres.

@@ -156,12 +156,15 @@ def as_motion(result, context: MethodContext, target_X, name: str, seconds: floa
 
     ``result``: a Motion, or (length, D) pose vectors.
     """
+    pose_dim = int(torch.as_tensor(target_X).shape[-1])
     if isinstance(result, Motion):
+        if result.X.shape[1] != pose_dim:
+            raise ValueError(f"method {name!r} must return a Motion of (T, {pose_dim}) pose vectors, got {tuple(result.X.shape)}")
         return result if result.timings else result.with_timing(name, seconds)
     if not isinstance(result, torch.Tensor):
         result = torch.as_tensor(result)
-    if result.dim() != 2 or result.shape[0] < 2:
-        raise ValueError(f"method {name!r} must return a Motion or (T >= 2, D) pose vectors, got shape {tuple(result.shape)}")
+    if result.dim() != 2 or result.shape[0] < 2 or result.shape[1] != pose_dim:
+        raise ValueError(f"method {name!r} must return a Motion or (T >= 2, {pose_dim}) pose vectors, got shape {tuple(result.shape)}")
     if not torch.isfinite(result).all():
         raise ValueError(f"method {name!r} returned NaN/Inf pose vectors")
     return context.motion(result, target_X=target_X, timings={name: seconds}, info={"method": name})
