@@ -17,13 +17,14 @@ import copy
 
 import torch
 
-from pykin_grasp.body.model import ROLES, BodyModel, BodyOutput, Finger, RestSkeleton, ShapedBody
+from pykin_grasp.body.model import ROLES, BodyModel, BodyOutput, Finger, MeshVertices, RestSkeleton, ShapedBody
 from pykin_grasp.body.pose import Pose, matrix_to_rotation_6d, rotation_6d_to_matrix
 
 __all__ = [
     "load",
     "BodyModel",
     "BodyOutput",
+    "MeshVertices",
     "ShapedBody",
     "RestSkeleton",
     "Finger",

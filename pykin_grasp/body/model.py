@@ -85,6 +85,17 @@ class BodyOutput:
     joint_rotations: torch.Tensor | None = None
 
 
+@dataclass(frozen=True)
+class MeshVertices:
+    """Posed full-mesh vertices (all, or a chosen subset) and the posed heads of every bone.
+
+    vertices: (..., V', 3) metres. bone_heads: (..., N, 3) metres, in the rig's bone order.
+    """
+
+    vertices: torch.Tensor
+    bone_heads: torch.Tensor
+
+
 @dataclass
 class RestSkeleton:
     """Shape-dependent rest quantities of every bone (Bs = number of shapes).
@@ -619,22 +630,80 @@ class ShapedBody:
 
         all_vertices = None
         if vertices:
-            rotations_all, heads_all = kinematics.forward_kinematics(
-                model.levels, slot_rotations.index_select(0, model.slot_of_bone), spread(rest.offsets), root_position
-            )
-            transforms_all = kinematics.skinning_transforms(rotations_all, heads_all, heads_rest, rotation_offsets)
-            if self._mesh_rest is None:
-                self._mesh_rest = model._rest_vertices(self.shape, None)
-            if model.has_pose_correctives:
-                mesh_rest = model._pose_corrected(spread_batch_major(self._mesh_rest), None, rotations).movedim(-2, 0)
-            else:
-                mesh_rest = spread(self._mesh_rest)
-            all_vertices = kinematics.linear_blend_skinning(
-                mesh_rest, model.vertex_bone_weights, transforms_all
-            ).movedim(0, -2)
+            transforms_all, _ = self._mesh_skinning(slot_rotations, root_position, spread, heads_rest, rotation_offsets)
+            all_vertices = self._skin_mesh(rotations, transforms_all, None, spread, spread_batch_major)
         return BodyOutput(
             joints=joints, hand_vertices=hand_vertices, vertices=all_vertices, joint_rotations=joint_rotations
         )
+
+    def _mesh_skinning(self, slot_rotations, root_position, spread, heads_rest, rotation_offsets):
+        """(N, ..., 3, 4) skinning transforms and (N, ..., 3) posed heads of every bone."""
+        model = self.model
+        rotations_all, heads_all = kinematics.forward_kinematics(
+            model.levels, slot_rotations.index_select(0, model.slot_of_bone), spread(self.rest.offsets), root_position
+        )
+        return kinematics.skinning_transforms(rotations_all, heads_all, heads_rest, rotation_offsets), heads_all
+
+    def rest_vertices(self) -> torch.Tensor:
+        """(Bs, V, 3) the full mesh of each shape at the rest pose (identity rotations, transl 0), metres."""
+        if self._mesh_rest is None:
+            self._mesh_rest = self.model._rest_vertices(self.shape, None)
+        return self._mesh_rest
+
+    def _skin_mesh(self, rotations, transforms_all, vertex_ids, spread, spread_batch_major):
+        """(..., V', 3) posed full-mesh vertices (those of ``vertex_ids``, or all)."""
+        model = self.model
+        self.rest_vertices()
+        mesh_rest = self._mesh_rest if vertex_ids is None else self._mesh_rest[:, vertex_ids]
+        weights = model.vertex_bone_weights if vertex_ids is None else model.vertex_bone_weights[vertex_ids]
+        if model.has_pose_correctives:
+            mesh_rest = model._pose_corrected(spread_batch_major(mesh_rest), vertex_ids, rotations).movedim(-2, 0)
+        else:
+            mesh_rest = spread(mesh_rest)
+        return kinematics.linear_blend_skinning(mesh_rest, weights, transforms_all).movedim(0, -2)
+
+    def mesh_vertices(self, pose: Pose, vertex_ids: torch.Tensor | None = None) -> MeshVertices:
+        """Full-mesh vertices of some (or all) vertices, with every bone's posed head.
+
+        Posing only the vertices that matter (those near a table, say) skips most of the
+        skinning work, which dominates a full-mesh forward.
+
+        Args:
+            pose: a Pose (leading dims as `forward`), of the model's dtype/device.
+            vertex_ids: (V',) int64 indices into the full mesh, or None for all V.
+        Returns:
+            MeshVertices(vertices (..., V', 3), bone_heads (..., N, 3)), metres; the
+            vertices equal `forward(pose, vertices=True).vertices[..., vertex_ids, :]`.
+        """
+        model = self.model
+        model._check_pose(pose)
+        if vertex_ids is not None:
+            vertex_ids = torch.as_tensor(vertex_ids, dtype=torch.long, device=model.device).reshape(-1)
+            count = model.vertex_bone_weights.shape[0]
+            if len(vertex_ids) and (vertex_ids.min() < 0 or vertex_ids.max() >= count):
+                raise ValueError(f"vertex_ids must index the {count} mesh vertices")
+        rotations = pose.rotation_matrices()
+        batch_shape = pose.transl.shape[:-1]
+        shape_count = self.shape_count
+        extra = max(len(batch_shape) - 1, 0)
+
+        def spread(tensor: torch.Tensor) -> torch.Tensor:
+            tensor = tensor.movedim(1, 0)
+            tensor = tensor.reshape(tensor.shape[0], shape_count, *([1] * extra), *tensor.shape[2:])
+            return tensor[:, 0] if len(batch_shape) == 0 else tensor
+
+        def spread_batch_major(tensor: torch.Tensor) -> torch.Tensor:
+            tensor = tensor.reshape(shape_count, *([1] * extra), *tensor.shape[1:])
+            return tensor[0] if len(batch_shape) == 0 else tensor
+
+        identity = torch.eye(3, dtype=model.dtype, device=model.device).expand(1, *batch_shape, 3, 3)
+        slot_rotations = torch.cat([rotations.movedim(-3, 0), identity], dim=0)
+        heads_rest = spread(self.rest.heads)
+        rotation_offsets = None if self.rest.rotation_offsets is None else spread(self.rest.rotation_offsets)
+        root_position = pose.transl + heads_rest[0]
+        transforms_all, heads_all = self._mesh_skinning(slot_rotations, root_position, spread, heads_rest, rotation_offsets)
+        vertices = self._skin_mesh(rotations, transforms_all, vertex_ids, spread, spread_batch_major)
+        return MeshVertices(vertices=vertices, bone_heads=heads_all.movedim(0, -2))
 
 
 def _axis_angle_to_matrix(rotation_vectors: torch.Tensor) -> torch.Tensor:

@@ -22,6 +22,7 @@ import torch
 
 from pykin_grasp.metrics.contact import fingertip_distances, inter_volume
 from pykin_grasp.metrics.motion import bone_length_drift, end_mjd, foot_ground, jerk, pskl_j, skating
+from pykin_grasp.metrics.scene import TableCollider
 
 __all__ = [
     "EvaluationReport",
@@ -59,6 +60,8 @@ class SequenceResult:
     bone_drift_max_mm: float
     jerk_m_s3: float
     fingertip_distance_mm: list[float] | None
+    table_collision_share: float | None
+    table_depth_cm: float | None
     generate_s: float
     metrics_s: float
     stage_s: dict[str, float] = field(default_factory=dict)
@@ -89,6 +92,8 @@ class TableRow:
     bone_drift_mean_mm: float
     jerk_m_s3: float
     fingertip_abs_distance_mm: float
+    table_collision_share: float
+    table_max_depth_cm: float
     pskl_frames: int
     stage_s: dict[str, float] = field(default_factory=dict)
 
@@ -148,6 +153,7 @@ _EXTRA_COLUMNS = (
     ("bone drift (mm)", "bone_drift_mean_mm", "{:.3f}"),
     ("jerk (m/s3)", "jerk_m_s3", "{:.1f}"),
     ("fingertip dist. (mm)", "fingertip_abs_distance_mm", "{:.1f}"),
+    ("table coll. frames / depth (cm)", None, None),
     ("TIME per stage (s)", None, None),
     ("sequences", "sequences", "{}"),
 )
@@ -156,6 +162,8 @@ _EXTRA_COLUMNS = (
 def _cell(row: TableRow, attribute, pattern, title) -> str:
     if title.startswith("exact V1"):
         return "/".join(_number(v, "{:.2f}") for v in (row.exact_v1_cm3, row.exact_v5_cm3, row.exact_v10_cm3))
+    if title.startswith("table coll"):
+        return f"{_number(row.table_collision_share, '{:.3f}')}/{_number(row.table_max_depth_cm, '{:.2f}')}"
     if title.startswith("TIME per stage"):
         return " + ".join(f"{stage} {seconds:.4f}" for stage, seconds in row.stage_s.items()) or "-"
     if title.startswith("foot pen"):
@@ -212,14 +220,15 @@ def _world_to_object(points: np.ndarray, object_pose: np.ndarray) -> np.ndarray:
     return (points - translation) @ rotation  # R^T (p - t), row-vector form
 
 
-def _sequence_metrics(index, motion, context, target_joints, rest_foot_height, bone_lengths, pitch, exact):
+def _sequence_metrics(index, motion, context, target_joints, rest_foot_height, bone_lengths, collider, pitch, exact):
     """Every per-sequence metric of one generated Motion (posed with its context's body)."""
     from pykin_grasp.body import Pose
 
     started = time.perf_counter()
     bm = context.body_model
+    pose = Pose.from_vector(motion.X.to(bm.dtype), bm)
     with torch.no_grad():
-        output = context.shaped_body.forward(Pose.from_vector(motion.X.to(bm.dtype), bm))
+        output = context.shaped_body.forward(pose)
     joints = output.joints.double().numpy()
     hand_vertices = output.hand_vertices.double().numpy()
     mjd = end_mjd(joints[-1:], target_joints[None], bm.body_joints, bm.hand_joints)
@@ -234,6 +243,7 @@ def _sequence_metrics(index, motion, context, target_joints, rest_foot_height, b
         volume = inter_volume(hand_in_object, bm.hand_faces.numpy(), context.grasp_object, pitch=pitch, exact=exact)
         tip_ids = [finger.tip for finger in bm.fingers]
         tips = fingertip_distances(_world_to_object(joints[-1, tip_ids], context.object.pose), context.grasp_object)
+    table = None if collider is None else collider.collide(pose, joints, context.table)
     result = SequenceResult(
         index=index,
         object_name=context.object.name if context.object is not None else "",
@@ -254,6 +264,8 @@ def _sequence_metrics(index, motion, context, target_joints, rest_foot_height, b
         bone_drift_max_mm=drift.max_mm,
         jerk_m_s3=jerk_value,
         fingertip_distance_mm=None if tips is None else tips.per_finger_mm.tolist(),
+        table_collision_share=None if table is None else table.share,
+        table_depth_cm=None if table is None else table.max_depth_cm,
         generate_s=motion.total_time,
         metrics_s=time.perf_counter() - started,
         stage_s=dict(motion.timings),
@@ -264,6 +276,11 @@ def _sequence_metrics(index, motion, context, target_joints, rest_foot_height, b
 def _mean(values) -> float:
     values = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
     return float(np.mean(values)) if values else float("nan")
+
+
+def _max(values) -> float:
+    values = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    return float(np.max(values)) if values else float("nan")
 
 
 def _method_of(method) -> tuple[str, Callable]:
@@ -344,6 +361,7 @@ def evaluate(
         raise ValueError("sequences must hold at least one sequence")
     bodies: dict[tuple, Any] = {}
     object_cache: dict[tuple, Any] = {}
+    colliders: dict[tuple, TableCollider] = {}
 
     def body_of(ref):
         if body_model is not None:
@@ -388,14 +406,21 @@ def evaluate(
             standing = shaped.forward(bm.standing_pose(shape)).joints
             reference_joints = shaped.forward(reference.pose(bm)).joints.double().numpy()
         rest_foot_height = float(standing[list(bm.feet), 2].double().min())
-        prepared.append((index, reference, context, target_joints, rest_foot_height, bone_lengths, reference_joints))
+        collider = None
+        if reference.table is not None:
+            # Sequences that share a character (a target pose's starts) share its collider.
+            key = (id(bm), reference.body.shape.tobytes())
+            if key not in colliders:
+                colliders[key] = TableCollider(shaped)
+            collider = colliders[key]
+        prepared.append((index, reference, context, target_joints, rest_foot_height, bone_lengths, collider, reference_joints))
 
     reference_set = [p[-1] for p in prepared]
     rows, per_sequence = [], {}
     for name, method in named:
         results, generated_set = [], []
         bar = tqdm(prepared, desc=f"evaluate {name}", unit="seq", disable=not progress)
-        for index, reference, context, target_joints, rest_height, bone_lengths, _ in bar:
+        for index, reference, context, target_joints, rest_height, bone_lengths, collider, _ in bar:
             initial_X = reference.X[0].to(context.body_model.dtype)
             target_X = reference.target_X.to(context.body_model.dtype)
             started = time.perf_counter()
@@ -406,7 +431,7 @@ def evaluate(
                 motion = as_motion(result, context, target_X, name, seconds)
             except ValueError as error:
                 raise ValueError(f"sequence {index}: {error}") from error
-            result, joints = _sequence_metrics(index, motion, context, target_joints, rest_height, bone_lengths, pitch, exact)
+            result, joints = _sequence_metrics(index, motion, context, target_joints, rest_height, bone_lengths, collider, pitch, exact)
             results.append(result)
             generated_set.append(joints)
         pskl = pskl_j(generated_set, reference_set, fps=prepared[0][1].fps)
@@ -435,6 +460,8 @@ def evaluate(
                 fingertip_abs_distance_mm=_mean(
                     float(np.mean(np.abs(r.fingertip_distance_mm))) if r.fingertip_distance_mm else None for r in results
                 ),
+                table_collision_share=_mean(r.table_collision_share for r in results),
+                table_max_depth_cm=_max(r.table_depth_cm for r in results),
                 pskl_frames=pskl.frames,
                 stage_s=_stage_means(results),
             )

@@ -1,0 +1,147 @@
+"""The body against the scene: does the whole body mesh cut into the table, and how deep.
+
+The paper measures only the hand against the object; a walk-and-reach can still push the thighs
+into the table's edge or sweep an arm through its corner. Per frame, the posed body mesh is
+tested against the table's box with python-fcl (a BVH model of the body triangles near the
+table, the box as an ``fcl.Box`` at the table's pose): in collision or not, and fcl's
+penetration depth.
+
+Posing the full mesh (13.7k vertices for Anny) every frame costs ten times the rest of the
+metric suite, so only what can touch the table is posed: a frame is looked at only if some
+joint is within reach of the box (each joint's reach = the farthest rest vertex that has it as
+its nearest joint, plus a margin), and then only the vertices of the joints within reach.
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+__all__ = ["TableCollision", "TableCollider"]
+
+# Skinning moves a vertex a little relative to its nearest joint; this margin (m) covers that and
+# the triangles' edge length, so that a triangle crossing the box always has all its vertices posed.
+REACH_MARGIN_M = 0.06
+_NEAREST_JOINT: "weakref.WeakKeyDictionary[object, np.ndarray]" = weakref.WeakKeyDictionary()
+
+
+@dataclass(frozen=True)
+class TableCollision:
+    """Body-table collision of one motion.
+
+    in_collision: (T,) bool, the body mesh intersects the table box in that frame.
+    depth_m: (T,) penetration depth per frame, metres (0 where clear): the deepest body vertex
+        inside the box among the triangles fcl finds in collision (fcl's own depth where a box
+        edge crosses a triangle with no vertex inside).
+    share: fraction of frames in collision, in [0, 1].
+    max_depth_cm: the worst depth over the motion, cm (0 if never in collision).
+    frames_posed: frames whose mesh had to be posed (the rest were clear by their joints).
+    """
+
+    in_collision: np.ndarray
+    depth_m: np.ndarray
+    share: float
+    max_depth_cm: float
+    frames_posed: int
+
+
+def _box_signed_distance(points: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Signed distance (negative inside) of points (..., 3) in the box's frame to the box."""
+    excess = np.abs(points) - half
+    outside = np.linalg.norm(np.maximum(excess, 0.0), axis=-1)
+    return outside + np.minimum(excess.max(axis=-1), 0.0)
+
+
+class TableCollider:
+    """Tests one character's posed body against tables; build once per character (shape).
+
+    Args:
+        shaped_body: ``body_model.with_shape(shape)`` of a single shape.
+    """
+
+    def __init__(self, shaped_body) -> None:
+        import fcl  # python-fcl: imported where used
+
+        self._fcl = fcl
+        self.shaped_body = shaped_body
+        model = shaped_body.model
+        self.faces = model.faces.cpu().numpy().astype(np.int32)
+        with torch.no_grad():
+            rest_vertices = shaped_body.rest_vertices()[0].double().cpu().numpy()
+            rest_joints = shaped_body.forward(model.rest_pose()).joints.double().cpu().numpy().reshape(-1, 3)
+        # Which joint each vertex belongs to barely changes with the shape: found once per model.
+        nearest = _NEAREST_JOINT.get(model)
+        if nearest is None:
+            nearest = torch.cdist(torch.from_numpy(rest_vertices), torch.from_numpy(rest_joints)).argmin(dim=1).numpy()
+            _NEAREST_JOINT[model] = nearest
+        self.nearest_joint = nearest  # (V,)
+        distance = np.linalg.norm(rest_vertices - rest_joints[nearest], axis=1)
+        reach = np.zeros(len(rest_joints))
+        np.maximum.at(reach, nearest, distance)
+        self.joint_reach = reach + REACH_MARGIN_M  # (J,)
+
+    def collide(self, pose, joints: np.ndarray, table) -> TableCollision:
+        """Collision of the posed body with ``table`` in every frame.
+
+        Args:
+            pose: ``body.Pose`` with leading dim (T,) of the shaped body's model.
+            joints: (T, J, 3) the same frames' joints (the forward the caller already has), metres.
+            table: an ``objects.Table`` (a solid box from the ground to its top).
+        """
+        fcl = self._fcl
+        joints = np.asarray(joints, dtype=np.float64)
+        frames = len(joints)
+        transform = table.transform()
+        rotation, centre = transform[:3, :3], transform[:3, 3]
+        half = table.half_extents()
+        joint_distance = _box_signed_distance((joints - centre) @ rotation, half)  # (T, J)
+        near_joints = joint_distance < self.joint_reach[None]
+        candidates = np.flatnonzero(near_joints.any(axis=1))
+        in_collision = np.zeros(frames, dtype=bool)
+        depth = np.zeros(frames)
+        if len(candidates):
+            near_vertex = near_joints[candidates][:, self.nearest_joint]  # (C, V)
+            vertex_ids = np.flatnonzero(near_vertex.any(axis=0))
+            with torch.no_grad():
+                posed = self.shaped_body.mesh_vertices(pose[torch.as_tensor(candidates)], torch.as_tensor(vertex_ids)).vertices
+            posed = posed.double().cpu().numpy()
+            slot = np.full(len(self.nearest_joint), -1)
+            slot[vertex_ids] = np.arange(len(vertex_ids))
+            face_slots = slot[self.faces]
+            faces = face_slots[(face_slots >= 0).all(axis=1)]
+            box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
+            for row, frame in enumerate(candidates):
+                vertices = posed[row]
+                # Only triangles with a vertex within an edge's length of the box can meet it.
+                local = _box_signed_distance((vertices - centre) @ rotation, half)
+                keep = faces[(local[faces] < REACH_MARGIN_M).any(axis=1)]
+                if not len(keep):
+                    continue
+                mesh = fcl.BVHModel()
+                mesh.beginModel(len(vertices), len(keep))
+                mesh.addSubModel(vertices, keep)
+                mesh.endModel()
+                request = fcl.CollisionRequest(
+                    num_max_contacts=len(keep), enable_contact=True, gjk_solver_type=fcl.GJKSolverType.GST_INDEP
+                )
+                result = fcl.CollisionResult()
+                if fcl.collide(fcl.CollisionObject(mesh, fcl.Transform()), box, request, result):
+                    in_collision[frame] = True
+                    # fcl's depth is per triangle (the translation that frees the whole triangle):
+                    # up to a triangle's size more than the deepest point. Take the deepest vertex
+                    # of the triangles it found instead, and its own depth for crossings with no
+                    # vertex inside (a box edge through a triangle).
+                    touching = keep[[contact.b1 for contact in result.contacts]]
+                    deepest_vertex = float(-local[touching].min())
+                    fcl_depth = max(abs(contact.penetration_depth) for contact in result.contacts)
+                    depth[frame] = deepest_vertex if deepest_vertex > 0 else min(fcl_depth, REACH_MARGIN_M)
+        return TableCollision(
+            in_collision=in_collision,
+            depth_m=depth,
+            share=float(in_collision.mean()),
+            max_depth_cm=float(depth.max() * 100.0) if frames else 0.0,
+            frames_posed=int(len(candidates)),
+        )

@@ -1,0 +1,94 @@
+"""Body-table collision (python-fcl) against an independent check: the signed distance of every
+posed body vertex to the table box, computed here from the full-mesh forward."""
+
+import numpy as np
+import pytest
+import torch
+
+from pykin_grasp.body import Pose
+from pykin_grasp.metrics.scene import TableCollider
+from pykin_grasp.objects import Table
+
+
+def vertex_depths(bm, shape, X, table):
+    """Per frame the smallest signed distance (m, negative inside) of a body vertex to the box."""
+    with torch.no_grad():
+        vertices = bm.forward(Pose.from_vector(X, bm), shape, vertices=True).vertices.double().numpy()
+    transform = table.transform()
+    local = (vertices - transform[:3, 3]) @ transform[:3, :3]
+    excess = np.abs(local) - table.half_extents()
+    sdf = np.linalg.norm(np.maximum(excess, 0), axis=-1) + np.minimum(excess.max(-1), 0)
+    return sdf.min(axis=1)
+
+
+@pytest.fixture(scope="module")
+def approach(anny_body):
+    """The standing character gliding 0.6 m forwards (-y, its facing) in 24 frames into a
+    0.75 m table whose near edge its front reaches after about two thirds of the way."""
+    bm = anny_body
+    shape = bm.default_shape().reshape(-1)
+    X = bm.standing_pose(shape).to_vector().repeat(24, 1).clone()
+    X[:, 1] -= torch.linspace(0.0, 0.6, 24)
+    with torch.no_grad():
+        start = bm.forward(Pose.from_vector(X[0], bm), shape, vertices=True).vertices
+    front = float(start[:, 1].min())  # the body's most forward point at the start
+    table = Table(height=0.75, size=(1.2, 0.6), center=(0.0, front - 0.45 - 0.3), yaw=0.2)
+    return bm, shape, X, table
+
+
+def test_walking_into_a_table_is_caught_on_the_right_frames_with_the_right_depth(approach):
+    bm, shape, X, table = approach
+    shaped = bm.with_shape(shape)
+    with torch.no_grad():
+        joints = shaped.forward(Pose.from_vector(X, bm)).joints.double().numpy()
+    result = TableCollider(shaped).collide(Pose.from_vector(X, bm), joints, table)
+    reference = vertex_depths(bm, shape, X, table)
+    inside = reference < -0.002
+    clear = reference > 0.015  # a vertex-free crossing needs a vertex within a triangle's size
+    assert inside.sum() >= 4 and clear.sum() >= 4  # the motion really goes from clear to inside
+    assert result.in_collision[inside].all() and not result.in_collision[clear].any()
+    np.testing.assert_allclose(result.depth_m[inside], -reference[inside], atol=0.002)
+    assert result.share == pytest.approx(result.in_collision.mean())
+    assert result.max_depth_cm == pytest.approx(100 * result.depth_m.max())
+    assert result.frames_posed < len(X)  # the far frames were cleared by their joints alone
+
+
+def test_a_motion_clear_of_the_table_reports_zero(approach):
+    bm, shape, X, table = approach
+    shaped = bm.with_shape(shape)
+    clear = X[:6]
+    with torch.no_grad():
+        joints = shaped.forward(Pose.from_vector(clear, bm)).joints.double().numpy()
+    assert vertex_depths(bm, shape, clear, table).min() > 0.1
+    result = TableCollider(shaped).collide(Pose.from_vector(clear, bm), joints, table)
+    assert result.share == 0.0 and result.max_depth_cm == 0.0 and not result.in_collision.any()
+    assert result.frames_posed == 0
+
+
+def test_the_harness_reports_the_table_columns(approach):
+    from pykin_grasp.metrics import harness
+    from pykin_grasp.motion import table_to_array
+
+    bm, shape, X, table = approach
+    item = {
+        "X": X,
+        "joints": torch.zeros(len(X), 42, 3),
+        "target_X": X[-1],
+        "shape": shape,
+        "body_backend": "anny",
+        "object_name": "mug",
+        "object_pose": np.eye(4),
+        "table": table_to_array(table),
+        "length": len(X),
+    }
+    no_table = item | {"table": np.full(6, np.nan)}
+    report = harness.evaluate([item, no_table], "data", bm, object_for=lambda ref: None, progress=False)
+    results = report.per_sequence["data"]
+    reference = vertex_depths(bm, shape, X, table)
+    assert results[0].table_collision_share == pytest.approx((reference < 0).mean(), abs=1.5 / len(X))
+    assert results[0].table_depth_cm == pytest.approx(-100 * reference.min(), abs=0.2)
+    assert results[1].table_collision_share is None and results[1].table_depth_cm is None
+    row = report.rows[0]
+    assert row.table_collision_share == pytest.approx(results[0].table_collision_share)
+    assert row.table_max_depth_cm == pytest.approx(results[0].table_depth_cm)
+    assert "table coll. frames / depth (cm)" in str(report)
