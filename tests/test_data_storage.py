@@ -26,14 +26,23 @@ def random_sequence(seed: int) -> dict:
     name = OBJECTS[seed % len(OBJECTS)]
     pose = np.eye(4, dtype=np.float32)
     pose[:3, 3] = rng.uniform(-1, 1, 3)
-    table = np.full(3, np.nan, np.float32) if seed % 3 == 0 else np.array([0.7, 1.2, 0.8], np.float32)
+    table = np.full(6, np.nan, np.float32) if seed % 3 == 0 else np.array([0.7, 1.2, 0.8, *rng.uniform(-1, 1, 2), rng.uniform(-3, 3)], np.float32)
+    # Hand-made items of format version 2: the three object sources, both body backends.
+    source = ("procedural", "grab", "file")[seed % 3]
+    mesh = {"procedural": "", "grab": f"/data/GRAB/tools/object_meshes/contact_meshes/{name}.ply", "file": f"meshes/{name}_{seed}.obj"}[source]
+    backend, gender = ("anny", "neutral") if seed % 2 == 0 else ("smplx", ("male", "female", "neutral")[seed % 3])
     return {
         "X": X,
         "joints": rng.standard_normal((T, J, 3)).astype(np.float32),
         "contacts": (rng.random((T, 2)) > 0.5).astype(np.float32),
         "bone_lengths": rng.uniform(0.1, 0.5, K).astype(np.float32),
         "shape": rng.standard_normal(S).astype(np.float32),
+        "body_backend": backend,
+        "body_gender": gender,
         "object_name": name,
+        "object_source": source,
+        "object_seed": int(rng.integers(0, 2**31)),
+        "object_mesh": mesh,
         "object_pose": pose,
         "table": table,
         "target_X": X[-1].copy(),
@@ -77,8 +86,15 @@ def test_round_trip_is_exact_and_items_are_tensors(tmp_path):
             assert item[key].dtype == torch.float32
             np.testing.assert_array_equal(item[key].numpy(), sequence[key])
         np.testing.assert_array_equal(item["table"].numpy(), sequence["table"])  # NaNs survive
-        assert item["object_name"] == sequence["object_name"] and item["split"] == sequence["split"]
+        assert item["table"].shape == (6,)
+        for key in ("body_backend", "body_gender", "object_name", "object_source", "object_mesh", "split"):
+            assert type(item[key]) is str and item[key] == sequence[key]
+        for key in ("seed", "object_seed"):
+            assert item[key].dtype == torch.int64 and int(item[key]) == sequence[key]
         assert int(item["length"]) == sequence["length"] == item["X"].shape[0]
+    assert {s["object_source"] for s in written} == {"procedural", "grab", "file"}
+    assert {s["body_backend"] for s in written} == {"anny", "smplx"}
+    assert data.load_index(tmp_path / "ds") and json.loads((tmp_path / "ds" / "index.json").read_text())["version"] == 2
 
 
 def test_shards_are_memory_mapped_and_opened_lazily(tmp_path):
@@ -133,7 +149,10 @@ def test_collate_pads_with_a_mask(tmp_path):
         assert torch.equal(batch["X"][b, : lengths[b]], item["X"])
         assert torch.all(batch["X"][b, lengths[b] :] == 0)
     assert batch["target_X"].shape == (6, D) and batch["seed"].dtype == torch.int64
-    assert batch["object_name"] == [item["object_name"] for item in items]
+    assert batch["table"].shape == (6, 6) and batch["object_seed"].shape == (6,) and batch["object_seed"].dtype == torch.int64
+    assert batch["object_seed"].tolist() == [int(item["object_seed"]) for item in items]
+    for key in ("body_backend", "body_gender", "object_name", "object_source", "object_mesh", "split"):
+        assert batch[key] == [item[key] for item in items]
     loader = torch.utils.data.DataLoader(dataset, batch_size=4, collate_fn=data.collate_sequences)
     assert [b["X"].shape[0] for b in loader] == [4, 2]
     with pytest.raises(ValueError, match="at least one"):
@@ -192,7 +211,17 @@ def test_workers_make_the_same_dataset(tmp_path):
         ("joints", np.zeros((4, J, 3), np.float32), r"'joints' must have shape"),
         ("contacts", np.full((5, 2), 2.0, np.float32), r"'contacts' must lie in \[0, 1\]"),
         ("bone_lengths", np.full(K, np.nan, np.float32), r"'bone_lengths' contains NaN"),
-        ("table", np.array([0.7, np.nan, 1.0], np.float32), r"'table' must be"),
+        ("table", np.array([0.7, np.nan, 1.0, 0, 0, 0], np.float32), r"'table' must be \(height, size_x, size_y, center_x, center_y, yaw\)"),
+        ("table", np.array([0.7, 1.2, 0.8], np.float32), r"'table' must have shape \(6,\)"),
+        ("table", np.array([0.7, -1.2, 0.8, 0, 0, 0], np.float32), r"'table' must be .* positive height and sizes"),
+        ("body_backend", "mano", r"'body_backend' must be one of \('anny', 'smplx'\)"),
+        ("body_gender", "other", r"'body_gender' must be one of \('neutral', 'male', 'female'\)"),
+        ("body_gender", None, r"'body_gender' must be a str"),
+        ("object_source", "web", r"'object_source' must be one of \('procedural', 'grab', 'file'\)"),
+        ("object_seed", -3, r"'object_seed' must be >= 0"),
+        ("object_seed", "7", r"'object_seed' must be an int"),
+        ("object_mesh", "mug.ply", r"'object_mesh' must be '' for a procedural object"),
+        ("object_mesh", 3, r"'object_mesh' must be a str"),
         ("object_pose", np.ones((4, 4), np.float32), r"'object_pose' must be a rigid"),
         ("length", 4, r"'length' \(4\) must equal"),
         ("seed", 1.5, r"'seed' must be an int"),
@@ -274,3 +303,75 @@ def test_dataloader_workers_read_their_own_memory_maps(tmp_path):
     loader = torch.utils.data.DataLoader(dataset, batch_size=4, num_workers=1, collate_fn=data.collate_sequences)
     seeds = sorted(int(seed) for batch in loader for seed in batch["seed"])
     assert seeds == list(range(10))
+
+
+def test_a_mesh_object_must_name_its_file_and_the_names_match_the_library(tmp_path):
+    from pykin_grasp import body, motion
+
+    sequence = random_sequence(1)
+    assert sequence["object_source"] == "grab"
+    sequence["object_mesh"] = ""
+    with pytest.raises(ValueError, match=r"'object_mesh' must name the mesh file of a 'grab' object"):
+        data.write_shard(tmp_path, 0, [sequence])
+    # data.format repeats these names so that it needs numpy only; they must stay the library's.
+    from pykin_grasp.data import format as fmt
+
+    assert fmt.BODY_BACKENDS == body.BACKENDS and fmt.OBJECT_SOURCES == motion.OBJECT_SOURCES
+
+
+def test_motion_from_a_dataset_item_gives_back_body_object_and_table(tmp_path):
+    from pykin_grasp.motion import BodyRef, Motion, ObjectRef, table_from_array, table_to_array
+    from pykin_grasp.objects import Table
+
+    written = [random_sequence(seed) for seed in range(6)]
+    data.write_dataset(tmp_path / "ds", written, shard_size=4)
+    back = read_all(tmp_path / "ds")
+    for sequence in written:
+        item = back[sequence["seed"]]
+        motion = Motion.from_item(item)
+        expected_body = BodyRef(backend=sequence["body_backend"], gender=sequence["body_gender"], shape=sequence["shape"])
+        assert motion.body == expected_body
+        expected_object = ObjectRef(
+            name=sequence["object_name"],
+            source=sequence["object_source"],
+            seed=sequence["object_seed"],
+            mesh_path=sequence["object_mesh"] or None,
+            pose=sequence["object_pose"].astype(np.float64),
+        )
+        assert motion.object == expected_object and motion.object.key() == expected_object.key()
+        if np.isnan(sequence["table"]).all():
+            assert motion.table is None
+        else:
+            assert isinstance(motion.table, Table)
+            np.testing.assert_allclose(table_to_array(motion.table), sequence["table"], rtol=1e-6)
+            assert table_to_array(table_from_array(sequence["table"])).tolist() == sequence["table"].tolist()
+        torch.testing.assert_close(motion.X, torch.from_numpy(sequence["X"]), rtol=0, atol=0)
+        assert motion.info["seed"] == sequence["seed"] and motion.info["split"] == sequence["split"]
+        # And back: the motion's item is the stored sequence again.
+        again = motion.to_item(bone_lengths=sequence["bone_lengths"])
+        checked = data.check_sequence(again)
+        for key in ("body_backend", "body_gender", "object_name", "object_source", "object_seed", "object_mesh", "seed", "split"):
+            assert checked[key] == sequence[key]
+        np.testing.assert_array_equal(checked["table"], sequence["table"])
+
+
+def test_a_dataset_of_format_version_1_names_the_command_that_rebuilds_it(tmp_path):
+    data.build_dataset(tmp_path / "proc", RandomSource(), n=3, seed=5, shard_size=2, progress=False)
+    index_path = tmp_path / "proc" / "index.json"
+    index = json.loads(index_path.read_text())
+    assert index["version"] == storage.FORMAT_VERSION == 2
+    index["version"] = 1
+    index["run"]["source"] = {"kind": "procedural", "version": 1, "settings": {"body": "smplx", "model_path": "/models", "starts_per_target": 4}}
+    index_path.write_text(json.dumps(index))
+    expected = r"dataset format version 1, but this pykin-grasp reads version 2.*rebuild it: pykin-grasp make-dataset --out <new folder> --n 3 --seed 5 --shard-size 2 --body smplx --model-path /models --starts-per-target 4"
+    with pytest.raises(ValueError, match=expected):
+        data.GraspMotionDataset(tmp_path / "proc", "all")
+    with pytest.raises(ValueError, match=expected):
+        data.build_dataset(tmp_path / "proc", RandomSource(), n=3, seed=5, shard_size=2, resume=True, progress=False)
+    data.write_dataset(tmp_path / "grab", [random_sequence(1)], run={"source": {"kind": "grab", "root": "/data/GRAB"}})
+    index_path = tmp_path / "grab" / "index.json"
+    index = json.loads(index_path.read_text())
+    del index["version"]
+    index_path.write_text(json.dumps(index))
+    with pytest.raises(ValueError, match=r"version None.*rebuild it: pykin_grasp\.data\.convert_grab\('/data/GRAB', <new folder>"):
+        data.load_index(tmp_path / "grab")

@@ -15,10 +15,10 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from .format import PER_FRAME_KEYS, PER_SEQUENCE_ARRAY_KEYS, SPLITS, SequenceDims
+from .format import INT_KEYS, PER_FRAME_KEYS, PER_SEQUENCE_ARRAY_KEYS, SPLITS, STRING_KEYS, SequenceDims
 from .storage import DatasetIndex, load_index
 
-_ARRAY_FILES = PER_FRAME_KEYS + PER_SEQUENCE_ARRAY_KEYS + ("offsets", "seed", "length", "object_name", "split")
+_ARRAY_FILES = PER_FRAME_KEYS + PER_SEQUENCE_ARRAY_KEYS + ("offsets",) + INT_KEYS + STRING_KEYS
 
 
 class GraspMotionDataset(torch.utils.data.Dataset):
@@ -29,9 +29,11 @@ class GraspMotionDataset(torch.utils.data.Dataset):
         split: ``"train"``, ``"val"``, ``"test"``, or ``"all"``.
 
     Items are dicts (see ``data.format``): ``X`` (T, D), ``joints`` (T, J, 3), ``contacts`` (T, 2),
-    ``bone_lengths`` (K,), ``shape`` (S,), ``object_pose`` (4, 4), ``table`` (3,), ``target_X`` (D,)
-    as float32 tensors; ``seed`` and ``length`` as int64 0-d tensors; ``object_name`` and ``split``
-    as str. Use ``collate_sequences`` to batch them.
+    ``bone_lengths`` (K,), ``shape`` (S,), ``object_pose`` (4, 4), ``table`` (6,), ``target_X`` (D,)
+    as float32 tensors; ``seed``, ``length`` and ``object_seed`` as int64 0-d tensors;
+    ``body_backend``, ``body_gender``, ``object_name``, ``object_source``, ``object_mesh`` and
+    ``split`` as str. ``motion.Motion.from_item(item)`` makes a ``Motion`` of one; use
+    ``collate_sequences`` to batch them.
     """
 
     def __init__(self, root: str | os.PathLike, split: str = "train") -> None:
@@ -85,10 +87,9 @@ class GraspMotionDataset(torch.utils.data.Dataset):
         # np.array copies out of the read-only memory map, so the tensors own writable memory.
         item: dict[str, Any] = {key: torch.from_numpy(np.array(arrays[key][start:stop])) for key in PER_FRAME_KEYS}
         item |= {key: torch.from_numpy(np.array(arrays[key][j])) for key in PER_SEQUENCE_ARRAY_KEYS}
-        item["seed"] = torch.tensor(int(arrays["seed"][j]), dtype=torch.int64)
+        item |= {key: torch.tensor(int(arrays[key][j]), dtype=torch.int64) for key in INT_KEYS}
         item["length"] = torch.tensor(stop - start, dtype=torch.int64)
-        item["object_name"] = str(arrays["object_name"][j])
-        item["split"] = str(arrays["split"][j])
+        item |= {key: str(arrays[key][j]) for key in STRING_KEYS}
         return item
 
     def __getstate__(self) -> dict[str, Any]:
@@ -107,8 +108,9 @@ def collate_sequences(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
     Returns:
         dict with ``X`` (B, T, D), ``joints`` (B, T, J, 3), ``contacts`` (B, T, 2) padded to the
         longest T; ``mask`` (B, T) bool, True on real frames; ``length`` (B,) int64; the
-        per-sequence arrays stacked to (B, ...); ``seed`` (B,) int64; ``object_name`` and
-        ``split`` as lists of str.
+        per-sequence arrays stacked to (B, ...) (``table`` (B, 6)); ``seed`` and ``object_seed``
+        (B,) int64; ``body_backend``, ``body_gender``, ``object_name``, ``object_source``,
+        ``object_mesh`` and ``split`` as lists of str.
     """
     if len(items) == 0:
         raise ValueError("collate_sequences needs at least one item")
@@ -125,7 +127,9 @@ def collate_sequences(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
     batch["length"] = lengths
     for key in PER_SEQUENCE_ARRAY_KEYS:
         batch[key] = torch.stack([item[key] for item in items])
-    batch["seed"] = torch.stack([torch.as_tensor(item["seed"], dtype=torch.int64) for item in items])
-    batch["object_name"] = [item["object_name"] for item in items]
-    batch["split"] = [item["split"] for item in items]
+    for key in INT_KEYS:
+        if key != "length":
+            batch[key] = torch.stack([torch.as_tensor(item[key], dtype=torch.int64) for item in items])
+    for key in STRING_KEYS:
+        batch[key] = [str(item[key]) for item in items]
     return batch

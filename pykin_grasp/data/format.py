@@ -12,14 +12,30 @@ key                shape / type        meaning
 ``contacts``       (T, 2) float32      foot-contact labels (left, right), 1 = planted
 ``bone_lengths``   (K,) float32        the skeleton code k of the character, metres
 ``shape``          (S,) float32        the body model's shape parameters
+``body_backend``   str                 the body model: ``"anny"`` or ``"smplx"``
+``body_gender``    str                 ``"neutral"``, ``"male"`` or ``"female"`` (the SMPL-X file;
+                                       Anny is ``"neutral"``)
 ``object_name``    str                 which object is grasped
-``object_pose``    (4, 4) float32      object-to-world transform (column-vector convention)
-``table``          (3,) float32        (height, size_x, size_y) in metres, or all NaN if none
+``object_source``  str                 ``"procedural"`` (the object library), ``"grab"`` (a GRAB
+                                       mesh) or ``"file"`` (any mesh file)
+``object_seed``    int >= 0            the library variant seed (procedural), else the seed of
+                                       the file's surface samples (``objects.load(path, seed)``)
+``object_mesh``    str                 the mesh file (grab / file): absolute, or relative to the
+                                       folder of the dataset's objects; ``""`` for procedural
+``object_pose``    (4, 4) float32      object-to-world transform (column-vector convention) of
+                                       the object in its ``objects.load`` frame
+``table``          (6,) float32        (height, size_x, size_y, center_x, center_y, yaw) in metres
+                                       and radians, all NaN if none
+                                       (``motion.table_to_array`` / ``table_from_array``)
 ``target_X``       (D,) float32        the target grasp pose (``X[-1]`` in our data)
 ``seed``           int                 the seed the sequence was made from (drives the split)
 ``length``         int                 T, the number of frames (30 fps)
 ``split``          str                 ``"train"``, ``"val"`` or ``"test"``
 =================  ==================  =====================================================
+
+Every sequence starts in the canonical start frame (``DESIGN.md``): the root above the origin
+at heading ψ = 0, i.e. facing −Y. ``motion.Motion.from_item`` turns an item into a ``Motion``
+(body ref, object ref, table).
 """
 
 from __future__ import annotations
@@ -33,8 +49,16 @@ FPS = 30
 SPLITS = ("train", "val", "test")
 PER_FRAME_KEYS = ("X", "joints", "contacts")
 PER_SEQUENCE_ARRAY_KEYS = ("bone_lengths", "shape", "object_pose", "table", "target_X")
-SCALAR_KEYS = ("seed", "length", "object_name", "split")
+INT_KEYS = ("seed", "length", "object_seed")
+STRING_KEYS = ("body_backend", "body_gender", "object_name", "object_source", "object_mesh", "split")
+SCALAR_KEYS = INT_KEYS + STRING_KEYS
 SEQUENCE_KEYS = PER_FRAME_KEYS + PER_SEQUENCE_ARRAY_KEYS + SCALAR_KEYS
+TABLE_SIZE = 6  # (height, size_x, size_y, center_x, center_y, yaw): motion.table_to_array
+# The same names as body.BACKENDS and motion.OBJECT_SOURCES (tests check it); repeated here so
+# that this module needs numpy only.
+BODY_BACKENDS = ("anny", "smplx")
+BODY_GENDERS = ("neutral", "male", "female")
+OBJECT_SOURCES = ("procedural", "grab", "file")
 
 
 @dataclass(frozen=True)
@@ -122,7 +146,7 @@ def check_sequence(sequence: Mapping[str, Any], dims: SequenceDims | None = None
         "bone_lengths": _float_array(sequence, "bone_lengths", (K,), where),
         "shape": _float_array(sequence, "shape", (S,), where),
         "object_pose": _float_array(sequence, "object_pose", (4, 4), where),
-        "table": _float_array(sequence, "table", (3,), where),
+        "table": _float_array(sequence, "table", (TABLE_SIZE,), where),
         "target_X": _float_array(sequence, "target_X", (X.shape[1],), where),
     }
     if T < 2:
@@ -137,18 +161,31 @@ def check_sequence(sequence: Mapping[str, Any], dims: SequenceDims | None = None
     if not np.allclose(out["object_pose"][3], (0, 0, 0, 1)):
         raise ValueError(f"{where}: 'object_pose' must be a rigid (4, 4) transform with last row (0, 0, 0, 1)")
     table = out["table"]
-    if not (np.isnan(table).all() or (np.isfinite(table).all() and (table[1:] > 0).all())):
-        raise ValueError(f"{where}: 'table' must be (height, size_x, size_y) with positive sizes, or all NaN for no table; got {table}")
-    seed, length = sequence["seed"], sequence["length"]
-    out["seed"], out["length"] = _as_int(seed, "seed", where), _as_int(length, "length", where)
-    if out["seed"] < 0:
-        raise ValueError(f"{where}: 'seed' must be >= 0, got {out['seed']}")
+    if not (np.isnan(table).all() or (np.isfinite(table).all() and (table[:3] > 0).all())):
+        raise ValueError(
+            f"{where}: 'table' must be (height, size_x, size_y, center_x, center_y, yaw) with positive height and "
+            f"sizes, or all NaN for no table; got {table}"
+        )
+    for key in INT_KEYS:
+        out[key] = _as_int(sequence[key], key, where)
+    for key in ("seed", "object_seed"):
+        if out[key] < 0:
+            raise ValueError(f"{where}: {key!r} must be >= 0, got {out[key]}")
     if out["length"] != T:
         raise ValueError(f"{where}: 'length' ({out['length']}) must equal the number of frames of 'X' ({T})")
-    name, split = sequence["object_name"], sequence["split"]
-    if not isinstance(name, str) or not name:
-        raise TypeError(f"{where}: 'object_name' must be a non-empty str, got {name!r}")
-    if split not in SPLITS:
-        raise ValueError(f"{where}: 'split' must be one of {SPLITS}, got {split!r}")
-    out["object_name"], out["split"] = name, split
+    for key in STRING_KEYS:
+        value = sequence[key]
+        if not isinstance(value, str):
+            raise TypeError(f"{where}: {key!r} must be a str, got {value!r}")
+        out[key] = value
+    choices = {"body_backend": BODY_BACKENDS, "body_gender": BODY_GENDERS, "object_source": OBJECT_SOURCES, "split": SPLITS}
+    for key, allowed in choices.items():
+        if out[key] not in allowed:
+            raise ValueError(f"{where}: {key!r} must be one of {allowed}, got {out[key]!r}")
+    if not out["object_name"]:
+        raise TypeError(f"{where}: 'object_name' must be a non-empty str, got ''")
+    if out["object_source"] == "procedural" and out["object_mesh"]:
+        raise ValueError(f"{where}: 'object_mesh' must be '' for a procedural object (it is rebuilt from object_name and object_seed), got {out['object_mesh']!r}")
+    if out["object_source"] != "procedural" and not out["object_mesh"]:
+        raise ValueError(f"{where}: 'object_mesh' must name the mesh file of a {out['object_source']!r} object, got ''")
     return out

@@ -6,10 +6,15 @@ A dataset directory::
     shard_00000/      many sequences; per-frame arrays are concatenated along time
         X.npy (F, D) float32, joints.npy (F, J, 3) float32, contacts.npy (F, 2) float32
         offsets.npy (N + 1,) int64      sequence i is frames offsets[i]:offsets[i + 1]
-        bone_lengths.npy (N, K), shape.npy (N, S), object_pose.npy (N, 4, 4), table.npy (N, 3),
-        target_X.npy (N, D) float32; seed.npy, length.npy (N,) int64;
-        object_name.npy, split.npy (N,) fixed-width unicode
+        bone_lengths.npy (N, K), shape.npy (N, S), object_pose.npy (N, 4, 4), table.npy (N, 6),
+        target_X.npy (N, D) float32; seed.npy, length.npy, object_seed.npy (N,) int64;
+        body_backend.npy, body_gender.npy, object_name.npy, object_source.npy, object_mesh.npy,
+        split.npy (N,) fixed-width unicode
         shard.json        counts and dims of this shard
+
+``index.json`` names the format and its version (``FORMAT_VERSION``, 2: the keys of
+``data.format`` that record the body, the object's source and the table's placement). A dataset
+of another version is refused with the command that rebuilds it.
 
 Every file is a plain ``.npy`` so that readers can memory-map it (``np.load(mmap_mode="r")``).
 A shard is built in a hidden temporary directory and moved into place with one ``os.replace``,
@@ -31,11 +36,11 @@ from typing import Any, Iterable, Iterator, Protocol, Sequence
 
 import numpy as np
 
-from .format import FPS, PER_FRAME_KEYS, PER_SEQUENCE_ARRAY_KEYS, SPLITS, SequenceDims, check_sequence
+from .format import FPS, INT_KEYS, PER_FRAME_KEYS, PER_SEQUENCE_ARRAY_KEYS, SPLITS, STRING_KEYS, SequenceDims, check_sequence
 
 INDEX_NAME = "index.json"
 FORMAT_NAME = "pykin-grasp-motion"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 _TMP_PREFIX = ".tmp-"
 
 
@@ -164,10 +169,8 @@ def write_shard(out_dir: str | os.PathLike, shard_id: int, sequences: Iterable[d
     arrays: dict[str, np.ndarray] = {key: np.concatenate([item[key] for item in checked]) for key in PER_FRAME_KEYS}
     arrays |= {key: np.stack([item[key] for item in checked]) for key in PER_SEQUENCE_ARRAY_KEYS}
     arrays["offsets"] = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-    arrays["length"] = lengths
-    arrays["seed"] = np.array([item["seed"] for item in checked], dtype=np.int64)
-    arrays["object_name"] = _unicode_array([item["object_name"] for item in checked])
-    arrays["split"] = _unicode_array([item["split"] for item in checked])
+    arrays |= {key: np.array([item[key] for item in checked], dtype=np.int64) for key in INT_KEYS}
+    arrays |= {key: _unicode_array([item[key] for item in checked]) for key in STRING_KEYS}
     info = ShardInfo(
         name=name,
         num_sequences=len(checked),
@@ -249,7 +252,11 @@ def load_index(dataset_dir: str | os.PathLike) -> DatasetIndex:
     if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
         raise ValueError(f"{path}: not a {FORMAT_NAME} index (key 'format' must be {FORMAT_NAME!r})")
     if data.get("version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: format version {data.get('version')!r} is not the supported {FORMAT_VERSION}")
+        raise ValueError(
+            f"{path}: dataset format version {data.get('version')!r}, but this pykin-grasp reads version {FORMAT_VERSION} "
+            f"(which records the body backend and gender, the object's source, seed and mesh, and the table's placement); "
+            f"rebuild it: {rebuild_command(dataset_dir, data.get('run'))}"
+        )
     try:
         return DatasetIndex(
             dims=None if data["dims"] is None else SequenceDims.from_json(data["dims"]),
@@ -260,6 +267,29 @@ def load_index(dataset_dir: str | os.PathLike) -> DatasetIndex:
         )
     except (KeyError, TypeError, ValueError) as error:
         raise ValueError(f"{path}: malformed index ({error!r})") from error
+
+
+def rebuild_command(dataset_dir: str | os.PathLike, run: Any) -> str:
+    """The command that rebuilds the dataset in ``dataset_dir`` from the settings ``run`` its index
+    recorded (a GRAB conversion, or a ``make-dataset`` run), for error messages."""
+    source = run.get("source") if isinstance(run, dict) else None
+    if isinstance(source, dict) and source.get("kind") == "grab":
+        root = source.get("root", "GRAB_ROOT")
+        return f"pykin_grasp.data.convert_grab({str(root)!r}, <new folder>, model_path=<SMPL-X folder>)"
+    command = "pykin-grasp make-dataset --out <new folder>"
+    if isinstance(run, dict) and "n" in run:
+        command += f" --n {run['n']} --seed {run.get('seed', 0)} --shard-size {run.get('shard_size', 256)}"
+        settings = source.get("settings") if isinstance(source, dict) else None
+        if isinstance(settings, dict):
+            if settings.get("body") in ("anny", "smplx"):
+                command += f" --body {settings['body']}"
+            if settings.get("model_path"):
+                command += f" --model-path {settings['model_path']}"
+            if isinstance(settings.get("starts_per_target"), int):
+                command += f" --starts-per-target {settings['starts_per_target']}"
+    else:
+        command += " --n N"
+    return command + f" (the old one stays in {dataset_dir} until you delete it)"
 
 
 def write_dataset(out_dir: str | os.PathLike, sequences: Iterable[dict[str, Any]], shard_size: int = 256, run: dict[str, Any] | None = None) -> DatasetIndex:
