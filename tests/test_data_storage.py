@@ -375,3 +375,21 @@ def test_a_dataset_of_format_version_1_names_the_command_that_rebuilds_it(tmp_pa
     index_path.write_text(json.dumps(index))
     with pytest.raises(ValueError, match=r"version None.*rebuild it: pykin_grasp\.data\.convert_grab\('/data/GRAB', <new folder>"):
         data.load_index(tmp_path / "grab")
+
+
+def test_make_dataset_command_states_the_format_and_refuses_an_old_one(tmp_path, capsys):
+    from pykin_grasp import cli
+    from pykin_grasp.data import command
+
+    assert command.FORMAT_VERSION == storage.FORMAT_VERSION
+    with pytest.raises(SystemExit):
+        cli.main(["make-dataset", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"format v{storage.FORMAT_VERSION}" in text and "--resume" in text and "convert_grab" in text
+    data.write_dataset(tmp_path / "old", [random_sequence(0)], run={"n": 1, "seed": 0, "shard_size": 256, "source": {"kind": "procedural"}})
+    index = json.loads((tmp_path / "old" / "index.json").read_text())
+    index["version"] = 1
+    (tmp_path / "old" / "index.json").write_text(json.dumps(index))
+    assert cli.main(["make-dataset", "--out", str(tmp_path / "old"), "--n", "1", "--resume", "--no-progress"]) == 2
+    error = capsys.readouterr().err
+    assert "format version 1" in error and "pykin-grasp make-dataset --out <new folder> --n 1 --seed 0" in error

@@ -10,15 +10,24 @@ import argparse
 import sys
 from pathlib import Path
 
-HELP = "generate the procedural grasp-motion dataset (shards + index.json; --resume continues)"
+# The dataset format version written (data.storage.FORMAT_VERSION; a test keeps them equal), here
+# as a literal so that `pykin-grasp --help` imports nothing.
+FORMAT_VERSION = 2
+HELP = f"generate the procedural grasp-motion dataset (format v{FORMAT_VERSION}: shards + index.json; --resume continues)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = (
+        f"{HELP}. Each sequence records its body (backend, gender, shape), its object (name, source, seed, mesh file) and "
+        "its table (height, size, centre, yaw), starting in the canonical frame (root above the origin, facing -Y). "
+        "A folder written by another format version is refused with the command that rebuilds it. "
+        "GRAB is converted with pykin_grasp.data.convert_grab (Python)."
+    )
     parser.add_argument("--out", required=True, type=Path, help="dataset folder (created; must be empty unless --resume)")
     parser.add_argument("--n", required=True, type=int, help="number of sequences")
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0); sequence i is made from (seed, i)")
     parser.add_argument("--workers", type=int, default=1, help="processes making shards in parallel (default 1)")
-    parser.add_argument("--resume", action="store_true", help="keep the finished shards of an interrupted run and make the rest")
+    parser.add_argument("--resume", action="store_true", help="keep the finished shards of an interrupted run (same settings, same format version) and make the rest")
     parser.add_argument("--shard-size", type=int, default=256, help="sequences per shard (default 256)")
     parser.add_argument("--starts-per-target", type=int, default=8, help="sequences sharing one target pose (default 8)")
     parser.add_argument("--body", default="anny", choices=("anny", "smplx"), help="body model (default anny)")
