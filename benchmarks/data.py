@@ -79,8 +79,10 @@ def storage_benchmark(count: int) -> None:
             X = rng.standard_normal((T, D), dtype=np.float32)
             yield {
                 "X": X, "joints": rng.standard_normal((T, J, 3), dtype=np.float32), "contacts": np.ones((T, 2), np.float32),
-                "bone_lengths": np.ones(J - 1, np.float32), "shape": np.zeros(11, np.float32), "object_name": "mug",
-                "object_pose": np.eye(4, dtype=np.float32), "table": np.array([0.8, 1.0, 0.6], np.float32),
+                "bone_lengths": np.ones(J - 1, np.float32), "shape": np.zeros(11, np.float32),
+                "body_backend": "anny", "body_gender": "neutral", "object_name": "mug", "object_source": "procedural",
+                "object_seed": seed, "object_mesh": "", "object_pose": np.eye(4, dtype=np.float32),
+                "table": np.array([0.8, 1.0, 0.6, 0.0, 0.5, 0.0], np.float32),
                 "target_X": X[-1], "seed": seed, "length": T, "split": "train",
             }  # fmt: skip
 
