@@ -324,8 +324,9 @@ def foot_contact_labels(
 
 
 def _grab_pose(sequence: GrabSequence, frames: np.ndarray, body_model, shape):
-    """Our Z-up Pose (T frames) of GRAB's SMPL-X parameters at ``frames``, in GRAB's world, and
-    the model's rest pelvis (3,) for ``shape`` (1, S).
+    """Our Z-up pose of GRAB's SMPL-X parameters at ``frames`` (T,), in GRAB's world: the root
+    translations (T, 3), the local rotations (T, 37, 3, 3) (root, 21 body, 15 right hand) and the
+    model's rest pelvis (3,) for ``shape`` (1, S).
 
     GRAB's SMPL-X output is already Z-up, but our SMPL-X backend turns SMPL-X's Y-up frame to
     Z-up with C = ``Y_UP_TO_Z_UP`` (our joints = C · smplx's). So GRAB's body is turned by C^T
@@ -334,7 +335,6 @@ def _grab_pose(sequence: GrabSequence, frames: np.ndarray, body_model, shape):
     """
     import torch
 
-    from pykin_grasp.body.pose import Pose
     from pykin_grasp.body.smplx_model import Y_UP_TO_Z_UP
 
     turn = Y_UP_TO_Z_UP.numpy()
