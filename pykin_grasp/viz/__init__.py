@@ -27,8 +27,8 @@ def draw_sequences(items, parents, feet, path, frames_per_row=6):
     a red dot on each foot labelled in contact.
 
     Args:
-        items: sequences in the dataset item format ("joints" (T, J, 3), "contacts" (T, 2),
-            "object_name", "object_pose" (4, 4), "table").
+        items: ``motion.Motion`` values or dataset items (converted by ``Motion.from_item``);
+            each one's object is loaded from its ``ObjectRef``.
         parents: (J,) parent index of each joint (-1 for the root). feet: the two foot joints.
         path: where to write the PNG.
 
@@ -37,22 +37,26 @@ def draw_sequences(items, parents, feet, path, frames_per_row=6):
     """
     plt = _pyplot()
 
-    from pykin_grasp import objects
+    from pykin_grasp.motion import Motion
 
-    fig = plt.figure(figsize=(2.6 * frames_per_row, 2.9 * len(items)))
-    for row, item in enumerate(items):
-        joints = np.asarray(item["joints"])
-        contacts = np.asarray(item["contacts"])
+    motions = [item if isinstance(item, Motion) else Motion.from_item(item) for item in items]
+    fig = plt.figure(figsize=(2.6 * frames_per_row, 2.9 * len(motions)))
+    for row, motion in enumerate(motions):
+        joints = motion.joints.double().numpy()
+        contacts = np.zeros((motion.length, 2)) if motion.contacts is None else motion.contacts.numpy()
         T = len(joints)
-        obj = objects.load(str(item["object_name"]))
-        pose = np.asarray(item["object_pose"], dtype=np.float64)
-        points = obj.points[::6] @ pose[:3, :3].T + pose[:3, 3]
+        pose = motion.object.pose
+        points = motion.object.load().points[::6] @ pose[:3, :3].T + pose[:3, 3]
         low = np.minimum(joints.reshape(-1, 3).min(0), points.min(0))
         high = np.maximum(joints.reshape(-1, 3).max(0), points.max(0))
         centre, half = (low + high) / 2, max((high - low).max() / 2, 0.9)
-        table = np.asarray(item["table"])
+        top = None
+        if motion.table is not None:
+            corners = motion.table.box().vertices
+            top = corners[corners[:, 2] > corners[:, 2].mean()]
+            top = top[np.argsort(np.arctan2(*(top[:, :2] - top[:, :2].mean(0)).T[::-1]))]
         for column, t in enumerate(np.linspace(0, T - 1, frames_per_row).round().astype(int)):
-            ax = fig.add_subplot(len(items), frames_per_row, row * frames_per_row + column + 1, projection="3d")
+            ax = fig.add_subplot(len(motions), frames_per_row, row * frames_per_row + column + 1, projection="3d")
             for joint, parent in enumerate(parents):
                 if parent >= 0:
                     ax.plot(*joints[t, [parent, joint]].T, color="tab:blue", lw=1.3)
@@ -61,14 +65,14 @@ def draw_sequences(items, parents, feet, path, frames_per_row=6):
                 if contacts[t, side] > 0:
                     ax.scatter(*joints[t, foot], s=12, color="tab:red")
             ax.scatter(*points.T, s=1, color="tab:orange")
-            if np.isfinite(table).all():
-                ax.scatter(*points[:, :2].mean(0), table[0], marker="s", s=20, color="tab:brown")
+            if top is not None:
+                ax.plot(*np.vstack([top, top[:1]]).T, color="tab:brown", lw=1.0)
             ax.set_xlim(centre[0] - half, centre[0] + half)
             ax.set_ylim(centre[1] - half, centre[1] + half)
             ax.set_zlim(0, 2 * half)
             ax.set_xticks([]), ax.set_yticks([]), ax.set_zticks([])
             ax.view_init(elev=20, azim=-70)
-            label = f"{item['object_name']} " if column == 0 else ""
+            label = f"{motion.object.name} " if column == 0 else ""
             ax.set_title(f"{label}t = {t / 30:.2f} s" + (" (target)" if t == T - 1 else ""), fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
