@@ -5,8 +5,10 @@ hand, per frame).
 
 Suite per sequence: END-MJD, PSKL-J of the sequence against a 10-sequence reference set,
 SKATING + ratio, foot-ground, bone-length drift, jerk, INTER-VOLUME V1/V5/V10 over the last 10
-frames, fingertip distances. The body model's forward pass (joints and hand vertices) is done
-once beforehand: it is not a metric. The exact manifold3d volume is timed apart.
+frames, fingertip distances, and the body-table collision column (python-fcl on the body
+triangles near the table; the peer: fcl on the whole posed mesh of every frame). The body
+model's forward pass (joints and hand vertices) is done once beforehand: it is not a metric.
+The exact manifold3d volume is timed apart.
 
     python benchmarks/metrics.py [--repeats 15]
 """
@@ -25,6 +27,7 @@ from timing import median_ms  # benchmarks/timing.py (scripts run from this fold
 
 from pykin_grasp import body, metrics, objects
 from pykin_grasp.body import Pose
+from pykin_grasp.metrics.scene import TableCollider
 
 FRAMES = 60
 PITCH = 0.005
@@ -45,7 +48,13 @@ def make_sequence(bm):
     # the mug's centre 3 cm from the final hand centre: a partial overlap over the last frames
     pose[:3, 3] = hand[-1].mean(axis=0) - mug.mesh.centroid + [0.03, 0.0, 0.0]
     hand_in_mug = hand - pose[:3, 3]  # the mug is only translated
-    return joints, hand_in_mug, mug, bm.bone_lengths(shape)[0].numpy()
+    # a 0.8 m table in front of the body's final place (it faces -y), its near face 2 cm into the
+    # body's front at the end; the glide starts 1 m to the side of it
+    with torch.no_grad():
+        final = bm.forward(Pose.from_vector(X[-1], bm), shape, vertices=True).vertices.double().numpy()
+    table = objects.Table(height=0.8, size=(0.5, 0.6), center=(float(final[:, 0].mean()), float(final[:, 1].min() - 0.3 + 0.02)), yaw=0.0)
+    collider = TableCollider(bm.with_shape(shape))
+    return joints, hand_in_mug, mug, bm.bone_lengths(shape)[0].numpy(), (Pose.from_vector(X, bm), table, collider)
 
 
 def motion_metrics(bm, joints, bone_lengths, reference_set, target_joints):
@@ -59,11 +68,32 @@ def motion_metrics(bm, joints, bone_lengths, reference_set, target_joints):
     metrics.jerk(joints)
 
 
-def project_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints):
+def project_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints, scene):
     motion_metrics(bm, joints, bone_lengths, reference_set, target_joints)
     volume = metrics.inter_volume(hand, faces, mug, pitch=PITCH, exact=False)
     metrics.fingertip_distances(joints[-1, [f.tip for f in bm.fingers]], mug)
+    pose, table, collider = scene
+    collider.collide(pose, joints, table)
     return volume
+
+
+def peer_table_collision(bm, pose, table):
+    """fcl on the whole posed body mesh of every frame: in collision or not, per frame."""
+    import fcl
+
+    with torch.no_grad():
+        vertices = bm.forward(pose, bm.default_shape(), vertices=True).vertices.double().numpy()
+    faces = bm.faces.numpy().astype(np.int32)
+    transform = table.transform()
+    box = fcl.CollisionObject(fcl.Box(*(2 * table.half_extents())), fcl.Transform(transform[:3, :3], transform[:3, 3]))
+    hits = []
+    for frame in vertices:
+        mesh = fcl.BVHModel()
+        mesh.beginModel(len(frame), len(faces))
+        mesh.addSubModel(frame, faces)
+        mesh.endModel()
+        hits.append(fcl.collide(fcl.CollisionObject(mesh, fcl.Transform()), box, fcl.CollisionRequest(), fcl.CollisionResult()) > 0)
+    return np.array(hits)
 
 
 def peer_volumes(hand, faces, object_points):
@@ -75,12 +105,13 @@ def peer_volumes(hand, faces, object_points):
     return np.array(volumes)
 
 
-def peer_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints):
+def peer_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints, scene):
     # the peers voxelise the object inside their metric, for every sequence
     object_points = mug.mesh.voxelized(pitch=PITCH).fill().points
     volumes = peer_volumes(hand, faces, object_points)
     motion_metrics(bm, joints, bone_lengths, reference_set, target_joints)
     trimesh.proximity.signed_distance(mug.mesh, joints[-1, [f.tip for f in bm.fingers]])
+    peer_table_collision(bm, scene[0], scene[1])
     return volumes
 
 
@@ -90,12 +121,12 @@ def main() -> None:
     args = parser.parse_args()
 
     bm = body.load("anny")
-    joints, hand, mug, bone_lengths = make_sequence(bm)
+    joints, hand, mug, bone_lengths, scene = make_sequence(bm)
     faces = bm.hand_faces.numpy()
     rng = np.random.default_rng(0)
     reference_set = [joints + rng.normal(scale=0.002, size=joints.shape) for _ in range(10)]
     target_joints = joints[-1] + 0.01
-    arguments = (bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints)
+    arguments = (bm, joints, hand, faces, mug, bone_lengths, reference_set, target_joints, scene)
 
     ours = project_suite(*arguments)
     theirs = peer_suite(*arguments)
@@ -111,9 +142,18 @@ def main() -> None:
     peer_ms = median_ms(lambda: peer_suite(*arguments), max(3, args.repeats // 5))
     exact_ms = median_ms(lambda: metrics.inter_volume(hand, faces, mug, pitch=PITCH, exact=True), max(3, args.repeats // 5))
     volume_ms = median_ms(lambda: metrics.inter_volume(hand, faces, mug, pitch=PITCH, exact=False), args.repeats)
+    pose, table, collider = scene
+    collision = collider.collide(pose, joints, table)
+    peer_hits = peer_table_collision(bm, pose, table)
+    table_ms = median_ms(lambda: collider.collide(pose, joints, table), args.repeats)
+    peer_table_ms = median_ms(lambda: peer_table_collision(bm, pose, table), max(3, args.repeats // 5))
+    print(f"body-table collision: {collision.in_collision.sum()} of {FRAMES} frames (peer: {peer_hits.sum()}), "
+          f"worst depth {collision.max_depth_cm:.2f} cm, {collision.frames_posed} frames posed")
     print(f"{'':<52}{'median ms':>10}{'ratio':>8}")
     print(f"{'project: full suite (compiled voxel volume)':<52}{project_ms:>10.2f}{'':>8}")
     print(f"{'  of which V1/V5/V10 over 10 frames':<52}{volume_ms:>10.2f}")
+    print(f"{'  of which body-table collision (fcl, near table)':<52}{table_ms:>10.2f}")
+    print(f"{'peer: fcl on the whole posed mesh, every frame':<52}{peer_table_ms:>10.1f}{peer_table_ms / table_ms:>8.1f}")
     print(f"{'peers: same suite, trimesh voxelise + contains':<52}{peer_ms:>10.1f}{peer_ms / project_ms:>8.1f}")
     print(f"{'project: volume with the exact manifold3d value too':<52}{exact_ms:>10.1f}")
     print(f"target <= 20 ms per sequence: {'met' if project_ms <= 20 else 'NOT met'}")

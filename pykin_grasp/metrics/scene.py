@@ -9,7 +9,9 @@ penetration depth.
 Posing the full mesh (13.7k vertices for Anny) every frame costs ten times the rest of the
 metric suite, so only what can touch the table is posed: a frame is looked at only if some
 joint is within reach of the box (each joint's reach = the farthest rest vertex that has it as
-its nearest joint, plus a margin), and then only the vertices of the joints within reach.
+its nearest joint, plus a margin), and then only the vertices of the joints within reach. A
+posed vertex inside the box settles the frame (in collision, that deep); otherwise fcl decides
+on the triangles near the box (a box edge can cross a triangle whose corners are all outside).
 """
 
 from __future__ import annotations
@@ -34,8 +36,8 @@ class TableCollision:
 
     in_collision: (T,) bool, the body mesh intersects the table box in that frame.
     depth_m: (T,) penetration depth per frame, metres (0 where clear): the deepest body vertex
-        inside the box among the triangles fcl finds in collision (fcl's own depth where a box
-        edge crosses a triangle with no vertex inside).
+        inside the box, or fcl's contact depth where a box edge crosses a triangle with no
+        vertex inside.
     share: fraction of frames in collision, in [0, 1].
     max_depth_cm: the worst depth over the motion, cm (0 if never in collision).
     frames_posed: frames whose mesh had to be posed (the rest were clear by their joints).
@@ -82,6 +84,10 @@ class TableCollider:
         reach = np.zeros(len(rest_joints))
         np.maximum.at(reach, nearest, distance)
         self.joint_reach = reach + REACH_MARGIN_M  # (J,)
+        corners = rest_vertices[self.faces]  # (F, 3, 3)
+        edges = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=-1).max(axis=1)
+        # Skinning stretches a triangle a little; 1.5x its rest edge bounds it in practice.
+        self.edge_length = 1.5 * edges + 1e-4  # (F,)
 
     def collide(self, pose, joints: np.ndarray, table) -> TableCollision:
         """Collision of the posed body with ``table`` in every frame.
@@ -102,42 +108,41 @@ class TableCollider:
         candidates = np.flatnonzero(near_joints.any(axis=1))
         in_collision = np.zeros(frames, dtype=bool)
         depth = np.zeros(frames)
-        if len(candidates):
-            near_vertex = near_joints[candidates][:, self.nearest_joint]  # (C, V)
-            vertex_ids = np.flatnonzero(near_vertex.any(axis=0))
+        box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
+        # Consecutive frames with the same joints near the table pose the same vertices together.
+        breaks = np.flatnonzero((np.diff(candidates) != 1) | (near_joints[candidates[1:]] != near_joints[candidates[:-1]]).any(axis=1)) + 1
+        for group in np.split(candidates, breaks) if len(candidates) else []:
+            vertex_ids = np.flatnonzero(near_joints[group[0]][self.nearest_joint])
             with torch.no_grad():
-                posed = self.shaped_body.mesh_vertices(pose[torch.as_tensor(candidates)], torch.as_tensor(vertex_ids)).vertices
-            posed = posed.double().cpu().numpy()
+                posed = self.shaped_body.mesh_vertices(pose[torch.as_tensor(group)], torch.as_tensor(vertex_ids)).vertices
+            posed = posed.double().cpu().numpy().reshape(len(group), len(vertex_ids), 3)
             slot = np.full(len(self.nearest_joint), -1)
             slot[vertex_ids] = np.arange(len(vertex_ids))
             face_slots = slot[self.faces]
-            faces = face_slots[(face_slots >= 0).all(axis=1)]
-            box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
-            for row, frame in enumerate(candidates):
-                vertices = posed[row]
-                # Only triangles with a vertex within an edge's length of the box can meet it.
+            face_ids = np.flatnonzero((face_slots >= 0).all(axis=1))
+            faces = face_slots[face_ids]
+            for vertices, frame in zip(posed, group):
                 local = _box_signed_distance((vertices - centre) @ rotation, half)
-                keep = faces[(local[faces] < REACH_MARGIN_M).any(axis=1)]
-                if not len(keep):
+                deepest = float(-local.min())
+                if deepest > 0:  # a vertex inside the box: in collision, as deep as that vertex
+                    in_collision[frame] = True
+                    depth[frame] = deepest
                     continue
+                # No vertex inside: only a box edge through a triangle can still collide, and only
+                # a triangle with a vertex within its longest edge of the box. fcl decides those.
+                near = faces[local[faces].min(axis=1) < self.edge_length[face_ids]]
+                if not len(near):
+                    continue
+                used, compact = np.unique(near, return_inverse=True)
                 mesh = fcl.BVHModel()
-                mesh.beginModel(len(vertices), len(keep))
-                mesh.addSubModel(vertices, keep)
+                mesh.beginModel(len(used), len(near))
+                mesh.addSubModel(vertices[used], compact.reshape(-1, 3).astype(np.int32))
                 mesh.endModel()
-                request = fcl.CollisionRequest(
-                    num_max_contacts=len(keep), enable_contact=True, gjk_solver_type=fcl.GJKSolverType.GST_INDEP
-                )
+                request = fcl.CollisionRequest(num_max_contacts=8, enable_contact=True, gjk_solver_type=fcl.GJKSolverType.GST_INDEP)
                 result = fcl.CollisionResult()
                 if fcl.collide(fcl.CollisionObject(mesh, fcl.Transform()), box, request, result):
                     in_collision[frame] = True
-                    # fcl's depth is per triangle (the translation that frees the whole triangle):
-                    # up to a triangle's size more than the deepest point. Take the deepest vertex
-                    # of the triangles it found instead, and its own depth for crossings with no
-                    # vertex inside (a box edge through a triangle).
-                    touching = keep[[contact.b1 for contact in result.contacts]]
-                    deepest_vertex = float(-local[touching].min())
-                    fcl_depth = max(abs(contact.penetration_depth) for contact in result.contacts)
-                    depth[frame] = deepest_vertex if deepest_vertex > 0 else min(fcl_depth, REACH_MARGIN_M)
+                    depth[frame] = max(min(abs(c.penetration_depth), REACH_MARGIN_M) for c in result.contacts)
         return TableCollision(
             in_collision=in_collision,
             depth_m=depth,
