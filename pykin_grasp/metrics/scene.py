@@ -2,9 +2,9 @@
 
 The paper measures only the hand against the object; a walk-and-reach can still push the thighs
 into the table's edge or sweep an arm through its corner. Per frame, the posed body mesh is
-tested against the table's box with python-fcl (a BVH model of the body triangles near the
-table, the box as an ``fcl.Box`` at the table's pose): in collision or not, and fcl's
-penetration depth.
+tested against the table's box: in collision or not, and the penetration depth (python-fcl, a
+BVH model of the body triangles near the table against an ``fcl.Box`` at the table's pose,
+decides the frames that no vertex settles).
 
 Posing the full mesh (13.7k vertices for Anny) every frame costs ten times the rest of the
 metric suite, so only what can touch the table is posed: a frame is looked at only if some
