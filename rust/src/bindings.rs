@@ -1,5 +1,16 @@
 //! The Python bindings: argument checks, zero-copy input, GIL release, error mapping.
 //! Nothing here computes geometry; it calls the pure-Rust modules of this crate.
+//!
+//! Every binding's body runs inside [`guarded`], the one panic guard: a Rust panic anywhere in
+//! a call (argument handling, the GIL-free computation, building the results) comes back as a
+//! `RuntimeError`, never as pyo3's `PanicException` (a `BaseException` that `except
+//! Exception` does not catch).
+//!
+//! Inputs are read in place (zero-copy) with the GIL released, so the code assumes that no
+//! other thread modifies an input array during a call. That is what the module declares to
+//! free-threaded CPython: `gil_used = true` (pyo3 0.30 would otherwise declare the module
+//! GIL-free), so importing it there re-enables the GIL rather than claiming a thread safety
+//! the zero-copy reads do not have.
 
 use pyo3::prelude::*;
 
@@ -28,14 +39,13 @@ fn geometry_error(error: GeometryError) -> PyErr {
     PyValueError::new_err(error.to_string())
 }
 
-/// Runs `work` with the GIL released; a Rust panic comes back as a `RuntimeError` instead of
-/// unwinding into the interpreter.
-fn detached<T: Send>(
-    py: Python<'_>,
-    work: impl FnOnce() -> GeometryResult<T> + Send,
-) -> PyResult<T> {
-    match py.detach(|| catch_unwind(AssertUnwindSafe(work))) {
-        Ok(result) => result.map_err(geometry_error),
+/// The panic guard every binding's body runs through: a Rust panic comes back as a
+/// `RuntimeError` instead of unwinding into pyo3, which would raise `PanicException`.
+/// (A panic inside [`detached`] unwinds through `Python::detach`, which re-attaches the
+/// thread on the way, and is caught here.)
+fn guarded<T>(body: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
+    match catch_unwind(AssertUnwindSafe(body)) {
+        Ok(result) => result,
         Err(payload) => {
             let message = payload
                 .downcast_ref::<&str>()
@@ -47,6 +57,14 @@ fn detached<T: Send>(
             )))
         }
     }
+}
+
+/// Runs `work` with the GIL released (inside the caller's [`guarded`] body).
+fn detached<T: Send>(
+    py: Python<'_>,
+    work: impl FnOnce() -> GeometryResult<T> + Send,
+) -> PyResult<T> {
+    py.detach(work).map_err(geometry_error)
 }
 
 fn describe(value: &Bound<'_, PyAny>) -> String {
@@ -192,6 +210,7 @@ impl PyMesh {
     /// Mesh(vertices: (V, 3) float32|float64, faces: (F, 3) int64), both C-contiguous.
     #[new]
     fn new(py: Python<'_>, vertices: &Bound<'_, PyAny>, faces: &Bound<'_, PyAny>) -> PyResult<Self> {
+        guarded(|| {
         let faces = faces_array(faces)?;
         let faces = face_triples(&faces)?;
         let mesh = match coordinates2("vertices", vertices)? {
@@ -205,40 +224,59 @@ impl PyMesh {
             }
         };
         Ok(PyMesh { mesh })
+            })
     }
 
     #[getter]
-    fn is_watertight(&self) -> bool {
+    fn is_watertight(&self) -> PyResult<bool> {
+        guarded(|| Ok({
         self.mesh.is_watertight()
+            }))
     }
 
     /// Why the mesh is not watertight, or None if it is.
     #[getter]
-    fn watertight_problem(&self) -> Option<String> {
+    fn watertight_problem(&self) -> PyResult<Option<String>> {
+        guarded(|| Ok({
         self.mesh
             .require_watertight("a sign")
             .err()
             .map(|e| e.to_string())
+            }))
+    }
+
+    /// Why the mesh is not a solid (not watertight, or a part that encloses no volume), or
+    /// None if it is one.
+    #[getter]
+    fn solid_problem(&self) -> PyResult<Option<String>> {
+        guarded(|| Ok(self.mesh.require_solid("a sign").err().map(|e| e.to_string())))
     }
 
     #[getter]
-    fn num_vertices(&self) -> usize {
+    fn num_vertices(&self) -> PyResult<usize> {
+        guarded(|| Ok({
         self.mesh.vertices().len()
+            }))
     }
 
     #[getter]
-    fn num_faces(&self) -> usize {
+    fn num_faces(&self) -> PyResult<usize> {
+        guarded(|| Ok({
         self.mesh.faces().len()
+            }))
     }
 
     /// The stored vertices, (V, 3) float32 (a copy).
-    fn vertices<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+    fn vertices<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        guarded(|| Ok({
         let rows: Vec<[f32; 3]> = self.mesh.vertices().iter().map(|v| [v.x, v.y, v.z]).collect();
         xyz_array(py, rows)
+            }))
     }
 
     /// The stored faces, (F, 3) int64 (a copy).
-    fn faces<'py>(&self, py: Python<'py>) -> Bound<'py, PyAny> {
+    fn faces<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        guarded(|| Ok({
         let rows: Vec<[i64; 3]> = self
             .mesh
             .faces()
@@ -250,14 +288,17 @@ impl PyMesh {
             .expect("n rows of 3 fill an (n, 3) array")
             .into_pyarray(py)
             .into_any()
+            }))
     }
 
     /// Builds the BVH and pseudo-normals now (otherwise the first query does).
     fn prepare(&self, py: Python<'_>) -> PyResult<()> {
+        guarded(|| {
         detached(py, || {
             self.mesh.prepare();
             Ok(())
         })
+            })
     }
 
     /// closest_points(points (N, 3)) -> (closest (N, 3), distances (N,), faces (N,) int64)
@@ -266,10 +307,12 @@ impl PyMesh {
         py: Python<'py>,
         points: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyTuple>> {
+        guarded(|| {
         match coordinates2("points", points)? {
             Coordinates2::F32(p) => closest_points_typed(py, &self.mesh, triples("points", &p)?),
             Coordinates2::F64(p) => closest_points_typed(py, &self.mesh, triples("points", &p)?),
         }
+            })
     }
 
     /// signed_distance(points (N, 3), with_gradient=False) -> (N,) [, gradient (N, 3)];
@@ -281,6 +324,7 @@ impl PyMesh {
         points: &Bound<'py, PyAny>,
         with_gradient: bool,
     ) -> PyResult<Bound<'py, PyAny>> {
+        guarded(|| {
         match coordinates2("points", points)? {
             Coordinates2::F32(p) => {
                 signed_distance_typed(py, &self.mesh, triples("points", &p)?, with_gradient)
@@ -289,26 +333,33 @@ impl PyMesh {
                 signed_distance_typed(py, &self.mesh, triples("points", &p)?, with_gradient)
             }
         }
+            })
     }
 
     /// contains(points (N, 3)) -> (N,) bool, strictly inside.
     fn contains<'py>(&self, py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+        guarded(|| {
         match coordinates2("points", points)? {
             Coordinates2::F32(p) => contains_typed(py, &self.mesh, triples("points", &p)?),
             Coordinates2::F64(p) => contains_typed(py, &self.mesh, triples("points", &p)?),
         }
+            })
     }
 
     /// Volume (m³) of this mesh's filled voxelisation at `pitch` (m).
     fn voxel_volume(&self, py: Python<'_>, pitch: f64) -> PyResult<f64> {
+        guarded(|| {
         detached(py, || Ok(self.mesh.solid_voxels(pitch)?.volume()))
+            })
     }
 }
 
 /// intersection_volume(solid, object, pitch) -> m³ of object's voxels inside solid.
 #[pyfunction]
 fn intersection_volume(py: Python<'_>, solid: &PyMesh, object: &PyMesh, pitch: f64) -> PyResult<f64> {
+    guarded(|| {
     detached(py, || crate::volume::intersection_volume(&solid.mesh, &object.mesh, pitch))
+    })
 }
 
 fn intersection_volumes_typed<'py, T: Element + Scalar>(
@@ -351,6 +402,7 @@ fn intersection_volumes<'py>(
     object: &PyMesh,
     pitch: f64,
 ) -> PyResult<Bound<'py, PyAny>> {
+    guarded(|| {
     let faces = faces_array(faces)?;
     let faces = face_triples(&faces)?;
     if let Ok(frames) = frames_vertices.extract::<PyReadonlyArray3<'py, f32>>() {
@@ -363,6 +415,7 @@ fn intersection_volumes<'py>(
             describe(frames_vertices)
         )))
     }
+    })
 }
 
 fn nearest_neighbors_typed<'py, T: Element + Scalar>(
@@ -391,6 +444,7 @@ fn nearest_neighbors<'py>(
     query: &Bound<'py, PyAny>,
     reference: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyTuple>> {
+    guarded(|| {
     match (coordinates2("query", query)?, coordinates2("reference", reference)?) {
         (Coordinates2::F32(q), Coordinates2::F32(r)) => {
             nearest_neighbors_typed(py, triples("query", &q)?, triples("reference", &r)?)
@@ -402,6 +456,7 @@ fn nearest_neighbors<'py>(
             "query and reference must have the same dtype (both float32 or both float64)",
         )),
     }
+    })
 }
 
 fn chamfer_typed<'py, T: Element + Scalar>(
@@ -429,11 +484,13 @@ fn chamfer_typed<'py, T: Element + Scalar>(
 /// b_distances (M,), b_indices (M,)): nearest neighbours of a in b and of b in a.
 #[pyfunction]
 fn chamfer<'py>(py: Python<'py>, a: &Bound<'py, PyAny>, b: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
+    guarded(|| {
     match (coordinates2("a", a)?, coordinates2("b", b)?) {
         (Coordinates2::F32(a), Coordinates2::F32(b)) => chamfer_typed(py, triples("a", &a)?, triples("b", &b)?),
         (Coordinates2::F64(a), Coordinates2::F64(b)) => chamfer_typed(py, triples("a", &a)?, triples("b", &b)?),
         _ => Err(PyTypeError::new_err("a and b must have the same dtype (both float32 or both float64)")),
     }
+    })
 }
 
 fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -485,6 +542,31 @@ fn ik_output_slice<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
         return Err(PyValueError::new_err(format!("out.{name} must be C-contiguous")));
     }
     array.as_slice_mut().map_err(|_| PyValueError::new_err(format!("out.{name} must be an aligned, C-contiguous array")))
+}
+
+/// The bytes `[start, end)` a slice covers.
+fn slice_range<T>(values: &[T]) -> (usize, usize) {
+    let start = values.as_ptr() as usize;
+    (start, start + std::mem::size_of_val(values))
+}
+
+/// The bytes `[start, end)` an output array covers, read from its raw data pointer (no
+/// reference to its contents is made); it must be C-contiguous for that to be the whole of it.
+fn output_range<T: numpy::Element, D: numpy::ndarray::Dimension>(
+    name: &str,
+    array: &numpy::PyReadwriteArray<'_, T, D>,
+) -> PyResult<(usize, usize)> {
+    use numpy::PyArrayMethods;
+    if !array.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!("out.{name} must be C-contiguous")));
+    }
+    let start = array.data() as usize;
+    Ok((start, start + array.len() * std::mem::size_of::<T>()))
+}
+
+/// Whether two byte ranges share a byte (empty ranges share none).
+fn overlaps(a: (usize, usize), b: (usize, usize)) -> bool {
+    a.0 < b.1 && b.0 < a.1 && a.0 < a.1 && b.0 < b.1
 }
 
 /// Maps every page of a fresh output buffer up front, with one madvise(MADV_POPULATE_WRITE):
@@ -569,6 +651,39 @@ where
             target: ik_slice("target", &target)?,
             pole: pole.as_ref().map(|p| ik_slice("pole", p)).transpose()?,
         };
+        // Outputs must not share a byte with an input or with each other: Rust would otherwise
+        // hold `&[T]` and `&mut [T]` over the same memory. numpy's borrow tracking misses
+        // overlaps between arrays of different bases (two `np.frombuffer` views of one buffer,
+        // `tensor.numpy()` called twice), so compare the raw address ranges, before any
+        // `&mut` exists.
+        let mut inputs: Vec<(&str, (usize, usize))> = vec![
+            ("root", slice_range(chains.root)),
+            ("mid", slice_range(chains.mid)),
+            ("end", slice_range(chains.end)),
+            ("target", slice_range(chains.target)),
+        ];
+        if let Some(pole) = chains.pole {
+            inputs.push(("pole", slice_range(pole)));
+        }
+        let outputs = [
+            ("mid", output_range("mid", &writes.mid)?),
+            ("end", output_range("end", &writes.end)?),
+            ("root_rotation", output_range("root_rotation", &writes.root_rotation)?),
+            ("mid_rotation", output_range("mid_rotation", &writes.mid_rotation)?),
+            ("reached", output_range("reached", &writes.reached)?),
+        ];
+        for (k, &(name, range)) in outputs.iter().enumerate() {
+            if let Some((input, _)) = inputs.iter().find(|(_, other)| overlaps(range, *other)) {
+                return Err(PyValueError::new_err(format!(
+                    "out.{name} shares memory with the input {input}; the outputs must be separate arrays"
+                )));
+            }
+            if let Some((other, _)) = outputs[..k].iter().find(|(_, other)| overlaps(range, *other)) {
+                return Err(PyValueError::new_err(format!(
+                    "out.{other} and out.{name} share memory; the outputs must be separate arrays"
+                )));
+            }
+        }
         // The lengths (and so the shapes, given C order) are checked by `two_bone_ik_into`.
         let solution = crate::ik::SolutionMut {
             mid: ik_output_slice("mid", &mut writes.mid)?,
@@ -608,18 +723,36 @@ fn two_bone_ik<'py>(
     pole: Option<&Bound<'py, PyAny>>,
     out: Option<&Bound<'py, pyo3::types::PyTuple>>,
 ) -> PyResult<Bound<'py, pyo3::types::PyTuple>> {
+    guarded(|| {
     if root.extract::<numpy::PyReadonlyArray2<'py, f32>>().is_ok() {
         two_bone_ik_typed::<f32>(py, root, mid, end, target, pole, out)
     } else {
         two_bone_ik_typed::<f64>(py, root, mid, end, target, pole, out)
     }
+    })
 }
 // ------------------------------------------------------------------------ end of two-bone IK --
 
-#[pymodule]
+/// _panic_through_guard(detach: bool): panics on purpose, inside the GIL-free part when
+/// `detach`, to let the tests check that [`guarded`] turns a panic into a `RuntimeError`.
+#[pyfunction]
+fn _panic_through_guard(py: Python<'_>, detach: bool) -> PyResult<()> {
+    guarded(|| {
+        if detach {
+            detached(py, || -> GeometryResult<()> { panic!("deliberate panic (GIL released)") })
+        } else {
+            panic!("deliberate panic (GIL held)")
+        }
+    })
+}
+
+// gil_used = true: see the module notes (inputs are read in place and must not change during
+// a call).
+#[pymodule(gil_used = true)]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     add_geometry(m)?;
     m.add_function(wrap_pyfunction!(two_bone_ik, m)?)?;
+    m.add_function(wrap_pyfunction!(_panic_through_guard, m)?)?;
     Ok(())
 }

@@ -5,11 +5,20 @@
 //! the two children of a node sit side by side, triangles are stored in leaf order, and the
 //! traversal is depth-first, nearer child first, with a caller-supplied warm start (the triangle
 //! that answered a nearby query) so most of the tree is pruned from the first step.
-//! The point-triangle projection itself is parry's.
+//!
+//! Precision on sliver and needle triangles (scans and CAD exports are full of them): every
+//! triangle is tested in its own orthonormal frame, computed once in f64 at build time, with
+//! the longest edge as the x axis. The point's in-plane coordinates and height are then three
+//! well-conditioned f32 dot products, each off by a few f32 ulps of the point's distance from
+//! the corner; the face-region test runs on those coordinates and is cut to the longest edge's
+//! extent, so a point can be misfiled as "over the face" only within that rounding of the
+//! triangle, never millimetres beyond its tip. (The barycentric test this replaces divided by
+//! the f32 Gram determinant `|ab|²|ac|² - (ab·ac)²`, which cancels to noise for nearly
+//! collinear corners and let far faces win.) The winner is projected once more in f64.
 
 use parry3d::math::Vector;
-use parry3d::query::PointQuery;
-use parry3d::shape::{FeatureId, Triangle};
+
+use crate::coords::DVec3;
 
 /// Leaves hold at most this many triangles: small enough that a leaf costs a few projections,
 /// large enough that the tree stays shallow.
@@ -31,91 +40,108 @@ struct Node {
     count: u32,
 }
 
-/// The answer to one nearest-point query.
+/// The part of a triangle a nearest point lies on, in the face's own corner order: corner
+/// `k` is `face[k]`, edge `e` joins corners `e` and `(e + 1) % 3`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Feature {
+    Face,
+    Edge(u8),
+    Vertex(u8),
+}
+
+/// The answer to one nearest-point query, in f64.
 #[derive(Clone, Copy, Debug)]
 pub struct Nearest {
-    pub point: Vector,
-    pub distance_squared: f32,
+    pub point: DVec3,
+    pub distance_squared: f64,
     /// Index of the triangle in leaf order (use [`TriangleBvh::face_of`] for the mesh's index).
     pub slot: u32,
-    pub feature: FeatureId,
+    pub feature: Feature,
 }
 
 pub struct TriangleBvh {
     nodes: Vec<Node>,
-    /// Leaf-order triangles in the form the distance-only test wants.
-    prepared: Vec<PreparedTriangle>,
-    /// The same triangles in the form the branch-free packet test wants.
-    packet_prepared: Vec<PacketTriangle>,
-    triangles: Vec<Triangle>,
+    /// Leaf-order triangles in the form the f32 distance kernels want.
+    framed: Vec<FramedTriangle>,
+    /// The same triangles' corners in the face's own order, for the final f64 projection.
+    corners: Vec<[Vector; 3]>,
     faces: Vec<u32>,
 }
 
-/// A triangle as corner `a`, edges `ab`, `ac` and unit normal: the squared distance to it then
-/// costs a handful of dot products, and inside the face region just one.
-#[derive(Clone, Copy, Debug)]
-struct PreparedTriangle {
-    a: Vector,
-    ab: Vector,
-    ac: Vector,
-    normal: Vector,
+/// A triangle's orthonormal frame, in f64: origin `a` (the start of the longest edge, corner
+/// `start` of the face), `e1` along that edge (to `b`, at distance `length`), `n` the unit
+/// normal (right-hand rule, so the face's orientation is kept), `e2 = n × e1`; the third
+/// corner `c` is at `(cx, cy)` in the plane, `cy >= 0` up to rounding. For a flat triangle
+/// (zero area, `flat`) `n` is any unit vector perpendicular to `e1`.
+struct Frame {
+    start: usize,
+    a: DVec3,
+    e1: DVec3,
+    e2: DVec3,
+    n: DVec3,
+    length: f64,
+    cx: f64,
+    cy: f64,
+    flat: bool,
 }
 
-impl PreparedTriangle {
-    fn new(t: &Triangle) -> Self {
-        let (ab, ac) = (t.b - t.a, t.c - t.a);
-        PreparedTriangle {
-            a: t.a,
-            ab,
-            ac,
-            normal: ab.cross(ac).normalize_or_zero(),
+fn any_perpendicular(v: DVec3) -> DVec3 {
+    let other = if v.x.abs() <= v.y.abs() && v.x.abs() <= v.z.abs() {
+        DVec3::new(1.0, 0.0, 0.0)
+    } else if v.y.abs() <= v.z.abs() {
+        DVec3::new(0.0, 1.0, 0.0)
+    } else {
+        DVec3::new(0.0, 0.0, 1.0)
+    };
+    v.cross(other).normalize_or_zero()
+}
+
+impl Frame {
+    fn new(corners: [DVec3; 3]) -> Self {
+        let edge = |e: usize| corners[(e + 1) % 3] - corners[e];
+        let lengths = [0, 1, 2].map(|e| edge(e).length_squared());
+        let start = if lengths[0] >= lengths[1] && lengths[0] >= lengths[2] {
+            0
+        } else if lengths[1] >= lengths[2] {
+            1
+        } else {
+            2
+        };
+        let a = corners[start];
+        // Differences of f32 corners are exact in f64, and so are the products in the cross
+        // product: the normal of a sliver is right to f64 rounding.
+        let ab = corners[(start + 1) % 3] - a;
+        let ac = corners[(start + 2) % 3] - a;
+        let length = lengths[start].sqrt();
+        let e1 = if length > 0.0 {
+            ab * (1.0 / length)
+        } else {
+            DVec3::new(1.0, 0.0, 0.0)
+        };
+        let normal = ab.cross(ac).normalize_or_zero();
+        let flat = normal == DVec3::ZERO;
+        let n = if flat { any_perpendicular(e1) } else { normal };
+        let e2 = n.cross(e1);
+        Frame {
+            start,
+            a,
+            e1,
+            e2,
+            n,
+            length,
+            cx: ac.dot(e1),
+            cy: if flat { 0.0 } else { ac.dot(e2) },
+            flat,
         }
     }
+}
 
-    /// Squared distance from `p` (Ericson, Real-Time Collision Detection, 5.1.5, by Voronoi
-    /// regions). NaN for a zero-area triangle, which the caller then projects with parry.
-    #[inline(always)]
-    fn distance_squared(&self, p: Vector) -> f32 {
-        let (ab, ac) = (self.ab, self.ac);
-        let ap = p - self.a;
-        let d1 = ab.dot(ap);
-        let d2 = ac.dot(ap);
-        if d1 <= 0.0 && d2 <= 0.0 {
-            return ap.length_squared();
-        }
-        let bp = ap - ab;
-        let d3 = ab.dot(bp);
-        let d4 = ac.dot(bp);
-        if d3 >= 0.0 && d4 <= d3 {
-            return bp.length_squared();
-        }
-        let vc = d1 * d4 - d3 * d2;
-        if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-            let v = d1 / (d1 - d3);
-            return (ap - ab * v).length_squared();
-        }
-        let cp = ap - ac;
-        let d5 = ab.dot(cp);
-        let d6 = ac.dot(cp);
-        if d6 >= 0.0 && d5 <= d6 {
-            return cp.length_squared();
-        }
-        let vb = d5 * d2 - d1 * d6;
-        if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-            let w = d2 / (d2 - d6);
-            return (ap - ac * w).length_squared();
-        }
-        let va = d3 * d6 - d5 * d4;
-        if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
-            let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-            return (bp - (ac - ab) * w).length_squared();
-        }
-        if self.normal == Vector::ZERO {
-            return f32::NAN;
-        }
-        // Inside the face region the distance is the height over the plane.
-        let h = self.normal.dot(ap);
-        h * h
+/// `1 / value`, kept finite (and 0 for 0) so that the clamped edge parameters never see NaN.
+fn bounded_inverse(value: f64) -> f32 {
+    if value > 0.0 {
+        (1.0 / value).min(f32::MAX as f64) as f32
+    } else {
+        0.0
     }
 }
 
@@ -123,47 +149,86 @@ impl PreparedTriangle {
 /// AVX-512 register of f32 (8 and 32 were slower on the mug benchmark).
 pub const PACKET: usize = 16;
 
-/// A triangle as corner `a`, edges `ab`, `ac`, `bc`, unit normal and the reciprocals the
-/// branch-free test needs: the distance is the height over the plane where the point projects
-/// inside, else the distance to the nearest of the three edges (segments).
+/// A triangle as the f32 kernels test it: its [`Frame`] rounded to f32, with the reciprocals
+/// of the two other edges' squared lengths. The squared distance is the height over the plane
+/// squared plus the squared in-plane distance to the triangle, which is 0 over the face and
+/// otherwise the distance to the nearest of the three edges (segments).
 #[derive(Clone, Copy, Debug)]
-struct PacketTriangle {
+struct FramedTriangle {
     a: Vector,
-    ab: Vector,
-    ac: Vector,
-    normal: Vector,
-    ab_ab: f32,
-    ab_ac: f32,
-    ac_ac: f32,
-    /// 1 / (|ab|^2 |ac|^2 - (ab.ac)^2): infinite or NaN for a zero-area triangle, which makes
-    /// the inside test false, leaving the segment distances, right for a degenerate one too.
-    inverse_area: f32,
-    inverse_ab: f32,
+    e1: Vector,
+    e2: Vector,
+    n: Vector,
+    length: f32,
+    /// `length`, or -1 for a flat triangle, which has no face region.
+    face_length: f32,
+    cx: f32,
+    cy: f32,
+    /// `cx - length`: the x of `c - b`.
+    wx: f32,
     inverse_ac: f32,
     inverse_bc: f32,
 }
 
-impl PacketTriangle {
-    fn new(t: &Triangle) -> Self {
-        let (ab, ac) = (t.b - t.a, t.c - t.a);
-        let bc = ac - ab;
-        let (ab_ab, ab_ac, ac_ac) = (ab.dot(ab), ab.dot(ac), ac.dot(ac));
-        PacketTriangle {
-            a: t.a,
-            ab,
-            ac,
-            normal: ab.cross(ac).normalize_or_zero(),
-            ab_ab,
-            ab_ac,
-            ac_ac,
-            inverse_area: 1.0 / (ab_ab * ac_ac - ab_ac * ab_ac),
-            inverse_ab: 1.0 / ab_ab,
-            inverse_ac: 1.0 / ac_ac,
-            inverse_bc: 1.0 / bc.dot(bc),
+impl FramedTriangle {
+    fn new(corners: &[Vector; 3]) -> Self {
+        let f = Frame::new(corners.map(DVec3::from_f32));
+        let wx = f.cx - f.length;
+        FramedTriangle {
+            a: f.a.to_f32(),
+            e1: f.e1.to_f32(),
+            e2: f.e2.to_f32(),
+            n: f.n.to_f32(),
+            length: f.length as f32,
+            face_length: if f.flat { -1.0 } else { f.length as f32 },
+            cx: f.cx as f32,
+            cy: f.cy as f32,
+            wx: wx as f32,
+            inverse_ac: bounded_inverse(f.cx * f.cx + f.cy * f.cy),
+            inverse_bc: bounded_inverse(wx * wx + f.cy * f.cy),
         }
     }
 
-    /// Squared distances from the packet's points to the triangle, without branches.
+    /// Squared distance from `a + (x, y, z)` to the triangle, without branches (LLVM turns a
+    /// loop of these over lanes into vector code).
+    #[inline(always)]
+    fn distance_squared(&self, x: f32, y: f32, z: f32) -> f32 {
+        let (e1, e2, n) = (self.e1, self.e2, self.n);
+        let u = x * e1.x + y * e1.y + z * e1.z;
+        let v = x * e2.x + y * e2.y + z * e2.z;
+        let h = x * n.x + y * n.y + z * n.z;
+        // Not `f32::clamp`: max/min keep the bounds even for a NaN argument.
+        #[allow(clippy::manual_clamp)]
+        let unit = |t: f32| t.max(0.0).min(1.0);
+        // Edge a-b: the x axis from 0 to length.
+        #[allow(clippy::manual_clamp)]
+        let du = u - u.max(0.0).min(self.length);
+        let on_ab = du * du + v * v;
+        // Edge a-c.
+        let t = unit((u * self.cx + v * self.cy) * self.inverse_ac);
+        let (eu, ev) = (u - self.cx * t, v - self.cy * t);
+        let on_ac = eu * eu + ev * ev;
+        // Edge b-c.
+        let qu = u - self.length;
+        let t = unit((qu * self.wx + v * self.cy) * self.inverse_bc);
+        let (eu, ev) = (qu - self.wx * t, v - self.cy * t);
+        let on_bc = eu * eu + ev * ev;
+        // Over the face: left of a->b, b->c and c->a, and within the longest edge's extent
+        // (the cut that bounds what rounding can misfile, see the module notes).
+        let over_face = v >= 0.0
+            && u >= 0.0
+            && u <= self.face_length
+            && self.cx * v - self.cy * u <= 0.0
+            && self.wx * v - self.cy * qu >= 0.0;
+        let in_plane = if over_face {
+            0.0
+        } else {
+            on_ab.min(on_ac).min(on_bc)
+        };
+        h * h + in_plane
+    }
+
+    /// Squared distances from the packet's points to the triangle.
     #[inline(always)]
     fn distances_squared(
         &self,
@@ -172,34 +237,69 @@ impl PacketTriangle {
         pz: &[f32; PACKET],
     ) -> [f32; PACKET] {
         let mut out = [0f32; PACKET];
-        let (ab, ac, n) = (self.ab, self.ac, self.normal);
-        let bc = ac - ab;
         for k in 0..PACKET {
-            let (x, y, z) = (px[k] - self.a.x, py[k] - self.a.y, pz[k] - self.a.z);
-            let ap_ab = x * ab.x + y * ab.y + z * ab.z;
-            let ap_ac = x * ac.x + y * ac.y + z * ac.z;
-            let v = (self.ac_ac * ap_ab - self.ab_ac * ap_ac) * self.inverse_area;
-            let w = (self.ab_ab * ap_ac - self.ab_ac * ap_ab) * self.inverse_area;
-            let inside = v >= 0.0 && w >= 0.0 && v + w <= 1.0;
-            let height = x * n.x + y * n.y + z * n.z;
-            // Not `f32::clamp`: that keeps a NaN (0/0 on a zero-length edge), max/min drop it.
-            #[allow(clippy::manual_clamp)]
-            let clamp = |t: f32| t.max(0.0).min(1.0);
-            let t = clamp(ap_ab * self.inverse_ab);
-            let (ex, ey, ez) = (x - ab.x * t, y - ab.y * t, z - ab.z * t);
-            let on_ab = ex * ex + ey * ey + ez * ez;
-            let t = clamp(ap_ac * self.inverse_ac);
-            let (ex, ey, ez) = (x - ac.x * t, y - ac.y * t, z - ac.z * t);
-            let on_ac = ex * ex + ey * ey + ez * ez;
-            let (bx, by, bz) = (x - ab.x, y - ab.y, z - ab.z);
-            let t = clamp((bx * bc.x + by * bc.y + bz * bc.z) * self.inverse_bc);
-            let (ex, ey, ez) = (bx - bc.x * t, by - bc.y * t, bz - bc.z * t);
-            let on_bc = ex * ex + ey * ey + ez * ez;
-            let on_edges = on_ab.min(on_ac).min(on_bc);
-            out[k] = if inside { height * height } else { on_edges };
+            out[k] = self.distance_squared(px[k] - self.a.x, py[k] - self.a.y, pz[k] - self.a.z);
         }
         out
     }
+}
+
+/// The nearest point of the triangle with `corners` (in the face's order) to `p`, in f64, and
+/// the feature it lies on. The same frame construction as the f32 kernel, with f64 rounding.
+pub fn project_on_triangle(corners: [DVec3; 3], p: DVec3) -> (DVec3, Feature) {
+    let f = Frame::new(corners);
+    let ap = p - f.a;
+    let (u, v, h) = (ap.dot(f.e1), ap.dot(f.e2), ap.dot(f.n));
+    let wx = f.cx - f.length;
+    let qu = u - f.length;
+    let over_face = !f.flat
+        && v >= 0.0
+        && u >= 0.0
+        && u <= f.length
+        && f.cx * v - f.cy * u <= 0.0
+        && wx * v - f.cy * qu >= 0.0;
+    if over_face {
+        return (p - f.n * h, Feature::Face);
+    }
+    let parameter = |along: f64, squared_length: f64| {
+        if squared_length > 0.0 {
+            (along / squared_length).clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    };
+    // The three edges in the frame's corner order a, b, c: (from, to, t, squared distance).
+    let t_ab = parameter(u * f.length, f.length * f.length);
+    let t_bc = parameter(qu * wx + v * f.cy, wx * wx + f.cy * f.cy);
+    // c -> a, parametrised from c.
+    let t_ca = 1.0 - parameter(u * f.cx + v * f.cy, f.cx * f.cx + f.cy * f.cy);
+    let in_plane = |x: f64, y: f64| x * x + y * y;
+    let candidates = [
+        (t_ab, in_plane(u - f.length * t_ab, v)),
+        (t_bc, in_plane(qu - wx * t_bc, v - f.cy * t_bc)),
+        (t_ca, in_plane(u - f.cx * (1.0 - t_ca), v - f.cy * (1.0 - t_ca))),
+    ];
+    let mut edge = 0;
+    for k in 1..3 {
+        if candidates[k].1 < candidates[edge].1 {
+            edge = k;
+        }
+    }
+    let t = candidates[edge].0;
+    // Frame corner r is the face's corner (start + r) % 3, frame edge r its edge (start + r) % 3.
+    let from = (f.start + edge) % 3;
+    let to = (from + 1) % 3;
+    let (point, feature) = if t <= 0.0 {
+        (corners[from], Feature::Vertex(from as u8))
+    } else if t >= 1.0 {
+        (corners[to], Feature::Vertex(to as u8))
+    } else {
+        (
+            corners[from] + (corners[to] - corners[from]) * t,
+            Feature::Edge(from as u8),
+        )
+    };
+    (point, feature)
 }
 
 #[inline(always)]
@@ -324,20 +424,12 @@ impl TriangleBvh {
             work.push((left, start, mid, depth + 1));
         }
 
-        let triangles: Vec<Triangle> = order
-            .iter()
-            .map(|&t| {
-                let [a, b, c] = corners(&faces[t as usize]);
-                Triangle::new(a, b, c)
-            })
-            .collect();
-        let prepared = triangles.iter().map(PreparedTriangle::new).collect();
-        let packet_prepared = triangles.iter().map(PacketTriangle::new).collect();
+        let corners: Vec<[Vector; 3]> = order.iter().map(|&t| corners(&faces[t as usize])).collect();
+        let framed = corners.iter().map(FramedTriangle::new).collect();
         TriangleBvh {
             nodes,
-            prepared,
-            packet_prepared,
-            triangles,
+            framed,
+            corners,
             faces: order,
         }
     }
@@ -348,40 +440,37 @@ impl TriangleBvh {
         self.faces[slot as usize]
     }
 
+    /// The f64 projection of `p` on the triangle at `slot`.
     #[inline]
-    fn project(&self, slot: u32, p: Vector) -> Nearest {
-        let (projection, feature) =
-            self.triangles[slot as usize].project_local_point_and_get_feature(p);
+    fn project(&self, slot: u32, p: DVec3) -> Nearest {
+        let corners = self.corners[slot as usize].map(DVec3::from_f32);
+        let (point, feature) = project_on_triangle(corners, p);
         Nearest {
-            point: projection.point,
-            distance_squared: (projection.point - p).length_squared(),
+            point,
+            distance_squared: (point - p).length_squared(),
             slot,
             feature,
         }
     }
 
-    /// Squared distance to the triangle at `slot`, by the cheap test, falling back to parry's
-    /// projection for zero-area triangles.
     #[inline(always)]
     fn distance_squared(&self, slot: u32, p: Vector) -> f32 {
-        let d = self.prepared[slot as usize].distance_squared(p);
-        if d.is_nan() {
-            self.project(slot, p).distance_squared
-        } else {
-            d
-        }
+        let t = &self.framed[slot as usize];
+        let d = p - t.a;
+        t.distance_squared(d.x, d.y, d.z)
     }
 
     /// The nearest point of the mesh to `p`. `hint` is a leaf-order slot to start from (the
     /// answer of a nearby query makes a tight first bound); any slot is correct, only speed varies.
-    pub fn nearest(&self, p: Vector, hint: u32) -> Nearest {
-        let hint = if (hint as usize) < self.triangles.len() {
+    pub fn nearest(&self, query: DVec3, hint: u32) -> Nearest {
+        let p = query.to_f32();
+        let hint = if (hint as usize) < self.framed.len() {
             hint
         } else {
             0
         };
-        // Candidates are ranked by the distance-only test; only the winner is projected with
-        // parry, which also names the feature (face, edge, vertex) the sign needs.
+        // Candidates are ranked by the f32 distance-only test; only the winner is projected in
+        // f64, which also names the feature (face, edge, vertex) the sign needs.
         let mut best_slot = hint;
         let mut best = self.distance_squared(hint, p);
         let mut stack = [(0u32, 0f32); TRAVERSAL_STACK];
@@ -418,7 +507,7 @@ impl TriangleBvh {
             // Pop the next subtree that can still hold something nearer.
             loop {
                 if depth == 0 {
-                    return self.project(best_slot, p);
+                    return self.project(best_slot, query);
                 }
                 depth -= 1;
                 let (index, d) = stack[depth];
@@ -436,13 +525,13 @@ impl TriangleBvh {
     /// consecutive along a Morton curve): one traversal enters a node if it may hold something
     /// nearer for any of them, and each leaf triangle is tested against all of them in vector
     /// lanes, without branches. `hint` is a leaf-order slot to start every lane from.
-    pub fn nearest_packet(&self, points: &[Vector; PACKET], hint: u32) -> [Nearest; PACKET] {
+    pub fn nearest_packet(&self, points: &[DVec3; PACKET], hint: u32) -> [Nearest; PACKET] {
         #[cfg(target_arch = "x86_64")]
         {
             #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
             unsafe fn avx512(
                 bvh: &TriangleBvh,
-                points: &[Vector; PACKET],
+                points: &[DVec3; PACKET],
                 hint: u32,
             ) -> [Nearest; PACKET] {
                 bvh.nearest_packet_lanes(points, hint)
@@ -450,7 +539,7 @@ impl TriangleBvh {
             #[target_feature(enable = "avx2,fma")]
             unsafe fn avx2(
                 bvh: &TriangleBvh,
-                points: &[Vector; PACKET],
+                points: &[DVec3; PACKET],
                 hint: u32,
             ) -> [Nearest; PACKET] {
                 bvh.nearest_packet_lanes(points, hint)
@@ -470,16 +559,16 @@ impl TriangleBvh {
 
     /// [`Self::nearest_packet`], compiled into each of its vector-unit variants.
     #[inline(always)]
-    fn nearest_packet_lanes(&self, points: &[Vector; PACKET], hint: u32) -> [Nearest; PACKET] {
-        let hint = if (hint as usize) < self.triangles.len() {
+    fn nearest_packet_lanes(&self, points: &[DVec3; PACKET], hint: u32) -> [Nearest; PACKET] {
+        let hint = if (hint as usize) < self.framed.len() {
             hint
         } else {
             0
         };
-        let px: [f32; PACKET] = std::array::from_fn(|k| points[k].x);
-        let py: [f32; PACKET] = std::array::from_fn(|k| points[k].y);
-        let pz: [f32; PACKET] = std::array::from_fn(|k| points[k].z);
-        let mut best = self.packet_prepared[hint as usize].distances_squared(&px, &py, &pz);
+        let px: [f32; PACKET] = std::array::from_fn(|k| points[k].x as f32);
+        let py: [f32; PACKET] = std::array::from_fn(|k| points[k].y as f32);
+        let pz: [f32; PACKET] = std::array::from_fn(|k| points[k].z as f32);
+        let mut best = self.framed[hint as usize].distances_squared(&px, &py, &pz);
         let mut best_slot = [hint; PACKET];
         let mut stack = [0u32; TRAVERSAL_STACK];
         let mut depth = 0usize;
@@ -487,7 +576,7 @@ impl TriangleBvh {
         loop {
             if node.count > 0 {
                 for slot in node.first..node.first + node.count {
-                    let d = self.packet_prepared[slot as usize].distances_squared(&px, &py, &pz);
+                    let d = self.framed[slot as usize].distances_squared(&px, &py, &pz);
                     for k in 0..PACKET {
                         let nearer = d[k] < best[k];
                         best[k] = if nearer { d[k] } else { best[k] };
@@ -557,8 +646,9 @@ fn sah_split(
         hi: Vector::splat(f32::MIN),
         count: 0,
     };
+    // In f64: an f32 area times a triangle count overflows for coordinates near 1e18.
     let area = |lo: Vector, hi: Vector| {
-        let d = (hi - lo).max(Vector::ZERO);
+        let d = DVec3::from_f32((hi - lo).max(Vector::ZERO));
         d.x * d.y + d.y * d.z + d.z * d.x
     };
     let scale = SAH_BINS as f32 / extent;
@@ -573,20 +663,20 @@ fn sah_split(
         bin.count += 1;
     }
     // Sweep from the right to get the cost of every right part, then from the left.
-    let mut right_cost = [0f32; SAH_BINS];
+    let mut right_cost = [0f64; SAH_BINS];
     let mut acc = empty;
     for i in (1..SAH_BINS).rev() {
         acc.lo = acc.lo.min(bins[i].lo);
         acc.hi = acc.hi.max(bins[i].hi);
         acc.count += bins[i].count;
         right_cost[i] = if acc.count > 0 {
-            area(acc.lo, acc.hi) * acc.count as f32
+            area(acc.lo, acc.hi) * acc.count as f64
         } else {
             0.0
         };
     }
     let mut acc = empty;
-    let mut best: Option<(f32, usize)> = None;
+    let mut best: Option<(f64, usize)> = None;
     for i in 0..SAH_BINS - 1 {
         acc.lo = acc.lo.min(bins[i].lo);
         acc.hi = acc.hi.max(bins[i].hi);
@@ -594,7 +684,7 @@ fn sah_split(
         if acc.count == 0 || acc.count == range.len() {
             continue;
         }
-        let cost = area(acc.lo, acc.hi) * acc.count as f32 + right_cost[i + 1];
+        let cost = area(acc.lo, acc.hi) * acc.count as f64 + right_cost[i + 1];
         if best.is_none_or(|(c, _)| cost < c) {
             best = Some((cost, i));
         }
@@ -615,18 +705,58 @@ fn sah_split(
 mod tests {
     use super::*;
 
-    fn brute_force(vertices: &[Vector], faces: &[[u32; 3]], p: Vector) -> f32 {
+    /// Closest point on a triangle by Voronoi regions (Ericson, Real-Time Collision Detection,
+    /// 5.1.5) in f64: an independent reference for the frame-based projection.
+    fn ericson(a: DVec3, b: DVec3, c: DVec3, p: DVec3) -> DVec3 {
+        let (ab, ac, ap) = (b - a, c - a, p - a);
+        let (d1, d2) = (ab.dot(ap), ac.dot(ap));
+        if d1 <= 0.0 && d2 <= 0.0 {
+            return a;
+        }
+        let bp = p - b;
+        let (d3, d4) = (ab.dot(bp), ac.dot(bp));
+        if d3 >= 0.0 && d4 <= d3 {
+            return b;
+        }
+        let vc = d1 * d4 - d3 * d2;
+        if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+            return a + ab * (d1 / (d1 - d3));
+        }
+        let cp = p - c;
+        let (d5, d6) = (ab.dot(cp), ac.dot(cp));
+        if d6 >= 0.0 && d5 <= d6 {
+            return c;
+        }
+        let vb = d5 * d2 - d1 * d6;
+        if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+            return a + ac * (d2 / (d2 - d6));
+        }
+        let va = d3 * d6 - d5 * d4;
+        if va <= 0.0 && d4 - d3 >= 0.0 && d5 - d6 >= 0.0 {
+            return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+        }
+        let denom = 1.0 / (va + vb + vc);
+        a + ab * (vb * denom) + ac * (vc * denom)
+    }
+
+    fn brute_force(vertices: &[Vector], faces: &[[u32; 3]], p: DVec3) -> f64 {
         faces
             .iter()
             .map(|f| {
-                let t = Triangle::new(
-                    vertices[f[0] as usize],
-                    vertices[f[1] as usize],
-                    vertices[f[2] as usize],
-                );
-                (t.project_local_point(p, true).point - p).length_squared()
+                let [a, b, c] = f.map(|i| DVec3::from_f32(vertices[i as usize]));
+                (ericson(a, b, c, p) - p).length_squared()
             })
-            .fold(f32::MAX, f32::min)
+            .fold(f64::MAX, f64::min)
+    }
+
+    fn generator(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed;
+        move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        }
     }
 
     /// A wavy grid surface: many triangles, uneven sizes.
@@ -649,34 +779,29 @@ mod tests {
         (vertices, faces)
     }
 
+    /// The answer's distance equals the brute-force minimum, and is the distance to its own face.
+    fn check_answer(vertices: &[Vector], faces: &[[u32; 3]], bvh: &TriangleBvh, p: DVec3, got: &Nearest, tolerance: f64) {
+        let expected = brute_force(vertices, faces, p).sqrt();
+        let distance = got.distance_squared.sqrt();
+        assert!(
+            (distance - expected).abs() <= tolerance,
+            "query {p:?}: {distance} vs brute force {expected}"
+        );
+        assert!(((got.point - p).length_squared().sqrt() - distance).abs() <= 1e-12);
+        let face = bvh.face_of(got.slot) as usize;
+        let own = brute_force(vertices, &faces[face..face + 1], p).sqrt();
+        assert!((own - distance).abs() <= tolerance, "{own} vs {distance}");
+    }
+
     #[test]
     fn nearest_matches_brute_force_from_any_hint() {
         let (vertices, faces) = wavy_grid(30);
         let bvh = TriangleBvh::build(&vertices, &faces);
-        let mut state = 12345u64;
-        let mut uniform = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut uniform = generator(12345);
         for k in 0..500 {
-            let p = Vector::new(
-                uniform() * 1.6 - 0.3,
-                uniform() * 1.6 - 0.3,
-                uniform() - 0.5,
-            );
-            let expected = brute_force(&vertices, &faces, p);
+            let p = DVec3::new(uniform() * 1.6 - 0.3, uniform() * 1.6 - 0.3, uniform() - 0.5);
             let got = bvh.nearest(p, (k * 37) as u32 % faces.len() as u32);
-            assert!(
-                (got.distance_squared - expected).abs() <= 1e-6 * expected.max(1e-6),
-                "query {p:?}: {} vs brute force {}",
-                got.distance_squared,
-                expected
-            );
-            let face = bvh.face_of(got.slot) as usize;
-            let own = brute_force(&vertices, &faces[face..face + 1], p);
-            assert!((own - got.distance_squared).abs() <= 1e-6 * own.max(1e-6));
+            check_answer(&vertices, &faces, &bvh, p, &got, 1e-6);
         }
     }
 
@@ -689,36 +814,75 @@ mod tests {
             Vector::new(0.5, 0.5, 0.3),
             Vector::new(0.6, 0.5, 0.3),
             Vector::new(0.7, 0.5, 0.3),
+            Vector::new(0.2, 0.8, 0.3),
+            Vector::new(0.2, 0.8, 0.3),
+            Vector::new(0.2, 0.8, 0.3),
         ]);
         faces.push([base, base + 1, base + 2]);
-        let mut state = 777u64;
-        let mut uniform = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 40) as f32 / (1u64 << 24) as f32
-        };
+        faces.push([base + 3, base + 4, base + 5]);
+        let mut uniform = generator(777);
         let bvh = TriangleBvh::build(&vertices, &faces);
         for k in 0..100 {
             // Packets of nearby points and, every other time, points spread over the grid.
             let spread = if k % 2 == 0 { 0.05 } else { 1.5 };
-            let centre = Vector::new(uniform(), uniform(), uniform() * 0.8 - 0.3);
-            let points: [Vector; PACKET] = std::array::from_fn(|_| {
-                centre + Vector::new(uniform() - 0.5, uniform() - 0.5, uniform() - 0.5) * spread
+            let centre = DVec3::new(uniform(), uniform(), uniform() * 0.8 - 0.3);
+            let points: [DVec3; PACKET] = std::array::from_fn(|_| {
+                centre + DVec3::new(uniform() - 0.5, uniform() - 0.5, uniform() - 0.5) * spread
             });
             let answers = bvh.nearest_packet(&points, (k * 53) as u32 % faces.len() as u32);
             for (p, got) in points.iter().zip(&answers) {
-                let expected = brute_force(&vertices, &faces, *p);
-                assert!(
-                    (got.distance_squared - expected).abs() <= 1e-6 * expected.max(1e-6),
-                    "query {p:?}: {} vs brute force {}",
-                    got.distance_squared,
-                    expected
-                );
-                let face = bvh.face_of(got.slot) as usize;
-                let own = brute_force(&vertices, &faces[face..face + 1], *p);
-                assert!((own - got.distance_squared).abs() <= 1e-6 * own.max(1e-6));
+                check_answer(&vertices, &faces, &bvh, *p, got, 1e-6);
             }
+        }
+    }
+
+    /// Thin triangles (the third corner 5e-8 m off the line of the other two, a few of them
+    /// exactly flat) scattered in a 0.2 m cube: the f32 barycentric test used to let far ones win.
+    #[test]
+    fn sliver_and_needle_triangles_match_brute_force() {
+        let mut uniform = generator(99);
+        let mut vertices = Vec::new();
+        let mut faces = Vec::new();
+        for t in 0..200u32 {
+            let a = DVec3::new(uniform(), uniform(), uniform()) * 0.2;
+            let b = a + DVec3::new(uniform() - 0.5, uniform() - 0.5, uniform() - 0.5) * 0.1;
+            let along = uniform() * 1.4 - 0.2; // a needle when the third corner is outside a-b
+            let off = any_perpendicular(b - a) * if t % 10 == 0 { 0.0 } else { 5e-8 };
+            let c = a + (b - a) * along + off;
+            vertices.extend([a, b, c].map(|v| v.to_f32()));
+            faces.push([3 * t, 3 * t + 1, 3 * t + 2]);
+        }
+        let bvh = TriangleBvh::build(&vertices, &faces);
+        for k in 0..125 {
+            let centre = DVec3::new(uniform(), uniform(), uniform()) * 0.24 - DVec3::splat(0.02);
+            let points: [DVec3; PACKET] = std::array::from_fn(|_| {
+                centre + DVec3::new(uniform() - 0.5, uniform() - 0.5, uniform() - 0.5) * 0.02
+            });
+            let answers = bvh.nearest_packet(&points, k);
+            for (p, got) in points.iter().zip(&answers) {
+                check_answer(&vertices, &faces, &bvh, *p, got, 1e-6);
+            }
+            let single = bvh.nearest(points[0], 0);
+            check_answer(&vertices, &faces, &bvh, points[0], &single, 1e-6);
+        }
+    }
+
+    #[test]
+    fn projection_names_the_feature_in_the_face_order() {
+        let corners = [DVec3::new(0.0, 0.0, 0.0), DVec3::new(1.0, 0.0, 0.0), DVec3::new(0.0, 2.0, 0.0)];
+        let cases = [
+            (DVec3::new(0.2, 0.2, 1.0), Feature::Face),
+            (DVec3::new(-1.0, -1.0, 0.0), Feature::Vertex(0)),
+            (DVec3::new(2.0, -0.5, 0.0), Feature::Vertex(1)),
+            (DVec3::new(0.0, 3.0, 0.5), Feature::Vertex(2)),
+            (DVec3::new(0.5, -1.0, 0.0), Feature::Edge(0)),
+            (DVec3::new(1.0, 1.0, 0.0), Feature::Edge(1)),
+            (DVec3::new(-1.0, 1.0, 0.0), Feature::Edge(2)),
+        ];
+        for (p, feature) in cases {
+            let (point, got) = project_on_triangle(corners, p);
+            assert_eq!(got, feature, "{p:?}");
+            assert!((point - ericson(corners[0], corners[1], corners[2], p)).length_squared() < 1e-24);
         }
     }
 
@@ -728,7 +892,7 @@ mod tests {
         let vertices = vec![Vector::ZERO, Vector::X, Vector::Y];
         let faces = vec![[0, 1, 2]; 1000];
         let bvh = TriangleBvh::build(&vertices, &faces);
-        let got = bvh.nearest(Vector::new(0.2, 0.2, 1.0), 0);
-        assert!((got.distance_squared - 1.0).abs() < 1e-6);
+        let got = bvh.nearest(DVec3::new(0.2, 0.2, 1.0), 0);
+        assert!((got.distance_squared - 1.0).abs() < 1e-12);
     }
 }

@@ -9,6 +9,7 @@ pub trait Scalar: Copy + Send + Sync + PartialEq + std::fmt::Debug + 'static {
     fn to_f32(self) -> f32;
     fn to_f64(self) -> f64;
     fn from_f32(value: f32) -> Self;
+    fn from_f64(value: f64) -> Self;
 }
 
 impl Scalar for f32 {
@@ -24,6 +25,10 @@ impl Scalar for f32 {
     fn from_f32(value: f32) -> Self {
         value
     }
+    #[inline(always)]
+    fn from_f64(value: f64) -> Self {
+        value as f32
+    }
 }
 
 impl Scalar for f64 {
@@ -38,6 +43,10 @@ impl Scalar for f64 {
     #[inline(always)]
     fn from_f32(value: f32) -> Self {
         value as f64
+    }
+    #[inline(always)]
+    fn from_f64(value: f64) -> Self {
+        value
     }
 }
 
@@ -67,13 +76,20 @@ pub fn as_triples<'a, T: Scalar>(
     Ok(triples)
 }
 
-/// Rejects NaN and infinities (a single one would silently poison a BVH or a sort), and `f64`
-/// values beyond `f32` range, which the core's `f32` arithmetic would turn into infinities.
+/// The largest coordinate magnitude (metres) the core accepts. It computes in `f32`, whose
+/// largest finite value is 3.4e38: the squared distance between two points within ±1e18 of
+/// the origin is at most 3·(2e18)² = 1.2e37, and no product the kernels form is larger, so no
+/// intermediate overflows. (Beyond ~1.8e19 the squares themselves overflow to infinity.)
+pub const MAX_COORDINATE: f64 = 1e18;
+
+/// Rejects NaN and infinities (a single one would silently poison a BVH or a sort), and
+/// magnitudes beyond [`MAX_COORDINATE`], where the core's `f32` squares would overflow.
 pub fn check_finite<T: Scalar>(triples: &[[T; 3]], what: &'static str) -> GeometryResult<()> {
     // A plain sequential scan: it runs at memory speed and is far cheaper than any query.
     for (index, xyz) in triples.iter().enumerate() {
         for &value in xyz {
-            if !value.to_f32().is_finite() {
+            // `!(|v| <= max)` is also true for NaN.
+            if !(value.to_f64().abs() <= MAX_COORDINATE) {
                 return Err(GeometryError::NonFinite {
                     what,
                     index,
@@ -108,6 +124,14 @@ impl DVec3 {
         DVec3::new(v.x as f64, v.y as f64, v.z as f64)
     }
     #[inline(always)]
+    pub fn from_xyz<T: Scalar>(xyz: &[T; 3]) -> Self {
+        DVec3::new(xyz[0].to_f64(), xyz[1].to_f64(), xyz[2].to_f64())
+    }
+    #[inline(always)]
+    pub fn to_xyz<T: Scalar>(self) -> [T; 3] {
+        [T::from_f64(self.x), T::from_f64(self.y), T::from_f64(self.z)]
+    }
+    #[inline(always)]
     pub fn to_f32(self) -> Vector {
         Vector::new(self.x as f32, self.y as f32, self.z as f32)
     }
@@ -130,6 +154,10 @@ impl DVec3 {
             self.z * o.x - self.x * o.z,
             self.x * o.y - self.y * o.x,
         )
+    }
+    #[inline(always)]
+    pub fn length_squared(self) -> f64 {
+        self.dot(self)
     }
     /// The unit vector along `self`, or zero when `self` has no direction.
     pub fn normalize_or_zero(self) -> Self {

@@ -11,7 +11,7 @@ pub enum GeometryError {
         expected: &'static str,
         got: String,
     },
-    #[error("{what} must be finite (and within float32 range): entry {index} is {value} (remove NaN/Inf first)")]
+    #[error("{what} must be finite and within ±1e18 m (the core computes in float32, whose squares overflow beyond that): entry {index} is {value}")]
     NonFinite {
         what: &'static str,
         index: usize,
@@ -42,6 +42,10 @@ pub enum GeometryError {
         cells: u128,
         limit: u128,
     },
+    #[error("{what} needs a solid, a mesh that encloses a volume; {reason}")]
+    NotSolid { what: &'static str, reason: String },
+    #[error("pitch {pitch} m puts a voxel lattice index out of range: coordinate {coordinate} m is {cells:e} voxels from the origin, where the lattice is anchored (supported: within ±1e15 voxels); use a larger pitch or move the meshes nearer the origin")]
+    LatticeOutOfRange { pitch: f64, coordinate: f64, cells: f64 },
     #[error(
         "reference points must not be empty: nearest neighbours need at least one reference point"
     )]

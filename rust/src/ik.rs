@@ -31,6 +31,11 @@ const STRAIGHT_SINE: f64 = 1e-6;
 /// Relative slack (of the chain's full length) within which a target counts as reached; it
 /// absorbs rounding of targets placed exactly at full stretch.
 const REACH_TOLERANCE: f64 = 1e-9;
+/// The largest coordinate magnitude (metres) the solver accepts. Its largest intermediate is
+/// the product of four lengths in the root sine (see [`sine_at_root`]), each at most ~3.5e60
+/// for coordinates within ±1e60, so ~1.5e242: far from f64's 1.8e308. (Coordinates around
+/// 1e160 overflowed the squared lengths to infinity and then NaN.)
+pub const MAX_IK_COORDINATE: f64 = 1e60;
 /// Chains per rayon task: large enough to amortise scheduling, small enough to balance 2+ cores.
 const CHAINS_PER_TASK: usize = 8192;
 
@@ -54,6 +59,8 @@ impl std::fmt::Display for Bone {
 pub enum IkError {
     #[error("chain {chain}: root, mid, end, target and pole must be finite (found NaN or Inf)")]
     NonFinite { chain: usize },
+    #[error("chain {chain}: coordinates must lie within ±{MAX_IK_COORDINATE:e} m (found {value:e}); beyond that the solver's products of lengths overflow float64")]
+    OutOfRange { chain: usize, value: f64 },
     #[error("chain {chain}: the {bone} bone has zero length (< {MIN_BONE_LENGTH} m); root, mid and end must be distinct points")]
     ZeroLengthBone { chain: usize, bone: Bone },
     #[error("chain {chain}: the chain is straight (or folded flat), so it has no bend plane, and reaching the target needs a bend; pass `pole`, a point the middle joint should bend towards, off the root-target line")]
@@ -66,6 +73,7 @@ impl IkError {
     fn chain(&self) -> usize {
         match self {
             IkError::NonFinite { chain }
+            | IkError::OutOfRange { chain, .. }
             | IkError::ZeroLengthBone { chain, .. }
             | IkError::UndefinedBendPlane { chain } => *chain,
             IkError::Shape { .. } => 0,
@@ -261,6 +269,13 @@ pub fn solve_chain(
     if !(finite(root) && finite(mid) && finite(end) && finite(target) && pole.is_none_or(finite)) {
         return Err(IkError::NonFinite { chain });
     }
+    let largest = [root, mid, end, target, pole.unwrap_or(root)]
+        .iter()
+        .flatten()
+        .fold(0.0f64, |m, c| m.max(c.abs()));
+    if largest > MAX_IK_COORDINATE {
+        return Err(IkError::OutOfRange { chain, value: largest });
+    }
     let upper = sub(mid, root);
     let lower = sub(end, mid);
     let upper_length = norm(upper);
@@ -295,7 +310,9 @@ pub fn solve_chain(
     };
     let shortest = (upper_length - lower_length).abs();
     let longest = upper_length + lower_length;
-    let reach = target_distance.clamp(shortest, longest);
+    // max/min rather than `clamp`, which panics on NaN bounds (none can arise after the range
+    // check above, but a panic is never the right answer).
+    let reach = target_distance.max(shortest).min(longest);
     let reached = (target_distance - reach).abs() <= REACH_TOLERANCE * longest;
     // Law of cosines for the angle at the root between the axis and the upper bone.
     let cos_root = if reach >= MIN_BONE_LENGTH {
@@ -445,8 +462,10 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
         let (root, mid, end, target, pole) = (v(0), v(1), v(2), v(3), v(4));
         // x * 0 is 0 for finite x and NaN for NaN/Inf: one comparison tests every input.
         let mut finite_probe = 0.0;
+        let mut largest = 0.0f64;
         for point in [root, mid, end, target, pole].iter().take(if POLE { 5 } else { 4 }) {
             finite_probe += (point[0] + point[1] + point[2]) * 0.0;
+            largest = largest.max(point[0].abs()).max(point[1].abs()).max(point[2].abs());
         }
         let upper = sub(mid, root);
         let lower = sub(end, mid);
@@ -507,6 +526,7 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
         let root_rotation = frame_rotation(upper_dir, old_normal, new_upper_dir, new_normal);
         let mid_rotation = frame_rotation(lower_dir, old_normal, new_lower_dir, new_normal);
         out.regular[l] = finite_probe == 0.0
+            && largest <= MAX_IK_COORDINATE
             && upper_length >= MIN_BONE_LENGTH
             && lower_length >= MIN_BONE_LENGTH
             && root_to_end_length >= MIN_BONE_LENGTH
@@ -963,33 +983,78 @@ fn solve_in_f64_lanes<const POLE: bool>(chains: &Chains<'_, f32>, out: &mut Task
     None
 }
 
-/// One block's lane values interleaved into its outputs (see [`interleave_avx512::store_block`]).
-#[inline(always)]
-fn store_block<const AVX512: bool>(
-    values: &[[f32; LANES_F32]; 24],
-    mid: &mut [f32],
-    end: &mut [f32],
-    root_rotation: &mut [f32],
-    mid_rotation: &mut [f32],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if AVX512 {
-        // SAFETY: AVX512 is only set by the variant compiled for (and run on) AVX-512 CPUs.
-        unsafe { interleave_avx512::store_block(values, mid, end, root_rotation, mid_rotation) };
-        return;
+/// How a block's lane values are interleaved into its outputs. A value of a type that uses
+/// CPU features beyond the baseline is a proof that the CPU has them: only feature detection
+/// makes one (see [`Avx512`]), so holding one is what makes calling its method sound.
+trait BlockStore: Copy {
+    fn store_block(
+        self,
+        values: &[[f32; LANES_F32]; 24],
+        mid: &mut [f32],
+        end: &mut [f32],
+        root_rotation: &mut [f32],
+        mid_rotation: &mut [f32],
+    );
+}
+
+/// The interleave by plain loops, for any CPU.
+#[derive(Clone, Copy)]
+struct PortableStore;
+
+impl BlockStore for PortableStore {
+    #[inline(always)]
+    fn store_block(
+        self,
+        values: &[[f32; LANES_F32]; 24],
+        mid: &mut [f32],
+        end: &mut [f32],
+        root_rotation: &mut [f32],
+        mid_rotation: &mut [f32],
+    ) {
+        let [mid_x, mid_y, mid_z, end_x, end_y, end_z, rotations @ ..] = values;
+        interleave3(&[*mid_x, *mid_y, *mid_z], mid);
+        interleave3(&[*end_x, *end_y, *end_z], end);
+        interleave9(&rotations[..9], root_rotation);
+        interleave9(&rotations[9..], mid_rotation);
     }
-    let [mid_x, mid_y, mid_z, end_x, end_y, end_z, rotations @ ..] = values;
-    interleave3(&[*mid_x, *mid_y, *mid_z], mid);
-    interleave3(&[*end_x, *end_y, *end_z], end);
-    interleave9(&rotations[..9], root_rotation);
-    interleave9(&rotations[9..], mid_rotation);
+}
+
+/// A token that this CPU has AVX-512F (see [`interleave_avx512::store_block`]). Its field is
+/// private, so no code outside [`Avx512::detect`] can make one.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Avx512 {
+    _detected: (),
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Avx512 {
+    fn detect() -> Option<Self> {
+        is_x86_feature_detected!("avx512f").then_some(Avx512 { _detected: () })
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl BlockStore for Avx512 {
+    #[inline(always)]
+    fn store_block(
+        self,
+        values: &[[f32; LANES_F32]; 24],
+        mid: &mut [f32],
+        end: &mut [f32],
+        root_rotation: &mut [f32],
+        mid_rotation: &mut [f32],
+    ) {
+        // SAFETY: `self` exists only where `Avx512::detect` found AVX-512F on this CPU.
+        unsafe { interleave_avx512::store_block(values, mid, end, root_rotation, mid_rotation) };
+    }
 }
 
 /// [`solve_task`] for float32 storage, through [`solve_lanes_f32`]; the lane values are
 /// interleaved straight into the outputs.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
-fn solve_task_f32<const POLE: bool, const AVX512: bool>(chains: &Chains<'_, f32>, out: &mut TaskOut<'_, f32>) -> Option<IkError> {
+fn solve_task_f32<const POLE: bool, S: BlockStore>(chains: &Chains<'_, f32>, out: &mut TaskOut<'_, f32>, store: S) -> Option<IkError> {
     let count = out.reached.len();
     let blocks = count / LANES_F32;
     let sources = [chains.root, chains.mid, chains.end, chains.target, chains.pole.unwrap_or(chains.root)];
@@ -1011,7 +1076,7 @@ fn solve_task_f32<const POLE: bool, const AVX512: bool>(chains: &Chains<'_, f32>
         let end = &mut out.end[3 * local0..3 * (local0 + LANES_F32)];
         let root_rotation = &mut out.root_rotation[9 * local0..9 * (local0 + LANES_F32)];
         let mid_rotation = &mut out.mid_rotation[9 * local0..9 * (local0 + LANES_F32)];
-        store_block::<AVX512>(&lanes.values, mid, end, root_rotation, mid_rotation);
+        store.store_block(&lanes.values, mid, end, root_rotation, mid_rotation);
         out.reached[local0..local0 + LANES_F32].copy_from_slice(&lanes.reached);
         for l in 0..LANES_F32 {
             if !lanes.regular[l] {
@@ -1046,18 +1111,18 @@ fn solve_task_dispatch<T: IkScalar>(chains: &Chains<'_, T>, out: &mut TaskOut<'_
     #[cfg(target_arch = "x86_64")]
     {
         #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-        unsafe fn avx512<T: IkScalar, const POLE: bool>(c: &Chains<'_, T>, o: &mut TaskOut<'_, T>) -> Option<IkError> {
-            solve_task_for_storage::<T, POLE, true>(c, o)
+        unsafe fn avx512<T: IkScalar, const POLE: bool>(c: &Chains<'_, T>, o: &mut TaskOut<'_, T>, store: Avx512) -> Option<IkError> {
+            solve_task_for_storage::<T, POLE, Avx512>(c, o, store)
         }
         #[target_feature(enable = "avx2,fma")]
         unsafe fn avx2<T: IkScalar, const POLE: bool>(c: &Chains<'_, T>, o: &mut TaskOut<'_, T>) -> Option<IkError> {
-            solve_task_for_storage::<T, POLE, false>(c, o)
+            solve_task_for_storage::<T, POLE, PortableStore>(c, o, PortableStore)
         }
         let has_pole = chains.pole.is_some();
         // SAFETY: each variant runs only on a CPU that reports the features it was built for.
         unsafe {
-            if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512vl") && is_x86_feature_detected!("avx512dq") {
-                return if has_pole { avx512::<T, true>(chains, out) } else { avx512::<T, false>(chains, out) };
+            if let (Some(store), true, true) = (Avx512::detect(), is_x86_feature_detected!("avx512vl"), is_x86_feature_detected!("avx512dq")) {
+                return if has_pole { avx512::<T, true>(chains, out, store) } else { avx512::<T, false>(chains, out, store) };
             }
             if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
                 return if has_pole { avx2::<T, true>(chains, out) } else { avx2::<T, false>(chains, out) };
@@ -1065,15 +1130,15 @@ fn solve_task_dispatch<T: IkScalar>(chains: &Chains<'_, T>, out: &mut TaskOut<'_
         }
     }
     if chains.pole.is_some() {
-        solve_task_for_storage::<T, true, false>(chains, out)
+        solve_task_for_storage::<T, true, PortableStore>(chains, out, PortableStore)
     } else {
-        solve_task_for_storage::<T, false, false>(chains, out)
+        solve_task_for_storage::<T, false, PortableStore>(chains, out, PortableStore)
     }
 }
 
 /// The float32 lane kernel for float32 storage, the f64 one otherwise.
 #[inline(always)]
-fn solve_task_for_storage<T: IkScalar, const POLE: bool, const AVX512: bool>(chains: &Chains<'_, T>, out: &mut TaskOut<'_, T>) -> Option<IkError> {
+fn solve_task_for_storage<T: IkScalar, const POLE: bool, S: BlockStore>(chains: &Chains<'_, T>, out: &mut TaskOut<'_, T>, store: S) -> Option<IkError> {
     let single_chains = (T::as_f32(chains.root), T::as_f32(chains.mid), T::as_f32(chains.end), T::as_f32(chains.target));
     if let (Some(root), Some(mid), Some(end), Some(target)) = single_chains {
         let single = Chains { root, mid, end, target, pole: chains.pole.and_then(T::as_f32) };
@@ -1085,7 +1150,7 @@ fn solve_task_for_storage<T: IkScalar, const POLE: bool, const AVX512: bool>(cha
         );
         if let (Some(mid), Some(end), Some(root_rotation), Some(mid_rotation)) = single_out {
             let mut single_out = TaskOut { first: out.first, mid, end, root_rotation, mid_rotation, reached: out.reached };
-            return solve_task_f32::<POLE, AVX512>(&single, &mut single_out);
+            return solve_task_f32::<POLE, S>(&single, &mut single_out, store);
         }
     }
     solve_task::<T, POLE>(chains, out)
@@ -1413,9 +1478,9 @@ mod tests {
             let mut reached = vec![false; n];
             let mut out = TaskOut { first: 0, mid: &mut mid, end: &mut end, root_rotation: &mut root_rotation, mid_rotation: &mut mid_rotation, reached: &mut reached };
             let error = if pole.is_some() {
-                solve_task_for_storage::<f32, true, false>(&chains, &mut out)
+                solve_task_for_storage::<f32, true, PortableStore>(&chains, &mut out, PortableStore)
             } else {
-                solve_task_for_storage::<f32, false, false>(&chains, &mut out)
+                solve_task_for_storage::<f32, false, PortableStore>(&chains, &mut out, PortableStore)
             };
             assert!(error.is_none());
             assert_eq!((mid, end, reached), (dispatched.mid, dispatched.end, dispatched.reached));
@@ -1426,14 +1491,10 @@ mod tests {
     #[test]
     fn block_interleave_writes_rows_in_chain_order() {
         let values: [[f32; LANES_F32]; 24] = std::array::from_fn(|k| std::array::from_fn(|l| (100 * k + l) as f32));
-        let check = |avx512: bool| {
+        fn check<S: BlockStore>(values: &[[f32; LANES_F32]; 24], store: S, avx512: bool) {
             let (mut mid, mut end) = ([0.0; 48], [0.0; 48]);
             let (mut root_rotation, mut mid_rotation) = ([0.0; 144], [0.0; 144]);
-            if avx512 {
-                store_block::<true>(&values, &mut mid, &mut end, &mut root_rotation, &mut mid_rotation);
-            } else {
-                store_block::<false>(&values, &mut mid, &mut end, &mut root_rotation, &mut mid_rotation);
-            }
+            store.store_block(values, &mut mid, &mut end, &mut root_rotation, &mut mid_rotation);
             for l in 0..LANES_F32 {
                 for axis in 0..3 {
                     assert_eq!(mid[3 * l + axis], values[axis][l]);
@@ -1444,11 +1505,11 @@ mod tests {
                     assert_eq!(mid_rotation[9 * l + k], values[15 + k][l]);
                 }
             }
-        };
-        check(false); // the generic path other CPUs take
+        }
+        check(&values, PortableStore, false); // the generic path other CPUs take
         #[cfg(target_arch = "x86_64")]
-        if is_x86_feature_detected!("avx512f") {
-            check(true);
+        if let Some(store) = Avx512::detect() {
+            check(&values, store, true);
         }
     }
 

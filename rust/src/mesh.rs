@@ -9,11 +9,10 @@
 use std::sync::{Arc, Mutex, OnceLock};
 
 use parry3d::math::Vector;
-use parry3d::shape::FeatureId;
 use rayon::prelude::*;
 
-use crate::bvh::{Nearest, TriangleBvh, PACKET};
-use crate::coords::{check_finite, from_vector, to_vector, Scalar};
+use crate::bvh::{Feature, Nearest, TriangleBvh, PACKET};
+use crate::coords::{check_finite, to_vector, DVec3, Scalar};
 use crate::error::{GeometryError, GeometryResult};
 use crate::voxel::SolidVoxels;
 
@@ -28,6 +27,8 @@ pub struct Mesh {
     /// Across edge `e` of face `f` (edge `e` joins corners `e` and `(e + 1) % 3`, parry's order).
     neighbours: Vec<[u32; 3]>,
     watertight: Result<(), String>,
+    /// Whether every connected part encloses a volume (checked only when watertight).
+    solid: Result<(), String>,
     accel: OnceLock<Accel>,
     /// Filled voxelisations of this mesh, one per pitch asked for.
     voxels: Mutex<Vec<(u64, Arc<SolidVoxels>)>>,
@@ -47,9 +48,9 @@ pub struct SignedNearest {
     pub nearest: Nearest,
     pub face: u32,
     /// Negative inside, positive outside, 0 on the surface.
-    pub signed_distance: f32,
+    pub signed_distance: f64,
     /// d(signed distance)/d(point): the outward unit direction.
-    pub gradient: Vector,
+    pub gradient: DVec3,
 }
 
 impl Mesh {
@@ -72,11 +73,16 @@ impl Mesh {
         let checked_faces = validate_faces(faces, vertices.len())?;
         let vertices: Vec<Vector> = vertices.iter().map(to_vector).collect();
         let (neighbours, watertight) = edge_topology(&checked_faces, vertices.len());
+        let solid = match watertight {
+            Ok(()) => encloses_volume(&vertices, &checked_faces, &neighbours),
+            Err(_) => Ok(()),
+        };
         Ok(Mesh {
             vertices,
             faces: checked_faces,
             neighbours,
             watertight,
+            solid,
             accel: OnceLock::new(),
             voxels: Mutex::new(Vec::new()),
         })
@@ -99,6 +105,15 @@ impl Mesh {
         self.watertight
             .clone()
             .map_err(|reason| GeometryError::NotWatertight { what, reason })
+    }
+
+    /// `Ok` for a watertight mesh whose every connected part encloses a volume (a sign
+    /// needs one: two faces back to back pass the edge test but bound nothing).
+    pub fn require_solid(&self, what: &'static str) -> GeometryResult<()> {
+        self.require_watertight(what)?;
+        self.solid
+            .clone()
+            .map_err(|reason| GeometryError::NotSolid { what, reason })
     }
 
     fn accel(&self) -> &Accel {
@@ -136,8 +151,8 @@ impl Mesh {
             points,
             |_, nearest| nearest,
             |i, nearest: Nearest| {
-                closest[i] = from_vector(nearest.point);
-                distances[i] = T::from_f32(nearest.distance_squared.sqrt());
+                closest[i] = nearest.point.to_xyz();
+                distances[i] = T::from_f64(nearest.distance_squared.sqrt());
                 faces[i] = accel.bvh.face_of(nearest.slot) as i64;
             },
         );
@@ -145,15 +160,15 @@ impl Mesh {
     }
 
     /// The sign and gradient at `p`, whose nearest surface point is `nearest`.
-    fn signed_nearest(&self, accel: &Accel, p: Vector, nearest: Nearest) -> SignedNearest {
+    fn signed_nearest(&self, accel: &Accel, p: DVec3, nearest: Nearest) -> SignedNearest {
         let face = accel.bvh.face_of(nearest.slot);
-        let normal = match nearest.feature {
-            FeatureId::Vertex(corner) => {
+        let normal = DVec3::from_f32(match nearest.feature {
+            Feature::Vertex(corner) => {
                 accel.vertex_normals[self.faces[face as usize][corner as usize] as usize]
             }
-            FeatureId::Edge(edge) => accel.edge_normals[face as usize][edge as usize],
-            _ => accel.face_normals[face as usize],
-        };
+            Feature::Edge(edge) => accel.edge_normals[face as usize][edge as usize],
+            Feature::Face => accel.face_normals[face as usize],
+        });
         let offset = p - nearest.point;
         let distance = nearest.distance_squared.sqrt();
         let side = offset.dot(normal);
@@ -187,7 +202,7 @@ impl Mesh {
         signed: &mut [T],
         mut gradients: Option<&mut [[T; 3]]>,
     ) -> GeometryResult<()> {
-        self.require_watertight("signed distance")?;
+        self.require_solid("signed distance")?;
         check_finite(points, "points")?;
         let accel = self.accel();
         for_each_query(
@@ -197,10 +212,10 @@ impl Mesh {
                 let answer = self.signed_nearest(accel, p, nearest);
                 (answer.signed_distance, answer.gradient)
             },
-            |i, (distance, gradient): (f32, Vector)| {
-                signed[i] = T::from_f32(distance);
+            |i, (distance, gradient): (f64, DVec3)| {
+                signed[i] = T::from_f64(distance);
                 if let Some(gradients) = gradients.as_deref_mut() {
-                    gradients[i] = from_vector(gradient);
+                    gradients[i] = gradient.to_xyz();
                 }
             },
         );
@@ -213,7 +228,7 @@ impl Mesh {
         points: &[[T; 3]],
         inside: &mut [bool],
     ) -> GeometryResult<()> {
-        self.require_watertight("contains")?;
+        self.require_solid("contains")?;
         check_finite(points, "points")?;
         let accel = self.accel();
         for_each_query(
@@ -251,7 +266,7 @@ impl Mesh {
 fn for_each_query<T: Scalar, R: Copy + Send + Sync>(
     bvh: &TriangleBvh,
     points: &[[T; 3]],
-    answer: impl Fn(Vector, Nearest) -> R + Sync,
+    answer: impl Fn(DVec3, Nearest) -> R + Sync,
     mut write: impl FnMut(usize, R),
 ) {
     if points.is_empty() {
@@ -266,8 +281,8 @@ fn for_each_query<T: Scalar, R: Copy + Send + Sync>(
             let mut hint = 0;
             for (answers, indices) in answers.chunks_mut(PACKET).zip(indices.chunks(PACKET)) {
                 // A short last packet repeats its last point in the spare lanes.
-                let packet: [Vector; PACKET] = std::array::from_fn(|k| {
-                    to_vector(&points[indices[k.min(indices.len() - 1)] as usize])
+                let packet: [DVec3; PACKET] = std::array::from_fn(|k| {
+                    DVec3::from_xyz(&points[indices[k.min(indices.len() - 1)] as usize])
                 });
                 let nearest = bvh.nearest_packet(&packet, hint);
                 for (k, slot) in answers.iter_mut().enumerate() {
@@ -417,6 +432,65 @@ pub(crate) fn edge_topology(
     (neighbours, watertight)
 }
 
+/// Whether every connected part of a watertight mesh encloses a volume. A part whose mean
+/// thickness, 2·|volume| / area, is below 1e-6 of its size (the diagonal of its bounding box;
+/// float32 rounding of its corners alone makes ~6e-8) bounds nothing: two faces back to back,
+/// or a closed surface folded flat. The signed volume is summed in f64 over tetrahedra from a
+/// corner of the part, so a part far from the origin loses nothing to cancellation. A mesh
+/// whose total volume is negative is wound inwards (all its signs would come out flipped).
+fn encloses_volume(
+    vertices: &[Vector],
+    faces: &[[u32; 3]],
+    neighbours: &[[u32; 3]],
+) -> Result<(), String> {
+    let at = |i: u32| DVec3::from_f32(vertices[i as usize]);
+    let mut part = vec![u32::MAX; faces.len()];
+    let mut stack = Vec::new();
+    let mut total = 0.0;
+    for seed in 0..faces.len() {
+        if part[seed] != u32::MAX {
+            continue;
+        }
+        part[seed] = seed as u32;
+        stack.push(seed);
+        let origin = at(faces[seed][0]);
+        let (mut volume, mut area, mut count) = (0.0, 0.0, 0usize);
+        let (mut lo, mut hi) = (origin, origin);
+        while let Some(f) = stack.pop() {
+            count += 1;
+            let [a, b, c] = faces[f].map(|i| at(i) - origin);
+            let cross = (b - a).cross(c - a);
+            volume += a.dot(b.cross(c)) / 6.0;
+            area += cross.dot(cross).sqrt() / 2.0;
+            lo = lo.min(a + origin).min(b + origin).min(c + origin);
+            hi = hi.max(a + origin).max(b + origin).max(c + origin);
+            for &across in &neighbours[f] {
+                // Watertight: every edge has a neighbour.
+                if part[across as usize] == u32::MAX {
+                    part[across as usize] = seed as u32;
+                    stack.push(across as usize);
+                }
+            }
+        }
+        total += volume;
+        let size = (hi - lo).length_squared().sqrt();
+        if !(2.0 * volume.abs() > 1e-6 * size * area) {
+            return Err(format!(
+                "the part of {count} faces that includes face {seed} encloses no volume \
+                 ({volume:.3e} m³ inside {area:.3e} m² of surface: faces back to back, or a \
+                 closed surface folded flat)"
+            ));
+        }
+    }
+    if total < 0.0 {
+        return Err(format!(
+            "its faces wind inwards (enclosed volume {total:.3e} m³ is negative): reverse \
+             every face's winding so that normals point out by the right-hand rule"
+        ));
+    }
+    Ok(())
+}
+
 /// Face unit normals, edge pseudo-normals (sum of the two adjacent face normals) and
 /// angle-weighted vertex pseudo-normals. Computed in f64: the sign of a point within float
 /// noise of an edge depends on them.
@@ -441,7 +515,9 @@ fn pseudo_normals(
             let p = at(face[corner]);
             let u = (at(face[(corner + 1) % 3]) - p).normalize_or_zero();
             let v = (at(face[(corner + 2) % 3]) - p).normalize_or_zero();
-            let angle = u.dot(v).clamp(-1.0, 1.0).acos();
+            // atan2, not acos of the dot product: acos loses half the digits of the tiny
+            // angles at a sliver's sharp corners.
+            let angle = u.cross(v).dot(u.cross(v)).sqrt().atan2(u.dot(v));
             vertex_normals[face[corner] as usize] += unit_normals[f] * angle;
         }
     }

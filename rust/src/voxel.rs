@@ -19,6 +19,10 @@ use crate::error::{GeometryError, GeometryResult};
 
 /// A generous bound on the columns of one voxelisation (about 16 M, 64 MB of offsets).
 const MAX_COLUMNS: u128 = 1 << 24;
+/// The largest lattice index (coordinate / pitch) a voxelised solid may reach: layer and
+/// column indices are i64 and their differences must not overflow, and f64 still resolves
+/// single voxels at 1e15.
+const MAX_LATTICE_INDEX: f64 = 1e15;
 
 /// A rectangle of lattice columns: i in `[i0, i0 + nx)`, j in `[j0, j0 + ny)`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -32,6 +36,16 @@ pub struct ColumnWindow {
 impl ColumnWindow {
     /// Columns whose centres fall within `[lo, hi]` in x and y.
     fn covering(lo: DVec3, hi: DVec3, pitch: f64) -> GeometryResult<Self> {
+        for coordinate in [lo.x, lo.y, lo.z, hi.x, hi.y, hi.z] {
+            let cells = coordinate / pitch;
+            if !(cells.abs() <= MAX_LATTICE_INDEX) {
+                return Err(GeometryError::LatticeOutOfRange {
+                    pitch,
+                    coordinate,
+                    cells,
+                });
+            }
+        }
         let first = |v: f64| (v / pitch - 0.5).ceil();
         let last = |v: f64| (v / pitch - 0.5).floor();
         let (i0, i1) = (first(lo.x), last(hi.x));
@@ -40,7 +54,7 @@ impl ColumnWindow {
         let ny = (j1 - j0 + 1.0).max(0.0);
         let cells = nx * ny;
         // `is_nan` as well: a NaN count must not slip past the limit.
-        if cells.is_nan() || cells > MAX_COLUMNS as f64 || i0.abs() > 1e15 || j0.abs() > 1e15 {
+        if cells.is_nan() || cells > MAX_COLUMNS as f64 {
             return Err(GeometryError::LatticeTooLarge {
                 pitch,
                 cells: if cells.is_finite() {
@@ -222,7 +236,9 @@ fn sort_by_column(scratch: &mut Scratch, columns: usize) {
 /// centres have a non-zero winding number, given that column's crossings sorted by z.
 #[inline]
 fn inside_runs(crossings: &[Crossing], pitch: f64, mut inside: impl FnMut(i64, i64)) {
-    let layer = |z: f64| (z / pitch - 0.5).ceil() as i64;
+    // Clamped: a moving mesh far beyond the object's lattice range (which `covering` bounds)
+    // still meets its runs correctly, and no difference of two layers can overflow.
+    let layer = |z: f64| (z / pitch - 0.5).ceil().clamp(-2.0 * MAX_LATTICE_INDEX, 2.0 * MAX_LATTICE_INDEX) as i64;
     let mut winding = 0;
     let mut entered_at = 0.0;
     for c in crossings {
