@@ -252,12 +252,14 @@ pub fn project_on_triangle(corners: [DVec3; 3], p: DVec3) -> (DVec3, Feature) {
     let (u, v, h) = (ap.dot(f.e1), ap.dot(f.e2), ap.dot(f.n));
     let wx = f.cx - f.length;
     let qu = u - f.length;
+    // Strictly inside: a point on an edge or a corner is named by that edge or corner, whose
+    // pseudo-normal the gradient on the surface is.
     let over_face = !f.flat
-        && v >= 0.0
-        && u >= 0.0
-        && u <= f.length
-        && f.cx * v - f.cy * u <= 0.0
-        && wx * v - f.cy * qu >= 0.0;
+        && v > 0.0
+        && u > 0.0
+        && u < f.length
+        && f.cx * v - f.cy * u < 0.0
+        && wx * v - f.cy * qu > 0.0;
     if over_face {
         return (p - f.n * h, Feature::Face);
     }

@@ -179,9 +179,11 @@ impl Mesh {
         } else {
             0.0
         };
-        // Off the surface the gradient is the unit offset turned outward; on it (or so near that
-        // the offset has no direction left) it is the pseudo-normal itself.
-        let gradient = if distance > 1e-12 && sign != 0.0 {
+        // Off the surface the gradient is the unit offset turned outward; on it, or so near that
+        // the offset's direction is only the float32 rounding of the stored vertices (a float64
+        // query point on a float32 mesh is that far off), it is the pseudo-normal itself.
+        let resolution = 4.0 * f32::EPSILON as f64 * p.x.abs().max(p.y.abs()).max(p.z.abs());
+        let gradient = if distance > resolution.max(1e-12) && sign != 0.0 {
             offset * (sign / distance)
         } else {
             normal.normalize_or_zero()
