@@ -3,7 +3,8 @@
 __version__: str
 
 # Geometry core (wrapped by pykin_grasp.geometry): coordinates are (N, 3) C-contiguous float32 or
-# float64 arrays, faces (F, 3) C-contiguous int64; results come back in the query's dtype.
+# float64 arrays within ±1e18, faces (F, 3) C-contiguous int64; results come back in the query's
+# dtype. Inputs are read in place with the GIL released: they must not change during a call.
 import numpy as _np
 
 class Mesh:
@@ -12,6 +13,8 @@ class Mesh:
     def is_watertight(self) -> bool: ...
     @property
     def watertight_problem(self) -> str | None: ...
+    @property
+    def solid_problem(self) -> str | None: ...
     @property
     def num_vertices(self) -> int: ...
     @property
@@ -37,6 +40,10 @@ def nearest_neighbors(query: _np.ndarray, reference: _np.ndarray) -> tuple[_np.n
 
 def chamfer(a: _np.ndarray, b: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]:
     """-> (a_distances (N,), a_indices (N,) int64, b_distances (M,), b_indices (M,) int64)"""
+
+# Raises RuntimeError after a deliberate Rust panic (detach: inside the GIL-free part), for the
+# tests of the one panic guard every binding runs through.
+def _panic_through_guard(detach: bool) -> None: ...
 
 # Two-bone IK (wrapped by pykin_grasp.geometry.two_bone_ik): all (N, 3) C-contiguous, one float
 # dtype; returns (mid (N, 3), end (N, 3), root_rotation (N, 3, 3), mid_rotation (N, 3, 3), reached (N,) bool),

@@ -36,13 +36,15 @@ class Mesh:
     """A triangle mesh with its query structures, built once and queried many times.
 
     Args:
-        vertices: (V, 3) float32 or float64, metres. Stored in float32 (the core's precision).
+        vertices: (V, 3) float32 or float64, metres, within ±1e18 (the core computes in float32,
+            whose squares overflow beyond that). Stored in float32 (the core's precision).
         faces: (F, 3) integer vertex indices; faces must have three distinct indices in [0, V).
             For signed distance / ``contains`` / volumes the mesh must be watertight with
             consistent winding (outward normals by the right-hand rule).
 
     Raises:
-        TypeError: wrong dtypes. ValueError: wrong shapes, NaN/Inf, empty mesh, bad faces.
+        TypeError: wrong dtypes. ValueError: wrong shapes, NaN/Inf or coordinates beyond
+        ±1e18, empty mesh, bad faces.
     """
 
     __slots__ = ("_core",)
@@ -74,6 +76,14 @@ class Mesh:
     def watertight_problem(self) -> str | None:
         """Why the mesh is not watertight (the first offending edge), or None."""
         return self._core.watertight_problem
+
+    @property
+    def solid_problem(self) -> str | None:
+        """Why the mesh is not a solid, or None: signs (``signed_distance``, ``contains``) need
+        a watertight mesh whose every connected part encloses a volume (two faces back to
+        back, or a closed surface folded flat, pass the edge test but bound nothing), wound
+        outwards overall."""
+        return self._core.solid_problem
 
     def __repr__(self) -> str:
         return (
@@ -109,7 +119,8 @@ class Mesh:
             (N,) signed distances (metres) in the query's dtype.
 
         Raises:
-            ValueError: the mesh is not watertight (the sign would be meaningless).
+            ValueError: the mesh is not a solid (see ``solid_problem``): the sign would be
+                meaningless.
         """
         return self._core.signed_distance(as_points("points", points))
 
@@ -130,7 +141,7 @@ class Mesh:
         """(N,) bool: whether each of ``points`` (N, 3) lies strictly inside the solid.
 
         Raises:
-            ValueError: the mesh is not watertight.
+            ValueError: the mesh is not a solid (see ``solid_problem``).
         """
         return self._core.contains(as_points("points", points))
 
