@@ -88,8 +88,8 @@ pub fn check_finite<T: Scalar>(triples: &[[T; 3]], what: &'static str) -> Geomet
     // A plain sequential scan: it runs at memory speed and is far cheaper than any query.
     for (index, xyz) in triples.iter().enumerate() {
         for &value in xyz {
-            // `!(|v| <= max)` is also true for NaN.
-            if !(value.to_f64().abs() <= MAX_COORDINATE) {
+            let magnitude = value.to_f64().abs();
+            if magnitude.is_nan() || magnitude > MAX_COORDINATE {
                 return Err(GeometryError::NonFinite {
                     what,
                     index,

@@ -476,7 +476,7 @@ fn encloses_volume(
         }
         total += volume;
         let size = (hi - lo).length_squared().sqrt();
-        if !(2.0 * volume.abs() > 1e-6 * size * area) {
+        if volume.is_nan() || 2.0 * volume.abs() <= 1e-6 * size * area {
             return Err(format!(
                 "the part of {count} faces that includes face {seed} encloses no volume \
                  ({volume:.3e} m³ inside {area:.3e} m² of surface: faces back to back, or a \

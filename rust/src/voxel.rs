@@ -38,7 +38,7 @@ impl ColumnWindow {
     fn covering(lo: DVec3, hi: DVec3, pitch: f64) -> GeometryResult<Self> {
         for coordinate in [lo.x, lo.y, lo.z, hi.x, hi.y, hi.z] {
             let cells = coordinate / pitch;
-            if !(cells.abs() <= MAX_LATTICE_INDEX) {
+            if cells.is_nan() || cells.abs() > MAX_LATTICE_INDEX {
                 return Err(GeometryError::LatticeOutOfRange {
                     pitch,
                     coordinate,
