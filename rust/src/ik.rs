@@ -1588,4 +1588,23 @@ mod tests {
         let short = &arrays[3][..30];
         assert!(matches!(two_bone_ik(Chains { target: short, ..chains }), Err(IkError::Shape { .. })));
     }
+
+    #[test]
+    fn coordinates_beyond_the_range_are_an_error_not_a_panic() {
+        let chain = |s: f64| [[0.0, 0.0, 0.0], [0.3 * s, 0.1 * s, 0.0], [0.6 * s, 0.0, 0.05 * s], [0.4 * s, 0.2 * s, 0.1 * s]];
+        for n in [1usize, 9, 40] {
+            let [root, mid, end, target] = chain(1e160);
+            let repeat = |p: Vec3| -> Vec<f64> { (0..n).flat_map(|_| p).collect() };
+            let (root, mid, end, target) = (repeat(root), repeat(mid), repeat(end), repeat(target));
+            let chains = Chains { root: &root, mid: &mid, end: &end, target: &target, pole: None };
+            assert!(matches!(two_bone_ik(chains), Err(IkError::OutOfRange { chain: 0, .. })));
+        }
+        let [root, mid, end, target] = chain(1e50);
+        let solved = solve_chain(0, root, mid, end, target, None).unwrap();
+        let [root, mid, end, target] = chain(1.0);
+        let unit = solve_chain(0, root, mid, end, target, None).unwrap();
+        for k in 0..3 {
+            assert!((solved.mid[k] - unit.mid[k] * 1e50).abs() <= 1e-12 * 1e50);
+        }
+    }
 }

@@ -27,8 +27,9 @@ pub struct Mesh {
     /// Across edge `e` of face `f` (edge `e` joins corners `e` and `(e + 1) % 3`, parry's order).
     neighbours: Vec<[u32; 3]>,
     watertight: Result<(), String>,
-    /// Whether every connected part encloses a volume (checked only when watertight).
-    solid: Result<(), String>,
+    /// Whether every connected part encloses a volume: found on the first query that needs a
+    /// sign (a mesh made per frame for voxel volumes never pays for it).
+    solid: OnceLock<Result<(), String>>,
     accel: OnceLock<Accel>,
     /// Filled voxelisations of this mesh, one per pitch asked for.
     voxels: Mutex<Vec<(u64, Arc<SolidVoxels>)>>,
@@ -73,16 +74,12 @@ impl Mesh {
         let checked_faces = validate_faces(faces, vertices.len())?;
         let vertices: Vec<Vector> = vertices.iter().map(to_vector).collect();
         let (neighbours, watertight) = edge_topology(&checked_faces, vertices.len());
-        let solid = match watertight {
-            Ok(()) => encloses_volume(&vertices, &checked_faces, &neighbours),
-            Err(_) => Ok(()),
-        };
         Ok(Mesh {
             vertices,
             faces: checked_faces,
             neighbours,
             watertight,
-            solid,
+            solid: OnceLock::new(),
             accel: OnceLock::new(),
             voxels: Mutex::new(Vec::new()),
         })
@@ -112,6 +109,7 @@ impl Mesh {
     pub fn require_solid(&self, what: &'static str) -> GeometryResult<()> {
         self.require_watertight(what)?;
         self.solid
+            .get_or_init(|| encloses_volume(&self.vertices, &self.faces, &self.neighbours))
             .clone()
             .map_err(|reason| GeometryError::NotSolid { what, reason })
     }
@@ -660,6 +658,49 @@ mod tests {
         assert!(matches!(
             Mesh::new(&empty, &faces),
             Err(GeometryError::EmptyMesh { .. })
+        ));
+    }
+
+    #[test]
+    fn faces_back_to_back_or_wound_inwards_are_not_solids() {
+        let vertices = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let pair = Mesh::new(&vertices, &[[0, 1, 2], [0, 2, 1]]).unwrap();
+        assert!(pair.is_watertight());
+        let mut signed = [0.0];
+        let err = pair
+            .signed_distance(&[[0.2, 0.2, 2.0]], &mut signed, None)
+            .unwrap_err();
+        assert!(matches!(err, GeometryError::NotSolid { .. }), "{err}");
+        assert!(err.to_string().contains("encloses no volume"));
+        let (vertices, faces) = cube();
+        let inverted: Vec<[i64; 3]> = faces.iter().map(|f| [f[0], f[2], f[1]]).collect();
+        let err = Mesh::new(&vertices, &inverted)
+            .unwrap()
+            .require_solid("a sign")
+            .unwrap_err();
+        assert!(err.to_string().contains("wind inwards"), "{err}");
+        Mesh::new(&vertices, &faces).unwrap().require_solid("a sign").unwrap();
+    }
+
+    #[test]
+    fn coordinates_beyond_the_supported_range_are_refused() {
+        let (vertices, faces) = cube();
+        let huge: Vec<[f64; 3]> = vertices.iter().map(|v| v.map(|c| c * 1e20)).collect();
+        assert!(matches!(
+            Mesh::new(&huge, &faces),
+            Err(GeometryError::NonFinite { .. })
+        ));
+        let scaled: Vec<[f64; 3]> = vertices.iter().map(|v| v.map(|c| c * 1e17)).collect();
+        let mesh = Mesh::new(&scaled, &faces).unwrap();
+        let mut signed = [0.0f64];
+        mesh.signed_distance(&[[0.5e17, 0.5e17, 3e17]], &mut signed, None)
+            .unwrap();
+        assert!((signed[0] - 2e17).abs() < 1e11, "{}", signed[0]);
+        let far: Vec<[f64; 3]> = vertices.iter().map(|v| [v[0], v[1], v[2] + 1e16]).collect();
+        let far = Mesh::new(&far, &faces).unwrap();
+        assert!(matches!(
+            far.solid_voxels(0.001),
+            Err(GeometryError::LatticeOutOfRange { .. })
         ));
     }
 }
