@@ -319,3 +319,39 @@ def test_a_panic_in_a_binding_is_a_runtime_error(detach):
         _core._panic_through_guard(detach)
     assert isinstance(caught.value, Exception)
     assert type(caught.value) is RuntimeError
+
+
+@st.composite
+def huge_point_sets(draw):
+    """(N, 3) float64 points at one magnitude from 1e10 to 1e22 m, either side of ±1e18."""
+    exponent = draw(st.integers(10, 22))
+    count = draw(st.integers(1, 40))
+    unit = draw(
+        st.lists(
+            st.floats(-1.0, 1.0, allow_nan=False), min_size=3 * count, max_size=3 * count
+        )
+    )
+    return np.array(unit, float).reshape(count, 3) * 10.0**exponent
+
+
+@settings(max_examples=60, deadline=None)
+@given(huge_point_sets(), huge_point_sets())
+def test_huge_finite_points_are_answered_or_refused_never_nan(query, reference):
+    within = max(np.abs(query).max(), np.abs(reference).max()) <= 1e18
+    if not within:
+        with pytest.raises(ValueError, match=r"±1e18"):
+            geo.nearest_neighbors(query, reference)
+        with pytest.raises(ValueError, match=r"±1e18"):
+            geo.chamfer(query, reference)
+        return
+    distances, indices = geo.nearest_neighbors(query, reference)
+    brute = np.linalg.norm(query[:, None] - reference[None], axis=2)
+    assert np.all(np.isfinite(distances))
+    # float32 work: within a few float32 ulps of the scene's size of the true nearest distance.
+    size = max(np.abs(query).max(), np.abs(reference).max(), 1e10)
+    np.testing.assert_allclose(distances, brute.min(axis=1), rtol=0, atol=1e-6 * size)
+    np.testing.assert_allclose(brute[np.arange(len(query)), indices], distances, rtol=0, atol=1e-6 * size)
+    box = trimesh.creation.box(BOX * size)
+    mesh = geo.Mesh(box.vertices, box.faces)
+    signed = mesh.signed_distance(query)
+    np.testing.assert_allclose(signed, box_sdf(query, BOX * size), rtol=0, atol=1e-6 * size)
