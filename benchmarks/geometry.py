@@ -160,6 +160,24 @@ def main() -> None:
         f"volume check, frame 0: project {geo.intersection_volumes(frames_vertices[:1], hand_faces, mug)[0] * 1e6:.2f} cm³, "
         f"trimesh voxels {trimesh_voxels() * 1e6:.2f} cm³, manifold3d exact {exact * 1e6:.2f} cm³"
     )
+
+    # Sliver triangles: a box whose faces are fans of 1e-7 m slivers (accuracy and speed).
+    sliver_vertices, sliver_faces = reference_meshes.sliver_box()
+    slivers = geo.Mesh(sliver_vertices, sliver_faces).prepare()
+    sliver_trimesh = trimesh.Trimesh(sliver_vertices, sliver_faces, process=False)
+    around = np.random.default_rng(1).uniform(-0.1, 0.1, (4000, 3))
+    ours = median_ms(lambda: slivers.closest_points(around), repeats)
+    peer = median_ms(lambda: trimesh.proximity.closest_point(sliver_trimesh, around), 3, warmup=1)
+    report("closest points, 4000 on sliver box", ours, "trimesh.proximity", peer)
+    q = np.abs(around) - np.array([0.1, 0.08, 0.06]) / 2
+    exact = np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+    _, trimesh_distance, _ = trimesh.proximity.closest_point(sliver_trimesh, around)
+    print(
+        f"sliver check, 4000 points: max |error| vs the exact box distance: project "
+        f"{np.abs(slivers.closest_points(around).distances - np.abs(exact)).max():.1e} m, "
+        f"signed {np.abs(slivers.signed_distance(around) - exact).max():.1e} m; "
+        f"trimesh float64 {np.abs(trimesh_distance - np.abs(exact)).max():.1e} m"
+    )
     print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from pykin_grasp import _core
 from pykin_grasp import geometry as geo
+from pykin_grasp.geometry.reference_meshes import sliver_box
 
 BOX = np.array([0.1, 0.08, 0.06])
 
@@ -19,32 +20,6 @@ def box_sdf(points: np.ndarray, size: np.ndarray = BOX) -> np.ndarray:
     """Exact signed distance to the axis-aligned box of ``size`` centred on the origin."""
     q = np.abs(points) - size / 2
     return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
-
-
-def sliver_box(size=BOX, chain: int = 40, inset: float = 1e-7, seed: int = 0):
-    """A watertight box whose every face is a fan of sliver triangles: a chain of points
-    ``inset`` inside the face along one edge, fanned from the opposite corner, and the thin
-    strip between chain and edge fanned from the edge's first corner."""
-    rng = np.random.default_rng(seed)
-    corners = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)
-    corners = (corners - 0.5) * size
-    # Each face as P0, P1, P2, P3, counter-clockwise seen from outside.
-    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
-    vertices, faces = list(corners), []
-    for i0, i1, i2, i3 in quads:
-        p0, p1, p3 = corners[i0], corners[i1], corners[i3]
-        inward = (p3 - p0) / np.linalg.norm(p3 - p0)
-        chain_ids = []
-        for t in np.sort(rng.uniform(0.02, 0.98, chain)):
-            chain_ids.append(len(vertices))
-            vertices.append(p0 + (p1 - p0) * t + inward * inset)
-        ring = [i0, *chain_ids, i1]
-        faces += [(a, b, i3) for a, b in zip(ring[:-1], ring[1:])]
-        faces.append((i1, i2, i3))
-        faces.append((i0, i1, chain_ids[-1]))
-        backwards = chain_ids[::-1]
-        faces += [(i0, a, b) for a, b in zip(backwards[:-1], backwards[1:])]
-    return np.array(vertices), np.array(faces)
 
 
 def brute_force_distances(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
