@@ -281,6 +281,13 @@ def test_ik_out_overlapping_an_input_through_another_base_is_refused(dtype):
     out = (out_mid, out_end, *(np.empty_like(a) for a in fresh[2:]))
     with pytest.raises(ValueError, match="out.mid and out.end share memory"):
         _core.two_bone_ik(root, mid, end, target, out=out)
+    # The same through torch: `tensor.numpy()` called twice gives two arrays of one storage.
+    torch = pytest.importorskip("torch")
+    storage = torch.from_numpy(np.concatenate([root, np.zeros_like(root)]))
+    first, second = storage.numpy()[:n], storage.numpy()[:n]
+    out = (second, *(np.empty_like(a) for a in fresh[1:]))
+    with pytest.raises(ValueError, match="out.mid shares memory with the input root"):
+        _core.two_bone_ik(first, mid, end, target, out=out)
     # Separate arrays are fine.
     out = tuple(np.empty_like(a) for a in fresh)
     assert _core.two_bone_ik(root, mid, end, target, out=out)[0] is out[0]
