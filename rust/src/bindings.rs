@@ -24,9 +24,7 @@ use pyo3::prelude::*;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use numpy::ndarray::Array2;
-use numpy::{
-    Element, IntoPyArray, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods,
-};
+use numpy::{Element, IntoPyArray, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::types::PyTuple;
 
@@ -209,96 +207,111 @@ fn contains_typed<'py, T: Element + Scalar>(
 impl PyMesh {
     /// Mesh(vertices: (V, 3) float32|float64, faces: (F, 3) int64), both C-contiguous.
     #[new]
-    fn new(py: Python<'_>, vertices: &Bound<'_, PyAny>, faces: &Bound<'_, PyAny>) -> PyResult<Self> {
+    fn new(
+        py: Python<'_>,
+        vertices: &Bound<'_, PyAny>,
+        faces: &Bound<'_, PyAny>,
+    ) -> PyResult<Self> {
         guarded(|| {
-        let faces = faces_array(faces)?;
-        let faces = face_triples(&faces)?;
-        let mesh = match coordinates2("vertices", vertices)? {
-            Coordinates2::F32(v) => {
-                let v = triples("vertices", &v)?;
-                detached(py, || Mesh::new(v, faces))?
-            }
-            Coordinates2::F64(v) => {
-                let v = triples("vertices", &v)?;
-                detached(py, || Mesh::new(v, faces))?
-            }
-        };
-        Ok(PyMesh { mesh })
-            })
+            let faces = faces_array(faces)?;
+            let faces = face_triples(&faces)?;
+            let mesh = match coordinates2("vertices", vertices)? {
+                Coordinates2::F32(v) => {
+                    let v = triples("vertices", &v)?;
+                    detached(py, || Mesh::new(v, faces))?
+                }
+                Coordinates2::F64(v) => {
+                    let v = triples("vertices", &v)?;
+                    detached(py, || Mesh::new(v, faces))?
+                }
+            };
+            Ok(PyMesh { mesh })
+        })
     }
 
     #[getter]
     fn is_watertight(&self) -> PyResult<bool> {
-        guarded(|| Ok({
-        self.mesh.is_watertight()
-            }))
+        guarded(|| Ok(self.mesh.is_watertight()))
     }
 
     /// Why the mesh is not watertight, or None if it is.
     #[getter]
     fn watertight_problem(&self) -> PyResult<Option<String>> {
-        guarded(|| Ok({
-        self.mesh
-            .require_watertight("a sign")
-            .err()
-            .map(|e| e.to_string())
-            }))
+        guarded(|| {
+            Ok({
+                self.mesh
+                    .require_watertight("a sign")
+                    .err()
+                    .map(|e| e.to_string())
+            })
+        })
     }
 
     /// Why the mesh is not a solid (not watertight, or a part that encloses no volume), or
     /// None if it is one.
     #[getter]
     fn solid_problem(&self) -> PyResult<Option<String>> {
-        guarded(|| Ok(self.mesh.require_solid("a sign").err().map(|e| e.to_string())))
+        guarded(|| {
+            Ok(self
+                .mesh
+                .require_solid("a sign")
+                .err()
+                .map(|e| e.to_string()))
+        })
     }
 
     #[getter]
     fn num_vertices(&self) -> PyResult<usize> {
-        guarded(|| Ok({
-        self.mesh.vertices().len()
-            }))
+        guarded(|| Ok(self.mesh.vertices().len()))
     }
 
     #[getter]
     fn num_faces(&self) -> PyResult<usize> {
-        guarded(|| Ok({
-        self.mesh.faces().len()
-            }))
+        guarded(|| Ok(self.mesh.faces().len()))
     }
 
     /// The stored vertices, (V, 3) float32 (a copy).
     fn vertices<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        guarded(|| Ok({
-        let rows: Vec<[f32; 3]> = self.mesh.vertices().iter().map(|v| [v.x, v.y, v.z]).collect();
-        xyz_array(py, rows)
-            }))
+        guarded(|| {
+            Ok({
+                let rows: Vec<[f32; 3]> = self
+                    .mesh
+                    .vertices()
+                    .iter()
+                    .map(|v| [v.x, v.y, v.z])
+                    .collect();
+                xyz_array(py, rows)
+            })
+        })
     }
 
     /// The stored faces, (F, 3) int64 (a copy).
     fn faces<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        guarded(|| Ok({
-        let rows: Vec<[i64; 3]> = self
-            .mesh
-            .faces()
-            .iter()
-            .map(|f| [f[0] as i64, f[1] as i64, f[2] as i64])
-            .collect();
-        let n = rows.len();
-        Array2::from_shape_vec((n, 3), rows.into_flattened())
-            .expect("n rows of 3 fill an (n, 3) array")
-            .into_pyarray(py)
-            .into_any()
-            }))
+        guarded(|| {
+            Ok({
+                let rows: Vec<[i64; 3]> = self
+                    .mesh
+                    .faces()
+                    .iter()
+                    .map(|f| [f[0] as i64, f[1] as i64, f[2] as i64])
+                    .collect();
+                let n = rows.len();
+                Array2::from_shape_vec((n, 3), rows.into_flattened())
+                    .expect("n rows of 3 fill an (n, 3) array")
+                    .into_pyarray(py)
+                    .into_any()
+            })
+        })
     }
 
     /// Builds the BVH and pseudo-normals now (otherwise the first query does).
     fn prepare(&self, py: Python<'_>) -> PyResult<()> {
         guarded(|| {
-        detached(py, || {
-            self.mesh.prepare();
-            Ok(())
-        })
+            detached(py, || {
+                self.mesh.prepare();
+                Ok(())
             })
+        })
     }
 
     /// closest_points(points (N, 3)) -> (closest (N, 3), distances (N,), faces (N,) int64)
@@ -307,12 +320,10 @@ impl PyMesh {
         py: Python<'py>,
         points: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyTuple>> {
-        guarded(|| {
-        match coordinates2("points", points)? {
+        guarded(|| match coordinates2("points", points)? {
             Coordinates2::F32(p) => closest_points_typed(py, &self.mesh, triples("points", &p)?),
             Coordinates2::F64(p) => closest_points_typed(py, &self.mesh, triples("points", &p)?),
-        }
-            })
+        })
     }
 
     /// signed_distance(points (N, 3), with_gradient=False) -> (N,) [, gradient (N, 3)];
@@ -324,41 +335,46 @@ impl PyMesh {
         points: &Bound<'py, PyAny>,
         with_gradient: bool,
     ) -> PyResult<Bound<'py, PyAny>> {
-        guarded(|| {
-        match coordinates2("points", points)? {
+        guarded(|| match coordinates2("points", points)? {
             Coordinates2::F32(p) => {
                 signed_distance_typed(py, &self.mesh, triples("points", &p)?, with_gradient)
             }
             Coordinates2::F64(p) => {
                 signed_distance_typed(py, &self.mesh, triples("points", &p)?, with_gradient)
             }
-        }
-            })
+        })
     }
 
     /// contains(points (N, 3)) -> (N,) bool, strictly inside.
-    fn contains<'py>(&self, py: Python<'py>, points: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
-        guarded(|| {
-        match coordinates2("points", points)? {
+    fn contains<'py>(
+        &self,
+        py: Python<'py>,
+        points: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        guarded(|| match coordinates2("points", points)? {
             Coordinates2::F32(p) => contains_typed(py, &self.mesh, triples("points", &p)?),
             Coordinates2::F64(p) => contains_typed(py, &self.mesh, triples("points", &p)?),
-        }
-            })
+        })
     }
 
     /// Volume (m³) of this mesh's filled voxelisation at `pitch` (m).
     fn voxel_volume(&self, py: Python<'_>, pitch: f64) -> PyResult<f64> {
-        guarded(|| {
-        detached(py, || Ok(self.mesh.solid_voxels(pitch)?.volume()))
-            })
+        guarded(|| detached(py, || Ok(self.mesh.solid_voxels(pitch)?.volume())))
     }
 }
 
 /// intersection_volume(solid, object, pitch) -> m³ of object's voxels inside solid.
 #[pyfunction]
-fn intersection_volume(py: Python<'_>, solid: &PyMesh, object: &PyMesh, pitch: f64) -> PyResult<f64> {
+fn intersection_volume(
+    py: Python<'_>,
+    solid: &PyMesh,
+    object: &PyMesh,
+    pitch: f64,
+) -> PyResult<f64> {
     guarded(|| {
-    detached(py, || crate::volume::intersection_volume(&solid.mesh, &object.mesh, pitch))
+        detached(py, || {
+            crate::volume::intersection_volume(&solid.mesh, &object.mesh, pitch)
+        })
     })
 }
 
@@ -403,18 +419,18 @@ fn intersection_volumes<'py>(
     pitch: f64,
 ) -> PyResult<Bound<'py, PyAny>> {
     guarded(|| {
-    let faces = faces_array(faces)?;
-    let faces = face_triples(&faces)?;
-    if let Ok(frames) = frames_vertices.extract::<PyReadonlyArray3<'py, f32>>() {
-        intersection_volumes_typed(py, &frames, faces, &object.mesh, pitch)
-    } else if let Ok(frames) = frames_vertices.extract::<PyReadonlyArray3<'py, f64>>() {
-        intersection_volumes_typed(py, &frames, faces, &object.mesh, pitch)
-    } else {
-        Err(PyTypeError::new_err(format!(
+        let faces = faces_array(faces)?;
+        let faces = face_triples(&faces)?;
+        if let Ok(frames) = frames_vertices.extract::<PyReadonlyArray3<'py, f32>>() {
+            intersection_volumes_typed(py, &frames, faces, &object.mesh, pitch)
+        } else if let Ok(frames) = frames_vertices.extract::<PyReadonlyArray3<'py, f64>>() {
+            intersection_volumes_typed(py, &frames, faces, &object.mesh, pitch)
+        } else {
+            Err(PyTypeError::new_err(format!(
             "frames_vertices must be a float32 or float64 numpy array of shape (T, V, 3), got {}",
             describe(frames_vertices)
         )))
-    }
+        }
     })
 }
 
@@ -445,17 +461,20 @@ fn nearest_neighbors<'py>(
     reference: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyTuple>> {
     guarded(|| {
-    match (coordinates2("query", query)?, coordinates2("reference", reference)?) {
-        (Coordinates2::F32(q), Coordinates2::F32(r)) => {
-            nearest_neighbors_typed(py, triples("query", &q)?, triples("reference", &r)?)
+        match (
+            coordinates2("query", query)?,
+            coordinates2("reference", reference)?,
+        ) {
+            (Coordinates2::F32(q), Coordinates2::F32(r)) => {
+                nearest_neighbors_typed(py, triples("query", &q)?, triples("reference", &r)?)
+            }
+            (Coordinates2::F64(q), Coordinates2::F64(r)) => {
+                nearest_neighbors_typed(py, triples("query", &q)?, triples("reference", &r)?)
+            }
+            _ => Err(PyTypeError::new_err(
+                "query and reference must have the same dtype (both float32 or both float64)",
+            )),
         }
-        (Coordinates2::F64(q), Coordinates2::F64(r)) => {
-            nearest_neighbors_typed(py, triples("query", &q)?, triples("reference", &r)?)
-        }
-        _ => Err(PyTypeError::new_err(
-            "query and reference must have the same dtype (both float32 or both float64)",
-        )),
-    }
     })
 }
 
@@ -467,7 +486,14 @@ fn chamfer_typed<'py, T: Element + Scalar>(
     let (mut a_distances, mut a_indices) = (vec![T::from_f32(0.0); a.len()], vec![0i64; a.len()]);
     let (mut b_distances, mut b_indices) = (vec![T::from_f32(0.0); b.len()], vec![0i64; b.len()]);
     detached(py, || {
-        crate::knn::chamfer(a, b, &mut a_distances, &mut a_indices, &mut b_distances, &mut b_indices)
+        crate::knn::chamfer(
+            a,
+            b,
+            &mut a_distances,
+            &mut a_indices,
+            &mut b_distances,
+            &mut b_indices,
+        )
     })?;
     PyTuple::new(
         py,
@@ -483,13 +509,21 @@ fn chamfer_typed<'py, T: Element + Scalar>(
 /// chamfer(a (N, 3), b (M, 3), same dtype, N, M >= 1) -> (a_distances (N,), a_indices (N,),
 /// b_distances (M,), b_indices (M,)): nearest neighbours of a in b and of b in a.
 #[pyfunction]
-fn chamfer<'py>(py: Python<'py>, a: &Bound<'py, PyAny>, b: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
-    guarded(|| {
-    match (coordinates2("a", a)?, coordinates2("b", b)?) {
-        (Coordinates2::F32(a), Coordinates2::F32(b)) => chamfer_typed(py, triples("a", &a)?, triples("b", &b)?),
-        (Coordinates2::F64(a), Coordinates2::F64(b)) => chamfer_typed(py, triples("a", &a)?, triples("b", &b)?),
-        _ => Err(PyTypeError::new_err("a and b must have the same dtype (both float32 or both float64)")),
-    }
+fn chamfer<'py>(
+    py: Python<'py>,
+    a: &Bound<'py, PyAny>,
+    b: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyTuple>> {
+    guarded(|| match (coordinates2("a", a)?, coordinates2("b", b)?) {
+        (Coordinates2::F32(a), Coordinates2::F32(b)) => {
+            chamfer_typed(py, triples("a", &a)?, triples("b", &b)?)
+        }
+        (Coordinates2::F64(a), Coordinates2::F64(b)) => {
+            chamfer_typed(py, triples("a", &a)?, triples("b", &b)?)
+        }
+        _ => Err(PyTypeError::new_err(
+            "a and b must have the same dtype (both float32 or both float64)",
+        )),
     })
 }
 
@@ -539,9 +573,13 @@ fn ik_output_slice<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
     array: &'a mut numpy::PyReadwriteArray<'_, T, D>,
 ) -> PyResult<&'a mut [T]> {
     if !array.is_c_contiguous() {
-        return Err(PyValueError::new_err(format!("out.{name} must be C-contiguous")));
+        return Err(PyValueError::new_err(format!(
+            "out.{name} must be C-contiguous"
+        )));
     }
-    array.as_slice_mut().map_err(|_| PyValueError::new_err(format!("out.{name} must be an aligned, C-contiguous array")))
+    array.as_slice_mut().map_err(|_| {
+        PyValueError::new_err(format!("out.{name} must be an aligned, C-contiguous array"))
+    })
 }
 
 /// The bytes `[start, end)` a slice covers.
@@ -558,7 +596,9 @@ fn output_range<T: numpy::Element, D: numpy::ndarray::Dimension>(
 ) -> PyResult<(usize, usize)> {
     use numpy::PyArrayMethods;
     if !array.is_c_contiguous() {
-        return Err(PyValueError::new_err(format!("out.{name} must be C-contiguous")));
+        return Err(PyValueError::new_err(format!(
+            "out.{name} must be C-contiguous"
+        )));
     }
     let start = array.data() as usize;
     Ok((start, start + array.len() * std::mem::size_of::<T>()))
@@ -585,7 +625,13 @@ fn populate_for_writing<T>(values: &mut [T]) {
         if last > first {
             // SAFETY: the whole pages [first, last) lie inside `values`, which is borrowed
             // mutably; MADV_POPULATE_WRITE maps them without changing their contents.
-            unsafe { libc::madvise(first as *mut libc::c_void, last - first, libc::MADV_POPULATE_WRITE) };
+            unsafe {
+                libc::madvise(
+                    first as *mut libc::c_void,
+                    last - first,
+                    libc::MADV_POPULATE_WRITE,
+                )
+            };
         }
     }
     #[cfg(not(target_os = "linux"))]
@@ -612,8 +658,12 @@ where
             ))
         })
     };
-    let (root, mid, end, target) =
-        (read("root", root)?, read("mid", mid)?, read("end", end)?, read("target", target)?);
+    let (root, mid, end, target) = (
+        read("root", root)?,
+        read("mid", mid)?,
+        read("end", end)?,
+        read("target", target)?,
+    );
     let pole = pole.map(|p| read("pole", p)).transpose()?;
     let n = root.as_array().nrows();
     let arrays: [Bound<'py, PyAny>; 5] = match out {
@@ -623,7 +673,13 @@ where
                     "out must be (mid, end, root_rotation, mid_rotation, reached)",
                 ));
             }
-            [given.get_item(0)?, given.get_item(1)?, given.get_item(2)?, given.get_item(3)?, given.get_item(4)?]
+            [
+                given.get_item(0)?,
+                given.get_item(1)?,
+                given.get_item(2)?,
+                given.get_item(3)?,
+                given.get_item(4)?,
+            ]
         }
         // Zeroed numpy buffers (not Rust Vecs): numpy asks the kernel for huge pages on large
         // arrays, which makes the page faults on the ~100 MB of output of 1e6 chains cheaper;
@@ -639,9 +695,15 @@ where
     let mut writes = IkOutputs {
         mid: arrays[0].extract().map_err(|_| ik_output_error("mid"))?,
         end: arrays[1].extract().map_err(|_| ik_output_error("end"))?,
-        root_rotation: arrays[2].extract().map_err(|_| ik_output_error("root_rotation"))?,
-        mid_rotation: arrays[3].extract().map_err(|_| ik_output_error("mid_rotation"))?,
-        reached: arrays[4].extract().map_err(|_| ik_output_error("reached"))?,
+        root_rotation: arrays[2]
+            .extract()
+            .map_err(|_| ik_output_error("root_rotation"))?,
+        mid_rotation: arrays[3]
+            .extract()
+            .map_err(|_| ik_output_error("mid_rotation"))?,
+        reached: arrays[4]
+            .extract()
+            .map_err(|_| ik_output_error("reached"))?,
     };
     {
         let chains = crate::ik::Chains {
@@ -668,8 +730,14 @@ where
         let outputs = [
             ("mid", output_range("mid", &writes.mid)?),
             ("end", output_range("end", &writes.end)?),
-            ("root_rotation", output_range("root_rotation", &writes.root_rotation)?),
-            ("mid_rotation", output_range("mid_rotation", &writes.mid_rotation)?),
+            (
+                "root_rotation",
+                output_range("root_rotation", &writes.root_rotation)?,
+            ),
+            (
+                "mid_rotation",
+                output_range("mid_rotation", &writes.mid_rotation)?,
+            ),
             ("reached", output_range("reached", &writes.reached)?),
         ];
         for (k, &(name, range)) in outputs.iter().enumerate() {
@@ -678,7 +746,10 @@ where
                     "out.{name} shares memory with the input {input}; the outputs must be separate arrays"
                 )));
             }
-            if let Some((other, _)) = outputs[..k].iter().find(|(_, other)| overlaps(range, *other)) {
+            if let Some((other, _)) = outputs[..k]
+                .iter()
+                .find(|(_, other)| overlaps(range, *other))
+            {
                 return Err(PyValueError::new_err(format!(
                     "out.{other} and out.{name} share memory; the outputs must be separate arrays"
                 )));
@@ -702,7 +773,7 @@ where
             }
             crate::ik::two_bone_ik_into(chains, solution)
         })
-            .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?;
+        .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?;
     }
     drop(writes);
     PyTuple::new(py, arrays)
@@ -724,11 +795,11 @@ fn two_bone_ik<'py>(
     out: Option<&Bound<'py, pyo3::types::PyTuple>>,
 ) -> PyResult<Bound<'py, pyo3::types::PyTuple>> {
     guarded(|| {
-    if root.extract::<numpy::PyReadonlyArray2<'py, f32>>().is_ok() {
-        two_bone_ik_typed::<f32>(py, root, mid, end, target, pole, out)
-    } else {
-        two_bone_ik_typed::<f64>(py, root, mid, end, target, pole, out)
-    }
+        if root.extract::<numpy::PyReadonlyArray2<'py, f32>>().is_ok() {
+            two_bone_ik_typed::<f32>(py, root, mid, end, target, pole, out)
+        } else {
+            two_bone_ik_typed::<f64>(py, root, mid, end, target, pole, out)
+        }
     })
 }
 // ------------------------------------------------------------------------ end of two-bone IK --
@@ -739,7 +810,9 @@ fn two_bone_ik<'py>(
 fn _panic_through_guard(py: Python<'_>, detach: bool) -> PyResult<()> {
     guarded(|| {
         if detach {
-            detached(py, || -> GeometryResult<()> { panic!("deliberate panic (GIL released)") })
+            detached(py, || -> GeometryResult<()> {
+                panic!("deliberate panic (GIL released)")
+            })
         } else {
             panic!("deliberate panic (GIL held)")
         }

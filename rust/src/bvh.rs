@@ -279,7 +279,10 @@ pub fn project_on_triangle(corners: [DVec3; 3], p: DVec3) -> (DVec3, Feature) {
     let candidates = [
         (t_ab, in_plane(u - f.length * t_ab, v)),
         (t_bc, in_plane(qu - wx * t_bc, v - f.cy * t_bc)),
-        (t_ca, in_plane(u - f.cx * (1.0 - t_ca), v - f.cy * (1.0 - t_ca))),
+        (
+            t_ca,
+            in_plane(u - f.cx * (1.0 - t_ca), v - f.cy * (1.0 - t_ca)),
+        ),
     ];
     let mut edge = 0;
     for k in 1..3 {
@@ -426,7 +429,8 @@ impl TriangleBvh {
             work.push((left, start, mid, depth + 1));
         }
 
-        let corners: Vec<[Vector; 3]> = order.iter().map(|&t| corners(&faces[t as usize])).collect();
+        let corners: Vec<[Vector; 3]> =
+            order.iter().map(|&t| corners(&faces[t as usize])).collect();
         let framed = corners.iter().map(FramedTriangle::new).collect();
         TriangleBvh {
             nodes,
@@ -782,7 +786,14 @@ mod tests {
     }
 
     /// The answer's distance equals the brute-force minimum, and is the distance to its own face.
-    fn check_answer(vertices: &[Vector], faces: &[[u32; 3]], bvh: &TriangleBvh, p: DVec3, got: &Nearest, tolerance: f64) {
+    fn check_answer(
+        vertices: &[Vector],
+        faces: &[[u32; 3]],
+        bvh: &TriangleBvh,
+        p: DVec3,
+        got: &Nearest,
+        tolerance: f64,
+    ) {
         let expected = brute_force(vertices, faces, p).sqrt();
         let distance = got.distance_squared.sqrt();
         assert!(
@@ -801,7 +812,11 @@ mod tests {
         let bvh = TriangleBvh::build(&vertices, &faces);
         let mut uniform = generator(12345);
         for k in 0..500 {
-            let p = DVec3::new(uniform() * 1.6 - 0.3, uniform() * 1.6 - 0.3, uniform() - 0.5);
+            let p = DVec3::new(
+                uniform() * 1.6 - 0.3,
+                uniform() * 1.6 - 0.3,
+                uniform() - 0.5,
+            );
             let got = bvh.nearest(p, (k * 37) as u32 % faces.len() as u32);
             check_answer(&vertices, &faces, &bvh, p, &got, 1e-6);
         }
@@ -871,7 +886,11 @@ mod tests {
 
     #[test]
     fn projection_names_the_feature_in_the_face_order() {
-        let corners = [DVec3::new(0.0, 0.0, 0.0), DVec3::new(1.0, 0.0, 0.0), DVec3::new(0.0, 2.0, 0.0)];
+        let corners = [
+            DVec3::new(0.0, 0.0, 0.0),
+            DVec3::new(1.0, 0.0, 0.0),
+            DVec3::new(0.0, 2.0, 0.0),
+        ];
         let cases = [
             (DVec3::new(0.2, 0.2, 1.0), Feature::Face),
             (DVec3::new(-1.0, -1.0, 0.0), Feature::Vertex(0)),
@@ -884,7 +903,9 @@ mod tests {
         for (p, feature) in cases {
             let (point, got) = project_on_triangle(corners, p);
             assert_eq!(got, feature, "{p:?}");
-            assert!((point - ericson(corners[0], corners[1], corners[2], p)).length_squared() < 1e-24);
+            assert!(
+                (point - ericson(corners[0], corners[1], corners[2], p)).length_squared() < 1e-24
+            );
         }
     }
 

@@ -129,7 +129,11 @@ impl DVec3 {
     }
     #[inline(always)]
     pub fn to_xyz<T: Scalar>(self) -> [T; 3] {
-        [T::from_f64(self.x), T::from_f64(self.y), T::from_f64(self.z)]
+        [
+            T::from_f64(self.x),
+            T::from_f64(self.y),
+            T::from_f64(self.z),
+        ]
     }
     #[inline(always)]
     pub fn to_f32(self) -> Vector {

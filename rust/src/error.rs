@@ -45,7 +45,11 @@ pub enum GeometryError {
     #[error("{what} needs a solid, a mesh that encloses a volume; {reason}")]
     NotSolid { what: &'static str, reason: String },
     #[error("pitch {pitch} m puts a voxel lattice index out of range: coordinate {coordinate} m is {cells:e} voxels from the origin, where the lattice is anchored (supported: within ±1e15 voxels); use a larger pitch or move the meshes nearer the origin")]
-    LatticeOutOfRange { pitch: f64, coordinate: f64, cells: f64 },
+    LatticeOutOfRange {
+        pitch: f64,
+        coordinate: f64,
+        cells: f64,
+    },
     #[error(
         "reference points must not be empty: nearest neighbours need at least one reference point"
     )]

@@ -679,7 +679,10 @@ mod tests {
             .require_solid("a sign")
             .unwrap_err();
         assert!(err.to_string().contains("wind inwards"), "{err}");
-        Mesh::new(&vertices, &faces).unwrap().require_solid("a sign").unwrap();
+        Mesh::new(&vertices, &faces)
+            .unwrap()
+            .require_solid("a sign")
+            .unwrap();
     }
 
     #[test]

@@ -238,7 +238,11 @@ fn sort_by_column(scratch: &mut Scratch, columns: usize) {
 fn inside_runs(crossings: &[Crossing], pitch: f64, mut inside: impl FnMut(i64, i64)) {
     // Clamped: a moving mesh far beyond the object's lattice range (which `covering` bounds)
     // still meets its runs correctly, and no difference of two layers can overflow.
-    let layer = |z: f64| (z / pitch - 0.5).ceil().clamp(-2.0 * MAX_LATTICE_INDEX, 2.0 * MAX_LATTICE_INDEX) as i64;
+    let layer = |z: f64| {
+        (z / pitch - 0.5)
+            .ceil()
+            .clamp(-2.0 * MAX_LATTICE_INDEX, 2.0 * MAX_LATTICE_INDEX) as i64
+    };
     let mut winding = 0;
     let mut entered_at = 0.0;
     for c in crossings {
