@@ -39,8 +39,10 @@ class Mesh:
         vertices: (V, 3) float32 or float64, metres, within ±1e18 (the core computes in float32,
             whose squares overflow beyond that). Stored in float32 (the core's precision).
         faces: (F, 3) integer vertex indices; faces must have three distinct indices in [0, V).
-            For signed distance / ``contains`` / volumes the mesh must be watertight with
-            consistent winding (outward normals by the right-hand rule).
+            For volumes the mesh must be watertight with consistent winding (outward normals
+            by the right-hand rule); for signed distance / ``contains`` it must be a solid
+            (watertight, every part enclosing a volume: see ``solid_problem``). Sliver and
+            needle triangles get the float64 answer (see the README's geometry section).
 
     Raises:
         TypeError: wrong dtypes. ValueError: wrong shapes, NaN/Inf or coordinates beyond
