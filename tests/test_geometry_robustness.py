@@ -72,6 +72,27 @@ def test_sliver_fans_give_the_float64_nearest_face_and_sign(slivers, dtype):
     assert np.array_equal(mesh.contains(points), exact < 0)
 
 
+@settings(max_examples=25, deadline=None)
+@given(
+    st.integers(3, 400),
+    # 0: the strips are exactly flat. (Insets below float32 resolution, ~3e-9 of the box here,
+    # can round chain points to the far side of the edge, folding the surface: not a solid.)
+    st.sampled_from([0.0, 1e-8, 1e-7, 1e-5]),
+    st.sampled_from([1e-3, 1.0, 1e6, 1e15]),
+    st.integers(0, 2**31),
+)
+def test_sliver_fan_boxes_give_exact_signed_distances_at_every_scale(chain, inset, scale, seed):
+    # Many chain points make near-duplicate vertices (gaps down to ~1e-6 of the edge).
+    vertices, faces = sliver_box(BOX * scale, chain=chain, inset=inset * scale, seed=seed)
+    mesh = geo.Mesh(vertices, faces)
+    points = np.random.default_rng(seed + 1).uniform(-0.1, 0.1, (300, 3)) * scale
+    exact = box_sdf(points, BOX * scale)
+    signed = mesh.signed_distance(points)
+    np.testing.assert_allclose(signed, exact, rtol=0, atol=1e-6 * scale)
+    far = np.abs(exact) > 1e-5 * scale  # float32 coordinates: no sign claim within rounding
+    assert np.array_equal((signed < 0)[far], (exact < 0)[far])
+
+
 def thin_triangles(count: int, offset: float, seed: int):
     """``count`` separate triangles whose third corner lies ``offset`` off the line of the
     other two (between them: slivers; beyond them: needles)."""

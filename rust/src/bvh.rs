@@ -145,6 +145,14 @@ fn bounded_inverse(value: f64) -> f32 {
     }
 }
 
+/// A flat (zero-area) triangle's squared distance is ranked this much larger: it is a segment
+/// that, in a closed mesh, lies on an edge of a proper face, and it has no normal, so where the
+/// two tie the proper face must win for the sign (a point beside a box edge whose faces have
+/// exactly flat slivers along it got sign 0). 1 + 2^-18 is ~16 times the kernel's f32 rounding
+/// on such ties; the reported distance is the winner's exact f64 one, so at worst it is 2e-6
+/// (relative) longer than a flat triangle's nearer point.
+const FLAT_PENALTY: f32 = 1.0 + 1.0 / 262144.0;
+
 /// Queries answered together by [`TriangleBvh::nearest_packet`], one per vector lane: one
 /// AVX-512 register of f32 (8 and 32 were slower on the mug benchmark).
 pub const PACKET: usize = 16;
@@ -162,6 +170,8 @@ struct FramedTriangle {
     length: f32,
     /// `length`, or -1 for a flat triangle, which has no face region.
     face_length: f32,
+    /// 1, or [`FLAT_PENALTY`] for a flat triangle (see there).
+    penalty: f32,
     cx: f32,
     cy: f32,
     /// `cx - length`: the x of `c - b`.
@@ -181,6 +191,7 @@ impl FramedTriangle {
             n: f.n.to_f32(),
             length: f.length as f32,
             face_length: if f.flat { -1.0 } else { f.length as f32 },
+            penalty: if f.flat { FLAT_PENALTY } else { 1.0 },
             cx: f.cx as f32,
             cy: f.cy as f32,
             wx: wx as f32,
@@ -225,7 +236,7 @@ impl FramedTriangle {
         } else {
             on_ab.min(on_ac).min(on_bc)
         };
-        h * h + in_plane
+        (h * h + in_plane) * self.penalty
     }
 
     /// Squared distances from the packet's points to the triangle.
