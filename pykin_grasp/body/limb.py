@@ -1,0 +1,279 @@
+"""Limb IK in local rotations: one two-bone solve (``geometry.two_bone_ik``, one compiled call
+for every frame) turned back into the local rotations of a pose, shared by the foot clean-up
+(p2), the wrist correction (p3), the procedural generator and the target pose.
+
+Local rotations follow ``body.pose``: each is expressed in the world-aligned axes of the rest
+pose, so a joint's world rotation is ``world[parent] @ local[joint]`` and its position is
+``joints[parent] + world[parent] @ (rest[joint] - rest[parent])``. A world-frame rotation ``D``
+applied to a joint's subtree therefore changes its local rotation to
+``world[parent]^T @ D @ world[joint]``.
+
+    solution = solve_limb(local, (hip, knee, foot), targets, world=world, joints=joints,
+                          parents=bm.parents, hinge_axis=knee_axes)
+    local, joints = solution.local, solution.moved_joints(joints, bm.parents)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["LimbSolution", "solve_limb", "world_rotations", "subtree", "hinge_plane_normals"]
+
+
+def world_rotations(local: np.ndarray, parents) -> np.ndarray:
+    """World rotations of local rotations down the joint tree.
+
+    Args:
+        local: (..., R, 3, 3) local rotations of the first R joints (root first; every parent
+            index smaller than its child's, as in ``BodyModel.parents``).
+        parents: (>= R,) parent joint index per joint, -1 for the root.
+    Returns:
+        (..., R, 3, 3) world rotations, same dtype.
+    """
+    local = np.asarray(local)
+    world = np.empty_like(local)
+    world[..., 0, :, :] = local[..., 0, :, :]
+    for joint in range(1, local.shape[-3]):
+        world[..., joint, :, :] = world[..., parents[joint], :, :] @ local[..., joint, :, :]
+    return world
+
+
+def subtree(joint: int, parents) -> list[int]:
+    """``joint`` and every joint below it, in index order."""
+    below = [joint]
+    for child in range(joint + 1, len(parents)):
+        if parents[child] in below:
+            below.append(child)
+    return below
+
+
+def hinge_plane_normals(mid: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """(N, 3) unit normals of the planes through ``mid``, ``first`` and ``second`` (N, 3) each,
+    e.g. the knee-ankle-foot plane of a leg (the knee's hinge plane, paper Fig. 2).
+
+    Raises ValueError where the three points are collinear (no plane).
+    """
+    normal = np.cross(first - mid, second - mid)
+    size = np.linalg.norm(normal, axis=-1, keepdims=True)
+    scale = np.linalg.norm(first - mid, axis=-1, keepdims=True) * np.linalg.norm(second - mid, axis=-1, keepdims=True)
+    if np.any(size <= 1e-6 * np.maximum(scale, 1e-12)):
+        raise ValueError("the hinge plane is undefined: its three joints are collinear in some frame")
+    return normal / size
+
+
+@dataclass(frozen=True)
+class LimbSolution:
+    """A solved limb, as new local rotations and the world motions of its segments.
+
+    Attributes:
+        local: (N, R, 3, 3) the local rotations with the chain's root and middle joints changed
+            (and the end joint's, when ``end_rotation`` was given); a new array.
+        chain: (root, mid, end) joint indices.
+        root_delta: (N, 3, 3) world rotation applied about the root to its subtree.
+        mid_delta: (N, 3, 3) world rotation applied about the middle joint to its subtree
+            (``root_delta`` included).
+        end_delta: (N, 3, 3) world rotation applied about the end joint to its subtree
+            (``mid_delta`` unless ``end_rotation`` changed the end's world rotation).
+        mid: (N, 3) new middle-joint positions; end: (N, 3) new end-joint positions (on the
+            target where ``reached``).
+        reached: (N,) bool, False where the target was out of reach (the chain then points at it).
+        old_mid, old_end: (N, 3) the positions before.
+    """
+
+    local: np.ndarray
+    chain: tuple[int, int, int]
+    root_delta: np.ndarray
+    mid_delta: np.ndarray
+    end_delta: np.ndarray
+    mid: np.ndarray
+    end: np.ndarray
+    reached: np.ndarray
+    old_mid: np.ndarray
+    old_end: np.ndarray
+
+    def moved_joints(self, joints: np.ndarray, parents) -> np.ndarray:
+        """(N, J, 3) ``joints`` with the chain's subtrees moved rigidly as solved (a new array).
+
+        ``joints`` must be the positions the solve started from. The chain's end must be a
+        descendant of its middle joint, the middle joint of its root; joints between them
+        whose rotations did not change ride the segment above them.
+        """
+        root, mid, end = self.chain
+        joints = np.array(joints, dtype=np.float64, copy=True)
+        root_position = joints[:, root].copy()
+        mid_set, end_set = subtree(mid, parents), subtree(end, parents)
+        upper = [j for j in subtree(root, parents) if j not in mid_set and j != root]
+        lower = [j for j in mid_set if j not in end_set]
+        if upper:
+            joints[:, upper] = root_position[:, None] + np.einsum("nij,nkj->nki", self.root_delta, joints[:, upper] - root_position[:, None])
+        joints[:, lower] = self.mid[:, None] + np.einsum("nij,nkj->nki", self.mid_delta, joints[:, lower] - self.old_mid[:, None])
+        joints[:, end_set] = self.end[:, None] + np.einsum("nij,nkj->nki", self.end_delta, joints[:, end_set] - self.old_end[:, None])
+        return joints
+
+
+def _rotation_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations by ``angle`` (N,) about unit ``axis`` (N, 3) (Rodrigues)."""
+    x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
+    zero = np.zeros_like(x)
+    cross = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1).reshape(-1, 3, 3)
+    sin, cos = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    return np.eye(3) + sin * cross + (1.0 - cos) * (cross @ cross)
+
+
+def _smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) smallest rotations taking directions a (N, 3) to b (N, 3) (not opposite)."""
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    axis = np.cross(a, b)
+    sin = np.linalg.norm(axis, axis=-1)
+    angle = np.arctan2(sin, np.sum(a * b, axis=-1))
+    axis = np.where(sin[:, None] > 1e-15, axis / np.maximum(sin, 1e-300)[:, None], np.array([1.0, 0.0, 0.0]))
+    return _rotation_about(axis, angle)
+
+
+def _check_points(name: str, value, count: int) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != (count, 3):
+        raise ValueError(f"{name} must have shape ({count}, 3), got {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} contains NaN or Inf")
+    return np.ascontiguousarray(array)
+
+
+def solve_limb(
+    local,
+    chain,
+    target,
+    pole=None,
+    *,
+    world,
+    joints,
+    parents,
+    hinge_axis=None,
+    end_rotation=None,
+) -> LimbSolution:
+    """Moves a chain's end joint to ``target`` by turning its root and middle joints, and
+    returns the new local rotations.
+
+    Both segments keep their lengths (the compiled two-bone IK). Three ways to choose the bend:
+    neither ``pole`` nor ``hinge_axis``: the chain keeps its bend plane, carried by the smallest
+    swing (a knee keeps bending the way it bent); ``pole``: the middle joint bends towards that
+    point; ``hinge_axis``: the paper's solve in the middle joint's hinge plane (Fig. 2): the root
+    is projected into the plane through the middle joint normal to the axis, the target turned
+    about the root into that plane (its distance from the root kept), the chain solved there
+    (its middle joint then turns about the hinge axis only), and the whole chain turned about
+    the root from the in-plane target onto the real one.
+
+    Args:
+        local: (N, R, 3, 3) local rotations (root first, as ``Pose.rotation_matrices()``).
+        chain: (root, mid, end) joint indices; ``end`` may be any descendant of ``mid`` whose
+            path's rotations stay as they are (a leg's foot with the ankle fixed).
+        target: (N, 3) where each end joint should go, metres.
+        pole: optional (N, 3) points the middle joints bend towards.
+        world: (N, R, 3, 3) the world rotations of ``local`` (:func:`world_rotations`).
+        joints: (N, J, 3) the joint positions of ``local``.
+        parents: (J,) parent index per joint.
+        hinge_axis: optional (N, 3) the middle joint's hinge axes (e.g. :func:`hinge_plane_normals`
+            of knee, ankle, foot); not with ``pole``.
+        end_rotation: None keeps the end joint's local rotation (its world rotation turns with
+            the chain); "world" keeps its world rotation; an (N, 3, 3) array sets it (a wrist or
+            an ankle placed with its own orientation). Only for an end that is a child of ``mid``.
+    Returns:
+        :class:`LimbSolution`, float64.
+    Raises:
+        ValueError: shapes, NaN/Inf, a chain that is not root -> mid -> end down the tree, both
+            ``pole`` and ``hinge_axis``, an ``end_rotation`` on an end not next to ``mid``; the
+            compiled solver's errors (zero-length bone, straight chain with no plane) pass through.
+    """
+    from pykin_grasp import geometry
+
+    local = np.asarray(local, dtype=np.float64)
+    if local.ndim != 4 or local.shape[-2:] != (3, 3):
+        raise ValueError(f"local must have shape (N, R, 3, 3), got {local.shape}")
+    count, rotation_count = local.shape[:2]
+    world = np.asarray(world, dtype=np.float64)
+    if world.shape != local.shape:
+        raise ValueError(f"world must have the shape of local {local.shape}, got {world.shape}")
+    joints = np.asarray(joints, dtype=np.float64)
+    if joints.ndim != 3 or joints.shape[0] != count or joints.shape[2] != 3:
+        raise ValueError(f"joints must have shape ({count}, J, 3), got {joints.shape}")
+    if not (np.isfinite(local).all() and np.isfinite(world).all() and np.isfinite(joints).all()):
+        raise ValueError("local, world and joints must be finite (no NaN/Inf)")
+    try:
+        root, mid, end = (int(j) for j in chain)
+    except (TypeError, ValueError) as error:
+        raise TypeError(f"chain must be three joint indices (root, mid, end), got {chain!r}") from error
+    if not (0 <= root < rotation_count and 0 <= mid < rotation_count and 0 <= end < joints.shape[1]):
+        raise ValueError(f"chain {chain} must index rotated joints (< {rotation_count}) and joints (< {joints.shape[1]})")
+    if mid not in subtree(root, parents)[1:] or end not in subtree(mid, parents)[1:]:
+        raise ValueError(f"chain {chain} must run down the joint tree: root -> mid -> end")
+    target = _check_points("target", target, count)
+    if pole is not None and hinge_axis is not None:
+        raise ValueError("give either pole or hinge_axis, not both: each decides the bend plane")
+
+    root_p, mid_p, end_p = joints[:, root].copy(), joints[:, mid].copy(), joints[:, end].copy()
+    if hinge_axis is None:
+        pole_p = None if pole is None else _check_points("pole", pole, count)
+        ik = geometry.two_bone_ik(root_p, mid_p, end_p, target, pole_p)
+        root_delta, mid_delta = np.asarray(ik.root_rotation), np.asarray(ik.mid_rotation)
+        new_mid, new_end, reached = np.asarray(ik.mid), np.asarray(ik.end), np.asarray(ik.reached)
+    else:
+        axis = _check_points("hinge_axis", hinge_axis, count)
+        axis = axis / np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-300)
+        offset = np.sum((root_p - mid_p) * axis, axis=-1)  # the root's height over the hinge plane
+        projected_root = root_p - offset[:, None] * axis
+        # the target turned about the root into the plane: same distance from the root
+        reach = target - root_p
+        distance = np.linalg.norm(reach, axis=-1)
+        along = np.clip(-offset, -distance, distance)
+        in_plane = reach - np.sum(reach * axis, axis=-1, keepdims=True) * axis
+        size = np.linalg.norm(in_plane, axis=-1, keepdims=True)
+        # a target straight along the axis has no in-plane direction: keep the current one
+        fallback = end_p - projected_root
+        fallback -= np.sum(fallback * axis, axis=-1, keepdims=True) * axis
+        direction = np.where(size > 1e-9, in_plane / np.maximum(size, 1e-300), fallback / np.linalg.norm(fallback, axis=-1, keepdims=True))
+        target_in_plane = root_p + along[:, None] * axis + np.sqrt(np.maximum(distance**2 - along**2, 0.0))[:, None] * direction
+        ik = geometry.two_bone_ik(projected_root, mid_p, end_p, target_in_plane)
+        # both rotations of the planar solve are about the axis, so they turn about the real
+        # root as about its projection; then one turn about the root onto the real target
+        onto = _smallest_rotation(target_in_plane - root_p, reach)
+        root_delta = onto @ np.asarray(ik.root_rotation)
+        mid_delta = onto @ np.asarray(ik.mid_rotation)
+        new_mid = root_p + np.einsum("nij,nj->ni", root_delta, mid_p - root_p)
+        new_end = new_mid + np.einsum("nij,nj->ni", mid_delta, end_p - mid_p)
+        reached = np.asarray(ik.reached) & (np.linalg.norm(new_end - target, axis=-1) < 1e-6)
+        new_end = np.where(reached[:, None], target, new_end)
+
+    new_local = local.copy()
+    root_world = root_delta @ world[:, root]
+    mid_world = mid_delta @ world[:, mid]
+    new_local[:, root] = np.swapaxes(world[:, parents[root]], -1, -2) @ root_world
+    new_local[:, mid] = np.swapaxes(root_world, -1, -2) @ mid_world
+    end_delta = mid_delta
+    if end_rotation is not None:
+        if parents[end] != mid or end >= rotation_count:
+            raise ValueError("end_rotation is only for an end joint that is a rotated child of mid")
+        if isinstance(end_rotation, str):
+            if end_rotation != "world":
+                raise ValueError(f"end_rotation must be None, 'world' or an (N, 3, 3) array, got {end_rotation!r}")
+            end_world = world[:, end]
+        else:
+            end_world = np.asarray(end_rotation, dtype=np.float64)
+            if end_world.shape != (count, 3, 3):
+                raise ValueError(f"end_rotation must have shape ({count}, 3, 3), got {end_world.shape}")
+        new_local[:, end] = np.swapaxes(mid_world, -1, -2) @ end_world
+        end_delta = end_world @ np.swapaxes(world[:, end], -1, -2)
+    return LimbSolution(
+        local=new_local,
+        chain=(root, mid, end),
+        root_delta=root_delta,
+        mid_delta=mid_delta,
+        end_delta=end_delta,
+        mid=new_mid,
+        end=new_end,
+        reached=reached,
+        old_mid=mid_p,
+        old_end=end_p,
+    )

@@ -1,0 +1,74 @@
+"""Motions the post-processing tests work on: procedural walks into a standing target (no
+grasp optimisation, so they are quick to make), and their feet made to slide."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from pykin_grasp import rotations
+from pykin_grasp.body import Pose
+from pykin_grasp.data import procedural
+from pykin_grasp.motion import BodyRef, Motion, ObjectRef
+
+
+def standing_target(character, xy, heading):
+    """The standing pose moved to ``xy`` and turned to ``heading`` (a valid end pose)."""
+    rest = character.skeleton.rest[0]
+    dtype = character.shape.dtype
+    standing = Pose.from_matrices(
+        torch.as_tensor(character.standing_transl, dtype=dtype),
+        torch.as_tensor(character.standing_rotations, dtype=dtype),
+        character.skeleton.body_count,
+    )
+    pelvis = character.standing_joints[0]
+    at_origin = procedural.turn_pose(standing, heading - character.standing_heading, np.array([-pelvis[0], -pelvis[1], 0.0]), rest)
+    return procedural.turn_pose(at_origin, 0.0, np.array([xy[0], xy[1], 0.0]), rest)
+
+
+def walk_motion(body_model, character, distance=1.2, turn=0.4, seed=3) -> Motion:
+    """A procedural walk of ``distance`` m ending turned by ``turn`` rad, with its contact labels."""
+    rng = np.random.default_rng(seed)
+    start = procedural._start_pose(character, np.zeros(2), 0.0, rng, procedural.ProceduralSettings())
+    goal_xy = distance * np.array([np.sin(0.4), np.cos(0.4)])
+    target = standing_target(character, goal_xy, turn)
+    made = procedural.synthesize_motion(body_model, character, start, target, np.r_[goal_xy * 1.3, 0.9], rng)
+    return Motion(
+        X=made["X"],
+        joints=made["joints"],
+        contacts=made["contacts"],
+        body=BodyRef("anny", character.shape.numpy()),
+        object=ObjectRef("mug", seed=0),
+        info={"method": "procedural"},
+    )
+
+
+def forward_joints(body_model, motion: Motion, X=None) -> np.ndarray:
+    """(T, J, 3) float64 joints of ``X`` (default the motion's) by the body model's own forward."""
+    X = motion.X if X is None else X
+    with torch.no_grad():
+        pose = Pose.from_vector(torch.as_tensor(X).double(), body_model.double())
+        joints = body_model.forward(pose, motion.body.shape_tensor(torch.float64)).joints
+    body_model.float()
+    return joints.numpy()
+
+
+def with_sliding_feet(body_model, motion: Motion, amplitude=0.06, seed=0) -> Motion:
+    """The motion with each hip turned by a slow wobble of up to ``amplitude`` rad, so that a
+    planted foot slides a few cm (the hip-to-foot distance is unchanged: still reachable). The
+    wobble fades to zero at both ends: like the model's, the first and last frames stay the
+    given poses."""
+    rng = np.random.default_rng(seed)
+    T = motion.length
+    time = np.arange(T) / motion.fps
+    X = motion.X.double().clone()
+    for hip in (chain[0] for chain in body_model.leg_chains):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = amplitude * np.sin(2 * np.pi * (0.7 * time + rng.uniform())) * np.sin(np.pi * np.arange(T) / (T - 1))
+        columns = slice(3 + 6 * hip, 9 + 6 * hip)
+        local = rotations.rotation_6d_to_matrix(X[:, columns])
+        turned = rotations.axis_angle_to_matrix(torch.as_tensor(axis[None] * angle[:, None])) @ local
+        X[:, columns] = rotations.matrix_to_rotation_6d(turned)
+    X = X.float()
+    return motion.replace(X=X, joints=forward_joints(body_model, motion, X).astype(np.float32))

@@ -1,0 +1,128 @@
+"""p1 (mean filter) and p2 (foot skating by leg IK) on procedural walks whose feet were made to
+slide; positions are checked through the body model's own forward of the returned X."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from post_motions import forward_joints, walk_motion, with_sliding_feet
+
+from pykin_grasp import post, rotations
+from pykin_grasp.data import procedural
+
+FPS = 30
+
+
+@pytest.fixture(scope="module")
+def character(anny_body):
+    return procedural.character_of(anny_body, anny_body.random_shapes(1, seed=7)[0])
+
+
+@pytest.fixture(scope="module")
+def walks(anny_body, character):
+    """(clean, sliding) pairs of walks of three lengths and turns."""
+    pairs = []
+    for distance, turn, seed in ((0.6, 1.2, 1), (1.4, 0.3, 3), (2.2, -0.8, 5)):
+        clean = walk_motion(anny_body, character, distance, turn, seed)
+        pairs.append((clean, with_sliding_feet(anny_body, clean, seed=seed)))
+    return pairs
+
+
+def contact_speeds(motion, joints):
+    """cm/s of each foot joint over the steps where it is in contact at both ends."""
+    speeds = []
+    for side, foot in enumerate(motion.joints.new_tensor(0).new_tensor([10, 11]).long().tolist()):
+        planted = (motion.contacts[1:, side] > 0.5) & (motion.contacts[:-1, side] > 0.5)
+        step = np.linalg.norm(np.diff(joints[:, foot], axis=0), axis=-1) * FPS * 100
+        speeds.append(step[planted.numpy()])
+    return np.concatenate(speeds)
+
+
+def bone_lengths(joints, parents):
+    return np.linalg.norm(joints[:, 1:] - joints[:, parents[1:]], axis=-1)
+
+
+def test_mean_filter_keeps_the_ends_and_smooths(anny_body, walks):
+    _, sliding = walks[1]
+    noisy_X = sliding.X.clone()
+    noisy_X[1:-1, :3] += 0.01 * torch.randn(len(noisy_X) - 2, 3, generator=torch.Generator().manual_seed(0))
+    noisy = sliding.replace(X=noisy_X, joints=forward_joints(anny_body, sliding, noisy_X).astype(np.float32))
+    filtered, report = post.mean_filter_with_report(noisy, body=anny_body)
+    assert torch.equal(filtered.X[0], noisy.X[0]) and torch.equal(filtered.X[-1], noisy.X[-1])
+    assert torch.equal(filtered.joints[0], noisy.joints[0]) and torch.equal(filtered.joints[-1], noisy.joints[-1])
+    # an interior frame is the mean of its window: translation exactly, rotations after projection
+    t = 17
+    np.testing.assert_allclose(filtered.X[t, :3], noisy.X[t - 1 : t + 2, :3].mean(0), atol=1e-6)
+    six_d = noisy.X[t - 1 : t + 2, 3:].double().reshape(3, -1, 6)
+    mean_rotation = rotations.rotation_6d_to_matrix(six_d).mean(0)
+    expected = rotations.matrix_to_rotation_6d(rotations.orthonormalize(mean_rotation)).reshape(-1)
+    np.testing.assert_allclose(filtered.X[t, 3:], expected.float(), atol=1e-6)
+    # rows of every rotation orthonormal, joints the body model's forward
+    matrices = rotations.rotation_6d_to_matrix(filtered.X[:, 3:].double().reshape(len(filtered), -1, 6))
+    np.testing.assert_allclose(matrices @ matrices.transpose(-1, -2), np.broadcast_to(np.eye(3), matrices.shape), atol=1e-6)
+    np.testing.assert_allclose(filtered.joints, forward_joints(anny_body, filtered), atol=2e-5)
+    jitter = lambda X: np.abs(np.diff(X[:, :3].numpy(), 2, axis=0)).mean()  # noqa: E731
+    assert jitter(filtered.X) < 0.5 * jitter(noisy.X)
+    assert report.size == 3 and report.frames_changed == len(noisy) - 2 and "p1" in filtered.timings
+    assert post.mean_filter(noisy, size=1, body=anny_body).X.equal(noisy.X)
+    with pytest.raises(ValueError, match="odd"):
+        post.mean_filter(noisy, size=4, body=anny_body)
+
+
+@pytest.mark.parametrize("index", [0, 1, 2])
+def test_foot_skating_is_removed_by_the_legs_alone(anny_body, walks, index):
+    clean, sliding = walks[index]
+    assert contact_speeds(sliding, sliding.joints.double().numpy()).mean() > 3.0  # it does slide
+    fixed, report = post.fix_foot_skating_with_report(sliding)
+    joints = forward_joints(anny_body, fixed)
+    # stage joints are the body model's forward of its X
+    np.testing.assert_allclose(fixed.joints, joints, atol=2e-5)
+    speeds = contact_speeds(fixed, joints)
+    assert speeds.mean() <= 0.5
+    assert np.percentile(speeds, 95) <= 0.5
+    # only the legs' hip and knee entries of X changed
+    changed = (fixed.X != sliding.X).any(0).nonzero().flatten().tolist()
+    allowed = {3 + 6 * joint + k for chain in anny_body.leg_chains for joint in chain[:2] for k in range(6)}
+    assert changed and set(changed) <= allowed
+    # bone lengths unchanged
+    np.testing.assert_allclose(bone_lengths(joints, anny_body.parents), bone_lengths(sliding.joints.double().numpy(), anny_body.parents), atol=2e-5)
+    # knees bend forward as before (no flip): the knee stays on the same side of hip-ankle
+    for hip, knee, ankle, _ in anny_body.leg_chains:
+        def bend(j):
+            line = j[:, ankle] - j[:, hip]
+            off = j[:, knee] - j[:, hip]
+            off -= (off * line).sum(-1, keepdims=True) / (line * line).sum(-1, keepdims=True) * line
+            return off
+        forward_dir = bend(sliding.joints.double().numpy())
+        assert ((bend(joints) * forward_dir).sum(-1) >= -1e-6).all()
+    # no jump at the blend boundaries: leg accelerations stay of the order of the input's
+    legs = [j for chain in anny_body.leg_chains for j in chain[1:]]
+    acceleration = lambda j: np.linalg.norm(np.diff(j[:, legs], 2, axis=0), axis=-1) * FPS**2  # noqa: E731
+    assert acceleration(joints).max() <= 1.5 * acceleration(sliding.joints.double().numpy()).max() + 1.0
+    # the ends of the motion stay where they were (up to the pin of the runs holding them)
+    np.testing.assert_allclose(joints[[0, -1]][:, [10, 11]], sliding.joints[[0, -1]][:, [10, 11]].double().numpy(), atol=2e-5)
+    assert "p2" in fixed.timings
+
+
+def test_the_labeller_finds_the_data_plants(anny_body, walks):
+    clean, _ = walks[1]
+    labels = post.label_foot_contacts(clean)
+    truth = clean.contacts > 0.5
+    agreement = (labels.bool() == truth).float().mean()
+    assert agreement > 0.85
+    assert labels[0].all() and labels[-1].all()
+
+
+def test_bad_input_gets_a_clear_error(anny_body, walks):
+    clean, _ = walks[0]
+    with pytest.raises(ValueError, match="needs the motion's foot contacts"):
+        post.fix_foot_skating(clean.replace(contacts=None))
+    with pytest.raises(ValueError, match="threshold"):
+        post.fix_foot_skating(clean, threshold=1.5)
+    with pytest.raises(TypeError, match="Motion"):
+        post.fix_foot_skating(clean.X)
+    bad = clean.X.clone()
+    bad[3, 4] = float("nan")
+    with pytest.raises(ValueError, match="NaN"):
+        clean.replace(X=bad)
