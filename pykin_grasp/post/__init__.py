@@ -6,6 +6,7 @@ compiled geometry its geometric questions.
     smooth = post.mean_filter(motion)                   # p1
     planted = post.fix_foot_skating(smooth)             # p2 (needs motion.contacts)
     labelled = motion.replace(contacts=post.label_foot_contacts(motion))   # for contact-less motions
+    clean = post.refine_hand(planted, grasp_object)     # p3 (needs motion.object's placement)
 
 Each stage also has a ``*_with_report`` form returning (Motion, report dataclass): what it
 changed and how long it took. The chained methods (``interp+p1+p2+p3``, ``model+p1``, ...) are
@@ -21,9 +22,21 @@ from pykin_grasp.post.feet import (
     label_foot_contacts,
 )
 from pykin_grasp.post.filter import MeanFilterReport, mean_filter, mean_filter_with_report
+from pykin_grasp.post.hand import (
+    HandRefinementReport,
+    HandRefinementSettings,
+    cone_wrist_path,
+    refine_hand,
+    refine_hand_with_report,
+)
 
 __all__ = [
     "ContactGroup",
+    "HandRefinementReport",
+    "HandRefinementSettings",
+    "cone_wrist_path",
+    "refine_hand",
+    "refine_hand_with_report",
     "FootSkatingReport",
     "MeanFilterReport",
     "fix_foot_skating",

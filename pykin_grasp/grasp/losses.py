@@ -1,0 +1,268 @@
+"""Hand-object loss terms, shared by the target-pose optimisation (``grasp.target``) and the hand
+refinement of a motion (``post.hand``, paper III.C eqs. 11-14). Pure functions over tensors;
+distances and signs come from the compiled core (``geometry.signed_distance_torch``,
+``geometry.nearest_neighbors``, ``geometry.Mesh.contains``), never from brute force.
+
+Signed distances are negative inside a solid (penetration depth = -sdf).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+__all__ = [
+    "ObjectInWorld",
+    "tolerant_penetration",
+    "hand_in_object",
+    "object_in_hand",
+    "vertex_normals",
+    "finger_contact",
+    "finger_bone_points",
+    "finger_separation",
+    "finger_overlap",
+    "joint_speed_floor",
+    "finger_vertex_groups",
+]
+
+
+@dataclass(frozen=True)
+class ObjectInWorld:
+    """A watertight object placed in the world, as the losses query it.
+
+    mesh: the ``geometry.Mesh`` in the object's own frame.
+    rotation: (3, 3), translation: (3,) object-to-world (column vectors), float32 tensors.
+    points: (P, 3) float32 world points sampled on its surface (the paper's P_o, 4096).
+    low, high: (3,) its bounding box in its own frame.
+    """
+
+    mesh: object
+    rotation: torch.Tensor
+    translation: torch.Tensor
+    points: torch.Tensor
+    low: torch.Tensor
+    high: torch.Tensor
+
+    @classmethod
+    def of(cls, grasp_object, pose) -> "ObjectInWorld":
+        """From an ``objects.GraspObject`` and its (4, 4) object-to-world pose."""
+        mesh = grasp_object.core_mesh
+        if not mesh.is_watertight:
+            raise ValueError(
+                f"object {grasp_object.name!r} is not watertight ({mesh.watertight_problem}); signed distances need a closed mesh"
+            )
+        pose = np.asarray(pose, dtype=np.float64)
+        rotation = torch.tensor(pose[:3, :3], dtype=torch.float32)
+        translation = torch.tensor(pose[:3, 3], dtype=torch.float32)
+        points = torch.as_tensor(np.asarray(grasp_object.points, dtype=np.float32)) @ rotation.T + translation
+        low, high = (torch.tensor(bound, dtype=torch.float32) for bound in grasp_object.mesh.bounds)
+        return cls(mesh=mesh, rotation=rotation, translation=translation, points=points, low=low, high=high)
+
+    def to_local(self, points: torch.Tensor) -> torch.Tensor:
+        """(..., 3) world points in the object's frame."""
+        return (points - self.translation) @ self.rotation
+
+    def box_distance(self, points: torch.Tensor) -> torch.Tensor:
+        """(...) distance of world points (..., 3) to the object's bounding box (0 inside it):
+        a lower bound of the distance to the object."""
+        local = self.to_local(points)
+        return (torch.relu(self.low - local) + torch.relu(local - self.high)).norm(dim=-1)
+
+    def signed_distance(self, points: torch.Tensor, near: float | None = 0.02) -> torch.Tensor:
+        """(...) differentiable signed distances of world points (..., 3), negative inside.
+
+        With ``near``, points farther than that outside the bounding box take their box
+        distance instead (a lower bound, exact in sign, with the right pull) and skip the query.
+        """
+        from pykin_grasp import geometry
+
+        local = self.to_local(points)
+        if near is None:
+            return geometry.signed_distance_torch(self.mesh, local)
+        outside = (torch.relu(self.low - local) + torch.relu(local - self.high)).norm(dim=-1)
+        mask = outside < near
+        if not bool(mask.any()):
+            return outside
+        return outside.masked_scatter(mask, geometry.signed_distance_torch(self.mesh, local[mask]))
+
+
+def tolerant_penetration(signed: torch.Tensor, tolerance: float = 0.004) -> torch.Tensor:
+    """Eq. 11's d(x) = |min(x + δ, 0)|: how much deeper than ``tolerance`` (m) a signed
+    distance (negative inside) goes; 0 outside and in the first δ."""
+    return torch.relu(-(signed + tolerance))
+
+
+def hand_in_object(hand_vertices: torch.Tensor, obj: ObjectInWorld, tolerance: float = 0.004) -> torch.Tensor:
+    """Eq. 11's second term per frame: Σ_v d(S±(v, object)) over hand vertices (..., V, 3).
+
+    The signed distance is to the object's mesh (exact, from the compiled core), the limit of
+    the paper's nearest sampled point. Returns (...) metres.
+    """
+    return tolerant_penetration(obj.signed_distance(hand_vertices), tolerance).sum(-1)
+
+
+def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """(T, V, 3) area-weighted outward vertex normals (unit) of meshes (T, V, 3) over
+    ``faces`` (F, 3) int64 with outward winding."""
+    a, b, c = (vertices[:, faces[:, k]] for k in range(3))
+    face_normals = torch.linalg.cross(b - a, c - a)  # (T, F, 3)
+    T, F = face_normals.shape[:2]
+    # the sum over each vertex's faces as one sparse product (index_add_ is far slower here)
+    summed = torch.sparse.mm(_incidence(faces, vertices.shape[1]), face_normals.transpose(0, 1).reshape(F, 3 * T))
+    return torch.nn.functional.normalize(summed.reshape(-1, T, 3).transpose(0, 1), dim=-1)
+
+
+_INCIDENCE: dict[tuple[int, int, int], torch.Tensor] = {}
+
+
+def _incidence(faces: torch.Tensor, vertex_count: int) -> torch.Tensor:
+    """(V, F) sparse 0/1 matrix: vertex v is a corner of face f."""
+    key = (faces.data_ptr(), len(faces), vertex_count)
+    if key not in _INCIDENCE:
+        rows = faces.reshape(-1)
+        columns = torch.arange(len(faces)).repeat_interleave(3)
+        _INCIDENCE[key] = torch.sparse_coo_tensor(
+            torch.stack([rows, columns]), torch.ones(len(rows)), (vertex_count, len(faces)), check_invariants=False
+        ).coalesce()
+    return _INCIDENCE[key]
+
+
+# frames are set this far apart (m) so that one nearest-neighbour call serves all of them
+_FRAME_SPACING = 10.0
+
+
+def object_in_hand(hand_vertices: torch.Tensor, hand_faces: torch.Tensor, obj: ObjectInWorld, tolerance: float = 0.004) -> torch.Tensor:
+    """Eq. 11's first term per frame: Σ_p d(S±(p, hand)) over the object's points P_o.
+
+    The object points within each frame's hand bounding box get their nearest hand vertex from
+    the compiled nearest-neighbour search (one call for all frames, each frame set apart); a
+    point is inside the hand where it lies behind that vertex's outward normal (the signed
+    chamfer of the paper), and then its signed distance is minus its distance to the vertex,
+    whose gradient moves the vertex onto the point, i.e. the hand off the object.
+
+    Args:
+        hand_vertices: (T, V, 3) float32 world hand vertices (differentiable).
+        hand_faces: (F, 3) int64 watertight triangles over them (outward winding).
+        obj: the placed object (its ``points`` are P_o).
+    Returns:
+        (T,) metres.
+    """
+    from pykin_grasp import geometry
+
+    vertices = hand_vertices.detach()
+    T, V = vertices.shape[:2]
+    low, high = vertices.amin(1) - tolerance, vertices.amax(1) + tolerance
+    candidates = ((obj.points >= low[:, None]) & (obj.points <= high[:, None])).all(-1)  # (T, P)
+    frame, point = torch.nonzero(candidates, as_tuple=True)
+    totals = hand_vertices.new_zeros(T)
+    if len(frame) == 0:
+        return totals
+    shift = torch.zeros(T, 3)
+    shift[:, 0] = _FRAME_SPACING * torch.arange(T, dtype=torch.float32)
+    queries = obj.points[point] + shift[frame]
+    reference = (vertices + shift[:, None]).reshape(-1, 3)
+    nearest = torch.from_numpy(geometry.nearest_neighbors(queries.numpy(), reference.numpy()).indices)
+    flat_vertices = hand_vertices.reshape(-1, 3)
+    normals = vertex_normals(vertices, hand_faces).reshape(-1, 3)
+    offset = obj.points[point] - vertices.reshape(-1, 3)[nearest]
+    inside = (offset * normals[nearest]).sum(-1) < 0
+    if not bool(inside.any()):
+        return totals
+    distance = (flat_vertices[nearest[inside]] - obj.points[point[inside]]).norm(dim=-1)
+    return totals.index_add(0, frame[inside], tolerant_penetration(-distance, tolerance))
+
+
+def finger_contact(signed: torch.Tensor, finger_vertex_ids, nearest: int = 4) -> torch.Tensor:
+    """Eq. 12 per finger: how far a finger is from touching the object, as the mean positive
+    part of the signed distances of its ``nearest`` vertices nearest the surface (its pad).
+
+    The paper's one-way chamfer of the whole finger would pull all of its vertices onto the
+    surface (wrapping the finger around it, and into it up to eq. 11's tolerance); this term is
+    zero once the pad touches, so contact never pays for penetration.
+
+    Args:
+        signed: (..., V) signed distances (negative inside) of the hand vertices to the object.
+        finger_vertex_ids: per contact finger, an int64 tensor of hand-vertex indices.
+    Returns:
+        (..., G) metres, one per finger.
+    """
+    terms = []
+    for ids in finger_vertex_ids:
+        values = signed[..., ids]
+        k = min(nearest, values.shape[-1])
+        terms.append(torch.relu(torch.topk(values, k, dim=-1, largest=False).values).mean(-1))
+    return torch.stack(terms, dim=-1)
+
+
+def finger_bone_points(joints: torch.Tensor, finger_chains) -> list[torch.Tensor]:
+    """Per finger, (..., 6, 3) points along it: its second and third joints and tip and the
+    middle of each bone from the first joint on (paper Fig. 3's red points; the first joint,
+    which sits in the palm next to its neighbours', is left out).
+
+    Args:
+        joints: (..., J, 3). finger_chains: per finger, joint indices base..tip (4 of them).
+    """
+    points = []
+    for chain in finger_chains:
+        along = joints[..., list(chain[1:]), :]
+        middles = 0.5 * (joints[..., list(chain[:-1]), :] + along)
+        points.append(torch.cat([along, middles], dim=-2))
+    return points
+
+
+def finger_separation(joints: torch.Tensor, finger_chains, minimum: float = 0.012) -> torch.Tensor:
+    """Eq. 13 per frame: Σ_g |min(S(H_g, H_others) - δ2, 0)|, S the smallest distance between
+    finger g's points (:func:`finger_bone_points`) and the other fingers'. Returns (...) metres."""
+    points = finger_bone_points(joints, finger_chains)
+    total = joints.new_zeros(joints.shape[:-2])
+    for g, own in enumerate(points):
+        others = torch.cat([p for h, p in enumerate(points) if h != g], dim=-2)
+        closest = torch.cdist(own, others).amin((-1, -2))
+        total = total + torch.relu(minimum - closest)
+    return total
+
+
+def finger_overlap(joints: torch.Tensor, finger_chains, radius: float = 0.008) -> torch.Tensor:
+    """(...) Σ of squared overlaps of spheres of ``radius`` (m) at the points of different
+    fingers (:func:`finger_bone_points`): the target pose's finger-finger term."""
+    points = finger_bone_points(joints, finger_chains)
+    total = joints.new_zeros(joints.shape[:-2])
+    for a in range(len(points)):
+        for b in range(a + 1, len(points)):
+            distance = torch.cdist(points[a], points[b])
+            total = total + (torch.relu(2 * radius - distance) ** 2).sum((-1, -2))
+    return total
+
+
+def joint_speed_floor(joints: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """Eq. 14: Σ_i Σ_j |min(v_ij - v̂_ij, 0)|, v the per-frame displacement of each joint of
+    ``joints`` (L, N, 3) and v̂ that of ``reference`` (L, N, 3): the refined hand joints may move
+    faster than the generated ones, not slower (no freezing into place). Returns () metres."""
+    speed = (joints[1:] - joints[:-1]).norm(dim=-1)
+    reference_speed = (reference[1:] - reference[:-1]).norm(dim=-1)
+    return torch.relu(reference_speed - speed).sum()
+
+
+def finger_vertex_groups(hand_vertices: torch.Tensor, joints: torch.Tensor, finger_chains, wrist: int) -> torch.Tensor:
+    """(Vh,) per hand vertex the finger (index into ``finger_chains``) whose bones are nearest,
+    -1 where the palm's bones (wrist to each finger's base) are nearer.
+
+    Args:
+        hand_vertices: (Vh, 3) and joints (J, 3) of one pose. finger_chains: base..tip per finger.
+    """
+    starts, ends, owners = [], [], []
+    for number, chain in enumerate(finger_chains):
+        starts.append(joints[wrist])
+        ends.append(joints[chain[0]])
+        owners.append(-1)
+        for a, b in zip(chain[:-1], chain[1:]):
+            starts.append(joints[a])
+            ends.append(joints[b])
+            owners.append(number)
+    starts, ends = torch.stack(starts), torch.stack(ends)
+    along = ends - starts
+    t = (((hand_vertices[:, None] - starts) * along).sum(-1) / (along * along).sum(-1).clamp(min=1e-12)).clamp(0, 1)
+    distance = (hand_vertices[:, None] - (starts + t[..., None] * along)).norm(dim=-1)
+    return torch.tensor(owners)[distance.argmin(1)]

@@ -1,0 +1,313 @@
+"""p3: hand-object penetration removed (paper III.C, Figs. 3-4, eqs. 10-14).
+
+1. The wrist path near the target is kept inside a cone: the wrists within 0.4 m of the target
+   wrist O are corrected; if the largest angle AOB of the path (A its first corrected wrist)
+   exceeds π/4, each wrist D is turned about O to D' with ∠AOD' = ∠AOD / ∠AOB · π/4 (eq. 10),
+   and the shoulder-elbow-wrist chain follows by two-bone IK (``body.limb.solve_limb``, the hand
+   keeping its world orientation).
+2. 40 steps of gradient descent (Adam) on the rotations of the thumb, index, middle and ring
+   joints (Fig. 3's joints 1-12) over the last L = 15 frames, on E1 (signed chamfer both ways
+   between the object's points and the hand, tolerance δ = 4 mm, eq. 11), E2 (each contact
+   finger's distance to the object at the last frame, eq. 12), E3 (fingers at least 1.2 cm apart,
+   eq. 13) and E4 (hand joints no slower than generated, eq. 14), weighted α1..α5 = 1, 1, 50,
+   100, 10. The terms are ``grasp.losses``; distances and signs come from the compiled core.
+3. A mean filter of size 3 over the joints that changed (ends kept).
+
+``backend="torch"`` runs the same refinement "as in the paper": brute-force chamfer terms with
+``torch.cdist`` against the object's 4096 points, signs from the nearest point's normal (the
+peer of the speed ratio in ``benchmarks/post.py``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from pykin_grasp import rotations
+from pykin_grasp.body.limb import solve_limb, world_rotations
+from pykin_grasp.body.model import ROLES
+from pykin_grasp.grasp import losses
+from pykin_grasp.motion import Motion
+from pykin_grasp.post._common import PARENTS, check_motion, filter_rows, joints_of, local_rotations, shaped_body, slot_columns
+
+__all__ = ["HandRefinementSettings", "HandRefinementReport", "refine_hand", "refine_hand_with_report", "cone_wrist_path"]
+
+ARM_CHAIN = tuple(ROLES.index(f"right_{part}") for part in ("shoulder", "elbow", "wrist"))
+FINGER_CHAINS = tuple(
+    tuple(ROLES.index(f"right_{name}{s}") for s in (1, 2, 3)) + (ROLES.index(f"right_{name}_tip"),)
+    for name in ("thumb", "index", "middle", "ring", "pinky")
+)
+CONTACT_FINGERS = 4  # thumb, index, middle, ring (the pinky is not asked to touch)
+REFINED_JOINTS = tuple(j for chain in FINGER_CHAINS[:CONTACT_FINGERS] for j in chain[:3])
+HAND_JOINTS = tuple(range(ROLES.index("right_index1"), len(ROLES)))
+
+
+@dataclass(frozen=True)
+class HandRefinementSettings:
+    """The paper's parameters of p3 (section IV).
+
+    reach_m: wrists this close to the target wrist are corrected (0.4 m).
+    cone: the half-angle the wrist path is kept within (π/4).
+    frames: L, the last frames optimised (15). steps: gradient steps (40).
+    tolerance_m: δ of eq. 11 (4 mm). finger_gap_m: δ2 of eq. 13 (1.2 cm).
+    weights: α1..α5 (1, 1, 50, 100, 10).
+    learning_rate: Adam step on the finger rotations, radians.
+    contact_vertices: per finger, how many of its vertices nearest the surface make its eq. 12
+        term (``grasp.losses.finger_contact``: zero once they touch).
+    """
+
+    reach_m: float = 0.4
+    cone: float = math.pi / 4
+    frames: int = 15
+    steps: int = 40
+    tolerance_m: float = 0.004
+    finger_gap_m: float = 0.012
+    weights: tuple[float, float, float, float, float] = (1.0, 1.0, 50.0, 100.0, 10.0)
+    learning_rate: float = 0.01
+    contact_vertices: int = 4
+
+
+@dataclass(frozen=True)
+class HandRefinementReport:
+    """What p3 did.
+
+    wrist_frames: frames whose wrist was within reach of the target wrist.
+    cone_angle_rad: the largest angle AOB of that wrist path before the correction.
+    wrist_corrected: whether the path was turned into the cone (angle > π/4).
+    energies_before / energies_after: E1..E4 (weighted) at the first and the last step.
+    steps: gradient steps taken. seconds: wall time of the stage.
+    geometry_seconds: of which in the distance / sign queries.
+    """
+
+    wrist_frames: int
+    cone_angle_rad: float
+    wrist_corrected: bool
+    energies_before: dict[str, float] = field(default_factory=dict)
+    energies_after: dict[str, float] = field(default_factory=dict)
+    steps: int = 0
+    seconds: float = 0.0
+    geometry_seconds: float = 0.0
+
+
+def cone_wrist_path(wrists: np.ndarray, target: np.ndarray, cone: float = math.pi / 4) -> tuple[np.ndarray, float]:
+    """Eq. 10: a wrist path (N, 3) turned about the target wrist O (3,) into the cone of
+    half-angle ``cone`` around its first wrist A's direction; the path as it is if its largest
+    angle AOB is within the cone.
+
+    Returns (the new path (N, 3), the largest angle before, radians). Each wrist D keeps its
+    distance to O and turns in the plane of A, O, D to ∠AOD' = ∠AOD / ∠AOB · cone.
+    """
+    offsets = wrists - target
+    first = offsets[0] / max(np.linalg.norm(offsets[0]), 1e-12)
+    length = np.linalg.norm(offsets, axis=-1)
+    cosine = np.clip((offsets @ first) / np.maximum(length, 1e-12), -1.0, 1.0)
+    angles = np.where(length > 1e-9, np.arccos(cosine), 0.0)
+    largest = float(angles.max())
+    if largest <= cone:
+        return wrists.copy(), largest
+    side = offsets - (offsets @ first)[:, None] * first
+    side_length = np.linalg.norm(side, axis=-1, keepdims=True)
+    side = np.where(side_length > 1e-12, side / np.maximum(side_length, 1e-300), 0.0)
+    new_angles = angles / largest * cone
+    turned = length[:, None] * (np.cos(new_angles)[:, None] * first + np.sin(new_angles)[:, None] * side)
+    return np.where(length[:, None] > 1e-9, target + turned, wrists), largest
+
+
+def _skew_exp(w: torch.Tensor) -> torch.Tensor:
+    """(..., 3) axis-angle -> (..., 3, 3) rotations by the matrix exponential (smooth at 0,
+    where the quaternion path's gradient is NaN)."""
+    zero = torch.zeros_like(w[..., 0])
+    skew = torch.stack([zero, -w[..., 2], w[..., 1], w[..., 2], zero, -w[..., 0], -w[..., 1], w[..., 0], zero], dim=-1)
+    return torch.linalg.matrix_exp(skew.reshape(*w.shape[:-1], 3, 3))
+
+
+class _TorchObject:
+    """The paper's brute-force terms: nearest of the object's points by ``torch.cdist``, the
+    sign from that point's outward normal (the peer of the compiled queries)."""
+
+    def __init__(self, grasp_object, pose):
+        pose = np.asarray(pose, dtype=np.float64)
+        rotation = torch.tensor(pose[:3, :3], dtype=torch.float32)
+        self.points = torch.as_tensor(np.asarray(grasp_object.points, np.float32)) @ rotation.T + torch.tensor(pose[:3, 3], dtype=torch.float32)
+        self.normals = torch.as_tensor(np.asarray(grasp_object.normals, np.float32)) @ rotation.T
+
+    def signed_distance(self, points: torch.Tensor) -> torch.Tensor:
+        flat = points.reshape(-1, 3)
+        distance = torch.cdist(flat, self.points)
+        nearest = distance.argmin(-1)
+        offset = flat - self.points[nearest]
+        sign = torch.sign((offset * self.normals[nearest]).sum(-1)).detach()
+        return (sign * offset.norm(dim=-1)).reshape(points.shape[:-1])
+
+    def object_in_hand(self, hand_vertices: torch.Tensor, hand_faces: torch.Tensor, tolerance: float) -> torch.Tensor:
+        # each object point's nearest vertex (brute force) decides its sign by its normal
+        normals = losses.vertex_normals(hand_vertices.detach(), hand_faces)
+        totals = []
+        for frame in range(len(hand_vertices)):
+            distance = torch.cdist(self.points, hand_vertices[frame])
+            nearest = distance.argmin(-1)
+            offset = self.points - hand_vertices[frame, nearest]
+            inside = (offset * normals[frame, nearest]).sum(-1) < 0
+            totals.append(losses.tolerant_penetration(-offset.norm(dim=-1)[inside], tolerance).sum())
+        return torch.stack(totals)
+
+
+def refine_hand_with_report(
+    motion: Motion,
+    grasp_object=None,
+    settings: HandRefinementSettings = HandRefinementSettings(),
+    *,
+    body=None,
+    backend: str = "core",
+) -> tuple[Motion, HandRefinementReport]:
+    """:func:`refine_hand` and its :class:`HandRefinementReport`."""
+    started = time.perf_counter()
+    check_motion(motion, "refine_hand")
+    if not isinstance(settings, HandRefinementSettings):
+        raise TypeError(f"settings must be a HandRefinementSettings, got {type(settings).__name__}")
+    if backend not in ("core", "torch"):
+        raise ValueError(f"backend must be 'core' (compiled queries) or 'torch' (the paper's brute force), got {backend!r}")
+    L = settings.frames
+    if motion.length < L + 1:
+        raise ValueError(f"refine_hand optimises the last L = {L} frames and needs a motion of at least {L + 1}, got {motion.length}")
+    if motion.object is None:
+        raise ValueError("refine_hand needs the motion's object placement (motion.object, an ObjectRef with its pose)")
+    if grasp_object is None:
+        grasp_object = motion.object.load()
+    if not hasattr(grasp_object, "core_mesh") or not hasattr(grasp_object, "points"):
+        raise TypeError(f"grasp_object must be an objects.GraspObject, got {type(grasp_object).__name__}")
+    obj = losses.ObjectInWorld.of(grasp_object, motion.object.pose)  # refuses a non-watertight mesh
+    peer = _TorchObject(grasp_object, motion.object.pose) if backend == "torch" else None
+    shaped = shaped_body(motion, body)
+    model = shaped.model
+    T = motion.length
+    geometry_seconds = [0.0]
+
+    # 1. the wrist path into the cone (eq. 10), the arm following by two-bone IK
+    local = local_rotations(motion.X)
+    joints = motion.joints.double().numpy()
+    shoulder, elbow, wrist = ARM_CHAIN
+    target_wrist = joints_of(shaped, motion.target_X[None])[0, wrist].double().numpy()
+    near = np.linalg.norm(joints[:, wrist] - target_wrist, axis=-1) < settings.reach_m
+    changed = set()
+    wrist_frames, cone_angle, corrected = 0, 0.0, False
+    if near[-1]:
+        first = T - int(np.argmin(near[::-1])) if not near.all() else 0
+        frames = np.arange(first, T)
+        wrist_frames = len(frames)
+        path, cone_angle = cone_wrist_path(joints[frames, wrist], target_wrist, settings.cone)
+        if cone_angle > settings.cone:
+            world = world_rotations(local[frames], PARENTS)
+            solution = solve_limb(
+                local[frames], ARM_CHAIN, path, world=world, joints=joints[frames], parents=PARENTS, end_rotation="world"
+            )
+            local[frames] = solution.local
+            joints[frames] = solution.moved_joints(joints[frames], PARENTS)
+            changed |= set(ARM_CHAIN)
+            corrected = True
+
+    # 2. gradient descent on the fingers over the last L frames
+    window = slice(T - L, T)
+    dtype = model.dtype
+    base = torch.as_tensor(local[window], dtype=dtype)
+    transl = motion.X[window, :3].to(dtype)
+    slots = torch.tensor(REFINED_JOINTS)
+    with torch.no_grad():
+        start = shaped.forward_matrices(transl, base)
+    finger_ids = losses.finger_vertex_groups(start.hand_vertices[-1].float(), start.joints[-1].float(), FINGER_CHAINS, wrist)
+    contact_ids = [torch.nonzero(finger_ids == g).flatten() for g in range(CONTACT_FINGERS)]
+    before_window = torch.as_tensor(joints[T - L - 1, list(HAND_JOINTS)], dtype=torch.float32)
+    reference = torch.cat([before_window[None], start.joints[:, list(HAND_JOINTS)].float()])
+    a1, a2, a3, a4, a5 = settings.weights
+    turn = torch.zeros(L, len(REFINED_JOINTS), 3, dtype=dtype, requires_grad=True)
+    optimizer = torch.optim.Adam([turn], lr=settings.learning_rate)
+    torch_faces = model.hand_faces
+
+    def energies() -> dict[str, torch.Tensor]:
+        rotations_now = base.index_copy(1, slots, base[:, slots] @ _skew_exp(turn))
+        out = shaped.forward_matrices(transl, rotations_now)
+        hand = out.hand_vertices.float()
+        began = time.perf_counter()
+        if peer is None:
+            signed = obj.signed_distance(hand)
+            into_hand = losses.object_in_hand(hand, torch_faces, obj, settings.tolerance_m)
+        else:
+            signed = peer.signed_distance(hand)
+            into_hand = peer.object_in_hand(hand, torch_faces, settings.tolerance_m)
+        geometry_seconds[0] += time.perf_counter() - began
+        hand_joints = torch.cat([before_window[None], out.joints[:, list(HAND_JOINTS)].float()])
+        return {
+            "E1": a1 * into_hand.sum() + a2 * losses.tolerant_penetration(signed, settings.tolerance_m).sum(),
+            "E2": a3 * losses.finger_contact(signed[-1], contact_ids, settings.contact_vertices).sum(),
+            "E3": a4 * losses.finger_separation(out.joints.float(), FINGER_CHAINS, settings.finger_gap_m).sum(),
+            "E4": a5 * losses.joint_speed_floor(hand_joints, reference),
+        }
+
+    first_terms = last_terms = None
+    for _ in range(settings.steps):
+        optimizer.zero_grad()
+        terms = energies()
+        if first_terms is None:
+            first_terms = {k: float(v.detach()) for k, v in terms.items()}
+        sum(terms.values()).backward()
+        optimizer.step()
+    with torch.no_grad():
+        last_terms = {k: float(v) for k, v in energies().items()}
+        refined = base[:, slots] @ _skew_exp(turn)
+    local[window, list(REFINED_JOINTS)] = refined.double().numpy()
+    changed |= set(REFINED_JOINTS)
+
+    # 3. a mean filter of size 3 over the changed joints, from the first changed frame on
+    first_changed = min(T - L, T - wrist_frames) if corrected else T - L
+    span = slice(max(first_changed - 1, 0), T)
+    columns = sorted(changed)
+    local[span, columns] = filter_rows(local[span, columns], 3, rotation=True)
+    new_X = motion.X.clone()
+    six_d = torch.from_numpy(rotations.matrix_to_rotation_6d(local[:, columns])).float()
+    for k, joint in enumerate(columns):
+        new_X[span, slot_columns(joint)] = six_d[span, k]
+    new_joints = joints_of(shaped, new_X)
+    seconds = time.perf_counter() - started
+    report = HandRefinementReport(
+        wrist_frames=wrist_frames,
+        cone_angle_rad=cone_angle,
+        wrist_corrected=corrected,
+        energies_before=first_terms or {},
+        energies_after=last_terms,
+        steps=settings.steps,
+        seconds=seconds,
+        geometry_seconds=geometry_seconds[0],
+    )
+    stage = "p3" if backend == "core" else "p3-torch"
+    return motion.replace(X=new_X, joints=new_joints).with_timing(stage, seconds), report
+
+
+def refine_hand(
+    motion: Motion,
+    grasp_object=None,
+    settings: HandRefinementSettings = HandRefinementSettings(),
+    *,
+    body=None,
+    backend: str = "core",
+) -> Motion:
+    """p3: the hand taken out of the object at the end of a motion (paper III.C).
+
+    Args:
+        motion: any Motion with ``object`` (its placement) and at least L + 1 frames.
+        grasp_object: the ``objects.GraspObject`` (its own frame), else ``motion.object.load()``;
+            it must be watertight.
+        settings: the paper's parameters (:class:`HandRefinementSettings`).
+        body: the ``BodyModel`` / ``ShapedBody`` of the character, else loaded from ``motion.body``.
+        backend: "core" (compiled distances and signs) or "torch" (the paper's brute force).
+    Returns:
+        the Motion with the right arm (where the wrist path was turned) and the thumb, index,
+        middle and ring rotations changed; its timings holding "p3" ("p3-torch").
+    Raises:
+        ValueError: a motion shorter than L + 1, no object placement, a non-watertight object,
+            an unknown backend; TypeError: not a Motion / GraspObject.
+    """
+    return refine_hand_with_report(motion, grasp_object, settings, body=body, backend=backend)[0]

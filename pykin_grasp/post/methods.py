@@ -1,0 +1,82 @@
+"""The post-processing chains as motion methods (Table I's rows): ``interp+p1``,
+``interp+p1+p2``, ``interp+p1+p2+p3`` and the same after ``model``.
+
+The model is looked up by name when a chain runs (``motion.get_method("model")``), so these
+chains exist before a model is installed and fail with a clear error until one is. Motions
+without contact probabilities (``interp``'s) get theirs from :func:`post.label_foot_contacts`
+before p2; a motion that has them (the model's) keeps them.
+"""
+
+from __future__ import annotations
+
+import time
+
+from pykin_grasp.motion import MethodContext, Motion, get_method, register_method
+from pykin_grasp.post.feet import fix_foot_skating, label_foot_contacts
+from pykin_grasp.post.filter import mean_filter
+from pykin_grasp.post.hand import refine_hand
+
+__all__ = ["CHAINS", "post_process", "chain_method"]
+
+STAGES = ("p1", "p2", "p3")
+CHAINS = tuple(f"{base}+{'+'.join(STAGES[:n])}" for base in ("interp", "model") for n in (1, 2, 3))
+
+
+def post_process(motion: Motion, stages=STAGES, context: MethodContext | None = None) -> Motion:
+    """``motion`` through the named stages, in order ("p1", "p2", "p3").
+
+    ``context`` (optional) lends its shaped body and loaded object, so nothing is rebuilt.
+    Before p2 a motion without contacts is labelled by :func:`label_foot_contacts` (timed as "contacts").
+    """
+    body = None if context is None else context.shaped_body
+    for stage in stages:
+        if stage == "p1":
+            motion = mean_filter(motion, body=body)
+        elif stage == "p2":
+            if motion.contacts is None:
+                started = time.perf_counter()
+                contacts = label_foot_contacts(motion)
+                motion = motion.replace(contacts=contacts).with_timing("contacts", time.perf_counter() - started)
+            motion = fix_foot_skating(motion)
+        elif stage == "p3":
+            grasp_object = None if context is None else context.grasp_object
+            motion = refine_hand(motion, grasp_object, body=body)
+        else:
+            raise ValueError(f"unknown post-processing stage {stage!r}: expected one of {STAGES}")
+    return motion
+
+
+def _base_method(name: str):
+    try:
+        return get_method(name)
+    except ValueError as error:
+        if name == "model":
+            raise ValueError(
+                "the 'model' method is not installed: the model+p... chains need pykin_grasp.model "
+                "(a trained checkpoint registered as 'model'); interp+p1+p2+p3 runs without it"
+            ) from error
+        raise
+
+
+def chain_method(base: str, stages):
+    """The method ``base`` followed by ``stages``: ``method(initial_X, target_X, context, length) -> Motion``."""
+    stages = tuple(stages)
+    name = f"{base}+{'+'.join(stages)}"
+
+    def method(initial_X, target_X, context: MethodContext, length: int) -> Motion:
+        from pykin_grasp.motion import as_motion
+
+        started = time.perf_counter()
+        result = _base_method(base)(initial_X, target_X, context, length)
+        motion = as_motion(result, context, target_X, base, time.perf_counter() - started)
+        motion = post_process(motion, stages, context)
+        return motion.replace(info={**motion.info, "method": name})
+
+    method.__name__ = name.replace("+", "_")
+    method.__doc__ = f"``{base}`` then post-processing {', '.join(stages)}."
+    return method
+
+
+for _chain in CHAINS:
+    _base, *_stages = _chain.split("+")
+    register_method(_chain, chain_method(_base, _stages))
