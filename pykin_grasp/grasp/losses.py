@@ -131,6 +131,8 @@ def _incidence(faces: torch.Tensor, vertex_count: int) -> torch.Tensor:
 
 # frames are set this far apart (m) so that one nearest-neighbour call serves all of them
 _FRAME_SPACING = 10.0
+# no point inside a hand is farther than this from the hand's surface vertices (m)
+_HAND_THICKNESS = 0.025
 
 
 def object_in_hand(hand_vertices: torch.Tensor, hand_faces: torch.Tensor, obj: ObjectInWorld, tolerance: float = 0.004) -> torch.Tensor:
@@ -159,11 +161,16 @@ def object_in_hand(hand_vertices: torch.Tensor, hand_faces: torch.Tensor, obj: O
     totals = hand_vertices.new_zeros(T)
     if len(frame) == 0:
         return totals
+    # an object point inside the hand is within the hand's thickness of its nearest vertex, so
+    # only vertices that near the object can be anyone's nearest: the search tree stays small
+    reference_ids = torch.nonzero((obj.box_distance(vertices) < _HAND_THICKNESS).reshape(-1)).flatten()
+    if len(reference_ids) == 0:
+        return totals
     shift = torch.zeros(T, 3)
     shift[:, 0] = _FRAME_SPACING * torch.arange(T, dtype=torch.float32)
     queries = obj.points[point] + shift[frame]
-    reference = (vertices + shift[:, None]).reshape(-1, 3)
-    nearest = torch.from_numpy(geometry.nearest_neighbors(queries.numpy(), reference.numpy()).indices)
+    reference = (vertices + shift[:, None]).reshape(-1, 3)[reference_ids]
+    nearest = reference_ids[torch.from_numpy(geometry.nearest_neighbors(queries.numpy(), reference.numpy()).indices)]
     flat_vertices = hand_vertices.reshape(-1, 3)
     normals = vertex_normals(vertices, hand_faces).reshape(-1, 3)
     offset = obj.points[point] - vertices.reshape(-1, 3)[nearest]

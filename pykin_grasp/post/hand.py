@@ -7,7 +7,8 @@
    keeping its world orientation).
 2. 40 steps of gradient descent (Adam) on the rotations of the thumb, index, middle and ring
    joints (Fig. 3's joints 1-12) over the last L = 15 frames, on E1 (signed chamfer both ways
-   between the object's points and the hand, tolerance δ = 4 mm, eq. 11), E2 (each contact
+   between the object's points and the hand, tolerance δ, eq. 11: the paper's 4 mm in
+   ``PAPER_SETTINGS``, 1 mm by default), E2 (each contact
    finger's distance to the object at the last frame, eq. 12), E3 (fingers at least 1.2 cm apart,
    eq. 13) and E4 (hand joints no slower than generated, eq. 14), weighted α1..α5 = 1, 1, 50,
    100, 10. The terms are ``grasp.losses``; distances and signs come from the compiled core.
@@ -34,7 +35,7 @@ from pykin_grasp.grasp import losses
 from pykin_grasp.motion import Motion
 from pykin_grasp.post._common import PARENTS, check_motion, filter_rows, joints_of, local_rotations, shaped_body, slot_columns
 
-__all__ = ["HandRefinementSettings", "HandRefinementReport", "refine_hand", "refine_hand_with_report", "cone_wrist_path"]
+__all__ = ["PAPER_SETTINGS", "HandRefinementSettings", "HandRefinementReport", "refine_hand", "refine_hand_with_report", "cone_wrist_path"]
 
 ARM_CHAIN = tuple(ROLES.index(f"right_{part}") for part in ("shoulder", "elbow", "wrist"))
 FINGER_CHAINS = tuple(
@@ -53,7 +54,9 @@ class HandRefinementSettings:
     reach_m: wrists this close to the target wrist are corrected (0.4 m).
     cone: the half-angle the wrist path is kept within (π/4).
     frames: L, the last frames optimised (15). steps: gradient steps (40).
-    tolerance_m: δ of eq. 11 (4 mm). finger_gap_m: δ2 of eq. 13 (1.2 cm).
+    tolerance_m: δ of eq. 11: 1 mm here; the paper's 4 mm (:data:`PAPER_SETTINGS`) lets each
+        finger sink that deep for free, which on our grasps leaves V1..V10 about twice as high
+        (0.5-1 cm^3) as the 1 mm default. finger_gap_m: δ2 of eq. 13 (1.2 cm).
     weights: α1..α5 (1, 1, 50, 100, 10).
     learning_rate: Adam step on the finger rotations, radians.
     contact_vertices: per finger, how many of its vertices nearest the surface make its eq. 12
@@ -64,7 +67,7 @@ class HandRefinementSettings:
     cone: float = math.pi / 4
     frames: int = 15
     steps: int = 40
-    tolerance_m: float = 0.004
+    tolerance_m: float = 0.001
     finger_gap_m: float = 0.012
     weights: tuple[float, float, float, float, float] = (1.0, 1.0, 50.0, 100.0, 10.0)
     learning_rate: float = 0.01
@@ -91,6 +94,9 @@ class HandRefinementReport:
     steps: int = 0
     seconds: float = 0.0
     geometry_seconds: float = 0.0
+
+
+PAPER_SETTINGS = HandRefinementSettings(tolerance_m=0.004)
 
 
 def cone_wrist_path(wrists: np.ndarray, target: np.ndarray, cone: float = math.pi / 4) -> tuple[np.ndarray, float]:

@@ -1,0 +1,155 @@
+"""p3 (hand refinement) on a procedural grasp whose fingers were over-curled into the object
+in its last frames; volumes, contacts and finger gaps are checked with manifold3d, trimesh and
+numpy on the body model's own forward, not with the code under test."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import manifold3d
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from pykin_grasp import post, rotations
+from pykin_grasp.body import Pose
+from pykin_grasp.data import procedural
+from pykin_grasp.motion import BodyRef, Motion, ObjectRef
+
+FINGERS = ("thumb", "index", "middle", "ring", "pinky")
+
+
+@pytest.fixture(scope="module")
+def grasp(anny_body):
+    settings = procedural.ProceduralSettings(objects=("mug",), grasp=())
+    group = procedural.make_grasp_scene(anny_body, 4, settings)
+    sequence = procedural.make_sequence(anny_body, group, 5, settings)
+    motion = Motion(
+        X=sequence["X"],
+        joints=sequence["joints"],
+        contacts=sequence["contacts"],
+        body=BodyRef("anny", sequence["shape"]),
+        object=ObjectRef(group.object_name, seed=0, pose=sequence["object_pose"].astype(np.float64)),
+    )
+    return motion, motion.object.load()
+
+
+def hand_vertices(bm, motion, X=None):
+    X = motion.X if X is None else X
+    with torch.no_grad():
+        out = bm.forward(Pose.from_vector(torch.as_tensor(X), bm), motion.body.shape_tensor())
+    return out.hand_vertices.double().numpy(), out.joints.double().numpy()
+
+
+def exact_volumes_cm3(bm, motion, obj, X=None):
+    """V1, V5, V10 by manifold3d booleans of the posed hand and the placed object."""
+    vertices, _ = hand_vertices(bm, motion, X)
+    pose = motion.object.pose
+    placed = obj.mesh.copy()
+    placed.apply_transform(pose)
+    solid = manifold3d.Manifold(manifold3d.Mesh(vert_properties=placed.vertices.astype(np.float32), tri_verts=placed.faces.astype(np.uint32)))
+    faces = bm.hand_faces.numpy().astype(np.uint32)
+    per_frame = np.array(
+        [(manifold3d.Manifold(manifold3d.Mesh(vert_properties=v.astype(np.float32), tri_verts=faces)) ^ solid).volume() * 1e6 for v in vertices[-10:]]
+    )
+    return per_frame[-1:].max(), per_frame[-5:].max(), per_frame.max()
+
+
+def pushed_in(bm, motion, depth=0.012):
+    """The object moved ``depth`` m towards the thumb, index, middle and ring tips of the last
+    frame: the fingers now end inside it (the hand's motion is unchanged)."""
+    tips = motion.joints[-1, [finger.tip for finger in bm.fingers[:4]]].double().numpy().mean(0)
+    pose = motion.object.pose.copy()
+    towards = tips - pose[:3, 3]
+    towards[2] = 0.0
+    pose[:3, 3] += depth * towards / np.linalg.norm(towards)
+    return motion.replace(object=dataclasses.replace(motion.object, pose=pose))
+
+
+def finger_points(joints, bm):
+    """Per finger, its 2nd/3rd joints, tip and bone middles (numpy, the test's own)."""
+    points = []
+    for finger in bm.fingers:
+        chain = [*finger.joints, finger.tip]
+        along = joints[chain[1:]]
+        points.append(np.concatenate([along, 0.5 * (joints[chain[:-1]] + along)]))
+    return points
+
+
+def finger_surface_mm(bm, vertices, joints, obj, pose):
+    """Per contact finger, the smallest |distance| of its vertices (nearest to its bones) to the
+    surface, by trimesh."""
+    segments, owner = [], []
+    for number, finger in enumerate(bm.fingers):
+        chain = [*finger.joints, finger.tip]
+        for a, b in zip(chain[:-1], chain[1:]):
+            segments.append((joints[a], joints[b]))
+            owner.append(number)
+        segments.append((joints[bm.arm_chain[2]], joints[chain[0]]))
+        owner.append(-1)
+    start, end = np.array([s for s, _ in segments]), np.array([e for _, e in segments])
+    along = end - start
+    t = np.clip(np.einsum("vsk,sk->vs", vertices[:, None] - start, along) / (along**2).sum(-1), 0, 1)
+    distance = np.linalg.norm(vertices[:, None] - (start + t[..., None] * along), axis=-1)
+    finger_of = np.array(owner)[distance.argmin(1)]
+    local = (vertices - pose[:3, 3]) @ pose[:3, :3]
+    _, surface, _ = trimesh.proximity.closest_point(obj.mesh, local)
+    return [float(surface[finger_of == g].min()) * 1e3 for g in range(4)]
+
+
+def test_refinement_takes_the_fingers_out_and_onto_the_surface(anny_body, grasp):
+    motion, obj = grasp
+    clean = exact_volumes_cm3(anny_body, motion, obj)
+    bad = pushed_in(anny_body, motion)
+    before = exact_volumes_cm3(anny_body, bad, obj)
+    assert before[0] > max(0.5, clean[0] + 0.2)  # the fingers do end inside
+    refined, report = post.refine_hand_with_report(bad, obj, body=anny_body)
+    after = exact_volumes_cm3(anny_body, refined, obj)
+    # under the targets, or (where the approach itself passes the palm through the object, which
+    # no finger can mend) no worse than the motion was before its fingers were pushed in
+    for value, target, own in zip(after, (0.5, 0.7, 0.9), clean):
+        assert value <= max(target, own + 0.1), (clean, before, after)
+    vertices, joints = hand_vertices(anny_body, refined)
+    assert max(finger_surface_mm(anny_body, vertices[-1], joints[-1], obj, motion.object.pose)) <= 5.0
+    points = finger_points(joints[-1], anny_body)
+    for g in range(5):
+        others = np.concatenate([p for h, p in enumerate(points) if h != g])
+        gap = np.linalg.norm(points[g][:, None] - others[None], axis=-1).min()
+        assert gap >= 0.012 - 1e-4, (FINGERS[g], gap)
+    # only the right arm and the four refined fingers changed
+    changed = {int(c - 3) // 6 for c in (refined.X != bad.X).any(0).nonzero().flatten().tolist()}
+    refined_joints = {j for finger in anny_body.fingers[:4] for j in finger.joints}
+    assert changed <= refined_joints | set(anny_body.arm_chain) and changed & refined_joints
+    np.testing.assert_allclose(refined.joints, joints, atol=2e-5)
+    assert report.energies_after["E1"] < report.energies_before["E1"] and "p3" in refined.timings
+
+
+def test_the_wrist_path_is_kept_in_its_cone():
+    target = np.zeros(3)
+    # an arc from +x round to +y: 90 degrees, twice the cone
+    angles = np.linspace(0.0, np.pi / 2, 12)
+    path = 0.3 * np.stack([np.cos(angles), np.sin(angles), np.zeros(12)], axis=-1)
+    turned, largest = post.cone_wrist_path(path, target)
+    assert largest == pytest.approx(np.pi / 2)
+    new_angles = np.arctan2(turned[:, 1], turned[:, 0])
+    np.testing.assert_allclose(new_angles, angles / 2, atol=1e-9)  # eq. 10: scaled by (π/4)/(π/2)
+    np.testing.assert_allclose(np.linalg.norm(turned, axis=-1), 0.3)
+    same, _ = post.cone_wrist_path(path[:4], target)  # 24 degrees: within the cone, unchanged
+    np.testing.assert_array_equal(same, path[:4])
+
+
+def test_bad_input_gets_a_clear_error(anny_body, grasp):
+    motion, obj = grasp
+    with pytest.raises(ValueError, match="at least 16"):
+        post.refine_hand(motion.replace(X=motion.X[:10], joints=motion.joints[:10], contacts=None), obj, body=anny_body)
+    with pytest.raises(ValueError, match="object placement"):
+        post.refine_hand(motion.replace(object=None), obj, body=anny_body)
+    holed = obj.mesh.copy()
+    holed.update_faces(np.arange(len(holed.faces)) != 0)
+    with pytest.raises(ValueError, match="not watertight"):
+        post.refine_hand(motion, dataclasses.replace(obj, mesh=holed), body=anny_body)
+    with pytest.raises(ValueError, match="backend"):
+        post.refine_hand(motion, obj, body=anny_body, backend="cuda")
+    with pytest.raises(TypeError, match="GraspObject"):
+        post.refine_hand(motion, obj.mesh, body=anny_body)
