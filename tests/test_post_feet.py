@@ -29,10 +29,13 @@ def walks(anny_body, character):
     return pairs
 
 
+FEET = [10, 11]  # body.model ROLES: left_foot, right_foot
+
+
 def contact_speeds(motion, joints):
     """cm/s of each foot joint over the steps where it is in contact at both ends."""
     speeds = []
-    for side, foot in enumerate(motion.joints.new_tensor(0).new_tensor([10, 11]).long().tolist()):
+    for side, foot in enumerate(FEET):
         planted = (motion.contacts[1:, side] > 0.5) & (motion.contacts[:-1, side] > 0.5)
         step = np.linalg.norm(np.diff(joints[:, foot], axis=0), axis=-1) * FPS * 100
         speeds.append(step[planted.numpy()])
@@ -101,7 +104,7 @@ def test_foot_skating_is_removed_by_the_legs_alone(anny_body, walks, index):
     acceleration = lambda j: np.linalg.norm(np.diff(j[:, legs], 2, axis=0), axis=-1) * FPS**2  # noqa: E731
     assert acceleration(joints).max() <= 1.5 * acceleration(sliding.joints.double().numpy()).max() + 1.0
     # the ends of the motion stay where they were (up to the pin of the runs holding them)
-    np.testing.assert_allclose(joints[[0, -1]][:, [10, 11]], sliding.joints[[0, -1]][:, [10, 11]].double().numpy(), atol=2e-5)
+    np.testing.assert_allclose(joints[[0, -1]][:, FEET], sliding.joints[[0, -1]][:, FEET].double().numpy(), atol=2e-5)
     assert "p2" in fixed.timings
 
 
@@ -112,6 +115,10 @@ def test_the_labeller_finds_the_data_plants(anny_body, walks):
     agreement = (labels.bool() == truth).float().mean()
     assert agreement > 0.85
     assert labels[0].all() and labels[-1].all()
+
+
+def test_feet_match_the_body_model(anny_body):
+    assert list(anny_body.feet) == FEET
 
 
 def test_bad_input_gets_a_clear_error(anny_body, walks):

@@ -104,7 +104,8 @@ def test_refinement_takes_the_fingers_out_and_onto_the_surface(anny_body, grasp)
     bad = pushed_in(anny_body, motion)
     before = exact_volumes_cm3(anny_body, bad, obj)
     assert before[0] > max(0.5, clean[0] + 0.2)  # the fingers do end inside
-    refined, report = post.refine_hand_with_report(bad, obj, body=anny_body)
+    with torch.no_grad():  # as the evaluation harness calls methods: p3 must still optimise
+        refined, report = post.refine_hand_with_report(bad, obj, body=anny_body)
     after = exact_volumes_cm3(anny_body, refined, obj)
     # under the targets, or (where the approach itself passes the palm through the object, which
     # no finger can mend) no worse than the motion was before its fingers were pushed in

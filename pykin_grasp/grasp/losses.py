@@ -70,11 +70,12 @@ class ObjectInWorld:
         local = self.to_local(points)
         return (torch.relu(self.low - local) + torch.relu(local - self.high)).norm(dim=-1)
 
-    def signed_distance(self, points: torch.Tensor, near: float | None = 0.02) -> torch.Tensor:
+    def signed_distance(self, points: torch.Tensor, near: float | None = 0.02, exact: torch.Tensor | None = None) -> torch.Tensor:
         """(...) differentiable signed distances of world points (..., 3), negative inside.
 
         With ``near``, points farther than that outside the bounding box take their box
-        distance instead (a lower bound, exact in sign, with the right pull) and skip the query.
+        distance instead (a lower bound, exact in sign, with the right pull) and skip the query;
+        ``exact``: an optional bool mask (broadcast to (...)) of points always queried (finger pads).
         """
         from pykin_grasp import geometry
 
@@ -83,6 +84,8 @@ class ObjectInWorld:
             return geometry.signed_distance_torch(self.mesh, local)
         outside = (torch.relu(self.low - local) + torch.relu(local - self.high)).norm(dim=-1)
         mask = outside < near
+        if exact is not None:
+            mask = mask | exact
         if not bool(mask.any()):
             return outside
         return outside.masked_scatter(mask, geometry.signed_distance_torch(self.mesh, local[mask]))

@@ -61,6 +61,10 @@ class HandRefinementSettings:
     learning_rate: Adam step on the finger rotations, radians.
     contact_vertices: per finger, how many of its vertices nearest the surface make its eq. 12
         term (``grasp.losses.finger_contact``: zero once they touch).
+    controls: the finger changes over the window are a smooth (raised-cosine) blend of this many
+        control frames, the last at the last frame, from zero at the frame before the window:
+        frame-by-frame changes would let Adam's steps make the fingers jitter (E4 only bounds
+        them from below), and a change starting at once would jump.
     """
 
     reach_m: float = 0.4
@@ -72,6 +76,7 @@ class HandRefinementSettings:
     weights: tuple[float, float, float, float, float] = (1.0, 1.0, 50.0, 100.0, 10.0)
     learning_rate: float = 0.01
     contact_vertices: int = 4
+    controls: int = 4
 
 
 @dataclass(frozen=True)
@@ -121,6 +126,24 @@ def cone_wrist_path(wrists: np.ndarray, target: np.ndarray, cone: float = math.p
     new_angles = angles / largest * cone
     turned = length[:, None] * (np.cos(new_angles)[:, None] * first + np.sin(new_angles)[:, None] * side)
     return np.where(length[:, None] > 1e-9, target + turned, wrists), largest
+
+
+def _window_basis(frames: int, controls: int) -> torch.Tensor:
+    """(frames, controls) weights of the control changes at each window frame: raised-cosine
+    steps between knots spread from the frame before the window (weight 0) to the last frame."""
+    knots = np.linspace(-1.0, frames - 1.0, controls + 1)
+    t = np.arange(frames, dtype=np.float64)
+    basis = np.zeros((frames, controls))
+    for k in range(controls):
+        left, centre = knots[k], knots[k + 1]
+        right = knots[k + 2] if k + 2 <= controls else None
+        rise = np.clip((t - left) / (centre - left), 0.0, 1.0)
+        weight = 0.5 - 0.5 * np.cos(np.pi * rise)
+        if right is not None:
+            fall = np.clip((t - centre) / (right - centre), 0.0, 1.0)
+            weight = np.where(t > centre, 0.5 + 0.5 * np.cos(np.pi * fall), weight)
+        basis[:, k] = weight
+    return torch.from_numpy(basis)
 
 
 def _skew_exp(w: torch.Tensor) -> torch.Tensor:
@@ -229,12 +252,16 @@ def refine_hand_with_report(
     before_window = torch.as_tensor(joints[T - L - 1, list(HAND_JOINTS)], dtype=torch.float32)
     reference = torch.cat([before_window[None], start.joints[:, list(HAND_JOINTS)].float()])
     a1, a2, a3, a4, a5 = settings.weights
-    turn = torch.zeros(L, len(REFINED_JOINTS), 3, dtype=dtype, requires_grad=True)
-    optimizer = torch.optim.Adam([turn], lr=settings.learning_rate)
+    basis = _window_basis(L, settings.controls).to(dtype)
+    controls = torch.zeros(settings.controls, len(REFINED_JOINTS), 3, dtype=dtype, requires_grad=True)
+    optimizer = torch.optim.Adam([controls], lr=settings.learning_rate)
+
+    def turns() -> torch.Tensor:
+        return torch.einsum("lk,kjd->ljd", basis, controls)
     torch_faces = model.hand_faces
 
     def energies() -> dict[str, torch.Tensor]:
-        rotations_now = base.index_copy(1, slots, base[:, slots] @ _skew_exp(turn))
+        rotations_now = base.index_copy(1, slots, base[:, slots] @ _skew_exp(turns()))
         out = shaped.forward_matrices(transl, rotations_now)
         hand = out.hand_vertices.float()
         began = time.perf_counter()
@@ -254,16 +281,17 @@ def refine_hand_with_report(
         }
 
     first_terms = last_terms = None
-    for _ in range(settings.steps):
-        optimizer.zero_grad()
-        terms = energies()
-        if first_terms is None:
-            first_terms = {k: float(v.detach()) for k, v in terms.items()}
-        sum(terms.values()).backward()
-        optimizer.step()
+    with torch.enable_grad():  # also when called under no_grad (e.g. by the evaluation harness)
+        for _ in range(settings.steps):
+            optimizer.zero_grad()
+            terms = energies()
+            if first_terms is None:
+                first_terms = {k: float(v.detach()) for k, v in terms.items()}
+            sum(terms.values()).backward()
+            optimizer.step()
     with torch.no_grad():
         last_terms = {k: float(v) for k, v in energies().items()}
-        refined = base[:, slots] @ _skew_exp(turn)
+        refined = base[:, slots] @ _skew_exp(turns())
     local[window, list(REFINED_JOINTS)] = refined.double().numpy()
     changed |= set(REFINED_JOINTS)
 
