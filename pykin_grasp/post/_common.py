@@ -41,15 +41,11 @@ def local_rotations(X: torch.Tensor) -> np.ndarray:
     return rotations.rotation_6d_to_matrix(six_d).numpy()
 
 
-def mean_filter_rotations(matrices: np.ndarray, size: int = 3) -> np.ndarray:
-    """(T, ..., 3, 3) rotations averaged over a centred window of ``size`` frames (odd), the
-    window shrunk symmetrically near the ends so the first and last frames stay exactly as
-    they are; each average re-orthonormalised (the 6D Gram-Schmidt projection)."""
-    return filter_rows(matrices, size, rotation=True)
-
-
 def filter_rows(values: np.ndarray, size: int, rotation: bool = False) -> np.ndarray:
-    """Centred mean filter along axis 0 with symmetric shrinking windows (ends unchanged)."""
+    """Centred mean filter of ``size`` (odd) frames along axis 0 of (T, ...) values, the window
+    shrunk symmetrically near the ends so that the first and last frames stay exactly as they
+    are; with ``rotation`` the values are (T, ..., 3, 3) rotations and each average is
+    re-orthonormalised (the 6D Gram-Schmidt projection)."""
     values = np.asarray(values, dtype=np.float64)
     count = len(values)
     half = size // 2

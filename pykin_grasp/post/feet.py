@@ -22,7 +22,7 @@ from pykin_grasp import rotations
 from pykin_grasp.body.limb import hinge_plane_normals, solve_limb, world_rotations
 from pykin_grasp.body.model import ROLES
 from pykin_grasp.motion import Motion
-from pykin_grasp.post._common import PARENTS, check_motion, filter_rows, local_rotations, slot_columns
+from pykin_grasp.post._common import PARENTS, check_motion, local_rotations, slot_columns
 
 __all__ = [
     "ContactGroup",
