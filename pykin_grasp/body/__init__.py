@@ -18,6 +18,7 @@ import copy
 import torch
 
 from pykin_grasp.body.model import ROLES, BodyModel, BodyOutput, Finger, MeshVertices, RestSkeleton, ShapedBody
+from pykin_grasp.body.limb import LimbSolution, solve_limb
 from pykin_grasp.body.pose import Pose, matrix_to_rotation_6d, rotation_6d_to_matrix
 
 __all__ = [
@@ -28,6 +29,8 @@ __all__ = [
     "ShapedBody",
     "RestSkeleton",
     "Finger",
+    "LimbSolution",
+    "solve_limb",
     "Pose",
     "ROLES",
     "BACKENDS",

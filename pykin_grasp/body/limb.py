@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pykin_grasp import rotations
+
 __all__ = ["LimbSolution", "solve_limb", "world_rotations", "subtree", "hinge_plane_normals"]
 
 
@@ -111,26 +113,6 @@ class LimbSolution:
         joints[:, lower] = self.mid[:, None] + np.einsum("nij,nkj->nki", self.mid_delta, joints[:, lower] - self.old_mid[:, None])
         joints[:, end_set] = self.end[:, None] + np.einsum("nij,nkj->nki", self.end_delta, joints[:, end_set] - self.old_end[:, None])
         return joints
-
-
-def _rotation_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations by ``angle`` (N,) about unit ``axis`` (N, 3) (Rodrigues)."""
-    x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
-    zero = np.zeros_like(x)
-    cross = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1).reshape(-1, 3, 3)
-    sin, cos = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
-    return np.eye(3) + sin * cross + (1.0 - cos) * (cross @ cross)
-
-
-def _smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) smallest rotations taking directions a (N, 3) to b (N, 3) (not opposite)."""
-    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    axis = np.cross(a, b)
-    sin = np.linalg.norm(axis, axis=-1)
-    angle = np.arctan2(sin, np.sum(a * b, axis=-1))
-    axis = np.where(sin[:, None] > 1e-15, axis / np.maximum(sin, 1e-300)[:, None], np.array([1.0, 0.0, 0.0]))
-    return _rotation_about(axis, angle)
 
 
 def _check_points(name: str, value, count: int) -> np.ndarray:
@@ -238,7 +220,7 @@ def solve_limb(
         ik = geometry.two_bone_ik(projected_root, mid_p, end_p, target_in_plane)
         # both rotations of the planar solve are about the axis, so they turn about the real
         # root as about its projection; then one turn about the root onto the real target
-        onto = _smallest_rotation(target_in_plane - root_p, reach)
+        onto = rotations.rotation_between(target_in_plane - root_p, reach)
         root_delta = onto @ np.asarray(ik.root_rotation)
         mid_delta = onto @ np.asarray(ik.mid_rotation)
         new_mid = root_p + np.einsum("nij,nj->ni", root_delta, mid_p - root_p)

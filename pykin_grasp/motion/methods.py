@@ -232,3 +232,7 @@ def _data_method(initial_X, target_X, context: MethodContext, length: int) -> Mo
 register_method("data", _data_method)
 register_method("interp", _timed("interp", _interp_X))
 register_method("interp+smooth", _timed("interp+smooth", _interp_smooth_X))
+
+# Methods that higher stages define, imported on first use only (metrics never imports them).
+for _name in ("interp+p1", "interp+p1+p2", "interp+p1+p2+p3", "model+p1", "model+p1+p2", "model+p1+p2+p3"):
+    register_lazy(_name, "pykin_grasp.post.methods")
