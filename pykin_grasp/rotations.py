@@ -48,7 +48,8 @@ def _array_api(function):
 
         def to_torch(value):
             if isinstance(value, np.ndarray):
-                return torch.from_numpy(np.ascontiguousarray(value, dtype=np.float64))
+                # np.asarray(order="C") keeps 0-d arrays 0-d (np.ascontiguousarray makes them (1,)).
+                return torch.from_numpy(np.asarray(value, dtype=np.float64, order="C"))
             if isinstance(value, (float, int)) and not isinstance(value, bool):
                 return torch.tensor(float(value), dtype=torch.float64)
             return value
@@ -61,8 +62,22 @@ def _array_api(function):
 
 @_array_api
 def axis_angle_to_matrix(rotation_vectors):
-    """(..., 3) axis * angle (radians) -> (..., 3, 3) rotation matrices."""
-    return _tf.quaternion_to_matrix(_tf.axis_angle_to_quaternion(rotation_vectors))
+    """(..., 3) axis * angle (radians) -> (..., 3, 3) rotation matrices.
+
+    Rodrigues' formula with Taylor terms below 1e-4 rad, so the gradient is finite at exactly
+    zero rotation (the grasp optimisation starts its variables there; the quaternion route of
+    ``pytorch_kinematics`` gives NaN gradients at zero)."""
+    angle_squared = (rotation_vectors * rotation_vectors).sum(-1, keepdim=True)
+    small = angle_squared < 1e-8
+    # sqrt of a clamped value keeps the gradient finite at exactly zero rotation
+    angle = torch.sqrt(angle_squared.clamp(min=1e-8))
+    sin_term = torch.where(small, 1.0 - angle_squared / 6.0, torch.sin(angle) / angle)
+    cos_term = torch.where(small, 0.5 - angle_squared / 24.0, (1.0 - torch.cos(angle)) / angle_squared.clamp(min=1e-8))
+    x, y, z = rotation_vectors.unbind(-1)
+    zero = torch.zeros_like(x)
+    skew = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*rotation_vectors.shape[:-1], 3, 3)
+    eye = torch.eye(3, dtype=rotation_vectors.dtype, device=rotation_vectors.device)
+    return eye + sin_term[..., None] * skew + cos_term[..., None] * (skew @ skew)
 
 
 @_array_api

@@ -4,7 +4,7 @@ import torch
 
 from pykin_grasp.body.pose import matrix_to_rotation_6d
 from pykin_grasp.grasp.posing import FixedShapePosing
-from pykin_grasp.grasp.rig import axis_angle_to_matrix
+from pykin_grasp.rotations import axis_angle_to_matrix
 
 
 def test_fixed_shape_posing_matches_body_forward(anny_body):

@@ -17,6 +17,7 @@ import torch
 
 from pykin_grasp.body import kinematics
 from pykin_grasp.body.pose import Pose, matrix_to_rotation_6d
+from pykin_grasp.rotations import axis_angle_to_matrix
 
 # The roles of SMPL-X's joints, in the order of the `smplx` package (body, then right hand).
 BODY_ROLES = (
@@ -349,7 +350,7 @@ class BodyModel(torch.nn.Module):
             direction = torch.nn.functional.normalize(segment, dim=-1)
             axis = torch.nn.functional.normalize(torch.linalg.cross(direction, down.expand_as(direction)), dim=-1)
             angle = torch.arccos((direction * down).sum(-1).clamp(-1.0, 1.0)) - keep_angle
-            return _axis_angle_to_matrix(axis * angle.clamp(min=0.0)[:, None])
+            return axis_angle_to_matrix(axis * angle.clamp(min=0.0)[:, None])
 
         # The rest pose's parents of the shoulders are unrotated, so local = world there.
         for side in ("left", "right"):
@@ -636,11 +637,3 @@ class ShapedBody:
             joints=joints, hand_vertices=hand_vertices, vertices=all_vertices, joint_rotations=joint_rotations
         )
 
-
-def _axis_angle_to_matrix(rotation_vectors: torch.Tensor) -> torch.Tensor:
-    """(..., 3) axis * angle (radians) to (..., 3, 3) rotation matrices."""
-    from pytorch_kinematics.transforms import axis_and_angle_to_matrix_33
-
-    angle = torch.linalg.norm(rotation_vectors, dim=-1)
-    axis = rotation_vectors / angle.clamp(min=1e-12)[..., None]
-    return axis_and_angle_to_matrix_33(axis, angle)

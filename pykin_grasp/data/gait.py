@@ -5,9 +5,10 @@ footprints at the start and at the goal (ankle position and world rotation of ea
 root's start and goal position and heading, and returns per frame the root's horizontal track,
 its heading, each ankle's position and rotation, and the foot-contact labels.
 
-Headings follow ``objects.scene``: radians about +z measured from +y, counter-clockwise, so the
-unit forward vector of heading ``h`` is ``(-sin h, cos h)`` and ``Rz(h)`` turns a character that
-faces +y to face ``h``.
+Headings are the project's (``pykin_grasp.rotations``): ψ is a yaw about +Z from the body
+models' rest facing −Y, counter-clockwise seen from above, so the forward vector of heading ψ is
+``heading_vector(ψ) = (sin ψ, −cos ψ)``, its right ``heading_vector(ψ − π/2) = (−cos ψ, −sin ψ)``,
+and ``yaw_matrix(ψ)`` turns a character of heading 0 to face ψ.
 
 A planted foot does not move at all (its position and rotation are copied), so a foot labelled
 in contact never slides; a swinging foot follows a minimum-jerk path with a sine arc of clearance.
@@ -18,7 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+
+from pykin_grasp.rotations import heading_of, heading_vector, slerp, wrap_angle, yaw_matrix
 
 
 def minimum_jerk(s: np.ndarray | float) -> np.ndarray:
@@ -28,26 +30,9 @@ def minimum_jerk(s: np.ndarray | float) -> np.ndarray:
     return s**3 * (10 - 15 * s + 6 * s**2)
 
 
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
-    """Angles (radians) wrapped to [-pi, pi)."""
-    return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
-
-
-def heading_of(vector_xy: np.ndarray) -> np.ndarray:
-    """The heading (radians from +y, counter-clockwise) of xy vectors (..., 2)."""
-    vector_xy = np.asarray(vector_xy, dtype=np.float64)
-    return np.arctan2(-vector_xy[..., 0], vector_xy[..., 1])
-
-
-def yaw_matrix(heading: np.ndarray | float) -> np.ndarray:
-    """(..., 3, 3) rotations about +z by ``heading`` radians."""
-    heading = np.asarray(heading, dtype=np.float64)
-    cos, sin = np.cos(heading), np.sin(heading)
-    matrix = np.zeros(heading.shape + (3, 3))
-    matrix[..., 0, 0], matrix[..., 0, 1] = cos, -sin
-    matrix[..., 1, 0], matrix[..., 1, 1] = sin, cos
-    matrix[..., 2, 2] = 1.0
-    return matrix
+def right_of(heading: np.ndarray | float) -> np.ndarray:
+    """(..., 2) the horizontal unit vector to the right of a character of heading ψ (...,)."""
+    return heading_vector(np.asarray(heading, dtype=np.float64) - np.pi / 2)
 
 
 @dataclass(frozen=True)
@@ -124,7 +109,7 @@ def _root_track(start_xy, start_heading, goal_xy, goal_heading, u):
         # Too short to walk towards: turn on the spot while shuffling over.
         heading = start_heading + wrap_angle(goal_heading - start_heading) * minimum_jerk(u)
         return position, heading
-    travel = float(heading_of(offset))
+    travel = float(heading_of(np.asarray(offset)))
     first_turn = wrap_angle(travel - start_heading)
     last_turn = wrap_angle(goal_heading - travel)
     heading = start_heading + first_turn * minimum_jerk(u / 0.35) + last_turn * minimum_jerk((u - 0.65) / 0.35)
@@ -135,7 +120,7 @@ def _turn_amount(start_xy, start_heading, goal_xy, goal_heading) -> float:
     offset = goal_xy - start_xy
     if np.linalg.norm(offset) < 0.3:
         return float(abs(wrap_angle(goal_heading - start_heading)))
-    travel = float(heading_of(offset))
+    travel = float(heading_of(np.asarray(offset)))
     return float(abs(wrap_angle(travel - start_heading)) + abs(wrap_angle(goal_heading - travel)))
 
 
@@ -167,7 +152,7 @@ def plan_gait(
         start_xy / goal_xy: (2,) root (pelvis) positions, m. start_heading / goal_heading: radians.
         start_feet / goal_feet: the planted (left, right) footprints at the start and the goal.
         foot_offsets: (2, 3) each ankle's position relative to the root's ground point in the
-            standing pose at heading 0 (x right, y forward), m; where intermediate steps land.
+            standing pose at heading 0 (forward −y, right −x), m; where intermediate steps land.
         reference_foot_rotations: (2, 3, 3) each ankle's world rotation in the standing pose at
             heading 0; intermediate footprints are it turned by their heading.
         num_frames: T; the walk takes its own time and the feet then stay at the goal.
@@ -186,7 +171,7 @@ def plan_gait(
     # Lead with the foot on the side the character turns or travels towards (left = 0).
     first_heading = _root_track(start_xy, start_heading, goal_xy, goal_heading, np.array(0.25))[1]
     turn = float(wrap_angle(first_heading - start_heading))
-    lateral = float(np.dot(goal_xy - start_xy, yaw_matrix(start_heading)[:2, 0]))
+    lateral = float(np.dot(goal_xy - start_xy, right_of(start_heading)))  # > 0: the goal is to the right
     if abs(turn) > np.radians(10):
         lead = 0 if turn > 0 else 1
     elif abs(lateral) > 0.1:
@@ -206,8 +191,9 @@ def plan_gait(
             # Land a little ahead of where the root will be, as a walking foot does.
             u_land = min(1.0, (k + 1.5) / steps)
             xy, h = _root_track(start_xy, start_heading, goal_xy, goal_heading, np.array(u_land))
-            ankle = np.array([xy[0], xy[1], 0.0]) + yaw_matrix(float(h)) @ foot_offsets[foot]
-            footprint = Footprint(ankle=ankle, rotation=yaw_matrix(float(h)) @ reference_foot_rotations[foot])
+            turn = yaw_matrix(np.asarray(h, dtype=np.float64))
+            ankle = np.array([xy[0], xy[1], 0.0]) + turn @ foot_offsets[foot]
+            footprint = Footprint(ankle=ankle, rotation=turn @ reference_foot_rotations[foot])
         footprints[foot].append((lift, land, footprint))
 
     ankles = np.zeros((num_frames, 2, 3))
@@ -229,8 +215,7 @@ def plan_gait(
             ankles[swinging, foot] = current.ankle + progress[:, None] * (target.ankle - current.ankle)
             ankles[swinging, foot, 2] += clearance * np.sin(np.pi * s)
             if swinging.any():
-                key = Rotation.from_matrix(np.stack([current.rotation, target.rotation]))
-                rotations[swinging, foot] = Slerp([0.0, 1.0], key)(progress).as_matrix()
+                rotations[swinging, foot] = slerp(np.asarray(current.rotation), np.asarray(target.rotation), progress)
             contacts[swinging, foot] = 0.0
             after_landing = times >= land
             ankles[after_landing, foot] = target.ankle
@@ -242,10 +227,9 @@ def plan_gait(
     in_walk = times < walk_time
     envelope = minimum_jerk(times / 0.3) * (1 - minimum_jerk((times - (walk_time - 0.3)) / 0.3)) * in_walk
     index = np.minimum(step_phase.astype(int), steps - 1)
-    stance_side = np.where(np.array(swing_feet)[index] == 0, 1.0, -1.0)  # right stance -> sway right (+x)
+    stance_side = np.where(np.array(swing_feet)[index] == 0, 1.0, -1.0)  # right foot planted -> sway right
     sway = settings.sway * envelope * stance_side * np.sin(np.pi * (step_phase - np.floor(step_phase)))
-    right = np.stack([np.cos(heading), np.sin(heading)], axis=-1)  # the root's +x turned by its heading
-    root_xy = root_xy + sway[:, None] * right
+    root_xy = root_xy + sway[:, None] * right_of(heading)
     bob = -settings.bob * envelope * np.cos(np.pi * (step_phase - np.floor(step_phase))) ** 2
     walk_frames = min(num_frames - 1, int(np.ceil(walk_time * fps)))
     return GaitPlan(

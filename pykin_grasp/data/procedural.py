@@ -3,17 +3,20 @@
 One sequence: the character stands in a varied pose (arms, heading) 0.3–2.5 m from an object
 on a table (``objects.place_on_table``), walks and turns towards it with planted feet (the
 footsteps of ``gait.plan_gait``; legs solved by ``geometry.two_bone_ik``; pelvis sway and bob),
-and reaches and grasps: the wrist follows a minimum-jerk path (in the body's heading frame) into
-the target pose of ``grasp.target_pose`` while the hand opens and then closes on the object and
-the head looks at it. The last frame is the target pose exactly. 30 fps; the length follows from
-the distance and the turns (about 1.5–5 s).
+and reaches and grasps the way a hand approaches an object: the wrist is carried (lifted first,
+then brought forward) to a pre-grasp pose 5–10 cm back along the grasp's approach direction with
+the fingers open and the hand already turned as in the grasp, then moves straight in along that
+direction to the target pose of ``grasp.target_pose``, the fingers closing only in the last part;
+the head looks at the object. The last frame is the target pose exactly. 30 fps; the length
+follows from the distance and the turns (about 1.5–5 s).
 
-Target poses cost most of the time, so one target (scene, shape, grasp) is shared by
-``starts_per_target`` consecutive sequences that start from different places and poses; the
-split follows the seed of that group (so no scene is in two splits) and the object.
+Target poses cost most of the time, so one target (object variant, placement, shape, grasp), a
+``TargetGroup``, is shared by ``starts_per_target`` consecutive sequences that start from
+different places and poses; the split follows the seed of that group (so no scene is in two
+splits) and the object.
 
-Every sequence is finally expressed in the project's start frame: the start root at the origin
-(horizontally), facing +y.
+Every sequence is finally expressed in the project's canonical start frame (``DESIGN.md``): the
+start root above the origin at heading 0, facing −Y.
 """
 
 from __future__ import annotations
@@ -23,7 +26,16 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
+
+from pykin_grasp.rotations import (
+    axis_angle_to_matrix,
+    heading_of,
+    heading_vector,
+    matrix_to_axis_angle,
+    rotation_between,
+    slerp,
+    yaw_matrix,
+)
 
 from . import gait
 from .format import FPS
@@ -31,6 +43,17 @@ from .splits import SplitRule
 from .storage import sequence_seed
 
 MAX_SECONDS = 5.0  # longest sequence the generator aims for
+# Largest voxel hand-object intersection (cm^3, 5 mm pitch) a target pose may have to be used: every
+# frame of the data must stay under 1 cm^3, and the last ten frames hold the target's grasp.
+MAX_TARGET_VOXEL_CM3 = 0.5
+# Phases of the reach, as shares of its time: the pre-grasp pose is reached at PREGRASP_AT; the
+# hand moves straight in from there and arrives at ARRIVE_AT; the fingers close from CLOSE_FROM
+# to the end (tip joints first, base joints last), as the palm settles.
+PREGRASP_AT = 0.55
+ARRIVE_AT = 0.82
+CLOSE_FROM = 0.75
+# The hand passes over the table top at least this high (m), and that far beyond its footprint.
+TABLE_CLEARANCE = 0.015
 # Held-out objects of the procedural library, mirroring GOAL's GRAB split.
 PROCEDURAL_SPLIT = SplitRule(test_objects=("camera", "binoculars"), val_objects=("toothpaste",), val_fraction=0.05, test_fraction=0.05)
 
@@ -40,13 +63,15 @@ class ProceduralSettings:
     """What the generator varies, and how much.
 
     body: the body-model backend (``body.load`` name). model_path: its files (SMPL-X only).
-    objects: library object names to draw from (None = all of ``objects.names()``); each is
-        ``objects.load(name)`` (seed 0), so a sequence's ``object_name`` and ``object_pose`` give
-        its object back exactly.
+    objects: library object names to draw from (None = all of ``objects.names()``); each group
+        draws a variant seed and uses ``objects.load(name, seed=object_seed)``, so a sequence's
+        ``object_name``, ``object_seed`` and ``object_pose`` give its object back exactly.
     start_distance: (min, max) horizontal distance of the start root from the object, m.
     table_height: (min, max) table-top height, m.
     starts_per_target: sequences that share one target pose (different starts).
     reach_time: (min, max) seconds of the reach.
+    pregrasp_distance: (min, max) how far (m) the palm waits back along the approach direction
+        before it moves in.
     arm_variation: radians of random shoulder/elbow rotation in the start pose.
     arm_swing: radians of arm swing while walking.
     look_limit: largest head turn towards the object, radians.
@@ -61,7 +86,8 @@ class ProceduralSettings:
     start_distance: tuple[float, float] = (0.3, 2.5)
     table_height: tuple[float, float] = (0.6, 1.0)
     starts_per_target: int = 8
-    reach_time: tuple[float, float] = (0.9, 1.3)
+    reach_time: tuple[float, float] = (1.0, 1.4)
+    pregrasp_distance: tuple[float, float] = (0.05, 0.10)
     arm_variation: float = 0.3
     arm_swing: float = 0.3
     look_limit: float = np.radians(60.0)
@@ -74,33 +100,6 @@ class ProceduralSettings:
         data["objects"] = None if self.objects is None else list(self.objects)
         data["grasp"] = dict(self.grasp)
         return data
-
-
-# ---- rotations ---------------------------------------------------------------------------
-
-
-def _slerp(a: np.ndarray, b: np.ndarray, weight: np.ndarray) -> np.ndarray:
-    """Per-frame slerp of rotation matrices: a, b (T, N, 3, 3) or (N, 3, 3); weight (T,)."""
-    T = len(weight)
-    a = np.broadcast_to(a, (T,) + a.shape[-3:])
-    b = np.broadcast_to(b, (T,) + b.shape[-3:])
-    rel = Rotation.from_matrix(np.einsum("tnji,tnjk->tnik", a, b).reshape(-1, 3, 3)).as_rotvec().reshape(T, -1, 3)
-    step = Rotation.from_rotvec((rel * weight[:, None, None]).reshape(-1, 3)).as_matrix().reshape(T, -1, 3, 3)
-    return a @ step
-
-
-def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) the smallest rotations taking unit vectors a (T, 3) to b (T, 3)."""
-    axis = np.cross(a, b)
-    sin = np.linalg.norm(axis, axis=-1)
-    cos = np.sum(a * b, axis=-1)
-    angle = np.arctan2(sin, cos)
-    axis = np.where(sin[:, None] > 1e-9, axis / np.maximum(sin, 1e-12)[:, None], 0.0)
-    return Rotation.from_rotvec(axis * angle[:, None]).as_matrix()
-
-
-def _axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    return Rotation.from_rotvec(np.asarray(axis) * np.asarray(angle)[..., None]).as_matrix()
 
 
 # ---- the skeleton of a body model, as plain arrays ----------------------------------------
@@ -121,22 +120,6 @@ class Skeleton:
     rotation_count: int
     body_count: int
 
-    def forward(self, local: np.ndarray, root_position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World rotations (T, R, 3, 3) and joint positions (T, J, 3) of local rotations
-        (T, R, 3, 3) (world-aligned, as ``body.kinematics``) with the root at (T, 3)."""
-        T, J = len(local), len(self.parents)
-        world = np.empty_like(local)
-        positions = np.empty((T, J, 3))
-        world[:, 0] = local[:, 0]
-        positions[:, 0] = root_position
-        for joint in range(1, J):
-            parent = self.parents[joint]
-            offset = self.rest[joint] - self.rest[parent]
-            positions[:, joint] = positions[:, parent] + world[:, parent] @ offset
-            if joint < self.rotation_count:
-                world[:, joint] = world[:, parent] @ local[:, joint]
-        return world, positions
-
 
 def _skeleton(body_model, shape: torch.Tensor) -> Skeleton:
     with torch.no_grad():
@@ -151,43 +134,59 @@ def _skeleton(body_model, shape: torch.Tensor) -> Skeleton:
 
 @dataclass(frozen=True)
 class Character:
-    """What the generator needs of one body model and shape, computed once (the body model's
-    forward rebuilds its rest skeleton on every call, which dominates otherwise).
+    """What the generator needs of one body model and shape, computed once.
 
     shape: (S,) the shape. skeleton: its joint tree. bone_lengths: (K,) metres.
-    standing_transl (3,), standing_rotations (R, 3, 3): ``body_model.standing_pose(shape)``.
+    shaped: ``body_model.with_shape(shape)``, the body model's own posing path with the shape
+        work done once (the generator's forward kinematics).
+    standing_transl (3,), standing_rotations (R, 3, 3): ``body_model.standing_pose(shape)``,
+        which faces heading 0 (−Y) as every body model's rest pose does.
     standing_world (R, 3, 3), standing_joints (J, 3): its world rotations and joints.
-    standing_heading: the heading (radians) the standing pose faces.
     """
 
     shape: torch.Tensor
     skeleton: Skeleton
     bone_lengths: np.ndarray
+    shaped: Any
     standing_transl: np.ndarray
     standing_rotations: np.ndarray
     standing_world: np.ndarray
     standing_joints: np.ndarray
-    standing_heading: float
+
+    def forward(self, local: np.ndarray, root_position: np.ndarray, hand: bool = False):
+        """World rotations (T, R, 3, 3) and joint positions (T, J, 3), float64, of local rotations
+        (T, R, 3, 3) (as ``Pose.rotation_matrices()``) with the root joint at (T, 3) m, by
+        ``ShapedBody.forward_matrices``; with ``hand``, also the right-hand vertices (T, Vh, 3)."""
+        shaped = self.shaped
+        dtype, device = shaped.model.dtype, shaped.model.device
+        transl = torch.as_tensor(np.asarray(root_position) - self.skeleton.rest[0], dtype=dtype, device=device)
+        with torch.no_grad():
+            out = shaped.forward_matrices(transl, torch.as_tensor(local, dtype=dtype, device=device), hand=hand)
+        result = (out.joint_rotations.double().cpu().numpy(), out.joints.double().cpu().numpy())
+        return result + (out.hand_vertices.double().cpu().numpy(),) if hand else result
 
 
 def character_of(body_model, shape: torch.Tensor) -> Character:
-    """The ``Character`` of ``body_model`` with ``shape`` (S,)."""
+    """The ``Character`` of ``body_model`` with ``shape`` (S,).
+
+    Raises:
+        ValueError: the body model's standing pose does not face −Y (the project's rest facing).
+    """
     skeleton = _skeleton(body_model, shape)
     transl, rotations = _pose_arrays(body_model.standing_pose(shape))
-    world, joints = skeleton.forward(rotations[None], (transl + skeleton.rest[0])[None])
-    l_hip, r_hip = body_model.leg_chains[0][0], body_model.leg_chains[1][0]
     with torch.no_grad():
         bone_lengths = body_model.bone_lengths(shape)[0].double().cpu().numpy()
-    return Character(
-        shape=shape,
-        skeleton=skeleton,
-        bone_lengths=bone_lengths,
-        standing_transl=transl,
-        standing_rotations=rotations,
-        standing_world=world[0],
-        standing_joints=joints[0],
-        standing_heading=float(gait.heading_of(_forward_direction(joints[0], l_hip, r_hip))),
-    )
+        shaped = body_model.with_shape(shape)
+    character = Character(shape, skeleton, bone_lengths, shaped, transl, rotations, np.empty(0), np.empty(0))
+    world, joints = character.forward(rotations[None], (transl + skeleton.rest[0])[None])
+    l_hip, r_hip = body_model.leg_chains[0][0], body_model.leg_chains[1][0]
+    facing = float(heading_of(_forward_direction(joints[0], l_hip, r_hip)))
+    if abs(facing) > 1e-2:
+        raise ValueError(
+            f"the {body_model.backend} standing pose faces heading {facing:.3f} rad; every body model must face -Y "
+            "(heading 0) at rest (DESIGN.md, Facing)"
+        )
+    return Character(shape, skeleton, bone_lengths, shaped, transl, rotations, world[0], joints[0])
 
 
 def _pose_arrays(pose) -> tuple[np.ndarray, np.ndarray]:
@@ -234,6 +233,35 @@ class MotionPlan:
     reach_time: float
 
 
+def _hand_schedules(start: np.ndarray, curled: np.ndarray, progress: np.ndarray, roles: Sequence[str]) -> list[np.ndarray]:
+    """Ways for the right hand to open and close over the reach, each (T, H, 3, 3) local
+    rotations of the H hand joints (``roles``, e.g. "right_index2") over the reach progress (T,).
+
+    The hand opens from ``start`` (H, 3, 3) by PREGRASP_AT and closes into ``curled`` (H, 3, 3)
+    from CLOSE_FROM to 1, each joint by a curl about its own axis whose start is staggered along
+    the finger. Open means the flat hand (the identity, the standing pose's hand, from which the
+    target's fingers are hinge curls); the thumb either opens too or is pre-shaped (already as in
+    the grasp, so it comes in with the palm). Of the closings, tip joints first (the hooked fingers
+    then wrap round), all joints at once, or base joints first. Which passes clear of the object
+    depends on its shape and the grasp, so the caller measures them; the first is the usual best.
+    """
+    segment = np.array([int(role[-1]) for role in roles])  # 1 base .. 3 tip
+    thumb = np.array(["thumb" in role for role in roles])
+    duration = 1 - CLOSE_FROM
+    out = []
+    for preshaped in (True, False):
+        opened = np.broadcast_to(np.eye(3), curled.shape).copy()
+        if preshaped:
+            opened[thumb] = curled[thumb]
+        opening = slerp(start, opened, gait.minimum_jerk(progress / PREGRASP_AT))
+        curl = matrix_to_axis_angle(np.swapaxes(opened, -1, -2) @ curled)
+        for order in (3 - segment, np.ones_like(segment), segment - 1):
+            weight = gait.minimum_jerk((progress[:, None] - CLOSE_FROM - 0.25 * duration * order) / (0.5 * duration))
+            closing = opened @ axis_angle_to_matrix(curl * weight[..., None])
+            out.append(np.where((progress < CLOSE_FROM)[:, None, None, None], opening, closing))
+    return out
+
+
 def synthesize_motion(
     body_model,
     character: Character,
@@ -243,6 +271,8 @@ def synthesize_motion(
     rng: np.random.Generator,
     settings: ProceduralSettings = ProceduralSettings(),
     gait_settings: gait.GaitSettings = gait.GaitSettings(),
+    table=None,
+    grasped=None,
 ) -> dict[str, Any]:
     """Walk, turn, reach and grasp from ``start_pose`` to ``target_pose`` (unbatched body.Pose).
 
@@ -250,7 +280,11 @@ def synthesize_motion(
         body_model: the body model both poses belong to. character: ``character_of`` its shape.
         start_pose / target_pose: feet on the ground; the target's last frame is matched exactly.
         look_at: (3,) the point the head turns towards (the object), m.
-        rng: draws the reach time and which foot leads.
+        rng: draws the reach time, which foot leads and the pre-grasp distance.
+        table: the ``objects.Table`` in the same frame, or None; the hand is carried over it.
+        grasped: (``objects.GraspObject``, (4, 4) object-to-world pose) of the grasped object in
+            the same frame, or None; the hand is carried round it and the way the fingers close
+            is chosen so that they do not pass through it.
 
     Returns:
         dict with X (T, D) float32, joints (T, J, 3) float32, contacts (T, 2) float32 and
@@ -259,6 +293,7 @@ def synthesize_motion(
     from pykin_grasp import geometry
     from pykin_grasp.body.model import ROLES
     from pykin_grasp.body.pose import Pose
+    from pykin_grasp.grasp.rig import palm_frame
 
     fps = FPS
     skeleton = character.skeleton
@@ -268,17 +303,15 @@ def synthesize_motion(
     root_rest = skeleton.rest[0]
     transl0, rot0 = _pose_arrays(start_pose)
     transl1, rot1 = _pose_arrays(target_pose)
-    world0, joints0 = skeleton.forward(rot0[None], (transl0 + root_rest)[None])
-    world1, joints1 = skeleton.forward(rot1[None], (transl1 + root_rest)[None])
+    world0, joints0 = character.forward(rot0[None], (transl0 + root_rest)[None])
+    world1, joints1 = character.forward(rot1[None], (transl1 + root_rest)[None])
     world0, joints0, world1, joints1 = world0[0], joints0[0], world1[0], joints1[0]
     world_std, joints_std = character.standing_world, character.standing_joints
-    # Headings are measured from the hips, so any backend's rest facing works.
-    yaw_std = character.standing_heading
-    heading0 = float(gait.heading_of(_forward_direction(joints0, l_hip, r_hip)))
-    heading1 = float(gait.heading_of(_forward_direction(joints1, l_hip, r_hip)))
-    unturn = gait.yaw_matrix(-yaw_std)
-    foot_offsets = np.stack([unturn @ (joints_std[a] - np.r_[joints_std[0, :2], 0.0]) for a in (l_ankle, r_ankle)])
-    foot_rotations = np.stack([unturn @ world_std[a] for a in (l_ankle, r_ankle)])
+    # The standing pose faces heading 0; the start and target headings are measured from the hips.
+    heading0 = float(heading_of(_forward_direction(joints0, l_hip, r_hip)))
+    heading1 = float(heading_of(_forward_direction(joints1, l_hip, r_hip)))
+    foot_offsets = np.stack([joints_std[a] - np.r_[joints_std[0, :2], 0.0] for a in (l_ankle, r_ankle)])
+    foot_rotations = np.stack([world_std[a] for a in (l_ankle, r_ankle)])
 
     steps, step_time = gait.walk_duration(joints0[0, :2], heading0, joints1[0, :2], heading1, gait_settings)
     walk_time = steps * step_time
@@ -296,41 +329,47 @@ def synthesize_motion(
         (gait.Footprint(joints1[l_ankle], world1[l_ankle]), gait.Footprint(joints1[r_ankle], world1[r_ankle])),
         foot_offsets, foot_rotations, T, fps, rng, gait_settings,
     )  # fmt: skip
-    reach = gait.minimum_jerk((times - reach_start) / reach_time)
+    pregrasp_distance = float(rng.uniform(*settings.pregrasp_distance))
+    progress = np.clip((times - reach_start) / reach_time, 0.0, 1.0)  # of the reach, 0..1
+    # The body takes its grasping posture (lean, pelvis height) by the time the hand moves in.
+    posture = gait.minimum_jerk(progress / 0.8)
     overall = gait.minimum_jerk(times / times[-1])
 
     # 1. The reference pose: every joint on its way from the start to the target.
-    local = _slerp(rot0, rot1, reach)
+    local = slerp(rot0, rot1, posture)
     legs = [l_hip, l_knee, l_ankle, l_foot, r_hip, r_knee, r_ankle, r_foot]
-    local[:, legs] = _slerp(rot0[legs], rot1[legs], overall)
+    local[:, legs] = slerp(rot0[legs], rot1[legs], overall)
+    # The fingers open fully by the pre-grasp pose and close only from CLOSE_FROM on (how exactly
+    # is chosen in step 6).
     hand = np.arange(1 + skeleton.body_count, skeleton.rotation_count)
-    reach_progress = np.clip((times - reach_start) / reach_time, 0.0, 1.0)
-    opened = _slerp(rot0[hand], np.broadcast_to(np.eye(3), rot0[hand].shape), gait.minimum_jerk(reach_progress / 0.55))
-    local[:, hand] = _slerp(opened, np.broadcast_to(rot1[hand], opened.shape), gait.minimum_jerk((reach_progress - 0.5) / 0.5))
+    hand_schedules = _hand_schedules(rot0[hand], rot1[hand], progress, ROLES[1 + skeleton.body_count : skeleton.rotation_count])
+    local[:, hand] = hand_schedules[0]
     # The root: the planned heading, the pelvis tilt of start and target blended.
-    tilt0 = gait.yaw_matrix(-(heading0 - yaw_std)) @ rot0[0]
-    tilt1 = gait.yaw_matrix(-(heading1 - yaw_std)) @ rot1[0]
-    local[:, 0] = gait.yaw_matrix(plan.heading - yaw_std) @ _slerp(tilt0[None], tilt1[None], reach)[:, 0]
+    tilt0 = yaw_matrix(np.asarray(-heading0)) @ rot0[0]
+    tilt1 = yaw_matrix(np.asarray(-heading1)) @ rot1[0]
+    local[:, 0] = yaw_matrix(plan.heading) @ slerp(tilt0, tilt1, posture)
     pelvis = np.empty((T, 3))
     pelvis[:, :2] = plan.root_xy
-    pelvis[:, 2] = joints0[0, 2] + (joints1[0, 2] - joints0[0, 2]) * reach + plan.bob
+    pelvis[:, 2] = joints0[0, 2] + (joints1[0, 2] - joints0[0, 2]) * posture + plan.bob
 
     # 2. Arm swing while walking, opposite to the legs, fading out as the reach begins.
-    world, joints = skeleton.forward(local, pelvis)
-    right_axis = np.einsum("tij,j->ti", gait.yaw_matrix(plan.heading - yaw_std), unturn @ gait.yaw_matrix(yaw_std) @ np.array([1.0, 0.0, 0.0]))
+    world, joints = character.forward(local, pelvis)
+    # A turn by +angle about the character's right axis swings a hanging arm forward.
+    right_axis = np.concatenate([gait.right_of(plan.heading), np.zeros((T, 1))], axis=-1)
     phase = times / step_time
     step_index = np.minimum(phase.astype(int), plan.num_steps - 1)
-    envelope = gait.minimum_jerk(times / 0.4) * gait.minimum_jerk((walk_time - times) / 0.4) * (1 - reach)
-    # The left arm comes forward while the right leg swings; -cos over a step keeps the swing
-    # continuous across steps, since the sign flips with the swinging foot.
+    envelope = gait.minimum_jerk(times / 0.4) * gait.minimum_jerk((walk_time - times) / 0.4) * (1 - gait.minimum_jerk(progress))
+    # The left arm comes forward while the right leg swings forward (from behind to ahead), and
+    # back while the left leg does; -cos over a step keeps the swing continuous across steps,
+    # since the sign flips with the swinging foot.
     stride_sign = np.where(np.asarray(plan.step_feet)[step_index] == 1, 1.0, -1.0)
     swing = settings.arm_swing * envelope * stride_sign * -np.cos(np.pi * (phase - np.floor(phase)))
     for side_shoulder, sign in ((ROLES.index("left_shoulder"), 1.0), (shoulder, -1.0)):
-        delta = _axis_angle(right_axis, sign * swing)
+        delta = axis_angle_to_matrix(right_axis * (sign * swing)[:, None])
         local[:, side_shoulder] = _world_delta(local[:, side_shoulder], world[:, parents[side_shoulder]], delta)
 
     # 3. Legs: each ankle onto its planned footprint (pelvis lowered where a leg would not reach).
-    world, joints = skeleton.forward(local, pelvis)
+    world, joints = character.forward(local, pelvis)
     lowering = np.zeros(T)
     for hip, knee, ankle, side in ((l_hip, l_knee, l_ankle, 0), (r_hip, r_knee, r_ankle, 1)):
         leg = np.linalg.norm(skeleton.rest[knee] - skeleton.rest[hip]) + np.linalg.norm(skeleton.rest[ankle] - skeleton.rest[knee])
@@ -349,7 +388,7 @@ def synthesize_motion(
     lowering *= 1 - gait.minimum_jerk((times - (times[-1] - 0.2)) / 0.2)
     pelvis[:, 2] -= lowering
     joints = joints - np.concatenate([np.zeros((T, 1, 2)), lowering[:, None, None]], axis=-1)
-    forward = np.stack([-np.sin(plan.heading), np.cos(plan.heading), np.zeros(T)], axis=-1)
+    forward = np.concatenate([heading_vector(plan.heading), np.zeros((T, 1))], axis=-1)
     for hip, knee, ankle, side in ((l_hip, l_knee, l_ankle, 0), (r_hip, r_knee, r_ankle, 1)):
         pole = _bend_poles(joints[:, hip], joints[:, knee], joints[:, ankle], forward, 0.3)
         ik = geometry.two_bone_ik(joints[:, hip].copy(), joints[:, knee].copy(), joints[:, ankle].copy(), plan.ankles[:, side].copy(), pole)
@@ -359,54 +398,130 @@ def synthesize_motion(
         local[:, knee] = np.swapaxes(hip_world, -1, -2) @ knee_world
         local[:, ankle] = np.swapaxes(knee_world, -1, -2) @ plan.ankle_rotations[:, side]
 
-    # 4. The right wrist on a minimum-jerk path (in the heading frame) into the target.
-    world, joints = skeleton.forward(local, pelvis)
-    turn = gait.yaw_matrix(plan.heading)
-    relative = np.einsum("tji,tj->ti", turn, joints[:, wrist] - pelvis)
-    goal = gait.yaw_matrix(heading1).T @ (joints1[wrist] - joints1[0])
-    path = relative.copy()
+    # 4. The right hand, in the frame of the root's ground point and heading (the world once the
+    # walk is over, which it is before the hand moves in): lifted and carried to the pre-grasp
+    # pose, turned as in the grasp, then straight in along the approach direction.
+    world, joints = character.forward(local, pelvis)
+    turn = yaw_matrix(plan.heading)
+    anchor = np.concatenate([plan.root_xy, np.zeros((T, 1))], axis=-1)
+    relative = np.einsum("tji,tj->ti", turn, joints[:, wrist] - anchor)
+    turn1 = yaw_matrix(np.asarray(heading1))
+    anchor1 = np.r_[joints1[0, :2], 0.0]
+    goal = turn1.T @ (joints1[wrist] - anchor1)
+    finger_bases = [int(finger.joints[0]) for finger in body_model.fingers if finger.name != "thumb"]
+    _, approach, _, _ = palm_frame(torch.as_tensor(joints1), int(wrist), finger_bases)  # into the object
+    pregrasp = goal - pregrasp_distance * (turn1.T @ approach.numpy())
     after = times >= reach_start
-    start_frame = int(np.argmax(after))  # where the path leaves the reference, continuously
-    path[after] = relative[start_frame] + reach[after, None] * (goal - relative[start_frame])
-    wrist_target = pelvis + np.einsum("tij,tj->ti", turn, path)
+    start_frame = int(np.argmax(after))  # where the hand leaves the reference, continuously
+    carry = np.clip(progress / PREGRASP_AT, 0.0, 1.0)
+    # Up (or down) first, forward later: the hand rises beside the body before it comes over the table.
+    carried = np.stack([gait.minimum_jerk((carry - 0.3) / 0.7)] * 2 + [gait.minimum_jerk(carry / 0.7)], axis=-1)
+    moving_in = gait.minimum_jerk((progress - PREGRASP_AT) / (ARRIVE_AT - PREGRASP_AT))[:, None]
+    path = relative.copy()
+    path[after] = (relative[start_frame] + carried * (pregrasp - relative[start_frame]) + moving_in * (goal - pregrasp))[after]
+    wrist_target = anchor + np.einsum("tij,tj->ti", turn, path)
+    # The hand turns into the grasp's orientation early, still beside the body, so that it comes
+    # over the table and up to the object already turned as in the grasp.
+    orientation_from = turn[start_frame].T @ world[start_frame, wrist]
+    orientation = slerp(orientation_from, turn1.T @ world1[wrist], gait.minimum_jerk(carry / 0.6))
+    wrist_world = np.where(after[:, None, None], turn @ orientation, world[:, wrist])
     # A straight arm bends its elbow backwards (hanging) or downwards (held out in front).
     elbow_out = -forward - np.array([0.0, 0.0, 0.5])
     elbow_out /= np.linalg.norm(elbow_out, axis=-1, keepdims=True)
     pole = _bend_poles(joints[:, shoulder], joints[:, elbow], joints[:, wrist], elbow_out, 0.3)
-    ik = geometry.two_bone_ik(joints[:, shoulder].copy(), joints[:, elbow].copy(), joints[:, wrist].copy(), wrist_target, pole)
-    shoulder_world = np.asarray(ik.root_rotation) @ world[:, shoulder]
-    elbow_world = np.asarray(ik.mid_rotation) @ world[:, elbow]
-    local[:, shoulder] = np.swapaxes(world[:, parents[shoulder]], -1, -2) @ shoulder_world
-    local[:, elbow] = np.swapaxes(shoulder_world, -1, -2) @ elbow_world
-    local[:, wrist] = np.swapaxes(elbow_world, -1, -2) @ world[:, wrist]  # the hand keeps its orientation
+    arm_local = local.copy()
+
+    def place_wrist(wrist_target: np.ndarray) -> np.ndarray:
+        """``local`` with the right arm solved (two-bone IK) for the wrist at (T, 3), turned to ``wrist_world``."""
+        ik = geometry.two_bone_ik(joints[:, shoulder].copy(), joints[:, elbow].copy(), joints[:, wrist].copy(), wrist_target, pole)
+        shoulder_world = np.asarray(ik.root_rotation) @ world[:, shoulder]
+        elbow_world = np.asarray(ik.mid_rotation) @ world[:, elbow]
+        placed = arm_local.copy()
+        placed[:, shoulder] = np.swapaxes(world[:, parents[shoulder]], -1, -2) @ shoulder_world
+        placed[:, elbow] = np.swapaxes(shoulder_world, -1, -2) @ elbow_world
+        placed[:, wrist] = np.swapaxes(elbow_world, -1, -2) @ wrist_world
+        return placed
+
+    local = place_wrist(wrist_target)
+
+    def clearance(local_frames: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        """(n,) how far (m) the hand of ``frames`` (n,) dips below the table top + TABLE_CLEARANCE
+        over its footprint, or into the object (its deepest vertex, + TABLE_CLEARANCE), 0 if clear."""
+        _, _, vertices = character.forward(local_frames[frames], pelvis[frames], hand=True)
+        dip = np.zeros(len(frames))
+        if table is not None:
+            from_centre = (vertices[..., :2] - np.asarray(table.center)) @ yaw_matrix(np.asarray(float(table.yaw)))[:2, :2]
+            over = np.all(np.abs(from_centre) <= np.asarray(table.size) / 2 + TABLE_CLEARANCE, axis=-1)
+            dip = np.where(over, table.height + TABLE_CLEARANCE - vertices[..., 2], 0.0).max(axis=-1).clip(min=0.0)
+        if grasped is not None:
+            obj, object_pose = grasped
+            in_object = (vertices - object_pose[:3, 3]) @ object_pose[:3, :3]
+            inside = geometry.intersection_volumes(in_object, hand_faces, obj.core_mesh) > 0
+            for k in np.flatnonzero(inside):
+                depth = -float(obj.core_mesh.signed_distance(np.ascontiguousarray(in_object[k])).min())
+                dip[k] = max(dip[k], depth + TABLE_CLEARANCE)
+        return dip
+
+    hand_faces = np.asarray(body_model.hand_faces.cpu().numpy(), dtype=np.int64)
+    carrying = np.flatnonzero((progress > 0) & (progress < PREGRASP_AT))
+    lift = np.zeros(T)
+    for _ in range(3):
+        # Where the carried hand would dip below the table top over its footprint, or into the
+        # object, lift the wrist by as much, smoothly, and solve the arm again. Once the hand
+        # moves in it is the target's hand moved back along its approach, as clear as the target.
+        if table is None and grasped is None or len(carrying) == 0:
+            break
+        dip = np.zeros(T)
+        dip[carrying] = clearance(local, carrying)
+        if not dip.any():
+            break
+        dip = np.max(np.stack([np.pad(dip, 4, mode="edge")[k : k + T] for k in range(9)]), axis=0)
+        dip = np.mean(np.stack([np.pad(dip, 4, mode="edge")[k : k + T] for k in range(9)]), axis=0)
+        # Lifted from where the reach begins, back down onto the path at the pre-grasp pose.
+        lift += dip * gait.minimum_jerk(progress / 0.15) * (1 - gait.minimum_jerk((progress - (PREGRASP_AT - 0.12)) / 0.12))
+        local = place_wrist(wrist_target + np.outer(lift, [0.0, 0.0, 1.0]))
 
     # 5. The head looks at the object, then settles into the target's head.
-    world, joints = skeleton.forward(local, pelvis)
+    world, joints = character.forward(local, pelvis)
     neck, head = ROLES.index("neck"), ROLES.index("head")
-    face = world_std[head].T @ np.array([-np.sin(yaw_std), np.cos(yaw_std), 0.0])
+    face = world_std[head].T @ np.r_[heading_vector(np.zeros(())), 0.0]
     gaze = np.einsum("tij,j->ti", world[:, head], face)
     wanted = look_at[None] - joints[:, head]
     wanted /= np.linalg.norm(wanted, axis=-1, keepdims=True)
-    full = Rotation.from_matrix(_rotation_between(gaze, wanted)).as_rotvec()
+    full = matrix_to_axis_angle(rotation_between(gaze, wanted))
     angle = np.linalg.norm(full, axis=-1)
-    look_weight = gait.minimum_jerk(times / 0.6) * (1 - gait.minimum_jerk((reach_progress - 0.55) / 0.45))
+    look_weight = gait.minimum_jerk(times / 0.6) * (1 - gait.minimum_jerk((progress - 0.55) / 0.45))
     scale = look_weight * np.minimum(1.0, settings.look_limit / np.maximum(angle, 1e-9))
-    half = Rotation.from_rotvec(full * (0.5 * scale)[:, None]).as_matrix()
+    half = axis_angle_to_matrix(full * (0.5 * scale)[:, None])
     local[:, neck] = _world_delta(local[:, neck], world[:, parents[neck]], half)
     local[:, head] = _world_delta(local[:, head], half @ world[:, neck], half)
 
-    # 6. The pose vectors; the last frame is the target exactly. The joints come from the float32
-    # X itself, through the same world-aligned kinematics as the body model's forward (which
-    # the tests check), without its per-call rebuild of the rest skeleton and hand skinning.
+    # 6. How the hand opens and closes: of the schedules of ``_hand_schedules``, the first whose
+    # frames from the pre-grasp pose on keep the hand clear of the object and the table, else the
+    # clearest. (The fingers move nothing else, so the rest of the motion stays as it is.)
+    final_frames = np.flatnonzero(progress >= PREGRASP_AT)
+    if (table is not None or grasped is not None) and len(final_frames):
+        dips = []
+        for schedule in hand_schedules:
+            trial = local.copy()
+            trial[:, hand] = schedule
+            dips.append(float(clearance(trial, final_frames).max()))
+            if dips[-1] == 0.0:
+                break
+        local[:, hand] = hand_schedules[int(np.argmin(dips))]
+
+    # 7. The pose vectors; the last frame is the target exactly. The joints are the body model's
+    # own forward of the stored float32 X.
     rotations = torch.as_tensor(local, dtype=torch.float32)
     transl = torch.as_tensor(pelvis - root_rest, dtype=torch.float32)
     X = Pose.from_matrices(transl, rotations, skeleton.body_count).to_vector()
     X[-1] = target_pose.to_vector().to(X.dtype)
-    stored = Pose.from_vector(X.double(), body_model)
-    _, joints_out = skeleton.forward(stored.rotation_matrices().numpy(), stored.transl.numpy() + root_rest)
+    model = character.shaped.model
+    with torch.no_grad():
+        joints_out = character.shaped.forward(Pose.from_vector(X.to(model.dtype), model)).joints
     return {
         "X": X.detach().cpu().numpy().astype(np.float32),
-        "joints": joints_out.astype(np.float32),
+        "joints": joints_out.cpu().numpy().astype(np.float32),
         "contacts": plan.contacts.astype(np.float32),
         "plan": MotionPlan(num_frames=T, walk_time=walk_time, reach_start=reach_start, reach_time=reach_time),
     }
@@ -421,7 +536,7 @@ def turn_pose(pose, yaw: float, shift: np.ndarray, root_rest: np.ndarray):
     from pykin_grasp.body.pose import Pose
 
     transl, rotations = _pose_arrays(pose)
-    turn = gait.yaw_matrix(yaw)
+    turn = yaw_matrix(np.asarray(yaw, dtype=np.float64))
     root_position = turn @ (transl + root_rest + shift)
     rotations = rotations.copy()
     rotations[0] = turn @ rotations[0]
@@ -434,15 +549,17 @@ def turn_pose(pose, yaw: float, shift: np.ndarray, root_rest: np.ndarray):
 
 
 @dataclass
-class GraspScene:
-    """One target pose, shared by the sequences of a group.
+class TargetGroup:
+    """One target grasp, shared by the sequences of a group that start from different places.
 
-    object_name: the library object. scene: ``objects.Scene`` (object on its table).
+    object_name / object_seed: the library object and its variant (``objects.load(name, seed)``).
+    scene: ``objects.Scene`` (the object on its table, in the group's world).
     character: the body shape and what follows from it. target: ``grasp.GraspTarget``.
     seed: the group's seed. split: the split of every sequence of the group.
     """
 
     object_name: str
+    object_seed: int
     scene: Any
     character: Character
     target: Any
@@ -454,21 +571,26 @@ def _inside_table(points_xy: np.ndarray, table, margin: float) -> np.ndarray:
     """(N,) whether points (N, 2) lie within ``margin`` m of the table's footprint."""
     if table is None:
         return np.zeros(len(points_xy), dtype=bool)
-    local = (points_xy - np.asarray(table.center)) @ gait.yaw_matrix(table.yaw)[:2, :2]
+    local = (points_xy - np.asarray(table.center)) @ yaw_matrix(np.asarray(table.yaw, dtype=np.float64))[:2, :2]
     half = np.asarray(table.size) / 2 + margin
     return np.all(np.abs(local) <= half, axis=-1)
 
 
-_OBJECT_CACHE: dict[str, Any] = {}
+_OBJECT_CACHE: dict[tuple[str, int], Any] = {}
+_OBJECT_CACHE_SIZE = 64
 _BODY_CACHE: dict[tuple[str, str | None], Any] = {}
 
 
-def _load_object(name: str):
+def _load_object(name: str, seed: int):
+    """``objects.load(name, seed)``, kept for the last few variants (a group's starts share one)."""
     from pykin_grasp import objects
 
-    if name not in _OBJECT_CACHE:
-        _OBJECT_CACHE[name] = objects.load(name)
-    return _OBJECT_CACHE[name]
+    key = (name, int(seed))
+    if key not in _OBJECT_CACHE:
+        if len(_OBJECT_CACHE) >= _OBJECT_CACHE_SIZE:
+            _OBJECT_CACHE.pop(next(iter(_OBJECT_CACHE)))
+        _OBJECT_CACHE[key] = objects.load(name, seed=int(seed))
+    return _OBJECT_CACHE[key]
 
 
 def load_body_model(settings: ProceduralSettings):
@@ -482,21 +604,31 @@ def load_body_model(settings: ProceduralSettings):
     return _BODY_CACHE[key]
 
 
-def make_grasp_scene(body_model, seed: int, settings: ProceduralSettings = ProceduralSettings()) -> GraspScene:
-    """Draw an object, its placement on a table, a body shape, and solve the target pose.
+def _target_quality(target) -> tuple[bool, float]:
+    """(usable, voxel cm^3): a target is usable when its report says reached and its hand enters
+    the object by at most MAX_TARGET_VOXEL_CM3."""
+    voxel = float(target.report.penetration_voxel_cm3)
+    return bool(target.report.reached and voxel <= MAX_TARGET_VOXEL_CM3), voxel
 
-    A placement whose target pose is only a best effort (``report.reached`` False) or out of
-    reach (``target_pose`` raises) is redrawn, up to three times; the last best effort is kept.
+
+def make_target_group(body_model, seed: int, settings: ProceduralSettings = ProceduralSettings()) -> TargetGroup:
+    """Draw an object and its variant, its placement on a table, a body shape, and solve the
+    target pose.
+
+    A placement whose target pose is not usable (``report.reached`` False, or a hand that enters
+    the object by more than MAX_TARGET_VOXEL_CM3) or out of reach (``target_pose`` raises) is
+    redrawn, up to five times; then the least penetrating target found is kept.
     """
     from pykin_grasp import grasp, objects
 
     rng = np.random.default_rng(seed)
     names = list(settings.objects or objects.names())
     name = names[int(rng.integers(len(names)))]
-    obj = _load_object(name)
+    object_seed = int(rng.integers(2**31 - 1))
+    obj = _load_object(name, object_seed)
     shape = body_model.random_shapes(1, seed=int(seed % 2**31))[0]
-    target = None
-    for _ in range(3):
+    best = None
+    for _ in range(5):
         scene = objects.place_on_table(
             obj,
             distance=float(rng.uniform(0.9, 1.5)),
@@ -509,16 +641,19 @@ def make_grasp_scene(body_model, seed: int, settings: ProceduralSettings = Proce
             solved = grasp.target_pose(body_model, scene, shape=shape, seed=int(seed % 2**31), settings=grasp.GraspSettings(**dict(settings.grasp)))
         except ValueError:  # out of reach for this character: draw another placement
             continue
-        placed, target = scene, solved
-        if target.report.reached:
+        usable, voxel = _target_quality(solved)
+        if best is None or (usable, -voxel) > (best[0], -best[1]):
+            best = (usable, voxel, scene, solved)
+        if usable:
             break
-    if target is None:
-        raise ValueError(f"no reachable placement of {name!r} for this character in 3 draws (seed {seed})")
-    return GraspScene(name, placed, character_of(body_model, shape), target, int(seed), settings.split.split_of(name, int(seed)))
+    if best is None:
+        raise ValueError(f"no reachable placement of {name!r} for this character in 5 draws (seed {seed})")
+    _, _, placed, target = best
+    return TargetGroup(name, object_seed, placed, character_of(body_model, shape), target, int(seed), settings.split.split_of(name, int(seed)))
 
 
 def _start_pose(character: Character, root_xy: np.ndarray, heading: float, rng: np.random.Generator, settings: ProceduralSettings):
-    """The standing pose at ``root_xy`` (2,) facing ``heading``, with randomly varied arms."""
+    """The standing pose at ``root_xy`` (2,) at ``heading`` (radians), with randomly varied arms."""
     from pykin_grasp.body.model import ROLES
     from pykin_grasp.body.pose import Pose
 
@@ -526,33 +661,40 @@ def _start_pose(character: Character, root_xy: np.ndarray, heading: float, rng: 
     skeleton = character.skeleton
     for role, size in (("left_shoulder", 1.0), ("right_shoulder", 1.0), ("left_elbow", 1.2), ("right_elbow", 1.2)):
         joint = ROLES.index(role)
-        rotations[joint] = rotations[joint] @ _axis_angle(rng.uniform(-1, 1, 3), np.array(settings.arm_variation * size))
+        rotations[joint] = rotations[joint] @ axis_angle_to_matrix(rng.uniform(-1, 1, 3) * (settings.arm_variation * size))
     dtype = character.shape.dtype
     pose = Pose.from_matrices(torch.as_tensor(transl, dtype=dtype), torch.as_tensor(rotations, dtype=dtype), skeleton.body_count)
     pelvis = character.standing_joints[0]
-    turned = turn_pose(pose, heading - character.standing_heading, np.array([-pelvis[0], -pelvis[1], 0.0]), skeleton.rest[0])
+    # The standing pose faces heading 0, so turning it by ``heading`` makes it face ``heading``.
+    turned = turn_pose(pose, heading, np.array([-pelvis[0], -pelvis[1], 0.0]), skeleton.rest[0])
     return turn_pose(turned, 0.0, np.array([root_xy[0], root_xy[1], 0.0]), skeleton.rest[0])
 
 
-def make_sequence(body_model, group: GraspScene, seed: int, settings: ProceduralSettings = ProceduralSettings()) -> dict[str, Any]:
-    """One sequence of ``group``'s grasp from a start drawn with ``seed``, in the start frame
-    (start root at the origin facing +y). Returns a sequence dict (``data.format``)."""
+def make_sequence(body_model, group: TargetGroup, seed: int, settings: ProceduralSettings = ProceduralSettings()) -> dict[str, Any]:
+    """One sequence of ``group``'s grasp from a start drawn with ``seed``, in the canonical start
+    frame (start root above the origin at heading 0, facing −Y). Returns a sequence dict
+    (``data.format``; ``motion.Motion.from_item`` reads it)."""
+    from pykin_grasp.motion import table_to_array
+    from pykin_grasp.objects import Table
+
     rng = np.random.default_rng(seed)
     scene, target = group.scene, group.target
     character = group.character
     root_rest = character.skeleton.rest[0]
     object_xy = scene.object_center()[:2]
     stand_xy = target.joints[0, :2].detach().double().cpu().numpy()
-    side = float(gait.heading_of(stand_xy - object_xy))
+    side = float(heading_of(stand_xy - object_xy))
     # Draw starts around the object on the stance side; keep the first whose straight walk to
-    # the stance point stays clear of the table (with a body's margin).
+    # the stance point stays clear of the table by a body's half width and a hanging hand
+    # (0.35 m), up to the last 0.3 m, where the stance itself is closer to the table.
     count = 64
     distance = rng.uniform(*settings.start_distance, count)
     direction = side + rng.uniform(-np.radians(100), np.radians(100), count)
-    candidates = object_xy + distance[:, None] * np.stack([-np.sin(direction), np.cos(direction)], axis=-1)
+    candidates = object_xy + distance[:, None] * heading_vector(direction)
     along = np.linspace(0, 1, 24)[None, :, None]
     paths = candidates[:, None] + along * (stand_xy - candidates)[:, None]
-    crossing = _inside_table(paths.reshape(-1, 2), scene.table, 0.25).reshape(count, -1).any(axis=1)
+    near_stance = np.linalg.norm(paths - stand_xy, axis=-1) < 0.3
+    crossing = (_inside_table(paths.reshape(-1, 2), scene.table, 0.35).reshape(count, -1) & ~near_stance).any(axis=1)
     if (~crossing).any():
         start_xy = candidates[int(np.argmax(~crossing))]
     else:  # every draw crossed the table: start just behind the stance point
@@ -560,27 +702,36 @@ def make_sequence(body_model, group: GraspScene, seed: int, settings: Procedural
     heading = float(rng.uniform(-np.pi, np.pi))
     start_pose = _start_pose(character, start_xy, heading, rng, settings)
 
-    # Into the start frame: the start root at the origin, facing +y.
+    # Into the start frame: the start root above the origin, at heading 0.
     shift = np.array([-start_xy[0], -start_xy[1], 0.0])
     start_pose = turn_pose(start_pose, -heading, shift, root_rest)
     target_pose = turn_pose(target.pose, -heading, shift, root_rest)
+    unturn = yaw_matrix(np.asarray(-heading))
     to_start = np.eye(4)
-    to_start[:3, :3] = gait.yaw_matrix(-heading)
-    to_start[:3, 3] = gait.yaw_matrix(-heading) @ shift
+    to_start[:3, :3] = unturn
+    to_start[:3, 3] = unturn @ shift
     object_pose = to_start @ scene.object_pose
     look_at = (to_start @ np.r_[scene.object_center(), 1.0])[:3]
-
-    motion = synthesize_motion(body_model, character, start_pose, target_pose, look_at, rng, settings)
     table = scene.table
+    if table is not None:
+        center = unturn[:2, :2] @ (np.asarray(table.center) + shift[:2])
+        table = Table(height=table.height, size=table.size, center=(float(center[0]), float(center[1])), yaw=float(table.yaw - heading))
+
+    motion = synthesize_motion(body_model, character, start_pose, target_pose, look_at, rng, settings, table=table, grasped=(group.scene.obj, object_pose))
     return {
         "X": motion["X"],
         "joints": motion["joints"],
         "contacts": motion["contacts"],
         "bone_lengths": character.bone_lengths.astype(np.float32),
         "shape": character.shape.detach().cpu().numpy().astype(np.float32),
+        "body_backend": str(body_model.backend),
+        "body_gender": str(getattr(body_model, "gender", None) or "neutral"),
         "object_name": group.object_name,
+        "object_source": "procedural",
+        "object_seed": int(group.object_seed),
+        "object_mesh": "",
         "object_pose": object_pose.astype(np.float32),
-        "table": np.full(3, np.nan, np.float32) if table is None else np.array([table.height, *table.size], np.float32),
+        "table": table_to_array(table),
         "target_X": motion["X"][-1].copy(),
         "seed": int(seed),
         "length": int(motion["X"].shape[0]),
@@ -600,13 +751,13 @@ class ProceduralSource:
         if settings.starts_per_target < 1:
             raise ValueError(f"starts_per_target must be >= 1, got {settings.starts_per_target}")
         self.settings = settings
-        self._group: GraspScene | None = None
+        self._group: TargetGroup | None = None
 
     def __getstate__(self) -> dict[str, Any]:
         return {"settings": self.settings, "_group": None}
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": "procedural", "version": 1, "settings": self.settings.to_json()}
+        return {"kind": "procedural", "version": 2, "settings": self.settings.to_json()}
 
     def generate(self, base_seed: int, indices: Sequence[int]) -> Iterator[dict[str, Any]]:
         body_model = load_body_model(self.settings)
@@ -614,5 +765,5 @@ class ProceduralSource:
         for index in indices:
             group_seed = sequence_seed(base_seed, (index // per_group) * per_group)
             if self._group is None or self._group.seed != group_seed:
-                self._group = make_grasp_scene(body_model, group_seed, self.settings)
+                self._group = make_target_group(body_model, group_seed, self.settings)
             yield make_sequence(body_model, self._group, sequence_seed(base_seed, index), self.settings)

@@ -22,6 +22,7 @@ import torch
 
 from pykin_grasp.body.pose import Pose
 from pykin_grasp.grasp.posing import FixedShapePosing
+from pykin_grasp.rotations import axis_angle_to_matrix
 
 FINGERS = ("thumb", "index", "middle", "ring", "pinky")
 CONTACT_FINGERS = FINGERS[:4]
@@ -272,17 +273,3 @@ def _curl_axes(posing, standing, hinge_joints, slots, body_count, chains, palm_n
         axes.append(axis / axis.norm().clamp(min=1e-9))
     return torch.stack(axes) if axes else torch.zeros(0, 3)
 
-
-def axis_angle_to_matrix(rotation_vectors: torch.Tensor) -> torch.Tensor:
-    """(..., 3) axis-angle -> (..., 3, 3), smooth at zero (Taylor terms below 1e-4 rad)."""
-    angle_squared = (rotation_vectors * rotation_vectors).sum(-1, keepdim=True)
-    small = angle_squared < 1e-8
-    # sqrt of a clamped value keeps the gradient finite at exactly zero rotation
-    angle = torch.sqrt(angle_squared.clamp(min=1e-8))
-    sin_term = torch.where(small, 1.0 - angle_squared / 6.0, torch.sin(angle) / angle)
-    cos_term = torch.where(small, 0.5 - angle_squared / 24.0, (1.0 - torch.cos(angle)) / angle_squared.clamp(min=1e-8))
-    x, y, z = rotation_vectors.unbind(-1)
-    zero = torch.zeros_like(x)
-    skew = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*rotation_vectors.shape[:-1], 3, 3)
-    eye = torch.eye(3, dtype=rotation_vectors.dtype, device=rotation_vectors.device)
-    return eye + sin_term[..., None] * skew + cos_term[..., None] * (skew @ skew)

@@ -31,8 +31,9 @@ import torch
 from pykin_grasp.body.pose import Pose
 from pykin_grasp.grasp import measure
 from pykin_grasp.grasp.candidates import GraspFrames, grasp_frames
-from pykin_grasp.grasp.rig import CONTACT_FINGERS, FINGERS, GraspRig, axis_angle_to_matrix, build_rig, palm_frame
+from pykin_grasp.grasp.rig import CONTACT_FINGERS, FINGERS, GraspRig, build_rig, palm_frame
 from pykin_grasp.objects.scene import Scene
+from pykin_grasp.rotations import axis_angle_to_matrix, heading_of, heading_vector, yaw_matrix
 
 CONTACT_TOLERANCE_MM = 5.0
 
@@ -134,11 +135,6 @@ def _rig_for(body_model, shape: torch.Tensor) -> GraspRig:
     return _RIG_CACHE[key][1]
 
 
-def _yaw_of(vector_xy: np.ndarray) -> float:
-    """Heading angle of a horizontal direction, radians from +y counter-clockwise."""
-    return float(np.arctan2(-vector_xy[0], vector_xy[1]))
-
-
 def target_pose(
     body_model,
     scene: Scene,
@@ -199,10 +195,8 @@ def target_pose(
         (joints0[shoulder] - joints0[elbow]).norm() + (joints0[elbow] - joints0[wrist]).norm()
         + (joints0[wrist] - centre0).norm()
     )
-    hips_right = _body_right(joints0, body_model)
-    forward0 = np.cross([0.0, 0.0, 1.0], hips_right)[:2]
-    base_yaw = _yaw_of(forward0)
-    shoulder_local = _in_heading_frame(joints0[shoulder, :2].numpy() - joints0[root, :2].numpy(), base_yaw)
+    # The standing pose faces the rest facing, heading 0 (-Y): a stance of heading psi is it turned by psi.
+    shoulder_local = _in_heading_frame(joints0[shoulder, :2].numpy() - joints0[root, :2].numpy(), 0.0)
     stand_xy, stand_yaw = [], []
     object_xy = scene.object_center()[:2]
     for target in palm_targets:
@@ -215,7 +209,7 @@ def target_pose(
         root_xy = target[:2] - heading * (shoulder_local[1] + reach) - right * shoulder_local[0]
         root_xy = _clear_of_table(scene, root_xy, heading)
         stand_xy.append(root_xy)
-        stand_yaw.append(_yaw_of(heading) - base_yaw)
+        stand_yaw.append(float(heading_of(heading)))
     stand_xy = torch.tensor(np.array(stand_xy), dtype=torch.float32)
     stand_yaw = torch.tensor(stand_yaw, dtype=torch.float32)
 
@@ -233,7 +227,7 @@ def target_pose(
 
     # 2. reach, in closed form: lean the spine just enough, then two-bone IK for the arm and the
     # wrist rotation that turns the palm onto the frame
-    forward_rest = torch.tensor(np.append(forward0, 0.0), dtype=torch.float32)
+    forward_rest = torch.tensor(np.append(heading_vector(np.zeros(())), 0.0), dtype=torch.float32)
     initial = _reach(rig, body_model, transl, stand_yaw, targets, forward_rest, arm_length)
 
     moved_joints = rig.free_joints + rig.hinge_joints
@@ -419,12 +413,6 @@ def target_pose(
     return GraspTarget(pose=pose, joints=joints, hand_vertices=hand_vertices, frames=frames, report=report)
 
 
-def _turn_xy(vector_xy: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    """(2,) vector turned by each of (K,) yaw angles about z -> (K, 2)."""
-    cos, sin = torch.cos(yaw), torch.sin(yaw)
-    return torch.stack([cos * vector_xy[0] - sin * vector_xy[1], sin * vector_xy[0] + cos * vector_xy[1]], dim=-1)
-
-
 def _rotation_about(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) rotations by ``angle`` (...) about the unit ``axis`` (3,)."""
     return axis_angle_to_matrix(angle[..., None] * axis)
@@ -440,8 +428,7 @@ def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_le
     count = transl.shape[0]
     shoulder, elbow, wrist = (int(j) for j in body_model.arm_chain)
     standing = rig.standing.rotation_matrices()
-    cos, sin, zero, one = torch.cos(yaw), torch.sin(yaw), torch.zeros_like(yaw), torch.ones_like(yaw)
-    turn = torch.stack([cos, -sin, zero, sin, cos, zero, zero, zero, one], dim=-1).reshape(count, 3, 3)
+    turn = yaw_matrix(yaw)
     rotations = standing.expand(count, -1, -1, -1).clone()
     rotations[:, 0] = turn @ standing[0]
     lean_axis = torch.linalg.cross(torch.tensor([0.0, 0.0, 1.0]), forward_rest)
@@ -506,8 +493,7 @@ def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_le
 
 def _turned(vector: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
     """(3,) vector turned about z by each of (K,) yaws -> (K, 3)."""
-    xy = _turn_xy(vector[:2], yaw)
-    return torch.cat([xy, vector[2].expand(len(yaw), 1)], dim=-1)
+    return yaw_matrix(yaw) @ vector
 
 
 def _finger_overlap(joints: torch.Tensor, rig: GraspRig, radius: float = 0.008) -> torch.Tensor:
@@ -526,18 +512,9 @@ def _finger_overlap(joints: torch.Tensor, rig: GraspRig, radius: float = 0.008) 
     return total
 
 
-def _body_right(joints: torch.Tensor, body_model) -> np.ndarray:
-    """Unit vector from the left hip to the right hip (the body's right) at the standing pose."""
-    left_hip = int(body_model.leg_chains[0][0])
-    right_hip = int(body_model.leg_chains[1][0])
-    right = (joints[right_hip] - joints[left_hip]).numpy().astype(np.float64)
-    right[2] = 0.0
-    return right / np.linalg.norm(right)
-
-
 def _in_heading_frame(vector_xy: np.ndarray, yaw: float) -> np.ndarray:
-    """World xy vector -> (along the body's right, along its forward) for a body facing ``yaw``."""
-    forward = np.array([-np.sin(yaw), np.cos(yaw)])
+    """World xy vector -> (along the body's right, along its forward) for a body of heading ``yaw``."""
+    forward = heading_vector(np.asarray(yaw, dtype=np.float64))
     right = np.array([forward[1], -forward[0]])
     return np.array([vector_xy @ right, vector_xy @ forward])
 
@@ -574,6 +551,13 @@ def _check_reach(scene: Scene, rig: GraspRig, shoulder: int, elbow: int, wrist: 
         )
 
 
+def grasp_reached(fingers_in_contact: int, exact_cm3: float, table_clearance_m: float) -> bool:
+    """The ``GraspReport.reached`` rule: >= 3 contact fingers within 5 mm, an exact penetration
+    under 1.5 cm^3 and the body clear of the table. An unknown (NaN) volume fails: a grasp whose
+    penetration could not be measured is not known to be good."""
+    return bool(fingers_in_contact >= 3 and exact_cm3 < 1.5 and table_clearance_m > 0.0)
+
+
 def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames, best, scores, steps, history, started, geometry_time) -> GraspReport:
     hand_np = hand_vertices.numpy().astype(np.float64)
     began = time.perf_counter()
@@ -608,7 +592,7 @@ def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames,
         geometry_time_s=geometry_time,
         iterations=steps,
         converged=bool(converged),
-        reached=bool(in_contact >= 3 and not exact >= 1.5 and clearance > 0.0),
+        reached=grasp_reached(int(in_contact), exact, clearance),
         candidate=best,
         candidate_kind=frames.kinds[best],
         candidate_scores=[float(s) for s in scores],

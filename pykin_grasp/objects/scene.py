@@ -1,8 +1,11 @@
 """Scenes: an object placed in the world (z up, ground at z = 0), optionally resting on a table.
 
-The character's initial root stands at the world origin facing +y. Directions around it are
-angles about +z measured from +y, counter-clockwise seen from above: 0 is straight ahead,
-+pi/2 is to the character's left (-x), -pi/2 to its right (+x).
+The character's initial root stands above the world origin at heading 0: facing −Y, the body
+models' rest facing (``DESIGN.md``), so its left hand is on the +X side and its right on −X.
+Directions around it are headings (``pykin_grasp.rotations``): angles about +Z from the
+character's facing −Y, counter-clockwise seen from above, with unit vector
+``rotations.heading_vector(d) = (sin d, −cos d)``: 0 is straight ahead (−Y), +π/2 is to the
+character's left (+X), −π/2 to its right (−X), π behind it (+Y).
 """
 
 from __future__ import annotations
@@ -14,18 +17,15 @@ import torch
 import trimesh
 
 from pykin_grasp.objects.loading import GraspObject
+from pykin_grasp.rotations import heading_vector, yaw_matrix
 
-
-def heading_vector(direction: float) -> np.ndarray:
-    """(2,) unit xy vector of the heading ``direction`` (radians from +y, counter-clockwise)."""
-    return np.array([-np.sin(direction), np.cos(direction)])
+__all__ = ["Scene", "Table", "heading_vector", "place_on_table", "yaw_transform"]
 
 
 def yaw_transform(yaw: float, translation) -> np.ndarray:
     """(4, 4) rigid transform: rotation by ``yaw`` (radians) about z, then ``translation`` (3,) m."""
-    cos, sin = np.cos(yaw), np.sin(yaw)
     transform = np.eye(4)
-    transform[:2, :2] = [[cos, -sin], [sin, cos]]
+    transform[:3, :3] = yaw_matrix(np.asarray(yaw, dtype=np.float64))
     transform[:3, 3] = translation
     return transform
 
@@ -151,7 +151,8 @@ def place_on_table(
     seed: int = 0,
     table_size: tuple[float, float] = (1.0, 0.6),
 ) -> Scene:
-    """Put ``obj`` on a table top in front of (or beside) the character's initial root.
+    """Put ``obj`` on a table top in front of (or beside) the character's initial root, which
+    stands above the origin at heading 0 (facing −Y).
 
     The table's near edge faces the origin; the object's centre sits ``distance`` from the origin
     along ``direction``, and the table is pushed back so its near edge is just in front of the object.
@@ -160,7 +161,9 @@ def place_on_table(
         obj: the object (object frame: bottom at z = 0).
         distance: horizontal distance (m) from the origin to the object's centre; None draws one
             in [0.9, 1.6] m from ``seed``.
-        direction: heading (radians from +y, counter-clockwise); None draws one in [-pi, pi).
+        direction: radians about +Z from the character's facing (−Y), counter-clockwise seen
+            from above: 0 ahead, +π/2 the character's left (+X), −π/2 its right (−X); the object
+            is along ``rotations.heading_vector(direction)``. None draws one in [-pi, pi).
         height: table-top height (m); None draws one in [0.5, 1.1].
         yaw: the object's rotation about z (radians) on the table; None draws one in [-pi, pi).
         seed: seeds the values left as None.
@@ -195,7 +198,7 @@ def place_on_table(
             f"distance {distance:.2f} m leaves no room for a table between the character and the "
             f"object (needs > {footprint_radius + 0.05:.2f} m)"
         )
-    heading = heading_vector(direction)
+    heading = heading_vector(np.asarray(direction, dtype=np.float64))
     object_xy = distance * heading
     # Keep the object a footprint radius plus 2 cm behind the near edge so it never overhangs.
     near_edge = distance - footprint_radius - 0.02
