@@ -446,7 +446,9 @@ def synthesize_motion(
 
     def clearance(local_frames: np.ndarray, frames: np.ndarray) -> np.ndarray:
         """(n,) how far (m) the hand of ``frames`` (n,) dips below the table top + TABLE_CLEARANCE
-        over its footprint, or into the object (its deepest vertex, + TABLE_CLEARANCE), 0 if clear."""
+        over its footprint, or, where it enters the object, below the object's top +
+        TABLE_CLEARANCE over the object's footprint (lifting it by as much takes it over the
+        object); 0 if clear."""
         _, _, vertices = character.forward(local_frames[frames], pelvis[frames], hand=True)
         dip = np.zeros(len(frames))
         if table is not None:
@@ -457,13 +459,15 @@ def synthesize_motion(
             obj, object_pose = grasped
             in_object = (vertices - object_pose[:3, 3]) @ object_pose[:3, :3]
             inside = geometry.intersection_volumes(in_object, hand_faces, obj.core_mesh) > 0
+            low, high = obj.mesh.bounds
             for k in np.flatnonzero(inside):
-                depth = -float(obj.core_mesh.signed_distance(np.ascontiguousarray(in_object[k])).min())
-                dip[k] = max(dip[k], depth + TABLE_CLEARANCE)
+                over = np.all((in_object[k, :, :2] >= low[:2] - TABLE_CLEARANCE) & (in_object[k, :, :2] <= high[:2] + TABLE_CLEARANCE), axis=-1)
+                dip[k] = max(dip[k], high[2] + TABLE_CLEARANCE - float(in_object[k, over, 2].min()), TABLE_CLEARANCE)
         return dip
 
     hand_faces = np.asarray(body_model.hand_faces.cpu().numpy(), dtype=np.int64)
-    carrying = np.flatnonzero((progress > 0) & (progress < PREGRASP_AT))
+    # The walk's last steps come close to the table, so the swinging hand is checked too.
+    carrying = np.flatnonzero(progress < PREGRASP_AT)
     lift = np.zeros(T)
     for _ in range(3):
         # Where the carried hand would dip below the table top over its footprint, or into the
@@ -477,8 +481,9 @@ def synthesize_motion(
             break
         dip = np.max(np.stack([np.pad(dip, 4, mode="edge")[k : k + T] for k in range(9)]), axis=0)
         dip = np.mean(np.stack([np.pad(dip, 4, mode="edge")[k : k + T] for k in range(9)]), axis=0)
-        # Lifted from where the reach begins, back down onto the path at the pre-grasp pose.
-        lift += dip * gait.minimum_jerk(progress / 0.15) * (1 - gait.minimum_jerk((progress - (PREGRASP_AT - 0.12)) / 0.12))
+        # Lifted from the first frames on (the start pose stays as drawn), back down onto the path
+        # at the pre-grasp pose.
+        lift += dip * gait.minimum_jerk(times / 0.3) * (1 - gait.minimum_jerk((progress - (PREGRASP_AT - 0.12)) / 0.12))
         local = place_wrist(wrist_target + np.outer(lift, [0.0, 0.0, 1.0]))
 
     # 5. The head looks at the object, then settles into the target's head.
