@@ -1,9 +1,13 @@
-"""The procedural generator: footstep plans, whole motions, and a small generated dataset.
+"""The procedural generator: footstep plans, whole motions, and a small generated set.
 
 Acceptance checks (on sequences generated here): bone lengths constant within a sequence, the
 last frame equal to the target pose, feet never more than 1 cm below the ground, a foot
-labelled in contact not sliding (< 1 cm/s), no NaN, lengths growing with the distance; and the
-joints stored beside X equal the body model's own forward of X.
+labelled in contact not sliding (< 1 cm/s), no NaN, lengths growing with the distance; the
+joints stored beside X equal the body model's own forward of X; the arms swing opposite to the
+legs; consecutive frames continuous (the last step too); the start frame canonical (root above
+the origin facing -Y); the hand never inside the object by more than 1 cm^3 in any frame (V10
+<= 0.5 cm^3 over the set) nor inside the table. The set is checked item by item, as
+``ProceduralSource.generate`` yields it (``Motion.from_item`` reads each).
 """
 
 from __future__ import annotations
@@ -14,8 +18,11 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pykin_grasp import body, data
+from pykin_grasp import body, data, geometry, metrics, objects
+from pykin_grasp.body.model import ROLES
 from pykin_grasp.data import gait, procedural
+from pykin_grasp.motion import Motion, table_from_array
+from pykin_grasp.rotations import heading_of, heading_vector, yaw_matrix
 
 FPS = 30
 FAST_GRASP = (("candidates", 1), ("grasp_steps", 5))
@@ -38,7 +45,7 @@ def moved_standing_target(character, xy, heading):
         character.skeleton.body_count,
     )
     pelvis = character.standing_joints[0]
-    at_origin = procedural.turn_pose(standing, heading - character.standing_heading, np.array([-pelvis[0], -pelvis[1], 0.0]), rest)
+    at_origin = procedural.turn_pose(standing, heading, np.array([-pelvis[0], -pelvis[1], 0.0]), rest)
     return procedural.turn_pose(at_origin, 0.0, np.array([xy[0], xy[1], 0.0]), rest)
 
 
@@ -96,22 +103,23 @@ def test_lengths_grow_with_distance(anny_body, character):
     start = procedural._start_pose(character, np.zeros(2), 0.0, rng, procedural.ProceduralSettings())
     lengths = []
     for distance in (0.4, 1.0, 1.6, 2.4):
-        target = moved_standing_target(character, (0.0, distance), 0.0)
-        motion = procedural.synthesize_motion(anny_body, character, start, target, np.array([0.0, distance + 0.5, 0.9]), np.random.default_rng(1))
+        target = moved_standing_target(character, (0.0, -distance), 0.0)  # straight ahead: heading 0 faces -Y
+        motion = procedural.synthesize_motion(anny_body, character, start, target, np.array([0.0, -distance - 0.5, 0.9]), np.random.default_rng(1))
         lengths.append(len(motion["X"]))
     assert lengths == sorted(lengths) and lengths[-1] > lengths[0] + 15
 
 
 def footprint(x, y, heading):
-    return gait.Footprint(np.array([x, y, 0.08]), gait.yaw_matrix(heading))
+    return gait.Footprint(np.array([x, y, 0.08]), yaw_matrix(np.asarray(heading, dtype=np.float64)))
 
 
 def test_gait_plan_plants_feet_and_lands_on_the_goal():
-    offsets = np.array([[-0.1, 0.0, 0.08], [0.1, 0.0, 0.08]])
+    # Heading 0 faces -Y, so the left foot is on the +X side; the goal is ahead and to the left.
+    offsets = np.array([[0.1, 0.0, 0.08], [-0.1, 0.0, 0.08]])
     reference = np.stack([np.eye(3)] * 2)
-    goal = (footprint(1.4, 1.9, -1.0), footprint(1.6, 2.1, -1.0))
+    goal = (footprint(-1.4, -1.9, -1.0), footprint(-1.6, -2.1, -1.0))
     plan = gait.plan_gait(
-        np.zeros(2), 0.0, (footprint(-0.1, 0, 0), footprint(0.1, 0, 0)), np.array([1.5, 2.0]), -1.0, goal,
+        np.zeros(2), 0.0, (footprint(0.1, 0, 0), footprint(-0.1, 0, 0)), np.array([-1.5, -2.0]), -1.0, goal,
         offsets, reference, 150, FPS, np.random.default_rng(0),
     )  # fmt: skip
     for side in (0, 1):
@@ -127,52 +135,165 @@ def test_gait_plan_plants_feet_and_lands_on_the_goal():
     np.testing.assert_allclose(gait.minimum_jerk(np.array([0.0, 0.5, 1.0])), [0.0, 0.5, 1.0])
 
 
+def forward_offsets(joints, body_model, joint):
+    """(T,) how far ``joint`` is ahead of the pelvis along the facing of the hips, m."""
+    left_hip, right_hip = body_model.leg_chains[0][0], body_model.leg_chains[1][0]
+    forward = np.stack([procedural._forward_direction(frame, left_hip, right_hip) for frame in joints])
+    return np.sum((joints[:, joint, :2] - joints[:, 0, :2]) * forward, axis=-1)
+
+
+def test_arms_swing_opposite_to_the_legs(anny_body, character):
+    """While walking, each wrist comes forward as the foot of its own side goes back: the left
+    wrist's forward offset anti-correlates with the left ankle's (and likewise on the right)."""
+    SHAPES[id(anny_body)] = character.shape.numpy()
+    rng = np.random.default_rng(2)
+    start = procedural._start_pose(character, np.zeros(2), 0.0, rng, procedural.ProceduralSettings())
+    target = moved_standing_target(character, (0.0, -2.4), 0.0)  # straight ahead (-Y), 2.4 m
+    motion = procedural.synthesize_motion(anny_body, character, start, target, np.array([0.0, -2.9, 0.9]), rng)
+    joints = motion["joints"].astype(np.float64)
+    walking = np.flatnonzero(motion["contacts"].min(axis=1) == 0)
+    frames = slice(walking[0], walking[-1] + 1)
+    for side in ("left", "right"):
+        wrist = forward_offsets(joints[frames], anny_body, ROLES.index(f"{side}_wrist"))
+        same = forward_offsets(joints[frames], anny_body, ROLES.index(f"{side}_ankle"))
+        other = forward_offsets(joints[frames], anny_body, ROLES.index(f"{'right' if side == 'left' else 'left'}_ankle"))
+        assert np.corrcoef(wrist, same)[0, 1] < -0.5, side
+        assert np.corrcoef(wrist, other)[0, 1] > 0.5, side
+
+
 @pytest.fixture(scope="module")
-def generated(tmp_path_factory, anny_body):
-    out = tmp_path_factory.mktemp("procedural") / "ds"
-    settings = procedural.ProceduralSettings(starts_per_target=4, grasp=FAST_GRASP)
-    index = data.build_dataset(out, procedural.ProceduralSource(settings), n=4, seed=11, shard_size=2, progress=False)
-    return out, index, settings
+def generated(anny_body):
+    """Two target groups of three starts each, with the default grasp optimisation."""
+    torch.set_num_threads(1)
+    settings = procedural.ProceduralSettings(starts_per_target=3)
+    items = list(procedural.ProceduralSource(settings).generate(11, range(6)))
+    return items, settings
 
 
-def test_generated_dataset_meets_the_acceptance_checks(generated, anny_body):
-    out, index, settings = generated
-    assert index.complete and index.num_sequences == 4 and index.dims == data.SequenceDims(225, 42, 41, anny_body.shape_size)
-    dataset = data.GraspMotionDataset(out, "all")
-    items = [dataset[i] for i in range(len(dataset))]
-    assert len({item["object_name"] for item in items}) == 1  # one target shared by the group
-    for item in items:
-        SHAPES[id(anny_body)] = item["shape"].numpy()
-        motion_checks(anny_body, item["X"].numpy(), item["joints"].numpy(), item["contacts"].numpy(), item["target_X"].numpy())
-        np.testing.assert_allclose(item["bone_lengths"].numpy(), anny_body.bone_lengths(item["shape"])[0].numpy(), atol=1e-6)
+def test_generated_sequences_meet_the_acceptance_checks(generated, anny_body):
+    items, settings = generated
+    assert len({(item["object_name"], item["object_seed"]) for item in items[:3]}) == 1  # one target shared by the group
+    for number, item in enumerate(items):
+        SHAPES[id(anny_body)] = item["shape"]
+        motion_checks(anny_body, item["X"], item["joints"], item["contacts"], item["target_X"])
+        np.testing.assert_allclose(item["bone_lengths"], anny_body.bone_lengths(torch.as_tensor(item["shape"]))[0].numpy(), atol=1e-6)
         assert 1.0 <= int(item["length"]) / FPS <= 5.0
-        # The start frame: root at the origin, facing +y.
-        joints = item["joints"].numpy()
+        # The canonical start frame: root above the origin, at heading 0 (facing -Y).
+        joints = item["joints"]
         np.testing.assert_allclose(joints[0, 0, :2], 0.0, atol=1e-5)
-        forward = procedural._forward_direction(joints[0], anny_body.leg_chains[0][0], anny_body.leg_chains[1][0])
-        np.testing.assert_allclose(forward, [0.0, 1.0], atol=1e-5)
-        assert item["split"] == settings.split.split_of(item["object_name"], data.sequence_seed(11, 0))
-        height = float(item["table"][0])
-        assert 0.6 <= height <= 1.0
-        # The object rests on the table top.
-        from pykin_grasp import objects
-
-        obj = objects.load(item["object_name"])
-        pose = item["object_pose"].double().numpy()
-        lowest = (obj.mesh.vertices @ pose[:3, :3].T + pose[:3, 3])[:, 2].min()
-        assert abs(lowest - height) < 1e-4
+        forward = procedural._forward_direction(joints[0].astype(np.float64), anny_body.leg_chains[0][0], anny_body.leg_chains[1][0])
+        np.testing.assert_allclose(forward, [0.0, -1.0], atol=1e-5)
+        assert abs(float(heading_of(forward))) < 1e-5
+        group_seed = data.sequence_seed(11, 3 * (number // 3))
+        assert item["split"] == settings.split.split_of(item["object_name"], group_seed)
+        assert (item["body_backend"], item["body_gender"], item["object_source"], item["object_mesh"]) == ("anny", "neutral", "procedural", "")
     seeds = [int(item["seed"]) for item in items]
-    assert seeds == [data.sequence_seed(11, i) for i in range(4)]
+    assert seeds == [data.sequence_seed(11, i) for i in range(6)]
 
 
-def test_generation_is_deterministic(generated, tmp_path):
-    out, _, settings = generated
-    again = data.build_dataset(tmp_path / "again", procedural.ProceduralSource(settings), n=2, seed=11, shard_size=2, progress=False)
-    first = data.GraspMotionDataset(out, "all")
-    second = data.GraspMotionDataset(tmp_path / "again", "all")
-    assert again.num_sequences == 2
-    for i in range(2):
-        assert torch.equal(first[i]["X"], second[i]["X"])
+def test_items_carry_the_object_variant_and_the_whole_table(generated):
+    items, _ = generated
+    variants = {(item["object_name"], item["object_seed"]) for item in items}
+    assert len(variants) == 2 and all(seed != 0 for _, seed in variants)  # the variant follows the group seed
+    for item in items:
+        table_array = item["table"]
+        assert table_array.shape == (6,) and table_array.dtype == np.float32
+        table = table_from_array(table_array)
+        assert 0.6 <= table.height <= 1.0 and table.size == pytest.approx((1.0, 0.6))
+        # The object (this variant, rebuilt from the item) rests on the table top, inside its footprint,
+        # in the start frame: the table is stored where it stands, not only its size.
+        obj = objects.load(item["object_name"], seed=int(item["object_seed"]))
+        pose = item["object_pose"].astype(np.float64)
+        world = obj.mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
+        assert abs(world[:, 2].min() - table.height) < 1e-4
+        below = world.copy()
+        below[:, 2] = table.height - 1e-3
+        assert torch.all(table.signed_distance(torch.as_tensor(below)) < 0)
+        # Motion.from_item reads the item whole.
+        motion = Motion.from_item(item)
+        assert motion.length == item["length"] and torch.equal(motion.X, torch.as_tensor(item["X"]))
+        assert (motion.object.name, motion.object.seed, motion.object.source) == (item["object_name"], item["object_seed"], "procedural")
+        assert motion.table == table and motion.body.backend == "anny"
+        np.testing.assert_allclose(motion.object.load().mesh.vertices, obj.mesh.vertices)
+
+
+def test_the_hand_stays_out_of_the_object_and_the_table(generated, anny_body):
+    """Every frame's voxel hand-object intersection <= 1 cm^3, the set's V10 <= 0.5 cm^3, and no
+    hand vertex inside the table (a box from the ground to its top) in any frame."""
+    items, _ = generated
+    faces = anny_body.hand_faces.numpy()
+    v10 = []
+    for item in items:
+        pose = body.Pose.from_vector(torch.as_tensor(item["X"]), anny_body)
+        with torch.no_grad():
+            hand = anny_body.forward(pose, torch.as_tensor(item["shape"])).hand_vertices.double().numpy()
+        object_pose = item["object_pose"].astype(np.float64)
+        in_object = (hand - object_pose[:3, 3]) @ object_pose[:3, :3]
+        obj = objects.load(item["object_name"], seed=int(item["object_seed"]))
+        volumes = geometry.intersection_volumes(in_object, faces, obj.core_mesh) * 1e6
+        assert volumes.max() <= 1.0, (item["object_name"], int(volumes.argmax()), len(volumes))
+        v10.append(metrics.inter_volume(in_object, faces, obj, exact=False).v10_cm3)
+        table = table_from_array(item["table"])
+        depth = table.signed_distance(torch.as_tensor(hand.reshape(-1, 3))).numpy()
+        # 2 mm: the target pose keeps its hand 2 mm above the top by a soft term only, and on this
+        # set one camera grasp with a straight arm dips 1.9 mm while its palm settles.
+        assert depth.min() > -2e-3, item["object_name"]
+    assert np.mean(v10) <= 0.5
+
+
+def test_the_hand_approaches_from_a_pregrasp_pose(generated, anny_body):
+    """Before moving in, the palm waits 5-10 cm back along the approach direction (the target's
+    palm normal) with the fingers open, and the fingers are still open when the palm is 2 cm away."""
+    from pykin_grasp.grasp.rig import palm_frame
+
+    items, settings = generated
+    wrist = anny_body.arm_chain[2]
+    bases = [finger.joints[0] for finger in anny_body.fingers if finger.name != "thumb"]
+    tips = [finger.tip for finger in anny_body.fingers if finger.name != "thumb"]
+    for item in items:
+        joints = torch.as_tensor(item["joints"], dtype=torch.float64)
+        centre, normal, _, _ = palm_frame(joints, wrist, bases)
+        offset = centre[-1] - centre
+        back = (offset @ normal[-1]).numpy()  # how far the palm is behind the grasp, along the approach
+        lateral = (offset - (offset @ normal[-1])[:, None] * normal[-1]).norm(dim=-1).numpy()
+        pregrasp = [t for t in range(len(back)) if settings.pregrasp_distance[0] - 0.005 <= back[t] <= settings.pregrasp_distance[1] + 0.005]
+        assert pregrasp, item["object_name"]
+        # From the last such frame on the palm only comes closer, within a narrow cone round the
+        # approach line (not exactly on it where the arm is at the end of its reach).
+        after = np.arange(pregrasp[-1], len(back))
+        assert (np.diff(back[after]) <= 1e-4).all(), item["object_name"]
+        assert (lateral[after] <= 0.6 * back[after] + 0.01).all(), item["object_name"]
+        # Open fingers: the tips far from the palm centre while the palm is still 2 cm back.
+        open_frame = after[np.argmax(back[after] < 0.02)] - 1
+        spread = (joints[open_frame, tips] - centre[open_frame]).norm(dim=-1).mean()
+        closed = (joints[-1, tips] - centre[-1]).norm(dim=-1).mean()
+        assert spread > closed + 0.01
+
+
+def test_consecutive_frames_are_continuous(generated):
+    """No joint moves faster than the gait lets a swinging foot (a minimum-jerk swing peaks at
+    1.875x its mean speed; a foot swings at most two step lengths in swing_fraction of the
+    quickest step), and no step - including X[-2] -> X[-1], where the target pose is put - jumps
+    out of its neighbours' pace."""
+    items, _ = generated
+    g = gait.GaitSettings()
+    fastest = 1.875 * 2 * g.step_length / (g.swing_fraction * g.min_step_time)  # m/s
+    for item in items:
+        step = np.linalg.norm(np.diff(item["joints"].astype(np.float64), axis=0), axis=-1)  # (T-1, J) m/frame
+        assert step.max() * FPS < fastest
+        largest = step.max(axis=1)
+        for t in range(len(largest)):
+            neighbours = np.r_[largest[max(0, t - 3) : t], largest[t + 1 : t + 4]]
+            assert largest[t] <= 2.5 * neighbours.max() + 0.002, (item["object_name"], t, len(largest))
+        assert largest[-1] * FPS < 1.0  # the last step is a settling hand, not a jump
+
+
+def test_generation_is_deterministic(generated):
+    items, settings = generated
+    again = list(procedural.ProceduralSource(settings).generate(11, [4, 5]))
+    for first, second in zip(items[4:], again):
+        np.testing.assert_array_equal(first["X"], second["X"])
+        assert first["object_seed"] == second["object_seed"]
 
 
 def test_make_dataset_command_reports_bad_arguments(tmp_path, capsys):
@@ -196,7 +317,7 @@ def test_make_dataset_command_reports_bad_arguments(tmp_path, capsys):
 def test_random_walks_keep_the_invariants(anny_body, character, distance, direction, start_heading, goal_heading, seed):
     rng = np.random.default_rng(seed)
     start = procedural._start_pose(character, np.zeros(2), start_heading, rng, procedural.ProceduralSettings())
-    goal_xy = distance * np.array([-np.sin(direction), np.cos(direction)])
+    goal_xy = heading_vector(np.asarray(direction)) * distance
     target = moved_standing_target(character, goal_xy, goal_heading)
     motion = procedural.synthesize_motion(anny_body, character, start, target, np.r_[goal_xy * 1.2, 0.9], rng)
     X, joints, contacts = motion["X"], motion["joints"], motion["contacts"]

@@ -32,7 +32,7 @@ def minimum_jerk(s: np.ndarray | float) -> np.ndarray:
 
 def right_of(heading: np.ndarray | float) -> np.ndarray:
     """(..., 2) the horizontal unit vector to the right of a character of heading ψ (...,)."""
-    return heading_vector(np.asarray(heading, dtype=np.float64) - np.pi / 2)
+    return heading_vector(np.asarray(np.asarray(heading, dtype=np.float64) - np.pi / 2))
 
 
 @dataclass(frozen=True)

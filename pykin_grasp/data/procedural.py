@@ -240,17 +240,19 @@ def _hand_schedules(start: np.ndarray, curled: np.ndarray, progress: np.ndarray,
     The hand opens from ``start`` (H, 3, 3) by PREGRASP_AT and closes into ``curled`` (H, 3, 3)
     from CLOSE_FROM to 1, each joint by a curl about its own axis whose start is staggered along
     the finger. Open means the flat hand (the identity, the standing pose's hand, from which the
-    target's fingers are hinge curls); the thumb either opens too or is pre-shaped (already as in
-    the grasp, so it comes in with the palm). Of the closings, tip joints first (the hooked fingers
-    then wrap round), all joints at once, or base joints first. Which passes clear of the object
-    depends on its shape and the grasp, so the caller measures them; the first is the usual best.
+    target's fingers are hinge curls) or half or 80 % curled (a flat hand reaches below a low
+    object's grasp, into the table); the thumb either opens too or is pre-shaped (already as in the grasp,
+    so it comes in with the palm). Of the closings, tip joints first (the hooked fingers then wrap
+    round), all joints at once, or base joints first. Which passes clear of the object and the
+    table depends on their shapes and the grasp, so the caller measures them; the first is the
+    usual best.
     """
     segment = np.array([int(role[-1]) for role in roles])  # 1 base .. 3 tip
     thumb = np.array(["thumb" in role for role in roles])
     duration = 1 - CLOSE_FROM
     out = []
-    for preshaped in (True, False):
-        opened = np.broadcast_to(np.eye(3), curled.shape).copy()
+    for curl_share, preshaped in ((0.0, True), (0.0, False), (0.5, True), (0.5, False), (0.8, True), (0.8, False)):
+        opened = axis_angle_to_matrix(matrix_to_axis_angle(curled) * curl_share)
         if preshaped:
             opened[thumb] = curled[thumb]
         opening = slerp(start, opened, gait.minimum_jerk(progress / PREGRASP_AT))
@@ -444,26 +446,26 @@ def synthesize_motion(
 
     local = place_wrist(wrist_target)
 
-    def clearance(local_frames: np.ndarray, frames: np.ndarray) -> np.ndarray:
-        """(n,) how far (m) the hand of ``frames`` (n,) dips below the table top + TABLE_CLEARANCE
-        over its footprint, or, where it enters the object, below the object's top +
-        TABLE_CLEARANCE over the object's footprint (lifting it by as much takes it over the
-        object); 0 if clear."""
+    def clearance(local_frames: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For the hand of ``frames`` (n,): how far (m) it dips below the table top +
+        TABLE_CLEARANCE over its footprint; where it enters the object, how far it is below the
+        object's top + TABLE_CLEARANCE over the object's footprint (lifting it by as much takes
+        it over the object), else 0; and its voxel intersection volume with the object (m^3)."""
         _, _, vertices = character.forward(local_frames[frames], pelvis[frames], hand=True)
-        dip = np.zeros(len(frames))
+        table_dip, object_dip, volume = np.zeros(len(frames)), np.zeros(len(frames)), np.zeros(len(frames))
         if table is not None:
             from_centre = (vertices[..., :2] - np.asarray(table.center)) @ yaw_matrix(np.asarray(float(table.yaw)))[:2, :2]
             over = np.all(np.abs(from_centre) <= np.asarray(table.size) / 2 + TABLE_CLEARANCE, axis=-1)
-            dip = np.where(over, table.height + TABLE_CLEARANCE - vertices[..., 2], 0.0).max(axis=-1).clip(min=0.0)
+            table_dip = np.where(over, table.height + TABLE_CLEARANCE - vertices[..., 2], 0.0).max(axis=-1).clip(min=0.0)
         if grasped is not None:
             obj, object_pose = grasped
             in_object = (vertices - object_pose[:3, 3]) @ object_pose[:3, :3]
-            inside = geometry.intersection_volumes(in_object, hand_faces, obj.core_mesh) > 0
+            volume = geometry.intersection_volumes(in_object, hand_faces, obj.core_mesh)
             low, high = obj.mesh.bounds
-            for k in np.flatnonzero(inside):
+            for k in np.flatnonzero(volume > 0):
                 over = np.all((in_object[k, :, :2] >= low[:2] - TABLE_CLEARANCE) & (in_object[k, :, :2] <= high[:2] + TABLE_CLEARANCE), axis=-1)
-                dip[k] = max(dip[k], high[2] + TABLE_CLEARANCE - float(in_object[k, over, 2].min()), TABLE_CLEARANCE)
-        return dip
+                object_dip[k] = max(high[2] + TABLE_CLEARANCE - float(in_object[k, over, 2].min()), TABLE_CLEARANCE)
+        return table_dip, object_dip, volume
 
     hand_faces = np.asarray(body_model.hand_faces.cpu().numpy(), dtype=np.int64)
     # The walk's last steps come close to the table, so the swinging hand is checked too.
@@ -476,7 +478,8 @@ def synthesize_motion(
         if table is None and grasped is None or len(carrying) == 0:
             break
         dip = np.zeros(T)
-        dip[carrying] = clearance(local, carrying)
+        table_dip, object_dip, _ = clearance(local, carrying)
+        dip[carrying] = np.maximum(table_dip, object_dip)
         if not dip.any():
             break
         dip = np.max(np.stack([np.pad(dip, 4, mode="edge")[k : k + T] for k in range(9)]), axis=0)
@@ -506,14 +509,17 @@ def synthesize_motion(
     # clearest. (The fingers move nothing else, so the rest of the motion stays as it is.)
     final_frames = np.flatnonzero(progress >= PREGRASP_AT)
     if (table is not None or grasped is not None) and len(final_frames):
-        dips = []
+        scores = []
         for schedule in hand_schedules:
             trial = local.copy()
             trial[:, hand] = schedule
-            dips.append(float(clearance(trial, final_frames).max()))
-            if dips[-1] == 0.0:
+            table_dip, _, volume = clearance(trial, final_frames)
+            # cm^3 inside the object, plus 1 per mm below the table top (without the margin).
+            below = max(0.0, float(table_dip.max()) - TABLE_CLEARANCE)
+            scores.append(float(volume.max()) * 1e6 + 1000.0 * below)
+            if below == 0.0 and volume.max() <= volume[-1]:  # no worse than the target itself
                 break
-        local[:, hand] = hand_schedules[int(np.argmin(dips))]
+        local[:, hand] = hand_schedules[min(range(len(scores)), key=scores.__getitem__)]
 
     # 7. The pose vectors; the last frame is the target exactly. The joints are the body model's
     # own forward of the stored float32 X.
