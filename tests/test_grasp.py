@@ -34,7 +34,9 @@ def results(anny_body):
     torch.set_num_threads(1)
     out = {}
     for name, object_seed, direction, height, yaw in CASES:
-        scene = objects.place_on_table(objects.load(name, seed=object_seed), distance=1.0, direction=direction, height=height, yaw=yaw)
+        # yaw + pi: the cases were chosen when the character faced +Y; with the -Y facing the same
+        # object turn relative to the character is the listed yaw plus a half turn.
+        scene = objects.place_on_table(objects.load(name, seed=object_seed), distance=1.0, direction=direction, height=height, yaw=yaw + np.pi)
         out[name] = (scene, grasp.target_pose(anny_body, scene, seed=0))
     return out
 
@@ -166,3 +168,12 @@ def test_another_body_shape_grasps_too(anny_body):
     assert target.report.reached
     again = anny_body.forward(target.pose, shape)
     torch.testing.assert_close(again.hand_vertices, target.hand_vertices)
+
+
+def test_reached_fails_an_unmeasured_exact_volume():
+    """A NaN exact volume (the posed hand not a manifold3d manifold) must not pass as reached."""
+    from pykin_grasp.grasp.target import grasp_reached
+
+    assert grasp_reached(4, 0.2, 0.05)
+    assert not grasp_reached(4, float("nan"), 0.05)
+    assert not grasp_reached(4, 1.5, 0.05) and not grasp_reached(2, 0.2, 0.05) and not grasp_reached(4, 0.2, 0.0)

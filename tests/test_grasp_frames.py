@@ -39,7 +39,8 @@ def test_side_frames_face_the_characters_right_and_front_thumb_up():
     horizontal = frames.normals[side, :2]
     # between the object's right side and its front, as the character sees it; never its left
     assert np.all(horizontal @ right > 0.0)
-    assert np.all(horizontal @ to_character > -0.2)
+    # side frames score normal . unit(right + 0.6 to_character) > 0.7: at most asin(...) behind the side
+    assert np.all(horizontal @ to_character > np.sin(np.arctan(0.6) - np.arccos(0.7)) - 1e-6)
     assert np.all(frames.thumbs[side, 2] > 0.9)
 
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 import trimesh
 
-from pykin_grasp import objects
+from pykin_grasp import objects, rotations
 
 NAMES = objects.names()
 
@@ -170,7 +170,7 @@ def test_place_on_table_rests_the_object_on_the_top_at_the_asked_spot(seed):
     assert world.bounds[0][2] == pytest.approx(height, abs=1e-9)
     centre = scene.object_center()
     assert np.hypot(*centre[:2]) == pytest.approx(distance, abs=1e-9)
-    np.testing.assert_allclose(centre[:2] / distance, objects.heading_vector(direction), atol=1e-9)
+    np.testing.assert_allclose(centre[:2] / distance, rotations.heading_vector(np.asarray(direction)), atol=1e-9)
     # the whole footprint is on the table top: the table's signed distance just below is negative
     below = world.vertices.copy()
     below[:, 2] = height - 1e-3
@@ -179,6 +179,22 @@ def test_place_on_table_rests_the_object_on_the_top_at_the_asked_spot(seed):
     # the near edge is between the character and the object
     origin_sdf = scene.table.signed_distance(torch.tensor([[0.0, 0.0, height / 2]], dtype=torch.float64))
     assert origin_sdf.item() > 0.2
+
+
+def test_place_on_table_directions_are_measured_from_the_characters_facing(anny_body):
+    """The character stands above the origin at heading 0, facing -Y like the body model at rest:
+    direction 0 puts the object in front of it, +pi/2 on its left (its left hip's side), -pi/2 on
+    its right, pi behind it."""
+    joints = anny_body.forward(anny_body.standing_pose()).joints.double().numpy()
+    (left_hip, *_), (right_hip, *_) = anny_body.leg_chains
+    left = joints[left_hip, :2] - joints[right_hip, :2]
+    forward = np.array([left[1], -left[0]])  # the left direction turned clockwise by 90 degrees
+    np.testing.assert_allclose(forward / np.linalg.norm(forward), [0.0, -1.0], atol=1e-3)
+    mug = objects.load("mug")
+    for direction, side in ((0.0, forward), (np.pi / 2, left), (-np.pi / 2, -left), (np.pi, -forward)):
+        centre = objects.place_on_table(mug, distance=1.0, direction=direction, height=0.8, yaw=0.0).object_center()[:2]
+        assert centre @ side / np.linalg.norm(side) > 0.99
+    assert rotations.heading_of(np.array([1.0, 0.0])) == pytest.approx(np.pi / 2)  # +X is heading pi/2
 
 
 def test_table_signed_distance_matches_python_fcl():
