@@ -52,8 +52,46 @@ def last_frame_penetration(body_model, item: dict) -> tuple[float, float]:
         hand = body_model.forward(pose, torch.as_tensor(item["shape"])).hand_vertices.double().numpy()
     object_pose = item["object_pose"].astype(np.float64)
     hand_in_object = (hand - object_pose[:3, 3]) @ object_pose[:3, :3]
-    volume = metrics.inter_volume(hand_in_object, body_model.hand_faces.numpy(), objects.load(item["object_name"]))
+    volume = metrics.inter_volume(hand_in_object, body_model.hand_faces.numpy(), objects.load(item["object_name"], seed=int(item["object_seed"])))
     return volume.v1_cm3, volume.exact_v1_cm3
+
+
+def reach_quality(body_model, items: list[dict]) -> dict[str, float]:
+    """What the issue's acceptance asks of the data, measured on ``items``: the largest per-frame
+    voxel hand-object intersection (cm^3), the set's V10 (mean over sequences, cm^3), how far the
+    hand dips below the table top (mm, < 0 = above), and the arm-swing phase: the correlation of
+    the left wrist's forward offset with the left ankle's over the walking frames (< 0: opposite)."""
+    from pykin_grasp import body, geometry, metrics, objects
+    from pykin_grasp.body.model import ROLES
+    from pykin_grasp.motion import table_from_array
+
+    faces = body_model.hand_faces.numpy()
+    left_hip, right_hip = body_model.leg_chains[0][0], body_model.leg_chains[1][0]
+    worst, v10, dip, wrists, ankles = 0.0, [], -np.inf, [], []
+    for item in items:
+        pose = body.Pose.from_vector(torch.as_tensor(item["X"], dtype=torch.float32), body_model)
+        with torch.no_grad():
+            hand = body_model.forward(pose, torch.as_tensor(item["shape"])).hand_vertices.double().numpy()
+        object_pose = item["object_pose"].astype(np.float64)
+        in_object = (hand - object_pose[:3, 3]) @ object_pose[:3, :3]
+        obj = objects.load(item["object_name"], seed=int(item["object_seed"]))
+        worst = max(worst, float(geometry.intersection_volumes(in_object, faces, obj.core_mesh).max() * 1e6))
+        v10.append(metrics.inter_volume(in_object, faces, obj, exact=False).v10_cm3)
+        table = table_from_array(item["table"])
+        if table is not None:
+            dip = max(dip, -float(table.signed_distance(torch.as_tensor(hand.reshape(-1, 3))).min()) * 1000)
+        joints = item["joints"].astype(np.float64)
+        walking = np.flatnonzero(item["contacts"].min(axis=1) == 0)
+        if len(walking) > 10:
+            frames = joints[walking[0] : walking[-1] + 1]
+            across = frames[:, left_hip] - frames[:, right_hip]
+            forward = np.cross(across, [0.0, 0.0, 1.0])[:, :2]
+            forward /= np.linalg.norm(forward, axis=-1, keepdims=True)
+            for out, joint in ((wrists, ROLES.index("left_wrist")), (ankles, ROLES.index("left_ankle"))):
+                offset = np.sum((frames[:, joint, :2] - frames[:, 0, :2]) * forward, axis=-1)
+                out.append(offset - offset.mean())
+    swing = float(np.corrcoef(np.concatenate(wrists), np.concatenate(ankles))[0, 1]) if wrists else float("nan")
+    return {"max_frame_voxel_cm3": worst, "v10_cm3": float(np.mean(v10)), "table_dip_mm": dip, "arm_swing_correlation": swing}
 
 
 def storage_benchmark(count: int) -> None:
@@ -139,7 +177,7 @@ def main() -> None:
     wall = time.perf_counter()
     for g in range(args.groups):
         t0 = time.perf_counter()
-        group = procedural.make_grasp_scene(body_model, sequence_seed(args.seed, g * args.starts), settings)
+        group = procedural.make_target_group(body_model, sequence_seed(args.seed, g * args.starts), settings)
         group_s.append(time.perf_counter() - t0)
         reached += bool(group.target.report.reached)
         for k in range(args.starts):
@@ -185,6 +223,12 @@ def main() -> None:
         print(f"{name:<20}{mean['skating_cm_s']:>14.2f}{mean['skating_ratio']:>13.3f}{mean['foot_penetration_cm']:>14.2f}")
     voxel, exact = np.array(penetration, dtype=float).T
     print(f"last-frame hand-object penetration (= the target pose's): V1 voxel median {np.median(voxel):.2f} cm^3 (max {voxel.max():.2f}), exact median {np.nanmedian(exact):.2f} cm^3")
+    quality = reach_quality(body_model, items)
+    print(
+        f"every frame: hand-object voxel volume max {quality['max_frame_voxel_cm3']:.2f} cm^3 (<= 1.0), "
+        f"V10 {quality['v10_cm3']:.2f} cm^3 (<= 0.5), hand below the table top at most {quality['table_dip_mm']:.1f} mm (< 0: above); "
+        f"arm swing: left wrist vs left ankle forward offset correlation {quality['arm_swing_correlation']:+.2f} (< 0: opposite)"
+    )
 
 
 if __name__ == "__main__":
