@@ -156,6 +156,7 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=8, help="sequences per target pose (default 8)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--storage", type=int, default=5000, help="sequences in the storage benchmark (0 = skip)")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (default 0: one per core; 1 on a shared, loaded machine)")
     args = parser.parse_args()
     if args.storage:
         storage_benchmark(args.storage)
@@ -166,11 +167,11 @@ def main() -> None:
     from pykin_grasp.data.storage import sequence_seed
     from pykin_grasp.metrics.harness import interpolate_poses
 
-    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
     settings = procedural.ProceduralSettings(starts_per_target=args.starts)
     started = time.perf_counter()
     body_model = procedural.load_body_model(settings)
-    print(f"machine: {machine()}")
+    print(f"machine: {machine()}, {torch.get_num_threads()} torch threads, load average {os.getloadavg()[0]:.1f} at the start")
     print(f"body model {settings.body} loaded in {time.perf_counter() - started:.1f} s (once per process, not counted)")
 
     group_s, sequence_s, interp_s, items, reached = [], [], [], [], 0

@@ -24,6 +24,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any, Iterator, Sequence
 
+import itertools
+
 import numpy as np
 import torch
 
@@ -233,7 +235,7 @@ class MotionPlan:
     reach_time: float
 
 
-def _hand_schedules(start: np.ndarray, curled: np.ndarray, progress: np.ndarray, roles: Sequence[str]) -> list[np.ndarray]:
+def _hand_schedules(start: np.ndarray, curled: np.ndarray, progress: np.ndarray, roles: Sequence[str]) -> Iterator[np.ndarray]:
     """Ways for the right hand to open and close over the reach, each (T, H, 3, 3) local
     rotations of the H hand joints (``roles``, e.g. "right_index2") over the reach progress (T,).
 
@@ -245,12 +247,11 @@ def _hand_schedules(start: np.ndarray, curled: np.ndarray, progress: np.ndarray,
     so it comes in with the palm). Of the closings, tip joints first (the hooked fingers then wrap
     round), all joints at once, or base joints first. Which passes clear of the object and the
     table depends on their shapes and the grasp, so the caller measures them; the first is the
-    usual best.
+    usual best. Made one at a time, as the caller asks for them.
     """
     segment = np.array([int(role[-1]) for role in roles])  # 1 base .. 3 tip
     thumb = np.array(["thumb" in role for role in roles])
     duration = 1 - CLOSE_FROM
-    out = []
     for curl_share, preshaped in ((0.0, True), (0.0, False), (0.5, True), (0.5, False), (0.8, True), (0.8, False)):
         opened = axis_angle_to_matrix(matrix_to_axis_angle(curled) * curl_share)
         if preshaped:
@@ -260,8 +261,7 @@ def _hand_schedules(start: np.ndarray, curled: np.ndarray, progress: np.ndarray,
         for order in (3 - segment, np.ones_like(segment), segment - 1):
             weight = gait.minimum_jerk((progress[:, None] - CLOSE_FROM - 0.25 * duration * order) / (0.5 * duration))
             closing = opened @ axis_angle_to_matrix(curl * weight[..., None])
-            out.append(np.where((progress < CLOSE_FROM)[:, None, None, None], opening, closing))
-    return out
+            yield np.where((progress < CLOSE_FROM)[:, None, None, None], opening, closing)
 
 
 def synthesize_motion(
@@ -345,7 +345,8 @@ def synthesize_motion(
     # is chosen in step 6).
     hand = np.arange(1 + skeleton.body_count, skeleton.rotation_count)
     hand_schedules = _hand_schedules(rot0[hand], rot1[hand], progress, ROLES[1 + skeleton.body_count : skeleton.rotation_count])
-    local[:, hand] = hand_schedules[0]
+    first_schedule = next(hand_schedules)
+    local[:, hand] = first_schedule
     # The root: the planned heading, the pelvis tilt of start and target blended.
     tilt0 = yaw_matrix(np.asarray(-heading0)) @ rot0[0]
     tilt1 = yaw_matrix(np.asarray(-heading1)) @ rot1[0]
@@ -460,8 +461,11 @@ def synthesize_motion(
         if grasped is not None:
             obj, object_pose = grasped
             in_object = (vertices - object_pose[:3, 3]) @ object_pose[:3, :3]
-            volume = geometry.intersection_volumes(in_object, hand_faces, obj.core_mesh)
             low, high = obj.mesh.bounds
+            # Only frames whose hand box overlaps the object's box can intersect it.
+            near = np.all((in_object.min(axis=1) <= high) & (in_object.max(axis=1) >= low), axis=-1)
+            if near.any():
+                volume[near] = geometry.intersection_volumes(np.ascontiguousarray(in_object[near]), hand_faces, obj.core_mesh)
             for k in np.flatnonzero(volume > 0):
                 over = np.all((in_object[k, :, :2] >= low[:2] - TABLE_CLEARANCE) & (in_object[k, :, :2] <= high[:2] + TABLE_CLEARANCE), axis=-1)
                 object_dip[k] = max(high[2] + TABLE_CLEARANCE - float(in_object[k, over, 2].min()), TABLE_CLEARANCE)
@@ -509,8 +513,9 @@ def synthesize_motion(
     # clearest. (The fingers move nothing else, so the rest of the motion stays as it is.)
     final_frames = np.flatnonzero(progress >= PREGRASP_AT)
     if (table is not None or grasped is not None) and len(final_frames):
-        scores = []
-        for schedule in hand_schedules:
+        scores, tried = [], []
+        for schedule in itertools.chain([first_schedule], hand_schedules):
+            tried.append(schedule)
             trial = local.copy()
             trial[:, hand] = schedule
             table_dip, _, volume = clearance(trial, final_frames)
@@ -519,7 +524,7 @@ def synthesize_motion(
             scores.append(float(volume.max()) * 1e6 + 1000.0 * below)
             if below == 0.0 and volume.max() <= volume[-1]:  # no worse than the target itself
                 break
-        local[:, hand] = hand_schedules[min(range(len(scores)), key=scores.__getitem__)]
+        local[:, hand] = tried[min(range(len(scores)), key=scores.__getitem__)]
 
     # 7. The pose vectors; the last frame is the target exactly. The joints are the body model's
     # own forward of the stored float32 X.
