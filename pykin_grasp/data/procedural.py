@@ -56,6 +56,8 @@ ARRIVE_AT = 0.82
 CLOSE_FROM = 0.75
 # The hand passes over the table top at least this high (m), and that far beyond its footprint.
 TABLE_CLEARANCE = 0.015
+# Farther than this from the wrist (m), no vertex of the hand can be.
+HAND_REACH = 0.3
 # Held-out objects of the procedural library, mirroring GOAL's GRAB split.
 PROCEDURAL_SPLIT = SplitRule(test_objects=("camera", "binoculars"), val_objects=("toothpaste",), val_fraction=0.05, test_fraction=0.05)
 
@@ -481,9 +483,21 @@ def synthesize_motion(
         # moves in it is the target's hand moved back along its approach, as clear as the target.
         if table is None and grasped is None or len(carrying) == 0:
             break
+        # Only a hand whose wrist is within a hand's length of the table or the object can touch it.
+        wrist_now = wrist_target[carrying] + lift[carrying, None] * np.array([0.0, 0.0, 1.0])
+        near = np.zeros(len(carrying), dtype=bool)
+        if table is not None:
+            near |= table.signed_distance(torch.as_tensor(wrist_now)).numpy() < HAND_REACH
+        if grasped is not None:
+            in_object = (wrist_now - grasped[1][:3, 3]) @ grasped[1][:3, :3]
+            low, high = grasped[0].mesh.bounds
+            near |= np.linalg.norm(np.maximum(low - in_object, 0.0) + np.maximum(in_object - high, 0.0), axis=-1) < HAND_REACH
+        checked = carrying[near]
+        if len(checked) == 0:
+            break
         dip = np.zeros(T)
-        table_dip, object_dip, _ = clearance(local, carrying)
-        dip[carrying] = np.maximum(table_dip, object_dip)
+        table_dip, object_dip, _ = clearance(local, checked)
+        dip[checked] = np.maximum(table_dip, object_dip)
         if not dip.any():
             break
         dip = np.max(np.stack([np.pad(dip, 4, mode="edge")[k : k + T] for k in range(9)]), axis=0)
@@ -702,14 +716,15 @@ def make_sequence(body_model, group: TargetGroup, seed: int, settings: Procedura
     side = float(heading_of(stand_xy - object_xy))
     # Draw starts around the object on the stance side; keep the first whose straight walk to
     # the stance point stays clear of the table by a body's half width and a hanging hand
-    # (0.35 m), up to the last 0.3 m, where the stance itself is closer to the table.
+    # (0.35 m), up to the last 0.3 m before the stance, which is itself closer to the table.
     count = 64
     distance = rng.uniform(*settings.start_distance, count)
     direction = side + rng.uniform(-np.radians(100), np.radians(100), count)
     candidates = object_xy + distance[:, None] * heading_vector(direction)
     along = np.linspace(0, 1, 24)[None, :, None]
     paths = candidates[:, None] + along * (stand_xy - candidates)[:, None]
-    near_stance = np.linalg.norm(paths - stand_xy, axis=-1) < 0.3
+    # (The start itself is never exempt: its hands hang where it stands.)
+    near_stance = (np.linalg.norm(paths - stand_xy, axis=-1) < 0.3) & (along[..., 0] > 0)
     crossing = (_inside_table(paths.reshape(-1, 2), scene.table, 0.35).reshape(count, -1) & ~near_stance).any(axis=1)
     if (~crossing).any():
         start_xy = candidates[int(np.argmax(~crossing))]
