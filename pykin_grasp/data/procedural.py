@@ -536,7 +536,9 @@ def synthesize_motion(
             # cm^3 inside the object, plus 1 per mm below the table top (without the margin).
             below = max(0.0, float(table_dip.max()) - TABLE_CLEARANCE)
             scores.append(float(volume.max()) * 1e6 + 1000.0 * below)
-            if below == 0.0 and volume.max() <= volume[-1]:  # no worse than the target itself
+            # Good enough: clear of the table, and at most two 5 mm voxels (0.25 cm^3) more inside
+            # the object than the target pose itself.
+            if below == 0.0 and volume.max() <= volume[-1] + 0.25e-6:
                 break
         local[:, hand] = tried[min(range(len(scores)), key=scores.__getitem__)]
 
