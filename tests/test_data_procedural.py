@@ -296,6 +296,22 @@ def test_generation_is_deterministic(generated):
         assert first["object_seed"] == second["object_seed"]
 
 
+def test_sequences_round_trip_through_the_dataset(tmp_path, anny_body):
+    """Written by build_dataset (format v2) and read back, an item is what the generator made."""
+    settings = procedural.ProceduralSettings(starts_per_target=2, grasp=FAST_GRASP)
+    index = data.build_dataset(tmp_path / "ds", procedural.ProceduralSource(settings), n=2, seed=5, shard_size=2, progress=False)
+    assert index.complete and index.num_sequences == 2
+    made = list(procedural.ProceduralSource(settings).generate(5, range(2)))
+    dataset = data.GraspMotionDataset(tmp_path / "ds", "all")
+    for i, item in enumerate(made):
+        read = dataset[i]
+        np.testing.assert_array_equal(read["X"].numpy(), item["X"])
+        np.testing.assert_array_equal(read["table"].numpy(), item["table"])
+        assert int(read["object_seed"]) == item["object_seed"]
+        motion = Motion.from_item(read)
+        assert motion.object.seed == item["object_seed"] and motion.table == table_from_array(item["table"])
+
+
 def test_make_dataset_command_reports_bad_arguments(tmp_path, capsys):
     from pykin_grasp import cli
 
