@@ -23,14 +23,14 @@ FINGERS = ("thumb", "index", "middle", "ring", "pinky")
 @pytest.fixture(scope="module")
 def grasp(anny_body):
     settings = procedural.ProceduralSettings(objects=("mug",), grasp=())
-    group = procedural.make_grasp_scene(anny_body, 4, settings)
+    group = procedural.make_target_group(anny_body, 4, settings)
     sequence = procedural.make_sequence(anny_body, group, 5, settings)
     motion = Motion(
         X=sequence["X"],
         joints=sequence["joints"],
         contacts=sequence["contacts"],
         body=BodyRef("anny", sequence["shape"]),
-        object=ObjectRef(group.object_name, seed=0, pose=sequence["object_pose"].astype(np.float64)),
+        object=ObjectRef(group.object_name, seed=group.object_seed, pose=sequence["object_pose"].astype(np.float64)),
     )
     return motion, motion.object.load()
 
