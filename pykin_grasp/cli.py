@@ -51,6 +51,11 @@ from pykin_grasp.data import command as _make_dataset_command  # noqa: E402
 
 register("make-dataset", _make_dataset_command.HELP, _make_dataset_command.add_arguments, _make_dataset_command.run)
 
+# train: the in-betweening transformer (pykin_grasp/model/command.py).
+from pykin_grasp.model import command as _train_command  # noqa: E402
+
+register("train", _train_command.HELP, _train_command.add_arguments, _train_command.run)
+
 # demo: the main job end to end on the default body model and data (pykin_grasp/demo.py).
 from pykin_grasp import demo as _demo_command  # noqa: E402
 

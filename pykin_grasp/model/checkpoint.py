@@ -1,0 +1,231 @@
+"""Checkpoints of the in-betweening network: ``safetensors`` weights with JSON metadata.
+
+A checkpoint is one ``.safetensors`` file: the network's tensors (weights and normalisation
+buffers) and, under the metadata key ``pykin_grasp``, a JSON object with the magic string, the
+checkpoint format version, the model config, the body model it was trained for (backend, joint
+names, D / J / K / S dims), the package and dataset format versions and the training record (the
+exact train and make-dataset commands, the seed, the data index hash, the step). Files are
+written atomically (a temporary file in the same folder, then ``os.replace``). Loading checks all
+of it and never unpickles anything.
+
+The training state beside it (``train_state.safetensors``: Adam's moments, the step, the RNG
+state) uses the same format, so ``--resume`` continues exactly.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import torch
+
+__all__ = [
+    "CHECKPOINT_FORMAT_VERSION",
+    "CheckpointError",
+    "Checkpoint",
+    "BodySignature",
+    "save_tensors",
+    "read_tensors",
+    "save_checkpoint",
+    "load_checkpoint",
+    "index_hash",
+]
+
+CHECKPOINT_FORMAT_VERSION = 1
+_MAGIC = "pykin-grasp in-betweener"
+_STATE_MAGIC = "pykin-grasp training state"
+_KEY = "pykin_grasp"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: missing, corrupt, or made for another body model / dims."""
+
+
+@dataclass(frozen=True)
+class BodySignature:
+    """What a checkpoint's body model must match.
+
+    backend: "anny" / "smplx"; joint_names: the J joint names in order; pose_dim: D;
+    num_joints: J; num_bones: K; shape_dim: S; body_counts: (Jb, Jh).
+    """
+
+    backend: str
+    joint_names: tuple[str, ...]
+    pose_dim: int
+    num_joints: int
+    num_bones: int
+    shape_dim: int
+    body_counts: tuple[int, int]
+
+    @classmethod
+    def of(cls, body_model) -> "BodySignature":
+        Jb, Jh = len(body_model.body_joints) - 1, len(body_model.hand_joints)
+        J = len(body_model.joint_names)
+        return cls(
+            backend=body_model.backend,
+            joint_names=tuple(body_model.joint_names),
+            pose_dim=9 + 6 * (Jb + Jh),
+            num_joints=J,
+            num_bones=J - 1,
+            shape_dim=int(body_model.shape_size),
+            body_counts=(Jb, Jh),
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "backend": self.backend,
+            "joint_names": list(self.joint_names),
+            "pose_dim": self.pose_dim,
+            "num_joints": self.num_joints,
+            "num_bones": self.num_bones,
+            "shape_dim": self.shape_dim,
+            "body_counts": list(self.body_counts),
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> "BodySignature":
+        try:
+            return cls(
+                backend=str(data["backend"]),
+                joint_names=tuple(str(name) for name in data["joint_names"]),
+                pose_dim=int(data["pose_dim"]),
+                num_joints=int(data["num_joints"]),
+                num_bones=int(data["num_bones"]),
+                shape_dim=int(data["shape_dim"]),
+                body_counts=(int(data["body_counts"][0]), int(data["body_counts"][1])),
+            )
+        except (KeyError, TypeError, ValueError, IndexError) as error:
+            raise CheckpointError(f"the checkpoint's body record is incomplete ({error!r}): {dict(data)!r}") from error
+
+    def mismatch(self, other: "BodySignature") -> str | None:
+        """A sentence naming the first difference from ``other``, or None when they match."""
+        if self.backend != other.backend:
+            return f"it was trained for the {self.backend!r} body model, not {other.backend!r}"
+        for name in ("pose_dim", "num_joints", "num_bones", "shape_dim", "body_counts"):
+            if getattr(self, name) != getattr(other, name):
+                return f"its {name} is {getattr(self, name)}, the body model's is {getattr(other, name)}"
+        if self.joint_names != other.joint_names:
+            first = next(i for i, (a, b) in enumerate(zip(self.joint_names, other.joint_names)) if a != b)
+            return f"its joint {first} is {self.joint_names[first]!r}, the body model's is {other.joint_names[first]!r}"
+        return None
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """A loaded checkpoint: ``tensors`` (name -> tensor) and its ``metadata`` (the JSON object)."""
+
+    tensors: dict[str, torch.Tensor]
+    metadata: dict[str, Any]
+
+    @property
+    def body(self) -> BodySignature:
+        return BodySignature.from_json(self.metadata["body"])
+
+
+def _atomic_write(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(handle)
+    try:
+        write(temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        if os.path.exists(temporary):
+            os.unlink(temporary)
+        raise
+
+
+def save_tensors(path: str | os.PathLike, tensors: Mapping[str, torch.Tensor], metadata: Mapping[str, Any], magic: str = _MAGIC) -> None:
+    """Write ``tensors`` with JSON ``metadata`` to a safetensors file, atomically."""
+    from safetensors.torch import save_file
+
+    record = {"magic": magic, "format_version": CHECKPOINT_FORMAT_VERSION, **metadata}
+    text = json.dumps(record, sort_keys=True)
+    # safetensors refuses shared or non-contiguous storage: store independent copies.
+    state = {name: tensor.detach().cpu().contiguous().clone() for name, tensor in tensors.items()}
+    _atomic_write(Path(path), lambda temporary: save_file(state, temporary, metadata={_KEY: text}))
+
+
+def read_tensors(path: str | os.PathLike, magic: str = _MAGIC) -> Checkpoint:
+    """Read a file written by :func:`save_tensors`, checking its magic and format version.
+
+    Raises:
+        CheckpointError: missing file, not a safetensors file, no or bad metadata, wrong kind.
+    """
+    from safetensors import SafetensorError, safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            metadata = handle.metadata() or {}
+            tensors = {name: handle.get_tensor(name) for name in handle.keys()}
+    except (SafetensorError, OSError, RuntimeError, ValueError, OverflowError) as error:
+        raise CheckpointError(f"{path} is not a readable safetensors checkpoint (corrupt or truncated?): {error}") from error
+    if _KEY not in metadata:
+        raise CheckpointError(f"{path} has no {_KEY!r} metadata: it was not written by pykin-grasp")
+    try:
+        record = json.loads(metadata[_KEY])
+    except json.JSONDecodeError as error:
+        raise CheckpointError(f"{path}: its metadata is not valid JSON ({error})") from error
+    if not isinstance(record, dict) or record.get("magic") != magic:
+        raise CheckpointError(f"{path} is not a {magic!r} file (its magic is {record.get('magic') if isinstance(record, dict) else None!r})")
+    if record.get("format_version") != CHECKPOINT_FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path} has checkpoint format version {record.get('format_version')!r}; this package reads version {CHECKPOINT_FORMAT_VERSION}"
+        )
+    return Checkpoint(tensors=tensors, metadata=record)
+
+
+def save_checkpoint(path: str | os.PathLike, state_dict: Mapping[str, torch.Tensor], *, config: Mapping[str, Any], body: BodySignature, training: Mapping[str, Any]) -> None:
+    """Write a model checkpoint (see the module docstring)."""
+    from pykin_grasp import __version__
+    from pykin_grasp.data.storage import FORMAT_VERSION as DATA_FORMAT_VERSION
+
+    save_tensors(
+        path,
+        state_dict,
+        {
+            "config": dict(config),
+            "body": body.to_json(),
+            "package_version": __version__,
+            "data_format_version": DATA_FORMAT_VERSION,
+            "training": dict(training),
+        },
+    )
+
+
+def load_checkpoint(path: str | os.PathLike, body=None) -> Checkpoint:
+    """Read and check a model checkpoint.
+
+    Args:
+        path: the ``.safetensors`` file.
+        body: a ``BodySignature`` or body model it must match, or None (no body check).
+    Raises:
+        CheckpointError naming what is wrong: missing, corrupt, incomplete metadata, or made
+        for another body model / other dims.
+    """
+    checkpoint = read_tensors(path)
+    for key in ("config", "body", "package_version", "training"):
+        if key not in checkpoint.metadata:
+            raise CheckpointError(f"{path}: its metadata lacks {key!r}")
+    signature = checkpoint.body
+    if body is not None:
+        expected = body if isinstance(body, BodySignature) else BodySignature.of(body)
+        problem = signature.mismatch(expected)
+        if problem is not None:
+            raise CheckpointError(f"{path} does not fit this body model: {problem}")
+    return checkpoint
+
+
+def index_hash(dataset_dir: str | os.PathLike) -> str:
+    """sha256 of a dataset's ``index.json`` (its canonical JSON), naming the exact data trained on."""
+    path = Path(dataset_dir) / "index.json"
+    data = json.loads(path.read_text())
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()

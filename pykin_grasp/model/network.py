@@ -1,0 +1,214 @@
+"""The in-betweening transformer of paper III.A (Fig. 1) and the naive in-between it refines.
+
+Input per frame: ``[Z~_i, m_i]`` with ``Z = [X, J]`` (pose vector and joint positions), ``Z~`` the
+naive in-between of ``Z_0`` and ``Z_T`` (lerp of translation and joints, slerp of rotations,
+written as 6D), ``m_i`` = 0 on the two given frames and 1 between them; the bone lengths ``k``
+condition every frame. Output per frame: ``dX`` added to the naive ``X`` on the in-between frames
+only (the given frames are kept exactly), and two foot-contact probabilities (left, right).
+
+Time enters only as each frame's distances to the two given frames (``i`` and ``T - 1 - i``,
+sinusoidally encoded), so one network serves every T from 2 to ``config.max_length``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from pykin_grasp import rotations
+from pykin_grasp.model.config import ModelConfig
+
+__all__ = ["InBetweenTransformer", "NetworkOutput", "NaiveInBetween", "naive_inbetween", "frame_weights", "padding_mask"]
+
+
+@dataclass
+class NaiveInBetween:
+    """The naive in-between of two poses, padded to a common T.
+
+    X: (B, T, D) pose vectors (translation lerped, rotations slerped; padding repeats the target).
+    joints: (B, T, J, 3) joint positions lerped between the two given frames' joints.
+    given: (B, T) bool, True on the two given frames (m_i = 0).
+    mask: (B, T) bool, True on real frames (False on padding).
+    """
+
+    X: torch.Tensor
+    joints: torch.Tensor
+    given: torch.Tensor
+    mask: torch.Tensor
+
+
+@dataclass
+class NetworkOutput:
+    """What :class:`InBetweenTransformer` returns.
+
+    X: (B, T, D) the naive X plus dX on the in-between frames (given frames exact).
+    delta: (B, T, D) the dX the network proposed (zero on the given frames and padding).
+    contact_logits: (B, T, 2) foot-contact logits (left, right); sigmoid = probabilities.
+    """
+
+    X: torch.Tensor
+    delta: torch.Tensor
+    contact_logits: torch.Tensor
+
+    @property
+    def contacts(self) -> torch.Tensor:
+        """(B, T, 2) foot-contact probabilities in [0, 1]."""
+        return torch.sigmoid(self.contact_logits)
+
+
+def padding_mask(lengths: torch.Tensor, frames: int | None = None) -> torch.Tensor:
+    """(B, T) bool, True on the first ``lengths[b]`` frames. ``lengths``: (B,) int64."""
+    frames = int(lengths.max()) if frames is None else frames
+    return torch.arange(frames, device=lengths.device)[None, :] < lengths[:, None]
+
+
+def frame_weights(lengths: torch.Tensor, frames: int, dtype=torch.float32) -> torch.Tensor:
+    """(B, T) interpolation weights i / (L - 1), clamped to 1 on padding. ``lengths``: (B,) >= 2."""
+    i = torch.arange(frames, device=lengths.device, dtype=dtype)[None, :]
+    return (i / (lengths[:, None].to(dtype) - 1)).clamp(max=1.0)
+
+
+def naive_inbetween(initial_X, target_X, initial_joints, target_joints, lengths, body_counts: tuple[int, int]) -> NaiveInBetween:
+    """The naive in-between Z~ of paper III.A for a batch of (possibly different) lengths.
+
+    Args:
+        initial_X, target_X: (B, D) the given first and last pose vectors.
+        initial_joints, target_joints: (B, J, 3) their joint positions.
+        lengths: (B,) int64 frames of each sequence, each >= 2.
+        body_counts: (Jb, Jh) body and right-hand joint counts (D = 9 + 6 (Jb + Jh)).
+    Returns:
+        NaiveInBetween padded to T = max(lengths).
+    """
+    B, D = initial_X.shape
+    if D != 9 + 6 * sum(body_counts):
+        raise ValueError(f"pose vectors must have D = 9 + 6 * {sum(body_counts)} = {9 + 6 * sum(body_counts)}, got {D}")
+    if (lengths < 2).any():
+        raise ValueError(f"every length must be >= 2, got {lengths.tolist()}")
+    frames = int(lengths.max())
+    weights = frame_weights(lengths, frames, initial_X.dtype)  # (B, T)
+    transl = initial_X[:, None, :3] + weights[..., None] * (target_X - initial_X)[:, None, :3]
+    rotation_count = 1 + sum(body_counts)
+    start = rotations.rotation_6d_to_matrix(initial_X[:, 3:].reshape(B, rotation_count, 6))
+    end = rotations.rotation_6d_to_matrix(target_X[:, 3:].reshape(B, rotation_count, 6))
+    six_d = initial_X.new_empty(B, frames, rotation_count * 6)
+    # rotations.slerp takes one weight row for all its rotations: one call per distinct length.
+    for length in torch.unique(lengths).tolist():
+        rows = torch.nonzero(lengths == length).flatten()
+        w = weights[rows[0]]  # (T,) the same for every row of this length
+        slerped = rotations.slerp(start[rows], end[rows], w)  # (T, b, R, 3, 3)
+        six_d[rows] = rotations.matrix_to_rotation_6d(slerped).flatten(-2).transpose(0, 1)
+    X = torch.cat([transl, six_d], dim=-1)
+    # The given frames are the given poses, exactly (slerp's round trip is not bit-exact).
+    batch = torch.arange(B, device=lengths.device)
+    X[:, 0] = initial_X
+    X[batch, lengths - 1] = target_X
+    joints = initial_joints[:, None] + weights[..., None, None] * (target_joints - initial_joints)[:, None]
+    joints[:, 0] = initial_joints
+    joints[batch, lengths - 1] = target_joints
+    mask = padding_mask(lengths, frames)
+    index = torch.arange(frames, device=lengths.device)[None, :]
+    given = (index == 0) | (index == (lengths - 1)[:, None])
+    # Padding repeats the target, so that a body forward of it stays finite (it is masked out).
+    pad = ~mask
+    X = torch.where(pad[..., None], target_X[:, None, :].expand_as(X), X)
+    joints = torch.where(pad[..., None, None], target_joints[:, None].expand_as(joints), joints)
+    return NaiveInBetween(X=X, joints=joints, given=given, mask=mask)
+
+
+def _sinusoid(positions: torch.Tensor, dims: int, scale: float) -> torch.Tensor:
+    """(..., dims) sin/cos encoding of integer-valued ``positions`` (...), wavelengths up to ``scale``."""
+    half = dims // 2
+    frequencies = torch.exp(-math.log(scale) * torch.arange(half, device=positions.device, dtype=torch.float32) / max(half, 1))
+    angles = positions.float()[..., None] * frequencies
+    return torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1)
+
+
+class InBetweenTransformer(nn.Module):
+    """The network of Fig. 1: a pre-LayerNorm transformer encoder over the frames.
+
+    Normalisation statistics (of the naive inputs, the bone lengths and the dX of the training
+    data) are buffers, so they travel with the weights in a checkpoint.
+
+    Args:
+        config: the sizes (``ModelConfig``).
+        pose_dim: D; num_joints: J; num_bones: K; body_counts: (Jb, Jh).
+    """
+
+    def __init__(self, config: ModelConfig, pose_dim: int, num_joints: int, num_bones: int, body_counts: tuple[int, int]):
+        super().__init__()
+        self.config = config
+        self.pose_dim, self.num_joints, self.num_bones = pose_dim, num_joints, num_bones
+        self.body_counts = tuple(body_counts)
+        feature_dim = pose_dim + 3 * num_joints
+        self.register_buffer("feature_mean", torch.zeros(feature_dim))
+        self.register_buffer("feature_std", torch.ones(feature_dim))
+        self.register_buffer("bones_mean", torch.zeros(num_bones))
+        self.register_buffer("bones_std", torch.ones(num_bones))
+        self.register_buffer("delta_std", torch.ones(pose_dim))
+        width = config.width
+        self.frame_in = nn.Linear(feature_dim + 1, width)
+        self.time_in = nn.Linear(width, width)
+        self.bones_in = nn.Linear(num_bones, width)
+        if config.skeleton == "token":
+            self.token_type = nn.Parameter(torch.zeros(width))
+        layer = nn.TransformerEncoderLayer(
+            width, config.heads, config.ffn, config.dropout, activation="gelu", batch_first=True, norm_first=True
+        )
+        self.encoder = nn.TransformerEncoder(layer, config.layers, norm=nn.LayerNorm(width), enable_nested_tensor=False)
+        self.head = nn.Linear(width, pose_dim + 2)
+        # Start from the naive in-between: dX = 0 until training says otherwise.
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
+
+    def set_statistics(self, feature_mean, feature_std, bones_mean, bones_std, delta_std) -> None:
+        """Set the normalisation buffers (stds are clamped away from 0)."""
+        with torch.no_grad():
+            self.feature_mean.copy_(feature_mean)
+            self.feature_std.copy_(feature_std.clamp_min(1e-3))
+            self.bones_mean.copy_(bones_mean)
+            self.bones_std.copy_(bones_std.clamp_min(1e-3))
+            self.delta_std.copy_(delta_std.clamp_min(1e-4))
+
+    def forward(self, naive: NaiveInBetween, bone_lengths: torch.Tensor) -> NetworkOutput:
+        """Refine a naive in-between.
+
+        Args:
+            naive: from :func:`naive_inbetween`, (B, T, ...) with T <= config.max_length.
+            bone_lengths: (B, K) the skeleton code k, metres.
+        Returns:
+            NetworkOutput (B, T, ...).
+        """
+        B, T, D = naive.X.shape
+        if T > self.config.max_length:
+            raise ValueError(f"this model handles up to {self.config.max_length} frames, got T = {T}")
+        if D != self.pose_dim or naive.joints.shape[2] != self.num_joints:
+            raise ValueError(f"expected pose vectors of D = {self.pose_dim} and J = {self.num_joints} joints, got D = {D}, J = {naive.joints.shape[2]}")
+        if bone_lengths.shape != (B, self.num_bones):
+            raise ValueError(f"bone_lengths must have shape ({B}, {self.num_bones}), got {tuple(bone_lengths.shape)}")
+        features = torch.cat([naive.X, naive.joints.flatten(-2)], dim=-1)
+        features = (features - self.feature_mean) / self.feature_std
+        flags = (~naive.given).to(features.dtype)[..., None]  # m_i
+        h = self.frame_in(torch.cat([features, flags], dim=-1))
+        lengths = naive.mask.sum(1)
+        index = torch.arange(T, device=h.device)[None, :]
+        to_first = index.expand(B, T)
+        to_last = ((lengths - 1)[:, None] - index).clamp_min(0)
+        half = self.config.width // 2
+        scale = 2.0 * self.config.max_length
+        time = torch.cat([_sinusoid(to_first, half, scale), _sinusoid(to_last, self.config.width - half, scale)], dim=-1)
+        h = h + self.time_in(time)
+        bones = self.bones_in((bone_lengths - self.bones_mean) / self.bones_std)  # (B, width)
+        padding = ~naive.mask
+        if self.config.skeleton == "add":
+            h = self.encoder(h + bones[:, None], src_key_padding_mask=padding)
+        else:
+            token = (bones + self.token_type)[:, None]
+            padding = torch.cat([padding.new_zeros(B, 1), padding], dim=1)
+            h = self.encoder(torch.cat([token, h], dim=1), src_key_padding_mask=padding)[:, 1:]
+        out = self.head(h)
+        inside = (~naive.given & naive.mask).to(out.dtype)[..., None]
+        delta = out[..., :D] * self.delta_std * inside
+        return NetworkOutput(X=naive.X + delta, delta=delta, contact_logits=out[..., D:])
