@@ -56,7 +56,7 @@ class ModelConfig:
     w_fingers: float = 20.0
     lr: float = 1e-4
     batch: int = 32
-    steps: int = 3000
+    steps: int = 6000
     val_every: int = 250
     checkpoint_every: int = 250
     val_sequences: int = 48

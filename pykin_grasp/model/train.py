@@ -40,6 +40,8 @@ __all__ = ["TrainSettings", "TrainResult", "train", "compute_statistics", "train
 
 _STATE_MAGIC = "pykin-grasp training state"
 STATISTICS_SEQUENCES = 256
+# Config fields a resumed run may change: they say how long to run and how often to look, not what to compute.
+_SCHEDULE_FIELDS = ("steps", "val_every", "checkpoint_every", "val_sequences")
 LOG_COLUMNS = (
     "step", "epoch", "seconds", "loss", "l1", "l2", "l3", "l4", "contact",
     "val_loss", "val_end_mjd_body_mm", "val_end_mjd_hand_mm", "val_pskl_gen_data", "val_pskl_data_gen",
@@ -323,8 +325,11 @@ def train(settings: TrainSettings) -> TrainResult:
     optimizer_step = 0
     if settings.resume:
         saved = read_tensors(state_path, magic=_STATE_MAGIC)
-        if saved.metadata.get("config") != config.to_json():
-            raise CheckpointError(f"--resume: the run in {out} was made with another config; pass the same --config/--steps/--batch (it has {saved.metadata.get('config')})")
+        stored = {key: value for key, value in (saved.metadata.get("config") or {}).items() if key not in _SCHEDULE_FIELDS}
+        current = {key: value for key, value in config.to_json().items() if key not in _SCHEDULE_FIELDS}
+        if stored != current:
+            changed = sorted(key for key in set(stored) | set(current) if stored.get(key) != current.get(key))
+            raise CheckpointError(f"--resume: the run in {out} was made with another config (differs in {changed}); pass the same --config/--batch/--lr/--seed (only --steps may change)")
         if saved.metadata.get("data_index_hash") != data_hash:
             raise CheckpointError(f"--resume: the run in {out} was trained on other data (index hash differs from {data_dir})")
         network.load_state_dict({key[len("model."):]: value for key, value in saved.tensors.items() if key.startswith("model.")})
@@ -380,10 +385,25 @@ def train(settings: TrainSettings) -> TrainResult:
 
         progress = tqdm(total=config.steps, initial=optimizer_step, desc="train", unit="step", file=sys.stderr)
 
+    def rank_difference() -> float:
+        """The largest weight difference of any rank from rank 0 (DDP keeps them equal)."""
+        if world == 1:
+            return 0.0
+        import torch.distributed as dist
+
+        worst = torch.zeros((), device=device)
+        for parameter in network.parameters():
+            reference = parameter.detach().clone()
+            dist.broadcast(reference, 0)
+            worst = torch.maximum(worst, (parameter.detach() - reference).abs().max())
+        dist.all_reduce(worst, op=dist.ReduceOp.MAX)
+        return float(worst)
+
     def save(step: int) -> None:
+        difference = rank_difference()
         if rank != 0:
             return
-        record = {**training_record, "step": step, "seconds": time.perf_counter() - started}
+        record = {**training_record, "step": step, "seconds": time.perf_counter() - started, "rank_weight_difference": difference}
         inbetweener.metadata = {"training": record}
         inbetweener.save(model_path, record)
         _write_state(state_path, network, optimizer, step, config.seed, config, data_hash)
@@ -440,7 +460,7 @@ def train(settings: TrainSettings) -> TrainResult:
         if out_of_time:
             stopped_early = True
             break
-    if step == optimizer_step and rank == 0 and not model_path.exists():
+    if step == optimizer_step:  # nothing left to train: still leave a checkpoint of what there is
         save(step)
     if progress is not None:
         progress.close()

@@ -1,0 +1,88 @@
+"""A small grasp-motion dataset in the project's on-disk format, for the model tests.
+
+The sequences are real Anny motions (joints from the body model's forward): the character walks
+forwards while its legs and right arm swing sinusoidally and its right fingers curl, each with
+its own shape, speed and length; the foot-contact labels come from the foot heights.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+
+def _table_size() -> int:
+    """The length of a sequence's ``table`` array in the dataset format this tree has (v1: 3, v2: 6)."""
+    from pykin_grasp.data import format as data_format
+
+    sequence = {
+        "X": np.zeros((2, 9), np.float32), "joints": np.zeros((2, 1, 3), np.float32), "contacts": np.zeros((2, 2), np.float32),
+        "bone_lengths": np.ones(1, np.float32), "shape": np.zeros(1, np.float32), "object_pose": np.eye(4, dtype=np.float32),
+        "target_X": np.zeros(9, np.float32), "seed": 0, "length": 2, "object_name": "box", "split": "train",
+    }
+    for size in (3, 6):
+        try:
+            data_format.check_sequence({**sequence, "table": np.full(size, np.nan, np.float32)})
+            return size
+        except (ValueError, TypeError):
+            continue
+    raise AssertionError("the dataset format accepts neither a (3,) nor a (6,) table")
+
+
+def make_sequences(body_model, count: int = 12, seed: int = 0, lengths=(20, 40)) -> list[dict]:
+    """``count`` sequences; the first 2/3 train, then val and test alternately."""
+    from pykin_grasp.body import Pose, rotation_6d_to_matrix, matrix_to_rotation_6d
+    from pykin_grasp import rotations
+
+    rng = np.random.default_rng(seed)
+    shapes = body_model.random_shapes(count, seed=seed)
+    table = np.full(_table_size(), np.nan, np.float32)
+    sequences = []
+    for n in range(count):
+        shape = shapes[n]
+        T = int(rng.integers(lengths[0], lengths[1] + 1))
+        standing = body_model.standing_pose(shape)
+        X = standing.to_vector().repeat(T, 1).clone()
+        t = torch.arange(T, dtype=torch.float32) / 30.0
+        speed = float(rng.uniform(0.3, 1.0))
+        X[:, 1] -= speed * t  # walking along -Y, the rest facing
+        pose = Pose.from_vector(X, body_model)
+        matrices = pose.rotation_matrices()  # (T, R, 3, 3)
+        phase = float(rng.uniform(0, 2 * math.pi))
+        swing = 0.4 * torch.sin(2 * math.pi * 1.2 * t + phase)
+        hips = body_model.leg_chains[0][0], body_model.leg_chains[1][0]
+        axis_x = torch.tensor([1.0, 0.0, 0.0])
+        for side, hip in enumerate(hips):
+            sign = 1.0 if side == 0 else -1.0
+            matrices[:, hip] = rotations.axis_angle_to_matrix(sign * swing[:, None] * axis_x) @ matrices[:, hip]
+        shoulder = body_model.arm_chain[0]
+        reach = float(rng.uniform(0.5, 1.2)) * (t / t[-1])[:, None]
+        matrices[:, shoulder] = rotations.axis_angle_to_matrix(reach * axis_x) @ matrices[:, shoulder]
+        curl = 0.8 * (t / t[-1])[:, None] * torch.tensor([0.0, 0.0, 1.0])
+        slots = 1 + len(body_model.body_joints) - 1
+        for j in range(slots, matrices.shape[1]):
+            matrices[:, j] = rotations.axis_angle_to_matrix(curl) @ matrices[:, j]
+        X = torch.cat([pose.transl, matrix_to_rotation_6d(matrices).flatten(-2)], dim=-1)
+        with torch.no_grad():
+            joints = body_model.forward(Pose.from_vector(X, body_model), shape).joints
+        feet = joints[:, list(body_model.feet), 2]
+        contacts = (feet < feet.min(0).values + 0.02).float()
+        split = "train" if n < 2 * count // 3 else ("val" if n % 2 == 0 else "test")
+        sequences.append(
+            {
+                "X": X.numpy(), "joints": joints.numpy(), "contacts": contacts.numpy(),
+                "bone_lengths": body_model.bone_lengths(shape)[0].numpy(), "shape": shape.numpy(),
+                "object_name": "box", "object_pose": np.eye(4, dtype=np.float32), "table": table,
+                "target_X": X[-1].numpy(), "seed": n, "length": T, "split": split,
+            }
+        )
+    return sequences
+
+
+def write_small_dataset(path, body_model, count: int = 12, seed: int = 0, lengths=(20, 40)):
+    from pykin_grasp import data
+
+    data.write_dataset(path, make_sequences(body_model, count, seed, lengths), run={"source": {"settings": {"body": body_model.backend}}})
+    return path
