@@ -64,7 +64,15 @@ def make_sequences(body_model, count: int = 12, seed: int = 0, lengths=(20, 40))
         slots = 1 + len(body_model.body_joints) - 1
         for j in range(slots, matrices.shape[1]):
             matrices[:, j] = rotations.axis_angle_to_matrix(curl) @ matrices[:, j]
-        X = torch.cat([pose.transl, matrix_to_rotation_6d(matrices).flatten(-2)], dim=-1)
+        # Every joint sways a little on its own axis, so that no pose coordinate stays exactly
+        # on the naive in-between (an L1 residual that is 0 in exact arithmetic has a round-off sign).
+        axes = torch.as_tensor(rng.normal(size=(matrices.shape[1], 3)), dtype=torch.float32)
+        axes = axes / axes.norm(dim=-1, keepdim=True)
+        sway = 0.05 * torch.sin(2 * math.pi * torch.as_tensor(rng.uniform(0.3, 2.0, matrices.shape[1]), dtype=torch.float32) * t[:, None] + torch.as_tensor(rng.uniform(0, 6.3, matrices.shape[1]), dtype=torch.float32))
+        matrices = rotations.axis_angle_to_matrix(sway[..., None] * axes) @ matrices
+        transl = pose.transl.clone()
+        transl[:, 2] += 0.01 * torch.sin(2 * math.pi * 2.4 * t + phase)
+        X = torch.cat([transl, matrix_to_rotation_6d(matrices).flatten(-2)], dim=-1)
         with torch.no_grad():
             joints = body_model.forward(Pose.from_vector(X, body_model), shape).joints
         feet = joints[:, list(body_model.feet), 2]

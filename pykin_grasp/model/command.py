@@ -26,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--time-limit", type=float, default=None, help="stop after this many minutes with a checkpoint (continue with --resume)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly (weights, Adam, step, RNG)")
+    parser.add_argument("--double", action="store_true", help="train in float64 (for exact comparisons; the checkpoint stays float32)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -38,7 +39,8 @@ def run(args: argparse.Namespace) -> int:
         config = ModelConfig.resolve(args.config)
         overrides = {name: getattr(args, name) for name in ("steps", "batch", "lr", "seed") if getattr(args, name) is not None}
         config = replace(config, **overrides)
-        command = "pykin-grasp train " + shlex.join(sys.argv[sys.argv.index("train") + 1 :] if "train" in sys.argv else [])
+        argv = getattr(args, "argv", None) or ["train"]
+        command = "pykin-grasp " + shlex.join(argv[argv.index("train") :] if "train" in argv else ["train", *argv])
         result = train(
             TrainSettings(
                 data=args.data,
@@ -50,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
                 threads=args.threads,
                 time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
                 command=command,
+                double=args.double,
             )
         )
     except (ValueError, CheckpointError) as error:

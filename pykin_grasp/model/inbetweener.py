@@ -169,7 +169,9 @@ class InBetweener:
 
     def save(self, path: str | os.PathLike, training: dict[str, Any] | None = None) -> None:
         """Write this model as a checkpoint (atomically); ``training``: the training record."""
-        save_checkpoint(path, self.network.state_dict(), config=self.config.to_json(), body=self.kinematics.signature, training=training or self.metadata.get("training", {}))
+        # Weights are stored in float32 whatever the training precision.
+        state = {name: tensor.float() if tensor.is_floating_point() else tensor for name, tensor in self.network.state_dict().items()}
+        save_checkpoint(path, state, config=self.config.to_json(), body=self.kinematics.signature, training=training or self.metadata.get("training", {}))
 
     # ---- generation ------------------------------------------------------------------------
 
@@ -183,8 +185,8 @@ class InBetweener:
             shaped_body: ``body_model.with_shape(shapes)`` with 1 or B shapes (the joints of
                 the two given frames come from its forward).
         """
-        device = self.device
-        initial_X, target_X = initial_X.to(device), target_X.to(device)
+        device, dtype = self.device, self.network.head.weight.dtype
+        initial_X, target_X = initial_X.to(device, dtype), target_X.to(device, dtype)
         lengths = torch.as_tensor(lengths, dtype=torch.int64, device=device)
         if lengths.dim() != 1 or lengths.shape[0] != initial_X.shape[0]:
             raise ValueError(f"lengths must have shape ({initial_X.shape[0]},), got {tuple(lengths.shape)}")
@@ -192,9 +194,9 @@ class InBetweener:
             raise ValueError(f"every length must lie in [2, {self.config.max_length}] frames, got {lengths.tolist()}")
         with torch.no_grad():
             ends = torch.stack([initial_X, target_X], dim=1)  # (B, 2, D)
-            joints = self.kinematics.forward(shaped_body, ends).joints.float()
+            joints = self.kinematics.forward(shaped_body, ends).joints.to(dtype)
             naive = naive_inbetween(initial_X, target_X, joints[:, 0], joints[:, 1], lengths, self.kinematics.body_counts)
-            out: NetworkOutput = self.network(naive, bone_lengths.to(device).float())
+            out: NetworkOutput = self.network(naive, bone_lengths.to(device, dtype))
             X = _orthonormal_6d(out.X, naive.given | ~naive.mask)
         return InBetweenResult(X=X, contacts=out.contacts * naive.mask[..., None], mask=naive.mask, lengths=lengths)
 

@@ -118,11 +118,11 @@ def naive_inbetween(initial_X, target_X, initial_joints, target_joints, lengths,
     return NaiveInBetween(X=X, joints=joints, given=given, mask=mask)
 
 
-def _sinusoid(positions: torch.Tensor, dims: int, scale: float) -> torch.Tensor:
+def _sinusoid(positions: torch.Tensor, dims: int, scale: float, dtype=torch.float32) -> torch.Tensor:
     """(..., dims) sin/cos encoding of integer-valued ``positions`` (...), wavelengths up to ``scale``."""
     half = dims // 2
-    frequencies = torch.exp(-math.log(scale) * torch.arange(half, device=positions.device, dtype=torch.float32) / max(half, 1))
-    angles = positions.float()[..., None] * frequencies
+    frequencies = torch.exp(-math.log(scale) * torch.arange(half, device=positions.device, dtype=dtype) / max(half, 1))
+    angles = positions.to(dtype)[..., None] * frequencies
     return torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1)
 
 
@@ -198,7 +198,7 @@ class InBetweenTransformer(nn.Module):
         to_last = ((lengths - 1)[:, None] - index).clamp_min(0)
         half = self.config.width // 2
         scale = 2.0 * self.config.max_length
-        time = torch.cat([_sinusoid(to_first, half, scale), _sinusoid(to_last, self.config.width - half, scale)], dim=-1)
+        time = torch.cat([_sinusoid(to_first, half, scale, h.dtype), _sinusoid(to_last, self.config.width - half, scale, h.dtype)], dim=-1)
         h = h + self.time_in(time)
         bones = self.bones_in((bone_lengths - self.bones_mean) / self.bones_std)  # (B, width)
         padding = ~naive.mask

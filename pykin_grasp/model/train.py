@@ -56,7 +56,10 @@ class TrainSettings:
     config: the model and training config; device: "cpu", "cuda", ... (under torchrun each
     rank takes cuda:LOCAL_RANK); resume: continue the run in ``out``; progress: a progress bar;
     threads: torch CPU threads (None: torch's default); time_limit_s: stop (with a checkpoint)
-    after this many seconds; command: the exact command line, recorded in the checkpoint.
+    after this many seconds; command: the exact command line, recorded in the checkpoint;
+    double: train in float64 (the checkpoint still stores float32): float32 round-off flips the
+    sign of near-zero L1 residuals, which Adam's normalised steps amplify, so only float64 runs
+    compare tightly across batch splits (the DDP test).
     """
 
     data: str | os.PathLike
@@ -68,6 +71,7 @@ class TrainSettings:
     threads: int | None = None
     time_limit_s: float | None = None
     command: str = ""
+    double: bool = False
 
 
 @dataclass
@@ -84,8 +88,13 @@ class TrainResult:
 # ---- the loss of one batch --------------------------------------------------------------
 
 
-def _batch_to(batch: dict[str, Any], device) -> dict[str, Any]:
-    return {key: value.to(device) if isinstance(value, torch.Tensor) else value for key, value in batch.items()}
+def _batch_to(batch: dict[str, Any], device, dtype=torch.float32) -> dict[str, Any]:
+    def move(value):
+        if not isinstance(value, torch.Tensor):
+            return value
+        return value.to(device=device, dtype=dtype) if value.is_floating_point() else value.to(device)
+
+    return {key: move(value) for key, value in batch.items()}
 
 
 def _ends(batch: dict[str, Any]):
@@ -159,7 +168,7 @@ def validate(inbetweener: InBetweener, dataset, config: ModelConfig) -> dict[str
     loss_sum, frames = 0.0, 0.0
     with torch.no_grad():
         for start in range(0, count, 16):
-            batch = _batch_to(collate_sequences([dataset[i] for i in range(start, min(start + 16, count))]), device)
+            batch = _batch_to(collate_sequences([dataset[i] for i in range(start, min(start + 16, count))]), device, network.head.weight.dtype)
             terms = training_loss(network, kinematics, batch, config)
             n = float(batch["mask"].sum())
             loss_sum, frames = loss_sum + float(terms.total) * n, frames + n
@@ -216,15 +225,15 @@ def _data_command(index_path: Path) -> str:
     return shlex.join(parts)
 
 
-def _body_of_dataset(data_dir: Path, device):
+def _body_of_dataset(data_dir: Path, device, dtype):
     from pykin_grasp import body
 
     run = json.loads((data_dir / "index.json").read_text()).get("run") or {}
     settings = (run.get("source") or {}).get("settings") or {}
     backend = settings.get("body", "anny")
     if backend == "anny":
-        return body.load("anny", device=device)
-    return body.load(backend, settings.get("model_path"), device=device)
+        return body.load("anny", device=device, dtype=dtype)
+    return body.load(backend, settings.get("model_path"), device=device, dtype=dtype)
 
 
 def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -312,7 +321,8 @@ def train(settings: TrainSettings) -> TrainResult:
     steps_per_epoch = (len(train_set) // world) // local_batch
     if steps_per_epoch == 0:
         raise ValueError(f"the training split has {len(train_set)} sequences, fewer than the batch {config.batch}")
-    body_model = _body_of_dataset(data_dir, device)
+    dtype = torch.float64 if settings.double else torch.float32
+    body_model = _body_of_dataset(data_dir, device, dtype)
     kinematics = BodyKinematics(body_model)
     dims = train_set.dims
     signature = kinematics.signature
@@ -321,7 +331,7 @@ def train(settings: TrainSettings) -> TrainResult:
     data_hash = index_hash(data_dir)
 
     torch.manual_seed(config.seed)
-    network = InBetweenTransformer(config, signature.pose_dim, signature.num_joints, signature.num_bones, signature.body_counts)
+    network = InBetweenTransformer(config, signature.pose_dim, signature.num_joints, signature.num_bones, signature.body_counts).to(dtype=dtype)
     optimizer_step = 0
     if settings.resume:
         saved = read_tensors(state_path, magic=_STATE_MAGIC)
@@ -336,7 +346,7 @@ def train(settings: TrainSettings) -> TrainResult:
         optimizer_step = int(saved.metadata["step"])
     else:
         compute_statistics(network, kinematics, train_set)
-    network.to(device)
+    network.to(device=device)
     optimizer = torch.optim.Adam(network.parameters(), lr=config.lr)
     if settings.resume:
         optimizer.load_state_dict(_optimizer_state(saved.tensors, saved.metadata, device))
@@ -361,6 +371,7 @@ def train(settings: TrainSettings) -> TrainResult:
         "seed": config.seed,
         "world_size": world,
         "device": str(device),
+        "dtype": str(dtype).replace("torch.", ""),
     }
     writer = None
     if rank == 0:
@@ -419,7 +430,7 @@ def train(settings: TrainSettings) -> TrainResult:
             sampler.set_epoch(epoch)
             order, order_epoch = list(iter(sampler)), epoch
         indices = order[position * local_batch : (position + 1) * local_batch]
-        batch = _batch_to(collate_sequences([train_set[i] for i in indices]), device)
+        batch = _batch_to(collate_sequences([train_set[i] for i in indices]), device, dtype)
         counts = loss_counts(batch["mask"])
         if world > 1:
             import torch.distributed as dist

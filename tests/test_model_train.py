@@ -1,0 +1,112 @@
+"""``pykin-grasp train``: the run folder, exact resume, determinism, refusals, and DDP (torchrun,
+gloo, 2 processes) against one process with the doubled batch."""
+
+import csv
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+TINY_ARGS = ["--config", "tiny", "--batch", "4", "--threads", "1", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(anny_body, tmp_path_factory):
+    from model_cases import write_small_dataset
+
+    return write_small_dataset(tmp_path_factory.mktemp("train_data") / "ds", anny_body)
+
+
+def run_train(*args) -> int:
+    from pykin_grasp import cli
+
+    return cli.main(["train", *map(str, args)])
+
+
+def weights(run_dir):
+    from pykin_grasp.model.checkpoint import load_checkpoint
+
+    return load_checkpoint(Path(run_dir) / "last.safetensors")
+
+
+@pytest.fixture(scope="module")
+def straight_run(dataset_dir, tmp_path_factory):
+    """4 steps of the tiny config in one go."""
+    out = tmp_path_factory.mktemp("runs") / "straight"
+    assert run_train("--data", dataset_dir, "--out", out, "--steps", 4, *TINY_ARGS) == 0
+    return out
+
+
+def test_a_run_leaves_its_log_plot_and_a_recorded_checkpoint(straight_run, dataset_dir):
+    rows = list(csv.DictReader((straight_run / "log.csv").open()))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4]
+    assert all(float(r["loss"]) > 0 for r in rows)
+    validated = [r for r in rows if r["val_pskl_gen_data"]]
+    assert [int(r["step"]) for r in validated] == [2, 4]  # val_every = 2 in the tiny config
+    assert float(validated[-1]["val_end_mjd_body_mm"]) < 1e-2  # the given frames are kept
+    assert (straight_run / "loss.png").stat().st_size > 1000
+    checkpoint = weights(straight_run)
+    training = checkpoint.metadata["training"]
+    assert training["command"].startswith("pykin-grasp train --data") and "--steps 4" in training["command"]
+    assert training["step"] == 4 and training["seed"] == 0 and len(training["data_index_hash"]) == 64
+    assert checkpoint.metadata["config"]["batch"] == 4 and checkpoint.metadata["body"]["backend"] == "anny"
+    from pykin_grasp.model import load
+
+    inbetweener = load(straight_run / "last.safetensors")
+    assert inbetweener.config.layers == 1
+
+
+def test_resume_continues_exactly_and_runs_are_deterministic(straight_run, dataset_dir, tmp_path):
+    out = tmp_path / "interrupted"
+    assert run_train("--data", dataset_dir, "--out", out, "--steps", 2, *TINY_ARGS) == 0
+    assert run_train("--data", dataset_dir, "--out", out, "--steps", 4, "--resume", *TINY_ARGS) == 0
+    a, b = weights(straight_run).tensors, weights(out).tensors
+    assert a.keys() == b.keys()
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
+    rows = list(csv.DictReader((out / "log.csv").open()))
+    straight = list(csv.DictReader((straight_run / "log.csv").open()))
+    assert [r["loss"] for r in rows] == [r["loss"] for r in straight]
+
+
+def test_train_refusals(straight_run, dataset_dir, tmp_path, capsys):
+    assert run_train("--data", dataset_dir, "--out", straight_run, "--steps", 4, *TINY_ARGS) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert run_train("--data", dataset_dir, "--out", straight_run, "--steps", 4, "--lr", "0.01", "--resume", *TINY_ARGS) == 2
+    assert "another config (differs in ['lr'])" in capsys.readouterr().err
+    assert run_train("--data", dataset_dir, "--out", tmp_path / "none", "--resume", *TINY_ARGS) == 2
+    assert "holds no run" in capsys.readouterr().err
+    assert run_train("--data", tmp_path, "--out", tmp_path / "x", *TINY_ARGS) == 2
+    assert "no index.json" in capsys.readouterr().err
+    assert run_train("--data", dataset_dir, "--out", tmp_path / "y", "--config", "nope", "--no-progress") == 2
+    assert "--config must be one of" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("torchrun") is None, reason="torchrun is not installed")
+def test_ddp_two_processes_equal_one_process_with_the_doubled_batch(dataset_dir, tmp_path):
+    """In float64 (--double): in float32 the round-off of the batch split flips the sign of
+    near-zero L1 residuals, and Adam's normalised first steps turn those into lr-sized moves."""
+    single = tmp_path / "single"
+    assert run_train("--data", dataset_dir, "--out", single, "--steps", 4, "--double", *TINY_ARGS) == 0
+    out = tmp_path / "ddp"
+    env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""), "PYKIN_GRASP_DDP_BACKEND": "gloo", "OMP_NUM_THREADS": "1"}
+    command = [shutil.which("torchrun"), "--nproc_per_node", "2", "--master_port", "29517", "-m", "pykin_grasp.cli", "train",
+               "--data", str(dataset_dir), "--out", str(out), "--steps", "4", "--double", *TINY_ARGS]
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    ddp = weights(out)
+    # Every checkpoint measured the ranks' weights against rank 0's: DDP kept them equal.
+    assert ddp.metadata["training"]["world_size"] == 2
+    assert ddp.metadata["training"]["rank_weight_difference"] == 0.0
+    # Batch 4 over 2 processes (2 each) = one process with batch 4, within float tolerance.
+    one = weights(single).tensors
+    assert ddp.metadata["training"]["dtype"] == "float64"
+    for name, tensor in ddp.tensors.items():
+        assert torch.allclose(tensor, one[name], atol=1e-6, rtol=1e-6), name
+    # The runs did train: the weights moved from their initialisation by far more than that.
+    assert float((one["head.weight"]).abs().max()) > 1e-4
