@@ -249,7 +249,7 @@ def test_fingers_in_the_wrist_frame_do_not_move_with_the_body(anny_body, kinemat
 
 def test_training_loss_poses_the_prediction_with_each_sequences_shape(batch, kinematics, anny_body):
     from pykin_grasp.body import Pose
-    from pykin_grasp.model.train import training_loss
+    from pykin_grasp.model.training import training_loss
 
     network = random_network(kinematics).train()
     terms = training_loss(network, kinematics, batch, TINY)
@@ -272,7 +272,7 @@ def test_training_loss_poses_the_prediction_with_each_sequences_shape(batch, kin
 def inbetweener(anny_body, kinematics, dataset_dir):
     from pykin_grasp import data
     from pykin_grasp.model.inbetweener import InBetweener
-    from pykin_grasp.model.train import compute_statistics
+    from pykin_grasp.model.training import compute_statistics
 
     network = random_network(kinematics, replace(TINY, max_length=200))
     compute_statistics(network, kinematics, data.GraspMotionDataset(dataset_dir, "train"))

@@ -41,9 +41,9 @@ _EXPORTS = {
     "NaiveInBetween": "network",
     "NetworkOutput": "network",
     "naive_inbetween": "network",
-    "TrainResult": "train",
-    "TrainSettings": "train",
-    "train": "train",
+    "TrainResult": "training",
+    "TrainSettings": "training",
+    "train": "training",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pykin_grasp.model.checkpoint import CheckpointError
     from pykin_grasp.model.config import ModelConfig
-    from pykin_grasp.model.train import TrainSettings, train
+    from pykin_grasp.model.training import TrainSettings, train
 
     try:
         config = ModelConfig.resolve(args.config)

@@ -62,11 +62,12 @@ class BodyKinematics:
         self.wrist_rotation_index = self.wrist
 
     def forward(self, shaped_body, X: torch.Tensor):
-        """``BodyOutput`` of pose vectors X (..., D) of ``shaped_body`` (differentiable)."""
+        """``BodyOutput`` of pose vectors X (..., D) of ``shaped_body``: joints and joint rotations
+        only (no hand skinning: nothing here needs the hand vertices). Differentiable."""
         from pykin_grasp.body import Pose
 
-        dtype = self.body_model.dtype
-        return shaped_body.forward(Pose.from_vector(X.to(dtype), self.body_model))
+        pose = Pose.from_vector(X.to(self.body_model.dtype), self.body_model)
+        return shaped_body.forward_matrices(pose.transl, pose.rotation_matrices(), hand=False)
 
     def joints_and_fingers(self, shaped_body, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Joints (..., J, 3) and finger joints in the wrist frame (..., F, 3) of X (..., D)."""

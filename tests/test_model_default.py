@@ -1,0 +1,79 @@
+"""The shipped default model: it loads offline, fits the package's body model, records how it
+was made, and beats the naive in-between on procedural grasp motions it never saw."""
+
+import numpy as np
+import pytest
+import torch
+
+from pykin_grasp.model import default_checkpoint_path
+
+pytestmark = pytest.mark.skipif(not default_checkpoint_path().is_file(), reason="no default model shipped in this tree")
+
+
+@pytest.fixture(scope="module")
+def default_model(anny_body):
+    from pykin_grasp.model import load_default
+
+    return load_default(anny_body)
+
+
+def test_default_model_loads_and_fits_the_body_model(default_model, anny_body):
+    from pykin_grasp import __version__
+    from pykin_grasp.model import BodySignature
+
+    assert default_checkpoint_path().stat().st_size <= 20 * 2**20
+    meta = default_model.metadata
+    assert BodySignature.from_json(meta["body"]) == BodySignature.of(anny_body)
+    assert meta["package_version"] == __version__
+    training = meta["training"]
+    assert training["command"].startswith("pykin-grasp train")
+    assert training["data_command"].startswith("pykin-grasp make-dataset")
+    assert len(training["data_index_hash"]) == 64 and training["step"] > 0
+    assert default_model.config.max_length >= 180
+
+
+def test_default_model_is_the_model_method(default_model, anny_body):
+    import pykin_grasp.model.inbetweener  # noqa: F401  (registers "model")
+    from pykin_grasp.motion import BodyRef, MethodContext, get_method
+
+    shape = anny_body.default_shape()[0]
+    context = MethodContext.of(anny_body, BodyRef("anny", shape.numpy()))
+    X0 = anny_body.standing_pose(shape).to_vector()
+    XT = X0.clone()
+    XT[1] -= 1.2
+    motion = get_method("model")(X0, XT, context, 75)
+    assert motion.X.shape == (75, 225) and motion.contacts.shape == (75, 2)
+    assert torch.equal(motion.X[-1], XT) and motion.info["method"] == "model"
+
+
+@pytest.fixture(scope="module")
+def procedural_sequences():
+    """8 procedural walk-and-grasp sequences from a base seed the training data did not use."""
+    from pykin_grasp.data import ProceduralSettings, ProceduralSource
+
+    source = ProceduralSource(ProceduralSettings(starts_per_target=8))
+    return list(source.generate(987_654, range(8)))
+
+
+def test_default_model_beats_interp_on_procedural_sequences(default_model, anny_body, procedural_sequences):
+    from pykin_grasp.body import Pose
+    from pykin_grasp.metrics import pskl_j, skating
+    from pykin_grasp.motion import get_method, BodyRef, MethodContext
+
+    generated, interpolated, reference, model_skate, interp_skate = [], [], [], [], []
+    for sequence in procedural_sequences:
+        X = torch.as_tensor(sequence["X"])
+        shape = torch.as_tensor(sequence["shape"])
+        context = MethodContext.of(anny_body, BodyRef("anny", sequence["shape"]))
+        ours = default_model.generate(X[0], X[-1], None, len(X), context=context)
+        interp = get_method("interp")(X[0], X[-1], context, len(X))
+        with torch.no_grad():
+            reference.append(anny_body.forward(Pose.from_vector(X, anny_body), shape).joints.numpy())
+        generated.append(ours.joints.numpy())
+        interpolated.append(interp.joints.numpy())
+        feet = list(anny_body.feet)
+        model_skate.append(skating(ours.joints[:, feet].numpy()).speed_cm_s)
+        interp_skate.append(skating(interp.joints[:, feet].numpy()).speed_cm_s)
+    ours, theirs = pskl_j(generated, reference), pskl_j(interpolated, reference)
+    assert ours.generated_to_reference < theirs.generated_to_reference
+    assert ours.reference_to_generated < theirs.reference_to_generated
