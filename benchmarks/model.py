@@ -54,6 +54,8 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--train-data", default=None, help="a dataset folder: also time training steps on its batches")
     parser.add_argument("--train-configs", default="default,paper")
+    parser.add_argument("--train-batches", default="16,32", help="batch sizes of the training rows")
+    parser.add_argument("--no-inference", action="store_true", help="only the training rows")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
@@ -77,9 +79,10 @@ def main() -> None:
     bones = body_model.bone_lengths(shape).float()
     context = MethodContext.of(body_model, BodyRef("anny", shape[0].cpu().numpy() if shape.dim() == 2 else shape.cpu().numpy()))
     interp = get_method("interp")
-    print("| T | batch | predict ms/seq | generate (Motion) ms/seq | interp ms/seq | paper GPU ms/seq |")
-    print("| --- | --- | --- | --- | --- | --- |")
-    for T in (60, 150):
+    if not args.no_inference:
+        print("| T | batch | predict ms/seq | generate (Motion) ms/seq | interp ms/seq | paper GPU ms/seq |")
+        print("| --- | --- | --- | --- | --- | --- |")
+    for T in () if args.no_inference else (60, 150):
         for B in (1, 64):
             X0, XT = standing.expand(B, -1).contiguous(), target.expand(B, -1).contiguous()
             k = bones.expand(B, -1).contiguous()
@@ -109,7 +112,7 @@ def main() -> None:
         print("| --- | --- | --- | --- | --- | --- |")
         for config_name in args.train_configs.split(","):
             train_config = ModelConfig.named(config_name)
-            for batch_size in sorted({16, train_config.batch}):
+            for batch_size in [int(b) for b in args.train_batches.split(",")]:
                 network = random_model(train_config, body_model).network
                 compute_statistics(network, kinematics, dataset, 64)
                 network.to(device).train()

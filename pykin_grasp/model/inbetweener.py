@@ -225,13 +225,14 @@ class InBetweener:
             raise ValueError(f"initial_X and target_X must hold the same number of poses, got {initial.shape[0]} and {target.shape[0]}")
         B = initial.shape[0]
         model = self.body_model
+        from_context = shape is None and context is not None
         if shape is None:
             shape = context.shape if context is not None else model.default_shape()
         shapes = torch.as_tensor(shape, dtype=model.dtype)
         shapes = shapes[None] if shapes.dim() == 1 else shapes
         if shapes.dim() != 2 or shapes.shape[0] not in (1, B):
             raise ValueError(f"shape must have shape ({model.shape_size},), (1, {model.shape_size}) or ({B}, {model.shape_size}), got {tuple(shapes.shape)}")
-        shaped = context.shaped_body if context is not None and shapes.shape[0] == 1 else model.with_shape(shapes)
+        shaped = context.shaped_body if from_context else model.with_shape(shapes)
         if k is None:
             with torch.no_grad():
                 k = model.bone_lengths(shapes).float()

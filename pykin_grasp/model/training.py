@@ -374,11 +374,14 @@ def train(settings: TrainSettings) -> TrainResult:
         "dtype": str(dtype).replace("torch.", ""),
     }
     writer = None
+    # Seconds of training before this invocation (a resumed run's log and record count on).
+    elapsed_before = 0.0
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         rows = []
         if settings.resume and log_path.exists():
             rows = [row for row in csv.DictReader(log_path.open()) if int(row["step"]) <= optimizer_step]
+            elapsed_before = float(rows[-1]["seconds"]) if rows else 0.0
         with log_path.open("w", newline="") as handle:
             log = csv.DictWriter(handle, LOG_COLUMNS)
             log.writeheader()
@@ -414,7 +417,7 @@ def train(settings: TrainSettings) -> TrainResult:
         difference = rank_difference()
         if rank != 0:
             return
-        record = {**training_record, "step": step, "seconds": time.perf_counter() - started, "rank_weight_difference": difference}
+        record = {**training_record, "step": step, "seconds": elapsed_before + time.perf_counter() - started, "rank_weight_difference": difference}
         inbetweener.metadata = {"training": record}
         inbetweener.save(model_path, record)
         _write_state(state_path, network, optimizer, step, config.seed, config, data_hash)
@@ -454,7 +457,7 @@ def train(settings: TrainSettings) -> TrainResult:
                 validation = validate(inbetweener, val_set, config)
                 row |= validation
             with log_path.open("a", newline="") as handle:
-                csv.DictWriter(handle, LOG_COLUMNS).writerow({"step": step, "epoch": epoch, "seconds": round(time.perf_counter() - started, 3), **row})
+                csv.DictWriter(handle, LOG_COLUMNS).writerow({"step": step, "epoch": epoch, "seconds": round(elapsed_before + time.perf_counter() - started, 3), **row})
             if writer is not None:
                 for name, value in row.items():
                     writer.add_scalar(name, value, step)
