@@ -57,10 +57,10 @@ def procedural_sequences():
 
 def test_default_model_beats_interp_on_procedural_sequences(default_model, anny_body, procedural_sequences):
     from pykin_grasp.body import Pose
-    from pykin_grasp.metrics import pskl_j, skating
+    from pykin_grasp.metrics import pskl_j
     from pykin_grasp.motion import get_method, BodyRef, MethodContext
 
-    generated, interpolated, reference, model_skate, interp_skate = [], [], [], [], []
+    generated, interpolated, reference = [], [], []
     for sequence in procedural_sequences:
         X = torch.as_tensor(sequence["X"])
         shape = torch.as_tensor(sequence["shape"])
@@ -71,9 +71,6 @@ def test_default_model_beats_interp_on_procedural_sequences(default_model, anny_
             reference.append(anny_body.forward(Pose.from_vector(X, anny_body), shape).joints.numpy())
         generated.append(ours.joints.numpy())
         interpolated.append(interp.joints.numpy())
-        feet = list(anny_body.feet)
-        model_skate.append(skating(ours.joints[:, feet].numpy()).speed_cm_s)
-        interp_skate.append(skating(interp.joints[:, feet].numpy()).speed_cm_s)
     ours, theirs = pskl_j(generated, reference), pskl_j(interpolated, reference)
     assert ours.generated_to_reference < theirs.generated_to_reference
     assert ours.reference_to_generated < theirs.reference_to_generated

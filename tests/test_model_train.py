@@ -69,6 +69,8 @@ def test_resume_continues_exactly_and_runs_are_deterministic(straight_run, datas
     assert a.keys() == b.keys()
     for name in a:
         assert torch.equal(a[name], b[name]), name
+    commands = weights(out).metadata["training"]["commands"]
+    assert len(commands) == 2 and "--steps 2" in commands[0] and "--resume" in commands[1]
     rows = list(csv.DictReader((out / "log.csv").open()))
     straight = list(csv.DictReader((straight_run / "log.csv").open()))
     assert [r["loss"] for r in rows] == [r["loss"] for r in straight]

@@ -55,8 +55,8 @@ class ModelConfig:
     w_joints: float = 5.0
     w_fingers: float = 20.0
     lr: float = 1e-4
-    batch: int = 32
-    steps: int = 6000
+    batch: int = 16
+    steps: int = 5000
     val_every: int = 250
     checkpoint_every: int = 250
     val_sequences: int = 48

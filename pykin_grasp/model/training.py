@@ -362,8 +362,14 @@ def train(settings: TrainSettings) -> TrainResult:
     inbetweener = InBetweener(network, body_model)
     network.train()
 
+    # A resumed run keeps the commands of its earlier invocations.
+    earlier: list[str] = []
+    if settings.resume and model_path.exists():
+        previous = read_tensors(model_path).metadata.get("training", {})
+        earlier = list(previous.get("commands") or ([previous["command"]] if previous.get("command") else []))
     training_record = {
         "command": settings.command,
+        "commands": [*earlier, settings.command],
         "data_command": _data_command(data_dir / "index.json"),
         "data_dir": str(data_dir),
         "data_index_hash": data_hash,
