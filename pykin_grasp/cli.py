@@ -35,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # The exact command line, for the records a command writes (e.g. a checkpoint's).
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     if args.command is None:
         parser.print_help()
         return 2
@@ -50,6 +52,11 @@ register("evaluate", _evaluate_command.HELP, _evaluate_command.add_arguments, _e
 from pykin_grasp.data import command as _make_dataset_command  # noqa: E402
 
 register("make-dataset", _make_dataset_command.HELP, _make_dataset_command.add_arguments, _make_dataset_command.run)
+
+# train: the in-betweening transformer (pykin_grasp/model/command.py).
+from pykin_grasp.model import command as _train_command  # noqa: E402
+
+register("train", _train_command.HELP, _train_command.add_arguments, _train_command.run)
 
 # demo: the main job end to end on the default body model and data (pykin_grasp/demo.py).
 from pykin_grasp import demo as _demo_command  # noqa: E402
