@@ -234,5 +234,6 @@ register_method("interp", _timed("interp", _interp_X))
 register_method("interp+smooth", _timed("interp+smooth", _interp_smooth_X))
 
 # Methods that higher stages define, imported on first use only (metrics never imports them).
+register_lazy("model", "pykin_grasp.model.inbetweener")
 for _name in ("interp+p1", "interp+p1+p2", "interp+p1+p2+p3", "model+p1", "model+p1+p2", "model+p1+p2+p3"):
     register_lazy(_name, "pykin_grasp.post.methods")
