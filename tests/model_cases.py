@@ -13,24 +13,6 @@ import numpy as np
 import torch
 
 
-def _table_size() -> int:
-    """The length of a sequence's ``table`` array in the dataset format this tree has (v1: 3, v2: 6)."""
-    from pykin_grasp.data import format as data_format
-
-    sequence = {
-        "X": np.zeros((2, 9), np.float32), "joints": np.zeros((2, 1, 3), np.float32), "contacts": np.zeros((2, 2), np.float32),
-        "bone_lengths": np.ones(1, np.float32), "shape": np.zeros(1, np.float32), "object_pose": np.eye(4, dtype=np.float32),
-        "target_X": np.zeros(9, np.float32), "seed": 0, "length": 2, "object_name": "box", "split": "train",
-    }
-    for size in (3, 6):
-        try:
-            data_format.check_sequence({**sequence, "table": np.full(size, np.nan, np.float32)})
-            return size
-        except (ValueError, TypeError):
-            continue
-    raise AssertionError("the dataset format accepts neither a (3,) nor a (6,) table")
-
-
 def make_sequences(body_model, count: int = 12, seed: int = 0, lengths=(20, 40)) -> list[dict]:
     """``count`` sequences; the first 2/3 train, then val and test alternately."""
     from pykin_grasp.body import Pose, rotation_6d_to_matrix, matrix_to_rotation_6d
@@ -38,7 +20,7 @@ def make_sequences(body_model, count: int = 12, seed: int = 0, lengths=(20, 40))
 
     rng = np.random.default_rng(seed)
     shapes = body_model.random_shapes(count, seed=seed)
-    table = np.full(_table_size(), np.nan, np.float32)
+    table = np.full(6, np.nan, np.float32)  # no table
     sequences = []
     for n in range(count):
         shape = shapes[n]
@@ -82,7 +64,9 @@ def make_sequences(body_model, count: int = 12, seed: int = 0, lengths=(20, 40))
             {
                 "X": X.numpy(), "joints": joints.numpy(), "contacts": contacts.numpy(),
                 "bone_lengths": body_model.bone_lengths(shape)[0].numpy(), "shape": shape.numpy(),
-                "object_name": "box", "object_pose": np.eye(4, dtype=np.float32), "table": table,
+                "body_backend": body_model.backend, "body_gender": "neutral",
+                "object_name": "box", "object_source": "procedural", "object_seed": 0, "object_mesh": "",
+                "object_pose": np.eye(4, dtype=np.float32), "table": table,
                 "target_X": X[-1].numpy(), "seed": n, "length": T, "split": split,
             }
         )

@@ -30,7 +30,7 @@ def walk_motion(body_model, character, distance=1.2, turn=0.4, seed=3) -> Motion
     """A procedural walk of ``distance`` m ending turned by ``turn`` rad, with its contact labels."""
     rng = np.random.default_rng(seed)
     start = procedural._start_pose(character, np.zeros(2), 0.0, rng, procedural.ProceduralSettings())
-    goal_xy = distance * np.array([np.sin(0.4), np.cos(0.4)])
+    goal_xy = distance * rotations.heading_vector(0.4)  # ahead of the walker (it faces -Y), 0.4 rad to its side
     target = standing_target(character, goal_xy, turn)
     made = procedural.synthesize_motion(body_model, character, start, target, np.r_[goal_xy * 1.3, 0.9], rng)
     return Motion(
