@@ -77,15 +77,15 @@ def test_mean_filter_keeps_the_ends_and_smooths(anny_body, walks):
     "index",
     [
         0,
-        1,
         pytest.param(
-            2,
+            1,
             marks=pytest.mark.xfail(
                 strict=True,
-                reason="known p2 defect (issue 12): on the -Y-facing gait's 2.2 m walk the knee's acceleration at a "
+                reason="known p2 defect (issue 12): on the -Y-facing gait's 1.4 m walk the knee's acceleration at a "
                 "contact onset is 1.7x the input's largest (the pin snaps the sliding foot onto the run's mean)",
             ),
         ),
+        2,
     ],
 )
 def test_foot_skating_is_removed_by_the_legs_alone(anny_body, walks, index):
