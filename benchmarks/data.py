@@ -167,7 +167,7 @@ def main() -> None:
 
     from pykin_grasp.data import procedural
     from pykin_grasp.data.storage import sequence_seed
-    from pykin_grasp.motion import interpolate_poses
+    from pykin_grasp.metrics.harness import interpolate_poses
 
     torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
     settings = procedural.ProceduralSettings(starts_per_target=args.starts)

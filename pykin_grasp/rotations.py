@@ -28,7 +28,6 @@ __all__ = [
     "matrix_to_quaternion",
     "quaternion_to_matrix",
     "orthonormalize",
-    "nearest_rotation",
     "rotation_between",
     "slerp",
     "yaw_matrix",
@@ -122,16 +121,6 @@ def orthonormalize(matrices):
     """(..., 3, 3) near-rotations (e.g. averages of rotations) -> the rotation their first two
     rows give by Gram-Schmidt (the same projection as a 6D round trip)."""
     return _tf.rotation_6d_to_matrix(_tf.matrix_to_rotation_6d(matrices))
-
-
-@_array_api
-def nearest_rotation(matrices):
-    """(..., 3, 3) the rotation nearest each matrix in the Frobenius norm (special Procrustes:
-    U diag(1, 1, det(U V^T)) V^T of the SVD), as Anny's rig builds its rest orientations."""
-    u, _, vh = torch.linalg.svd(matrices)
-    sign = torch.det(u @ vh)
-    u = torch.cat([u[..., :2], u[..., 2:] * sign[..., None, None]], dim=-1)
-    return u @ vh
 
 
 @_array_api

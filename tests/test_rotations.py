@@ -85,13 +85,3 @@ def test_heading_convention_zero_faces_minus_y_and_quarter_turn_faces_plus_x():
     np.testing.assert_allclose(turned, rotations.heading_vector(headings), atol=1e-12)
     assert rotations.wrap_angle(3 * math.pi) == pytest.approx(math.pi)
     np.testing.assert_allclose(rotations.wrap_angle(np.array([-math.pi, 4.0, -4.0])), [math.pi, 4.0 - 2 * math.pi, 2 * math.pi - 4.0])
-
-
-def test_nearest_rotation_against_roma_special_procrustes():
-    import roma
-
-    rng = np.random.default_rng(5)
-    matrices = torch.as_tensor(rng.normal(size=(40, 3, 3)))
-    np.testing.assert_allclose(rotations.nearest_rotation(matrices), roma.special_procrustes(matrices), atol=1e-10)
-    exact = Rotation.random(8, random_state=1).as_matrix()
-    np.testing.assert_allclose(rotations.nearest_rotation(exact), exact, atol=1e-12)

@@ -220,14 +220,14 @@ class AnnyBodyModel(BodyModel):
         return weights if self.phenotype_projection is None else weights @ self.phenotype_projection
 
     def _rest_skeleton(self, shape: torch.Tensor) -> RestSkeleton:
-        from pykin_grasp.rotations import nearest_rotation
+        import roma
 
         coefficients = self._blendshape_coefficients(shape)
         heads = self.template_bone_heads + torch.einsum("cnd,bc->bnd", self.bone_heads_blendshapes, coefficients)
         orientation_matrices = self.template_orientation_matrices + torch.einsum(
             "bc,cnij->bnij", coefficients, self.orientation_blendshapes
         )
-        rest_orientations = nearest_rotation(orientation_matrices)
+        rest_orientations = roma.special_procrustes(orientation_matrices)
         # Anny's bones take their reference orientation U_c instead of their rest one R_c:
         # A_c = U_c R_c^T turns the rest frame into the reference frame (the root's A is I
         # for the offsets, Anny's convention, but not for skinning).
