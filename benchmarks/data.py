@@ -4,7 +4,7 @@ Times the generator on this machine — the target pose of each group (``grasp.t
 shared by ``--starts`` sequences) and the motion synthesis of each sequence — and prints the
 sequences per minute that gives (target >= 200 / min on a 2-core CPU). No published tool makes
 this kind of data, so the reference line is the paper's naive input on the same start/target
-pairs: lerp of the translation + slerp of every joint (``metrics.harness.interpolate_poses``),
+pairs: lerp of the translation + slerp of every joint (``motion.interpolate_poses``),
 at the same length. Both are scored with the project's metrics: SKATING (cm/s) and the skating
 ratio, foot-ground penetration (cm), and hand-object penetration at the last frame (INTER-VOLUME
 V1, voxel and exact, cm^3; the last frame is the target pose in both).
@@ -167,7 +167,7 @@ def main() -> None:
 
     from pykin_grasp.data import procedural
     from pykin_grasp.data.storage import sequence_seed
-    from pykin_grasp.metrics.harness import interpolate_poses
+    from pykin_grasp.motion import interpolate_poses
 
     torch.set_num_threads(args.threads or max(1, os.cpu_count() or 1))
     settings = procedural.ProceduralSettings(starts_per_target=args.starts)

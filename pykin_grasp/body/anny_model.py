@@ -220,6 +220,8 @@ class AnnyBodyModel(BodyModel):
         return weights if self.phenotype_projection is None else weights @ self.phenotype_projection
 
     def _rest_skeleton(self, shape: torch.Tensor) -> RestSkeleton:
+        # Anny's own rig projects with roma's special Procrustes, whose backward is finite at
+        # the repeated singular values of near-rotations (a plain SVD's is NaN there).
         import roma
 
         coefficients = self._blendshape_coefficients(shape)
