@@ -21,7 +21,7 @@ import numpy as np
 
 from pykin_grasp import rotations
 
-__all__ = ["LimbSolution", "solve_limb", "world_rotations", "subtree", "hinge_plane_normals"]
+__all__ = ["LimbSolution", "solve_limb", "world_rotations", "subtree", "hinge_plane_normals", "bend_poles"]
 
 
 def world_rotations(local: np.ndarray, parents) -> np.ndarray:
@@ -113,6 +113,19 @@ class LimbSolution:
         joints[:, lower] = self.mid[:, None] + np.einsum("nij,nkj->nki", self.mid_delta, joints[:, lower] - self.old_mid[:, None])
         joints[:, end_set] = self.end[:, None] + np.einsum("nij,nkj->nki", self.end_delta, joints[:, end_set] - self.old_end[:, None])
         return joints
+
+
+def bend_poles(root: np.ndarray, mid: np.ndarray, end: np.ndarray, fallback: np.ndarray, reach: float) -> np.ndarray:
+    """Pole points (T, 3) for ``two_bone_ik`` / :func:`solve_limb` that keep the chain's current
+    bend plane (so a chain that already reaches its target is left as it is), or bend towards
+    ``fallback`` (T, 3) unit directions where the chain is nearly straight (no plane of its own)."""
+    axis = end - root
+    axis = axis / np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
+    out = mid - root
+    out = out - np.sum(out * axis, axis=-1, keepdims=True) * axis
+    size = np.linalg.norm(out, axis=-1, keepdims=True)
+    direction = np.where(size > 0.01, out / np.maximum(size, 1e-12), fallback)
+    return mid + reach * direction
 
 
 def _check_points(name: str, value, count: int) -> np.ndarray:

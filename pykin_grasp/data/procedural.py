@@ -39,6 +39,8 @@ from pykin_grasp.rotations import (
     yaw_matrix,
 )
 
+from pykin_grasp.body.limb import bend_poles
+
 from . import gait
 from .format import FPS
 from .splits import SplitRule
@@ -218,19 +220,6 @@ def _world_delta(local: np.ndarray, parent_world: np.ndarray, delta: np.ndarray)
     return np.swapaxes(parent_world, -1, -2) @ delta @ parent_world @ local
 
 
-def _bend_poles(root: np.ndarray, mid: np.ndarray, end: np.ndarray, fallback: np.ndarray, reach: float) -> np.ndarray:
-    """Pole points (T, 3) for two_bone_ik that keep the chain's current bend plane (so a chain that
-    already reaches its target is left as it is), or bend towards ``fallback`` (T, 3) unit
-    directions where the chain is nearly straight."""
-    axis = end - root
-    axis /= np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), 1e-12)
-    out = mid - root
-    out -= np.sum(out * axis, axis=-1, keepdims=True) * axis
-    size = np.linalg.norm(out, axis=-1, keepdims=True)
-    direction = np.where(size > 0.01, out / np.maximum(size, 1e-12), fallback)
-    return mid + reach * direction
-
-
 # ---- one sequence --------------------------------------------------------------------------
 
 
@@ -402,7 +391,7 @@ def synthesize_motion(
     joints = joints - np.concatenate([np.zeros((T, 1, 2)), lowering[:, None, None]], axis=-1)
     forward = np.concatenate([heading_vector(plan.heading), np.zeros((T, 1))], axis=-1)
     for hip, knee, ankle, side in ((l_hip, l_knee, l_ankle, 0), (r_hip, r_knee, r_ankle, 1)):
-        pole = _bend_poles(joints[:, hip], joints[:, knee], joints[:, ankle], forward, 0.3)
+        pole = bend_poles(joints[:, hip], joints[:, knee], joints[:, ankle], forward, 0.3)
         ik = geometry.two_bone_ik(joints[:, hip].copy(), joints[:, knee].copy(), joints[:, ankle].copy(), plan.ankles[:, side].copy(), pole)
         hip_world = np.asarray(ik.root_rotation) @ world[:, hip]
         knee_world = np.asarray(ik.mid_rotation) @ world[:, knee]
@@ -440,7 +429,7 @@ def synthesize_motion(
     # A straight arm bends its elbow backwards (hanging) or downwards (held out in front).
     elbow_out = -forward - np.array([0.0, 0.0, 0.5])
     elbow_out /= np.linalg.norm(elbow_out, axis=-1, keepdims=True)
-    pole = _bend_poles(joints[:, shoulder], joints[:, elbow], joints[:, wrist], elbow_out, 0.3)
+    pole = bend_poles(joints[:, shoulder], joints[:, elbow], joints[:, wrist], elbow_out, 0.3)
     arm_local = local.copy()
 
     def place_wrist(wrist_target: np.ndarray) -> np.ndarray:

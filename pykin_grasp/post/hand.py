@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from pykin_grasp import rotations
-from pykin_grasp.body.limb import solve_limb, world_rotations
+from pykin_grasp.body.limb import bend_poles, solve_limb, world_rotations
 from pykin_grasp.body.model import ROLES
 from pykin_grasp.grasp import losses
 from pykin_grasp.motion import Motion
@@ -231,8 +231,15 @@ def refine_hand_with_report(
         path, cone_angle = cone_wrist_path(joints[frames, wrist], target_wrist, settings.cone)
         if cone_angle > settings.cone:
             world = world_rotations(local[frames], PARENTS)
+            # keep the elbow's bend plane; a stretched arm has none and bends its elbow back and
+            # down, as the procedural data's arms do
+            forward = np.zeros((len(frames), 3))
+            forward[:, :2] = rotations.heading_vector(rotations.yaw_of_matrix(local[frames, 0]))
+            elbow_out = -forward - np.array([0.0, 0.0, 0.5])
+            elbow_out /= np.linalg.norm(elbow_out, axis=-1, keepdims=True)
+            pole = bend_poles(joints[frames, shoulder], joints[frames, elbow], joints[frames, wrist], elbow_out, 0.3)
             solution = solve_limb(
-                local[frames], ARM_CHAIN, path, world=world, joints=joints[frames], parents=PARENTS, end_rotation="world"
+                local[frames], ARM_CHAIN, path, pole, world=world, joints=joints[frames], parents=PARENTS, end_rotation="world"
             )
             local[frames] = solution.local
             joints[frames] = solution.moved_joints(joints[frames], PARENTS)
