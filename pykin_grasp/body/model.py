@@ -567,19 +567,7 @@ class ShapedBody:
                 f"shape has {shape_count} rows, so the pose's first leading dim must be {shape_count}, "
                 f"got pose leading dims {tuple(batch_shape)}"
             )
-        # The core works bone-major (see kinematics.py): per-shape tensors (Bs, N, ...) become
-        # (N, Bs, 1, ..., ...) so that they broadcast over the pose's leading dims (B, ...).
-        extra = max(len(batch_shape) - 1, 0)
-
-        def spread(tensor: torch.Tensor) -> torch.Tensor:
-            tensor = tensor.movedim(1, 0)
-            tensor = tensor.reshape(tensor.shape[0], shape_count, *([1] * extra), *tensor.shape[2:])
-            return tensor[:, 0] if len(batch_shape) == 0 else tensor
-
-        def spread_batch_major(tensor: torch.Tensor) -> torch.Tensor:
-            tensor = tensor.reshape(shape_count, *([1] * extra), *tensor.shape[1:])
-            return tensor[0] if len(batch_shape) == 0 else tensor
-
+        spread, spread_batch_major = self._spreaders(batch_shape)
         identity = torch.eye(3, dtype=model.dtype, device=model.device).expand(1, *batch_shape, 3, 3)
         slot_rotations = torch.cat([rotations.movedim(-3, 0), identity], dim=0)
 
@@ -637,6 +625,26 @@ class ShapedBody:
             joints=joints, hand_vertices=hand_vertices, vertices=all_vertices, joint_rotations=joint_rotations
         )
 
+    def _spreaders(self, batch_shape):
+        """The two reshapes that broadcast per-shape tensors over a pose's leading dims (B, ...).
+
+        The core works bone-major (see kinematics.py): ``spread`` turns (Bs, N, ...) into
+        (N, Bs, 1, ..., ...); ``spread_batch_major`` turns (Bs, ...) into (Bs, 1, ..., ...).
+        """
+        shape_count = self.shape_count
+        extra = max(len(batch_shape) - 1, 0)
+
+        def spread(tensor: torch.Tensor) -> torch.Tensor:
+            tensor = tensor.movedim(1, 0)
+            tensor = tensor.reshape(tensor.shape[0], shape_count, *([1] * extra), *tensor.shape[2:])
+            return tensor[:, 0] if len(batch_shape) == 0 else tensor
+
+        def spread_batch_major(tensor: torch.Tensor) -> torch.Tensor:
+            tensor = tensor.reshape(shape_count, *([1] * extra), *tensor.shape[1:])
+            return tensor[0] if len(batch_shape) == 0 else tensor
+
+        return spread, spread_batch_major
+
     def _mesh_skinning(self, slot_rotations, root_position, spread, heads_rest, rotation_offsets):
         """(N, ..., 3, 4) skinning transforms and (N, ..., 3) posed heads of every bone."""
         model = self.model
@@ -685,18 +693,7 @@ class ShapedBody:
                 raise ValueError(f"vertex_ids must index the {count} mesh vertices")
         rotations = pose.rotation_matrices()
         batch_shape = pose.transl.shape[:-1]
-        shape_count = self.shape_count
-        extra = max(len(batch_shape) - 1, 0)
-
-        def spread(tensor: torch.Tensor) -> torch.Tensor:
-            tensor = tensor.movedim(1, 0)
-            tensor = tensor.reshape(tensor.shape[0], shape_count, *([1] * extra), *tensor.shape[2:])
-            return tensor[:, 0] if len(batch_shape) == 0 else tensor
-
-        def spread_batch_major(tensor: torch.Tensor) -> torch.Tensor:
-            tensor = tensor.reshape(shape_count, *([1] * extra), *tensor.shape[1:])
-            return tensor[0] if len(batch_shape) == 0 else tensor
-
+        spread, spread_batch_major = self._spreaders(batch_shape)
         identity = torch.eye(3, dtype=model.dtype, device=model.device).expand(1, *batch_shape, 3, 3)
         slot_rotations = torch.cat([rotations.movedim(-3, 0), identity], dim=0)
         heads_rest = spread(self.rest.heads)
