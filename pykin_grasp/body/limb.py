@@ -124,8 +124,13 @@ def bend_poles(root: np.ndarray, mid: np.ndarray, end: np.ndarray, fallback: np.
     out = mid - root
     out = out - np.sum(out * axis, axis=-1, keepdims=True) * axis
     size = np.linalg.norm(out, axis=-1, keepdims=True)
-    direction = np.where(size > 0.01, out / np.maximum(size, 1e-12), fallback)
-    return mid + reach * direction
+    # Blend from the chain's own bend direction to the fallback as the chain straightens (a hard
+    # switch at some bend size flips the middle joint between two frames).
+    share = np.clip(size / 0.02, 0.0, 1.0)
+    share = share * share * (3.0 - 2.0 * share)
+    direction = share * out / np.maximum(size, 1e-12) + (1.0 - share) * fallback
+    direction = np.where(np.linalg.norm(direction, axis=-1, keepdims=True) > 1e-6, direction, fallback)
+    return mid + reach * direction / np.linalg.norm(direction, axis=-1, keepdims=True)
 
 
 def _check_points(name: str, value, count: int) -> np.ndarray:
