@@ -5,8 +5,9 @@
 1. writes a small procedural grasp-motion dataset (objects on tables, target grasp poses found
    by optimisation on the compiled geometry, walk + reach motions with foot-contact labels);
 2. evaluates motion methods on it and prints the paper's Table I (END-MJD, PSKL-J,
-   INTER-VOLUME, SKATING, TIME): the data itself, and the naive in-betweens (lerp + slerp,
-   eased) that the motion model starts from;
+   INTER-VOLUME, SKATING, TIME): the data itself, the naive in-betweens (lerp + slerp, eased)
+   that the motion model starts from, the shipped in-betweening model, and the model with the
+   mean filter (p1) and the foot clean-up (p2);
 3. draws a PNG strip of a few of the motions.
 
 Everything it needs ships with the package or is made here; nothing is downloaded.
@@ -19,7 +20,10 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-HELP = "run the main job: make a small procedural dataset, evaluate the built-in methods, draw the motions"
+HELP = "run the main job: make a small procedural dataset, evaluate interp, the shipped model and its clean-up, draw the motions"
+
+# The rows of the demo's Table I (p3, 1-2 s per sequence on a CPU, is left to `evaluate`).
+DEMO_METHODS = ("data", "interp", "interp+smooth", "model", "model+p1", "model+p1+p2")
 
 # Objects of the demo: two the procedural split holds out for test, two it trains on.
 DEMO_OBJECTS = ("mug", "camera", "bottle", "binoculars")
@@ -64,7 +68,7 @@ def run_demo(out: str | Path, n: int = 16, seed: int = 0, starts_per_target: int
 
     # The demo set is small, so all of it is evaluated: the split rule would leave a handful of
     # sequences in test.
-    report = evaluate_dataset(dataset_dir, "all", ("data", "interp", "interp+smooth"), progress=progress)
+    report = evaluate_dataset(dataset_dir, "all", DEMO_METHODS, progress=progress)
     report_json = out / "report.json"
     report_markdown = out / "report.md"
     report.write_json(report_json)

@@ -12,10 +12,11 @@ def test_demo_writes_dataset_report_and_picture(tmp_path, anny_body):
     result = run_demo(tmp_path / "demo", n=2, starts_per_target=2, progress=False)
     report = json.loads(result.report_json.read_text())
     rows = {row["method"]: row for row in report["table"]}
-    assert set(rows) == {"data", "interp", "interp+smooth"}
-    # The data ends on its own target pose and the naive in-betweens end on it by construction.
-    for row in rows.values():
-        assert row["end_mjd_body_mm"] == pytest.approx(0.0, abs=1e-3)
+    assert set(rows) == {"data", "interp", "interp+smooth", "model", "model+p1", "model+p1+p2"}
+    # The data ends on its own target pose; the naive in-betweens and the model (which keeps the
+    # given frames) end on it by construction, and p1 keeps the ends.
+    for name in ("data", "interp", "interp+smooth", "model", "model+p1"):
+        assert rows[name]["end_mjd_body_mm"] == pytest.approx(0.0, abs=1e-3)
     # Planted feet: the data barely skates; the lerp+slerp in-between glides the feet.
     assert rows["data"]["skating_cm_s"] < rows["interp"]["skating_cm_s"]
     assert result.picture.stat().st_size > 10_000 and result.picture.read_bytes()[:4] == b"\x89PNG"
