@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from model_eval import PAPER_ROW, model_method  # benchmarks/model_eval.py (scripts run from this folder)
+from model_eval import model_method, print_beside_paper  # benchmarks/model_eval.py (scripts run from this folder)
 
 from pykin_grasp import metrics
 from pykin_grasp.model import ModelConfig, TrainSettings, load, train
@@ -58,12 +58,7 @@ def main() -> None:
     report = metrics.evaluate_dataset(args.data, args.split, methods=methods, limit=args.limit, exact=False, progress=False)
     print(f"# loss ablation: config {args.config}, {args.steps} steps at batch {args.batch}; {args.split} split of {args.data}, "
           f"{report.rows[0].sequences} sequences; {platform.machine()}, {os.cpu_count()} cores")
-    print("| variant | PSKL-J gen||data | PSKL-J data||gen | V1 | V5 | V10 (cm^3) | SKATING (cm/s) |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    p = PAPER_ROW
-    print(f"| paper, Ours w/o Opt. (GRAB, SMPL-X) | {p['pskl_gen_data']:.3f} | {p['pskl_data_gen']:.3f} | {p['v1_cm3']:.2f} | {p['v5_cm3']:.2f} | {p['v10_cm3']:.2f} | {p['skating_cm_s']:.2f} |")
-    for row in report.rows:
-        print(f"| {row.method} | {row.pskl_gen_data:.3f} | {row.pskl_data_gen:.3f} | {row.v1_cm3:.2f} | {row.v5_cm3:.2f} | {row.v10_cm3:.2f} | {row.skating_cm_s:.2f} |")
+    print_beside_paper(report, "variant")
 
 
 if __name__ == "__main__":

@@ -24,6 +24,16 @@ from pykin_grasp.model import load
 PAPER_ROW = {"pskl_gen_data": 0.276, "pskl_data_gen": 0.251, "v1_cm3": 2.67, "v5_cm3": 4.25, "v10_cm3": 4.44, "skating_cm_s": 4.72}
 
 
+def print_beside_paper(report, first_column: str) -> None:
+    """The report's rows as a Markdown table of the paper's columns, its "Ours w/o Opt." row first."""
+    print(f"| {first_column} | PSKL-J gen||data | PSKL-J data||gen | V1 | V5 | V10 (cm^3) | SKATING (cm/s) |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    p = PAPER_ROW
+    print(f"| paper, Ours w/o Opt. (GRAB, SMPL-X) | {p['pskl_gen_data']:.3f} | {p['pskl_data_gen']:.3f} | {p['v1_cm3']:.2f} | {p['v5_cm3']:.2f} | {p['v10_cm3']:.2f} | {p['skating_cm_s']:.2f} |")
+    for row in report.rows:
+        print(f"| {row.method} | {row.pskl_gen_data:.3f} | {row.pskl_data_gen:.3f} | {row.v1_cm3:.2f} | {row.v5_cm3:.2f} | {row.v10_cm3:.2f} | {row.skating_cm_s:.2f} |")
+
+
 def model_method(inbetweener, name: str):
     """A harness method (initial_X, target_X, scene, length) -> (length, D) for a checkpoint."""
 
@@ -58,12 +68,7 @@ def main() -> None:
     print(f"# {args.split} split of {args.data}, {report.rows[0].sequences} sequences; {platform.machine()}, {os.cpu_count()} cores")
     print(report.to_markdown())
     print()
-    print("| row | PSKL-J gen||data | PSKL-J data||gen | V1 | V5 | V10 (cm^3) | SKATING (cm/s) |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
-    p = PAPER_ROW
-    print(f"| paper, Ours w/o Opt. (GRAB, SMPL-X) | {p['pskl_gen_data']:.3f} | {p['pskl_data_gen']:.3f} | {p['v1_cm3']:.2f} | {p['v5_cm3']:.2f} | {p['v10_cm3']:.2f} | {p['skating_cm_s']:.2f} |")
-    for row in report.rows:
-        print(f"| {row.method} | {row.pskl_gen_data:.3f} | {row.pskl_data_gen:.3f} | {row.v1_cm3:.2f} | {row.v5_cm3:.2f} | {row.v10_cm3:.2f} | {row.skating_cm_s:.2f} |")
+    print_beside_paper(report, "row")
 
 
 if __name__ == "__main__":
