@@ -13,7 +13,8 @@ from pykin_grasp.motion import BodyRef, Motion, ObjectRef
 
 
 def standing_target(character, xy, heading):
-    """The standing pose moved to ``xy`` and turned to ``heading`` (a valid end pose)."""
+    """The standing pose (it faces heading 0, -Y) moved to ``xy`` and turned to ``heading``: a
+    valid end pose without the grasp optimisation."""
     rest = character.skeleton.rest[0]
     dtype = character.shape.dtype
     standing = Pose.from_matrices(
@@ -22,7 +23,7 @@ def standing_target(character, xy, heading):
         character.skeleton.body_count,
     )
     pelvis = character.standing_joints[0]
-    at_origin = procedural.turn_pose(standing, heading - character.standing_heading, np.array([-pelvis[0], -pelvis[1], 0.0]), rest)
+    at_origin = procedural.turn_pose(standing, heading, np.array([-pelvis[0], -pelvis[1], 0.0]), rest)
     return procedural.turn_pose(at_origin, 0.0, np.array([xy[0], xy[1], 0.0]), rest)
 
 

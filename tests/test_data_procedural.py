@@ -23,6 +23,7 @@ from pykin_grasp.body.model import ROLES
 from pykin_grasp.data import gait, procedural
 from pykin_grasp.motion import Motion, table_from_array
 from pykin_grasp.rotations import heading_of, heading_vector, yaw_matrix
+from post_motions import standing_target  # tests/post_motions.py
 
 FPS = 30
 FAST_GRASP = (("candidates", 1), ("grasp_steps", 5))
@@ -31,22 +32,6 @@ FAST_GRASP = (("candidates", 1), ("grasp_steps", 5))
 @pytest.fixture(scope="module")
 def character(anny_body):
     return procedural.character_of(anny_body, anny_body.random_shapes(1, seed=7)[0])
-
-
-def moved_standing_target(character, xy, heading):
-    """A valid target pose without the grasp optimisation: the standing pose, moved and turned."""
-    from pykin_grasp.body.pose import Pose
-
-    rest = character.skeleton.rest[0]
-    dtype = character.shape.dtype
-    standing = Pose.from_matrices(
-        torch.as_tensor(character.standing_transl, dtype=dtype),
-        torch.as_tensor(character.standing_rotations, dtype=dtype),
-        character.skeleton.body_count,
-    )
-    pelvis = character.standing_joints[0]
-    at_origin = procedural.turn_pose(standing, heading, np.array([-pelvis[0], -pelvis[1], 0.0]), rest)
-    return procedural.turn_pose(at_origin, 0.0, np.array([xy[0], xy[1], 0.0]), rest)
 
 
 def motion_checks(body_model, X, joints, contacts, target_X):
@@ -80,7 +65,7 @@ def test_synthesized_motion_walks_on_planted_feet_into_the_target(anny_body, cha
     rng = np.random.default_rng(3)
     start = procedural._start_pose(character, np.zeros(2), 0.0, rng, procedural.ProceduralSettings())
     goal_xy = distance * np.array([np.sin(0.4), np.cos(0.4)])
-    target = moved_standing_target(character, goal_xy, turn)
+    target = standing_target(character, goal_xy, turn)
     motion = procedural.synthesize_motion(anny_body, character, start, target, np.r_[goal_xy * 1.3, 0.9], rng)
     target_X = target.to_vector().numpy()
     skating = motion_checks(anny_body, motion["X"], motion["joints"], motion["contacts"], target_X)
@@ -103,7 +88,7 @@ def test_lengths_grow_with_distance(anny_body, character):
     start = procedural._start_pose(character, np.zeros(2), 0.0, rng, procedural.ProceduralSettings())
     lengths = []
     for distance in (0.4, 1.0, 1.6, 2.4):
-        target = moved_standing_target(character, (0.0, -distance), 0.0)  # straight ahead: heading 0 faces -Y
+        target = standing_target(character, (0.0, -distance), 0.0)  # straight ahead: heading 0 faces -Y
         motion = procedural.synthesize_motion(anny_body, character, start, target, np.array([0.0, -distance - 0.5, 0.9]), np.random.default_rng(1))
         lengths.append(len(motion["X"]))
     assert lengths == sorted(lengths) and lengths[-1] > lengths[0] + 15
@@ -148,7 +133,7 @@ def test_arms_swing_opposite_to_the_legs(anny_body, character):
     SHAPES[id(anny_body)] = character.shape.numpy()
     rng = np.random.default_rng(2)
     start = procedural._start_pose(character, np.zeros(2), 0.0, rng, procedural.ProceduralSettings())
-    target = moved_standing_target(character, (0.0, -2.4), 0.0)  # straight ahead (-Y), 2.4 m
+    target = standing_target(character, (0.0, -2.4), 0.0)  # straight ahead (-Y), 2.4 m
     motion = procedural.synthesize_motion(anny_body, character, start, target, np.array([0.0, -2.9, 0.9]), rng)
     joints = motion["joints"].astype(np.float64)
     walking = np.flatnonzero(motion["contacts"].min(axis=1) == 0)
@@ -334,7 +319,7 @@ def test_random_walks_keep_the_invariants(anny_body, character, distance, direct
     rng = np.random.default_rng(seed)
     start = procedural._start_pose(character, np.zeros(2), start_heading, rng, procedural.ProceduralSettings())
     goal_xy = heading_vector(np.asarray(direction)) * distance
-    target = moved_standing_target(character, goal_xy, goal_heading)
+    target = standing_target(character, goal_xy, goal_heading)
     motion = procedural.synthesize_motion(anny_body, character, start, target, np.r_[goal_xy * 1.2, 0.9], rng)
     X, joints, contacts = motion["X"], motion["joints"], motion["contacts"]
     assert np.isfinite(X).all() and np.isfinite(joints).all()

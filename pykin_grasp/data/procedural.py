@@ -159,13 +159,6 @@ class Character:
     standing_world: np.ndarray
     standing_joints: np.ndarray
 
-    @property
-    def standing_heading(self) -> float:
-        """The heading the standing pose faces: 0 (−Y) for every body model, by the project's
-        convention (``character_of`` checks it). Kept so that callers which turn the standing
-        pose by ``heading - standing_heading`` stay right; new code can turn it by ``heading``."""
-        return 0.0
-
     def forward(self, local: np.ndarray, root_position: np.ndarray, hand: bool = False):
         """World rotations (T, R, 3, 3) and joint positions (T, J, 3), float64, of local rotations
         (T, R, 3, 3) (as ``Pose.rotation_matrices()``) with the root joint at (T, 3) m, by
