@@ -17,12 +17,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
 import torch
+
+from pykin_grasp._files import atomic_write
 
 __all__ = [
     "CHECKPOINT_FORMAT_VERSION",
@@ -127,19 +128,6 @@ class Checkpoint:
         return BodySignature.from_json(self.metadata["body"])
 
 
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(handle)
-    try:
-        write(temporary)
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-        raise
-
-
 def save_tensors(path: str | os.PathLike, tensors: Mapping[str, torch.Tensor], metadata: Mapping[str, Any], magic: str = _MAGIC) -> None:
     """Write ``tensors`` with JSON ``metadata`` to a safetensors file, atomically."""
     from safetensors.torch import save_file
@@ -148,7 +136,7 @@ def save_tensors(path: str | os.PathLike, tensors: Mapping[str, torch.Tensor], m
     text = json.dumps(record, sort_keys=True)
     # safetensors refuses shared or non-contiguous storage: store independent copies.
     state = {name: tensor.detach().cpu().contiguous().clone() for name, tensor in tensors.items()}
-    _atomic_write(Path(path), lambda temporary: save_file(state, temporary, metadata={_KEY: text}))
+    atomic_write(Path(path), lambda temporary: save_file(state, temporary, metadata={_KEY: text}))
 
 
 def read_tensors(path: str | os.PathLike, magic: str = _MAGIC) -> Checkpoint:

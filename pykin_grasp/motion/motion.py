@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -25,6 +24,8 @@ from typing import Any, Mapping
 
 import numpy as np
 import torch
+
+from pykin_grasp._files import atomic_write
 
 __all__ = ["BodyRef", "ObjectRef", "Motion", "MOTION_FORMAT_VERSION", "OBJECT_SOURCES", "table_from_array", "table_to_array"]
 
@@ -406,15 +407,11 @@ class Motion:
             arrays["contacts"] = self.contacts.numpy()
         if self.object is not None:
             arrays["object_pose"] = self.object.pose
-        path.parent.mkdir(parents=True, exist_ok=True)
-        handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(handle, "wb") as stream:
+        def write(temporary: str) -> None:
+            with open(temporary, "wb") as stream:
                 np.savez(stream, **arrays)
-            os.replace(temporary, path)
-        except BaseException:
-            Path(temporary).unlink(missing_ok=True)
-            raise
+
+        atomic_write(path, write)
         return path
 
     @classmethod
