@@ -1,13 +1,24 @@
-"""Pictures of motions a person can look at: PNG strips of skeletons beside their objects.
+"""Looking at motions: an offline HTML viewer, videos and pictures.
 
-matplotlib is optional (``pip install "pykin-grasp[viz]"``) and is imported only when drawing.
+    from pykin_grasp.viz import write_viewer, write_video, draw_strip
+    write_viewer({"model": motion, "interp": baseline}, "out/viewer")   # out/viewer/index.html
+    write_video(motion, "out/motion.mp4")                               # .gif without an encoder
+    draw_strip(motion, "out/motion.png")
+
+``write_viewer`` needs nothing beyond the package; the video and the strips are rendered on the
+CPU by ``render`` and written with Pillow and imageio-ffmpeg; ``draw_sequences`` (skeleton strips)
+uses matplotlib. These optional parts (``pip install "pykin-grasp[viz]"``) are imported only when used.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["draw_sequences"]
+from pykin_grasp.viz.meshes import MotionMeshes, motion_meshes
+from pykin_grasp.viz.video import draw_strip, write_video
+from pykin_grasp.viz.viewer import write_viewer
+
+__all__ = ["draw_sequences", "draw_strip", "write_video", "write_viewer", "motion_meshes", "MotionMeshes"]
 
 
 def _pyplot():
