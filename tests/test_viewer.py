@@ -67,12 +67,10 @@ def test_motion_meshes_are_the_body_forward_and_the_placed_scene(anny_body, moti
     assert np.all(low <= meshes.body_vertices.min((0, 1)) + 1e-6) and np.all(high >= placed.bounds[1] - 1e-6)
 
 
-def test_motion_meshes_refuse_another_body(anny_body, motions, synthetic_smplx_dir):
-    from pykin_grasp import body
-
-    smplx = body.load("smplx", synthetic_smplx_dir)
-    with pytest.raises(ValueError, match="'anny' body but body_model is 'smplx'"):
-        motion_meshes(motions["walk"], smplx)
+def test_motion_meshes_refuse_another_body(anny_body, motions):
+    for_smplx = motions["walk"].replace(body=BodyRef("smplx", np.zeros(10, np.float32)))
+    with pytest.raises(ValueError, match="'smplx' body but body_model is 'anny'"):
+        motion_meshes(for_smplx, anny_body)
     with pytest.raises(TypeError, match="Motion"):
         motion_meshes("walk.npz", anny_body)
 
