@@ -112,6 +112,17 @@ def test_viewer_page_is_one_offline_file(anny_body, motions, tmp_path):
     # The body faces both motions share go in once.
     assert len({entry["body"]["faces"] for entry in data["motions"]}) == 1
     assert len({entry["body"]["positions"] for entry in data["motions"]}) == 2
+    assert [len(entry["statics"]) for entry in data["motions"]] == [2, 2]  # table, object
+
+
+def test_a_motion_without_object_or_table_is_shown_alone(anny_body, motions, tmp_path):
+    bare = motions["walk"].replace(object=None, table=None)
+    meshes = motion_meshes(bare, anny_body)
+    assert meshes.object_vertices.shape == (0, 3) and meshes.table_faces.shape == (0, 3)
+    page = write_viewer(bare, tmp_path, anny_body).read_text()
+    assert '"statics":[]' in page
+    image = MotionRenderer(meshes, (160, 120)).frame(5).astype(np.float64)
+    assert image.std() > 10 and ((image[..., 2] > image[..., 0] + 40) & (image[..., 2] > 150)).sum() > 100
 
 
 # ---- the page in a real browser --------------------------------------------------------------
@@ -144,20 +155,31 @@ def _screenshot(browser) -> np.ndarray:
     return np.asarray(Image.open(BytesIO(browser.get_screenshot_as_png())).convert("RGB")).astype(np.float64)
 
 
+def _wait_ready(browser):
+    """[ready, error, frameCount, motions] once the page has drawn its first frame or failed."""
+    return browser.execute_async_script(
+        """const done = arguments[arguments.length - 1];
+           (function wait() {
+             const v = window.pykinViewer;
+             if (v && (v.ready || v.error)) done([v.ready, v.error, v.frameCount, v.motions]);
+             else setTimeout(wait, 50);
+           })();"""
+    )
+
+
 def test_viewer_plays_in_headless_chromium(anny_body, motions, tmp_path):
     path = write_viewer(motions, tmp_path / "viewer", anny_body)
     browser = _browser()
     try:
+        from selenium.common.exceptions import TimeoutException
+
+        browser.set_page_load_timeout(60)
         browser.set_script_timeout(60)
         browser.get(path.resolve().as_uri())
-        state = browser.execute_async_script(
-            """const done = arguments[arguments.length - 1];
-               (function wait() {
-                 const v = window.pykinViewer;
-                 if (v && (v.ready || v.error)) done([v.ready, v.error, v.frameCount, v.motions]);
-                 else setTimeout(wait, 50);
-               })();"""
-        )
+        try:
+            state = _wait_ready(browser)
+        except TimeoutException:
+            pytest.fail(f"the page never became ready; its console: {browser.get_log('browser')}")
         assert state == [True, None, 24, ["walk", "long reach"]]
         shots = []
         for frame in (0, 23):
