@@ -79,10 +79,19 @@ def test_quantised_frames_come_back_within_half_a_step():
     rng = np.random.default_rng(0)
     vertices = rng.uniform([-1.0, -2.0, 0.0], [2.0, 1.0, 1.8], size=(5, 300, 3))
     codes, lo, step = quantise_frames(vertices)
-    assert codes.dtype == np.uint16 and codes.max() == 65535 and codes.min() == 0
-    assert np.abs(lo + step * codes - vertices).max() <= step.max() / 2 + 1e-12
+    np.testing.assert_allclose(step, 0.2e-3)
+    np.testing.assert_allclose(lo, vertices.reshape(-1, 3).min(0))
+    assert codes.dtype == np.uint16 and codes.min() == 0 and 14900 < codes.max() <= 15000
+    assert np.abs(lo + step * codes - vertices).max() <= 0.1e-3 + 1e-12
+    # A scene too wide for 65 536 steps of 0.2 mm gets a coarser grid on that axis only.
+    wide = vertices * [10.0, 1.0, 1.0]
+    codes, lo, step = quantise_frames(wide)
+    assert step[0] == pytest.approx(np.ptp(wide[..., 0]) / 65535) and step[1] == pytest.approx(0.2e-3) and codes[..., 0].max() == 65535
+    assert np.all(np.abs(lo + step * codes - wide) <= step / 2 + 1e-12)
     with pytest.raises(ValueError, match=r"\(T, V, 3\)"):
         quantise_frames(vertices[0])
+    with pytest.raises(ValueError, match="step"):
+        quantise_frames(vertices, step=0.0)
 
 
 def test_motions_are_named_by_method_and_made_unique(motions):
@@ -191,16 +200,16 @@ def test_viewer_plays_in_headless_chromium(anny_body, motions, tmp_path):
             blue = (shot[..., 2] > shot[..., 0] + 40) & (shot[..., 2] > 150)
             assert blue.sum() > 2000
         assert np.abs(shots[0] - shots[1]).mean() > 1.0 and (np.abs(shots[0] - shots[1]).max(-1) > 30).sum() > 1000
-        # The page's decoded vertices are the body model's, to the quantisation step.
+        # The page's decoded vertices are the body model's, to half the 0.2 mm grid step.
         decoded = np.array(browser.execute_script("return window.pykinViewer.framePositions(17)")).reshape(-1, 3)
-        np.testing.assert_allclose(decoded, _forward_vertices(anny_body, motions["walk"])[17], atol=1e-4)
+        np.testing.assert_allclose(decoded, _forward_vertices(anny_body, motions["walk"])[17], atol=1.05e-4)
         selected = browser.execute_async_script(
             "const done = arguments[arguments.length - 1];"
             "window.pykinViewer.select('long reach').then(() => done([window.pykinViewer.frameCount, window.pykinViewer.error]))"
         )
         assert selected == [16, None]
         decoded = np.array(browser.execute_script("return window.pykinViewer.framePositions(15)")).reshape(-1, 3)
-        np.testing.assert_allclose(decoded, _forward_vertices(anny_body, motions["long reach"])[15], atol=1e-4)
+        np.testing.assert_allclose(decoded, _forward_vertices(anny_body, motions["long reach"])[15], atol=1.05e-4)
         errors = [entry for entry in browser.get_log("browser") if entry["level"] == "SEVERE"]
         assert errors == []
     finally:
@@ -251,6 +260,15 @@ def test_ground_is_drawn_under_the_scene_only_where_visible():
     # Its depth is the distance along the view axis to the plane z = 0.
     rows, cols = np.divmod(np.flatnonzero(seen), 64)
     assert np.all(1 / canvas.inverse_depth[seen] > 3.0) and np.all(rows >= rows.min())
+
+
+def test_culling_the_closed_body_changes_no_pixel(anny_body, motions):
+    renderer = MotionRenderer(motion_meshes(motions["walk"], anny_body), (200, 150))
+    assert renderer.cull_body  # Anny's mesh is closed and wound outward
+    culled = [renderer.frame(t) for t in (0, 12, 23)]
+    renderer.cull_body = False
+    for t, image in zip((0, 12, 23), culled):
+        np.testing.assert_array_equal(image, renderer.frame(t))
 
 
 # ---- the video and the strip -----------------------------------------------------------------

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import trimesh
 
 from pykin_grasp.viz.meshes import MotionMeshes
 
@@ -98,7 +99,13 @@ class Canvas:
         return (self.color.reshape(height, width, 3) * 255).round().astype(np.uint8)
 
     def draw(
-        self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, lit: np.ndarray | None = None, smooth: bool = False
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        colors: np.ndarray,
+        lit: np.ndarray | None = None,
+        smooth: bool = False,
+        cull: bool = False,
     ) -> "Canvas":
         """Draw triangles over what is there, nearer surfaces in front.
 
@@ -107,6 +114,8 @@ class Canvas:
             colors: (F, 3) float RGB in [0, 1] per face.
             lit: (F,) bool, False for faces drawn in their flat colour; default all lit.
             smooth: light interpolated from vertex normals (Gouraud; for the body), else per face.
+            cull: skip the triangles that face away from the camera; only for a closed mesh
+                wound outward (counter-clockwise seen from outside), which then looks the same.
         Returns:
             self.
         """
@@ -125,7 +134,10 @@ class Canvas:
         y1 = np.clip(np.floor(ys.max(1) - 0.5), -1, height - 1).astype(np.int64)
         # Triangles reaching behind the near plane are dropped (the scene is framed in front of
         # the camera; only far ground tiles behind it meet this), as are those covering no pixel centre.
-        keep = np.flatnonzero((depth.min(1) > _NEAR) & (np.abs(area) > 1e-12) & (x1 >= x0) & (y1 >= y0))
+        # Seen from outside, an outward counter-clockwise triangle turns clockwise on screen
+        # (y points down): negative area. On a closed mesh the others are hidden behind these.
+        facing = area < -1e-12 if cull else np.abs(area) > 1e-12
+        keep = np.flatnonzero((depth.min(1) > _NEAR) & facing & (x1 >= x0) & (y1 >= y0))
         box_w = x1[keep] - x0[keep] + 1
         counts = box_w * (y1[keep] - y0[keep] + 1)
         total = int(counts.sum())
@@ -140,7 +152,7 @@ class Canvas:
         # Barycentric weights (edge functions over the signed area, so both windings) and
         # 1/depth (linear in screen space: perspective-correct) are affine in the pixel centre:
         # one (3, 3) row of coefficients per triangle, gathered once per candidate.
-        coefficients = _screen_affine(xs, ys, depth)[face]  # (n, 3 [w0, w1, 1/depth], 3 [x, y, 1])
+        coefficients = _screen_affine(xs[keep], ys[keep], depth[keep])[owner]  # (n, 3 [w0, w1, 1/depth], 3 [x, y, 1])
         cx, cy = px + 0.5, py + 0.5
         values = coefficients[:, :, 0] * cx[:, None] + coefficients[:, :, 1] * cy[:, None] + coefficients[:, :, 2]
         w0, w1, inverse = values[:, 0], values[:, 1], values[:, 2]
@@ -253,6 +265,10 @@ class MotionRenderer:
         ):
             self.static.draw(vertices, faces, np.tile(color, (len(faces), 1)))
         self.body_colors = np.tile(BODY_COLOR, (len(meshes.body_faces), 1))
+        # Back faces of the body are skipped (half the work) only where its mesh is closed and
+        # wound outward (Anny's is); otherwise its inside could show through an opening.
+        rest = trimesh.Trimesh(meshes.body_vertices[0], meshes.body_faces, process=False)
+        self.cull_body = bool(rest.is_watertight and rest.is_winding_consistent and rest.volume > 0)
 
     def frame(self, t: int) -> np.ndarray:
         """(height, width, 3) uint8 image of frame ``t``."""
@@ -260,4 +276,4 @@ class MotionRenderer:
             raise ValueError(f"frame must be in [0, {self.meshes.length}), got {t}")
         # The camera is fixed, so ground, table and object are drawn once; each frame draws the body over them.
         canvas = self.static.copy()
-        return canvas.draw(self.meshes.body_vertices[t], self.meshes.body_faces, self.body_colors, smooth=True).image()
+        return canvas.draw(self.meshes.body_vertices[t], self.meshes.body_faces, self.body_colors, smooth=True, cull=self.cull_body).image()

@@ -3,9 +3,8 @@
 The page (``_page.PAGE``) is a small hand-written WebGL player; every mesh it shows is embedded
 in it, so it needs no server, no network and no JavaScript package. The body is stored as its
 posed vertices at every frame (the body model's own forward, exact for every backend, SMPL-X's
-pose correctives included), quantised to 16 bits per coordinate over the motion's bounding box
-(a step under 0.05 mm for a 3 m scene), delta-coded frame to frame and gzipped: about 2.7 MB of
-page for a 60-frame Anny motion (13 718 vertices).
+pose correctives included), on a 0.2 mm grid in 16 bits per coordinate, delta-coded frame to
+frame and gzipped: about 1.8 MB of page for a 60-frame Anny motion (13 718 vertices).
 """
 
 from __future__ import annotations
@@ -27,30 +26,38 @@ __all__ = ["write_viewer", "quantise_frames"]
 
 OBJECT_COLOR = (0.93, 0.55, 0.25)
 TABLE_COLOR = (0.62, 0.48, 0.36)
+# The body's position grid, metres: far below what a screen shows (a pixel covers a millimetre
+# or more of a body in view), and coarse enough that frame-to-frame deltas compress (60 Anny
+# frames gzip to 1.3 MB at 0.2 mm against 2.0 MB at the 0.05 mm of a 3 m box over 16 bits).
+QUANTUM = 0.2e-3
 
 
-def quantise_frames(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """16-bit codes of per-frame vertex positions over their bounding box.
+def quantise_frames(vertices: np.ndarray, step: float = QUANTUM) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """16-bit codes of per-frame vertex positions on a grid of ``step`` metres from their lowest
+    corner (coarser where the motion spans more than 65 535 steps on an axis).
 
     Args:
         vertices: (T, V, 3) float positions, metres.
+        step: the finest grid step, metres (> 0).
     Returns:
-        (codes (T, V, 3) uint16, lo (3,) float64, step (3,) float64) with
-        ``vertices ~= lo + step * codes`` to within ``step / 2`` per axis.
+        (codes (T, V, 3) uint16, lo (3,) float64, steps (3,) float64) with
+        ``vertices ~= lo + steps * codes`` to within ``steps / 2`` per axis.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     if vertices.ndim != 3 or vertices.shape[-1] != 3 or not np.isfinite(vertices).all():
         raise ValueError(f"vertices must be finite (T, V, 3), got shape {vertices.shape}")
+    if not (np.isfinite(step) and step > 0):
+        raise ValueError(f"step must be a positive number of metres, got {step!r}")
     lo, hi = vertices.reshape(-1, 3).min(0), vertices.reshape(-1, 3).max(0)
-    step = np.maximum(hi - lo, 1e-9) / 65535.0
-    codes = np.rint((vertices - lo) / step).clip(0, 65535).astype(np.uint16)
-    return codes, lo, step
+    steps = np.maximum((hi - lo) / 65535.0, step)
+    codes = np.rint((vertices - lo) / steps).clip(0, 65535).astype(np.uint16)
+    return codes, lo, steps
 
 
 def _encode_codes(codes: np.ndarray) -> bytes:
     """The page's body layout: deltas between frames mod 2^16, all low bytes then all high bytes
     (smooth motion makes the deltas small and the high-byte half nearly constant: gzip then
-    takes 4.9 MB to 2.0 MB for 60 Anny frames, against 4.8 MB for the raw codes)."""
+    takes 60 Anny frames (4.9 MB of codes) to 1.3 MB, against 4.8 MB for the raw codes)."""
     deltas = codes.copy()
     deltas[1:] -= codes[:-1]  # uint16 wraps: the page undoes it with & 0xffff
     flat = deltas.reshape(-1)
