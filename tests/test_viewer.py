@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -73,6 +74,30 @@ def test_motion_meshes_refuse_another_body(anny_body, motions):
         motion_meshes(for_smplx, anny_body)
     with pytest.raises(TypeError, match="Motion"):
         motion_meshes("walk.npz", anny_body)
+
+
+def test_smplx_motions_are_shown_from_their_own_forward(synthetic_smplx_dir, tmp_path):
+    """The other backend (a synthetic SMPL-X file, with pose correctives; its mesh is a sphere)."""
+    from pykin_grasp import body
+
+    smplx = body.load("smplx", synthetic_smplx_dir)
+    shape = smplx.random_shapes(1, seed=3)[0]
+    with torch.no_grad():
+        initial = smplx.rest_pose().to_vector()
+        target = initial.clone()
+        target[:3] += torch.tensor([0.5, -0.4, 0.0])
+    ref = BodyRef("smplx", shape.numpy(), model_path=str(synthetic_smplx_dir))
+    motion = get_method("interp")(initial, target, MethodContext.of(smplx, ref), 6)
+    meshes = motion_meshes(motion, smplx)
+    np.testing.assert_allclose(meshes.body_vertices, _forward_vertices(smplx, motion), atol=1e-5)
+    renderer = MotionRenderer(meshes, (160, 120))
+    first, last = renderer.frame(0).astype(np.float64), renderer.frame(5).astype(np.float64)
+    assert first.std() > 10 and np.abs(first - last).mean() > 0.5
+    # An open mesh is drawn with its back faces: cut the sphere open and the renderer sees it.
+    opened = MotionRenderer(replace(meshes, body_faces=meshes.body_faces[10:]), (160, 120))
+    assert renderer.cull_body and not opened.cull_body
+    page = write_viewer(motion, tmp_path, smplx).read_text()
+    assert '"vertexCount":10475' in page
 
 
 def test_quantised_frames_come_back_within_half_a_step():
