@@ -48,10 +48,14 @@ def quantise_frames(vertices: np.ndarray, step: float = QUANTUM) -> tuple[np.nda
         raise ValueError(f"vertices must be finite (T, V, 3), got shape {vertices.shape}")
     if not (np.isfinite(step) and step > 0):
         raise ValueError(f"step must be a positive number of metres, got {step!r}")
-    lo, hi = vertices.reshape(-1, 3).min(0), vertices.reshape(-1, 3).max(0)
+    # Per-axis reductions: an axis-0 min over (N, 3) is several times slower.
+    lo = np.array([vertices[..., k].min() for k in range(3)])
+    hi = np.array([vertices[..., k].max() for k in range(3)])
     steps = np.maximum((hi - lo) / 65535.0, step)
-    codes = np.rint((vertices - lo) / steps).clip(0, 65535).astype(np.uint16)
-    return codes, lo, steps
+    scaled = vertices - lo
+    scaled /= steps
+    np.rint(scaled, out=scaled)
+    return np.clip(scaled, 0, 65535, out=scaled).astype(np.uint16), lo, steps
 
 
 def _encode_codes(codes: np.ndarray) -> bytes:
