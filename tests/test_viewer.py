@@ -225,6 +225,24 @@ def test_viewer_plays_in_headless_chromium(anny_body, motions, tmp_path):
             blue = (shot[..., 2] > shot[..., 0] + 40) & (shot[..., 2] > 150)
             assert blue.sum() > 2000
         assert np.abs(shots[0] - shots[1]).mean() > 1.0 and (np.abs(shots[0] - shots[1]).max(-1) > 30).sum() > 1000
+        # The controls: a drag orbits the camera (same frame, another picture), the wheel
+        # zooms, the play button plays on from the paused frame.
+        from selenium.webdriver.common.action_chains import ActionChains
+        from selenium.webdriver.common.by import By
+
+        canvas = browser.find_element(By.ID, "view")
+        ActionChains(browser).move_to_element(canvas).click_and_hold().move_by_offset(150, 40).release().perform()
+        orbited = _screenshot(browser)
+        assert browser.execute_script("return window.pykinViewer.frame") == 23
+        assert (np.abs(orbited - shots[1]).max(-1) > 30).sum() > 1000
+        ActionChains(browser).scroll_to_element(canvas).scroll_by_amount(0, 400).perform()
+        assert (np.abs(_screenshot(browser) - orbited).max(-1) > 30).sum() > 1000
+        browser.find_element(By.ID, "play").click()
+        played = browser.execute_async_script(
+            "const done = arguments[arguments.length - 1]; setTimeout(() => done(window.pykinViewer.frame), 400)"
+        )
+        browser.execute_script("window.pykinViewer.pause()")
+        assert played != 23
         # The page's decoded vertices are the body model's, to half the 0.2 mm grid step.
         decoded = np.array(browser.execute_script("return window.pykinViewer.framePositions(17)")).reshape(-1, 3)
         np.testing.assert_allclose(decoded, _forward_vertices(anny_body, motions["walk"])[17], atol=1.05e-4)
