@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pykin_grasp._files import atomic_write
 from pykin_grasp.viz.meshes import motion_meshes
 from pykin_grasp.viz.render import MotionRenderer
 
@@ -64,7 +65,8 @@ def write_video(motion, path: str | os.PathLike, body_model=None, fps: float | N
         fps: frames per second of the video; default the motion's.
         size: (width, height) in pixels, even.
     Returns:
-        the path written (``.mp4``, or ``.gif``).
+        the path written (``.mp4``, or ``.gif``), whole or not at all (a temporary file moved
+        into place).
     """
     path = Path(path)
     if path.suffix.lower() not in (".mp4", ".gif"):
@@ -75,27 +77,35 @@ def write_video(motion, path: str | os.PathLike, body_model=None, fps: float | N
         raise ValueError(f"fps must be a positive number, got {fps!r}")
     renderer = MotionRenderer(motion_meshes(motion, body_model), (width, height))
     frames = (renderer.frame(t) for t in range(renderer.meshes.length))
-    path.parent.mkdir(parents=True, exist_ok=True)
     ffmpeg = ffmpeg_path() if path.suffix.lower() == ".mp4" else None
     if ffmpeg is not None:
         import imageio_ffmpeg
 
-        # macro_block_size=1: keep the asked size (imageio-ffmpeg would otherwise resize to 16s).
-        writer = imageio_ffmpeg.write_frames(
-            str(path), (width, height), fps=float(fps), codec="libx264", pix_fmt_out="yuv420p", macro_block_size=1,
-            ffmpeg_log_level="error", output_params=["-crf", "20", "-preset", "veryfast"],
-        )
-        writer.send(None)
-        try:
-            for image in frames:
-                writer.send(np.ascontiguousarray(image))
-        finally:
-            writer.close()
+        def encode(temporary: str) -> None:
+            # macro_block_size=1: keep the asked size (imageio-ffmpeg would round it to 16s);
+            # -f mp4: the temporary file's name says nothing of the format.
+            writer = imageio_ffmpeg.write_frames(
+                temporary, (width, height), fps=float(fps), codec="libx264", pix_fmt_out="yuv420p",
+                macro_block_size=1, ffmpeg_log_level="error", output_params=["-crf", "20", "-preset", "veryfast", "-f", "mp4"],
+            )  # fmt: skip
+            writer.send(None)
+            try:
+                for image in frames:
+                    writer.send(np.ascontiguousarray(image))
+            finally:
+                writer.close()
+
+        atomic_write(path, encode)
         return path
     Image, _ = _pillow()
     path = path.with_suffix(".gif")
     images = [Image.fromarray(image) for image in frames]
-    images[0].save(path, save_all=True, append_images=images[1:], duration=max(int(round(1000 / fps, -1)), 20), loop=0)
+    duration = max(int(round(1000 / fps, -1)), 20)
+
+    def save(temporary: str) -> None:
+        images[0].save(temporary, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
+
+    atomic_write(path, save)
     return path
 
 
@@ -122,6 +132,5 @@ def draw_strip(motion, path: str | os.PathLike, body_model=None, frames: int = 6
     for column, t in enumerate(instants):
         pen.text((_PANEL * column + 8, 6), f"t = {t / renderer.meshes.fps:.2f} s", fill=(40, 40, 40))
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    strip.save(path)
+    atomic_write(path, lambda temporary: strip.save(temporary, format="PNG"))
     return path

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pykin_grasp._files import atomic_write
 from pykin_grasp.viz._page import PAGE
 from pykin_grasp.viz.meshes import MotionMeshes, as_named_motions, motion_meshes
 
@@ -150,8 +151,6 @@ def write_viewer(motions, folder: str | os.PathLike, body_model=None, title: str
     # JSON inside <script>: an escaped "<" can never close the element early.
     data = data.replace("<", "\\u003c")
     page = PAGE.replace("__TITLE__", html.escape(title)).replace("__DATA__", data)
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / "index.html"
-    path.write_text(page, encoding="utf-8")
+    path = Path(folder) / "index.html"
+    atomic_write(path, lambda temporary: Path(temporary).write_text(page, encoding="utf-8"))
     return path
