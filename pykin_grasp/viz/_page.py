@@ -255,7 +255,7 @@ PAGE = r"""<!DOCTYPE html>
     gl.vertexAttribPointer(loc.position, 3, gl.FLOAT, false, 0, 0);
     gl.bindBuffer(gl.ARRAY_BUFFER, current.normalBuffer);
     gl.vertexAttribPointer(loc.normal, 3, gl.FLOAT, false, 0, 0);
-    gl.uniform3fv(loc.color, [0.55, 0.68, 0.86]);
+    gl.uniform3fv(loc.color, current.entry.body.color);
     gl.uniform1f(loc.lit, 1);
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, current.index);
     gl.drawElements(gl.TRIANGLES, current.faces.length, current.indexType, 0);

@@ -1,9 +1,10 @@
-"""A small CPU rasteriser for pictures and videos of a motion, headless: numpy only, no GPU,
-no display, no browser.
+"""A small CPU rasteriser for pictures and videos of a motion, headless: numpy, no GPU, no
+display, no browser.
 
 Triangles are projected by a pinhole camera, covered pixel by pixel inside each one's bounding
 box (all triangles of a frame at once, vectorised), resolved by a z-buffer on perspective-correct
-depth and lit per face by a two-sided lambert term: the same look as the HTML viewer's.
+depth and lit by a two-sided lambert term (per vertex and interpolated for the body, per face
+for the rest), the ground cast per pixel onto z = 0: the look of the HTML viewer.
 """
 
 from __future__ import annotations

@@ -22,11 +22,10 @@ import numpy as np
 from pykin_grasp._files import atomic_write
 from pykin_grasp.viz._page import PAGE
 from pykin_grasp.viz.meshes import MotionMeshes, as_named_motions, motion_meshes
+from pykin_grasp.viz.render import BODY_COLOR, OBJECT_COLOR, TABLE_COLOR
 
 __all__ = ["write_viewer", "quantise_frames"]
 
-OBJECT_COLOR = (0.93, 0.55, 0.25)
-TABLE_COLOR = (0.62, 0.48, 0.36)
 # The body's position grid, metres: far below what a screen shows (a pixel covers a millimetre
 # or more of a body in view), and coarse enough that frame-to-frame deltas compress (60 Anny
 # frames gzip to 1.3 MB at 0.2 mm against 2.0 MB at the 0.05 mm of a 3 m box over 16 bits).
@@ -108,6 +107,7 @@ def _entry(name: str, motion, meshes: MotionMeshes, blobs: _Blobs) -> dict:
             "step": step.tolist(),
             "positions": blobs.add(_encode_codes(codes)),
             "faces": blobs.add(np.ascontiguousarray(meshes.body_faces, dtype="<u4").tobytes()),
+            "color": list(BODY_COLOR),
         },
         "statics": statics,
         "info": {key: value for key, value in motion.info.items() if isinstance(value, (str, int, float, bool))},
