@@ -41,6 +41,23 @@ def nearest_neighbors(query: _np.ndarray, reference: _np.ndarray) -> tuple[_np.n
 def chamfer(a: _np.ndarray, b: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]:
     """-> (a_distances (N,), a_indices (N,) int64, b_distances (M,), b_indices (M,) int64)"""
 
+# Linear blend skinning of chosen (frame, vertex) pairs and their signed distance to a box
+# (negative inside), for the body-table collision metric (pykin_grasp.metrics.scene): weights as
+# compressed rows (vertex v: weight_bone/weight[weight_start[v]:weight_start[v + 1]]), transforms
+# (C, N, 3, 4) float64 from ShapedBody.bone_transforms, box_to_local (3, 4) world -> box frame.
+def skinned_box_distances(
+    rest: _np.ndarray,
+    weight_start: _np.ndarray,
+    weight_bone: _np.ndarray,
+    weight: _np.ndarray,
+    transforms: _np.ndarray,
+    frame_of: _np.ndarray,
+    vertex_of: _np.ndarray,
+    box_to_local: _np.ndarray,
+    half: _np.ndarray,
+) -> tuple[_np.ndarray, _np.ndarray]:
+    """-> (posed (P, 3) float64, distance (P,) float64)"""
+
 # Raises RuntimeError after a deliberate Rust panic (detach: inside the GIL-free part), for the
 # tests of the one panic guard every binding runs through.
 def _panic_through_guard(detach: bool) -> None: ...

@@ -92,3 +92,62 @@ def test_the_harness_reports_the_table_columns(approach):
     assert row.table_collision_share == pytest.approx(results[0].table_collision_share)
     assert row.table_max_depth_cm == pytest.approx(results[0].table_depth_cm)
     assert "table coll. frames / depth (cm)" in str(report)
+
+
+def test_the_compiled_skinning_reproduces_the_body_models_own_vertices(approach):
+    """``_core.skinned_box_distances`` from ``ShapedBody.bone_transforms`` against the full-mesh
+    forward, on random (frame, vertex) pairs of a posed motion."""
+    from pykin_grasp import _core
+
+    bm, shape, X, table = approach
+    shaped = bm.with_shape(shape)
+    generator = torch.Generator().manual_seed(0)
+    moved = X.clone()
+    moved[:, 9:] += 0.3 * torch.randn(moved[:, 9:].shape, generator=generator, dtype=moved.dtype)  # bend every joint
+    pose = Pose.from_vector(moved, bm)
+    collider = TableCollider(shaped)
+    with torch.no_grad():
+        reference = shaped.forward(pose, vertices=True).vertices.double().numpy()
+        transforms = np.ascontiguousarray(shaped.bone_transforms(pose).double().numpy())
+    rng = np.random.default_rng(0)
+    frame_of = np.sort(rng.integers(0, len(X), 5000))
+    vertex_of = rng.integers(0, reference.shape[1], 5000)
+    transform = table.transform()
+    to_local = np.c_[transform[:3, :3].T, -transform[:3, :3].T @ transform[:3, 3]]
+    posed, distance = _core.skinned_box_distances(
+        collider._rest, collider._weight_start, collider._weight_bone, collider._weight, transforms,
+        frame_of, vertex_of, to_local, table.half_extents().astype(np.float64),
+    )
+    np.testing.assert_allclose(posed, reference[frame_of, vertex_of], atol=1e-6)  # the body model runs in float32
+    local = (posed - transform[:3, 3]) @ transform[:3, :3]
+    excess = np.abs(local) - table.half_extents()
+    sdf = np.linalg.norm(np.maximum(excess, 0), axis=-1) + np.minimum(excess.max(-1), 0)
+    np.testing.assert_allclose(distance, sdf, atol=1e-12)
+    with pytest.raises(ValueError, match="vertex_of"):
+        _core.skinned_box_distances(
+            collider._rest, collider._weight_start, collider._weight_bone, collider._weight, transforms,
+            frame_of[:1], np.array([reference.shape[1]]), to_local, table.half_extents().astype(np.float64),
+        )
+    with pytest.raises(ValueError, match="transforms"):
+        _core.skinned_box_distances(
+            collider._rest, collider._weight_start, collider._weight_bone, collider._weight, transforms[..., :3].copy(),
+            frame_of, vertex_of, to_local, table.half_extents().astype(np.float64),
+        )
+
+
+def test_the_compiled_and_the_dense_paths_agree(approach):
+    """The dense path (models with pose correctives, e.g. SMPL-X) forced on Anny gives the
+    compiled path's frames and depths."""
+    bm, shape, X, table = approach
+    shaped = bm.with_shape(shape)
+    pose = Pose.from_vector(X, bm)
+    with torch.no_grad():
+        joints = shaped.forward(pose).joints.double().numpy()
+    compiled = TableCollider(shaped)
+    dense = TableCollider(shaped)
+    dense._compiled = False
+    a, b = compiled.collide(pose, joints, table), dense.collide(pose, joints, table)
+    assert a.in_collision.any()
+    np.testing.assert_array_equal(a.in_collision, b.in_collision)
+    np.testing.assert_allclose(a.depth_m, b.depth_m, atol=1e-6)  # float32 body model against float64 skinning
+    assert a.frames_posed == b.frames_posed

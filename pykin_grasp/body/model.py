@@ -671,6 +671,37 @@ class ShapedBody:
             mesh_rest = spread(mesh_rest)
         return kinematics.linear_blend_skinning(mesh_rest, weights, transforms_all).movedim(0, -2)
 
+    def bone_transforms(self, pose: Pose) -> torch.Tensor:
+        """The skinning transform of every bone: a vertex carried by bone b alone poses to
+        R_b v_rest + t_b, and linear blend skinning averages these with the vertex's weights.
+
+        Skinning a few vertices of some frames is then a gather (``metrics.scene`` does it in the
+        compiled core). Models whose rest mesh changes with the pose (SMPL-X's correctives) must
+        correct the rest vertices first.
+
+        Args:
+            pose: a Pose (leading dims as `forward`), of the model's dtype/device.
+        Returns:
+            (..., N, 3, 4) [R | t] per bone, metres.
+        """
+        self.model._check_pose(pose)
+        return self._posed_bones(pose)[3].movedim(0, -3)
+
+    def _posed_bones(self, pose: Pose):
+        """Rotations (..., R, 3, 3), the two spreaders, the skinning transforms (N, ..., 3, 4)
+        and posed heads (N, ..., 3) of every bone (bone-major, as the core works)."""
+        model = self.model
+        rotations = pose.rotation_matrices()
+        batch_shape = pose.transl.shape[:-1]
+        spread, spread_batch_major = self._spreaders(batch_shape)
+        identity = torch.eye(3, dtype=model.dtype, device=model.device).expand(1, *batch_shape, 3, 3)
+        slot_rotations = torch.cat([rotations.movedim(-3, 0), identity], dim=0)
+        heads_rest = spread(self.rest.heads)
+        rotation_offsets = None if self.rest.rotation_offsets is None else spread(self.rest.rotation_offsets)
+        root_position = pose.transl + heads_rest[0]
+        transforms_all, heads_all = self._mesh_skinning(slot_rotations, root_position, spread, heads_rest, rotation_offsets)
+        return rotations, spread, spread_batch_major, transforms_all, heads_all
+
     def mesh_vertices(self, pose: Pose, vertex_ids: torch.Tensor | None = None) -> MeshVertices:
         """Full-mesh vertices of some (or all) vertices, with every bone's posed head.
 
@@ -691,15 +722,6 @@ class ShapedBody:
             count = model.vertex_bone_weights.shape[0]
             if len(vertex_ids) and (vertex_ids.min() < 0 or vertex_ids.max() >= count):
                 raise ValueError(f"vertex_ids must index the {count} mesh vertices")
-        rotations = pose.rotation_matrices()
-        batch_shape = pose.transl.shape[:-1]
-        spread, spread_batch_major = self._spreaders(batch_shape)
-        identity = torch.eye(3, dtype=model.dtype, device=model.device).expand(1, *batch_shape, 3, 3)
-        slot_rotations = torch.cat([rotations.movedim(-3, 0), identity], dim=0)
-        heads_rest = spread(self.rest.heads)
-        rotation_offsets = None if self.rest.rotation_offsets is None else spread(self.rest.rotation_offsets)
-        root_position = pose.transl + heads_rest[0]
-        transforms_all, heads_all = self._mesh_skinning(slot_rotations, root_position, spread, heads_rest, rotation_offsets)
+        rotations, spread, spread_batch_major, transforms_all, heads_all = self._posed_bones(pose)
         vertices = self._skin_mesh(rotations, transforms_all, vertex_ids, spread, spread_batch_major)
         return MeshVertices(vertices=vertices, bone_heads=heads_all.movedim(0, -2))
-

@@ -9,9 +9,13 @@ decides the frames that no vertex settles).
 Posing the full mesh (13.7k vertices for Anny) every frame costs ten times the rest of the
 metric suite, so only what can touch the table is posed: a frame is looked at only if some
 joint is within reach of the box (each joint's reach = the farthest rest vertex that has it as
-its nearest joint, plus a margin), and then only the vertices of the joints within reach. A
-posed vertex inside the box settles the frame (in collision, that deep); otherwise fcl decides
-on the triangles near the box (a box edge can cross a triangle whose corners are all outside).
+its nearest joint, plus a margin), and then only the vertices of the joints within reach: the
+bones are posed once for all those frames, and the compiled core skins each chosen (frame,
+vertex) pair from its few non-zero weights and measures it against the box. A posed vertex
+inside the box settles the frame (in collision, that deep); otherwise fcl decides on the
+triangles near the box (a box edge can cross a triangle whose corners are all outside).
+Models whose rest mesh changes with the pose (SMPL-X's correctives) are posed by the body
+model instead, frame group by frame group.
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+from pykin_grasp import _core
 
 __all__ = ["TableCollision", "TableCollider"]
 
@@ -88,6 +94,18 @@ class TableCollider:
         edges = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=-1).max(axis=1)
         # Skinning stretches a triangle a little; 1.5x its rest edge bounds it in practice.
         self.edge_length = 1.5 * edges + 1e-4  # (F,)
+        # The skinning weights as compressed rows for the compiled gather (Anny: 2.5 per vertex).
+        self._compiled = not model.has_pose_correctives
+        weights = model.vertex_bone_weights.double().cpu().numpy()
+        vertex, bone = np.nonzero(weights)
+        self._rest = np.ascontiguousarray(rest_vertices)
+        self._weight_start = np.searchsorted(vertex, np.arange(len(weights) + 1)).astype(np.int64)
+        self._weight_bone = bone.astype(np.int64)
+        self._weight = np.ascontiguousarray(weights[vertex, bone])
+        # The faces around each vertex (compressed rows), to find the triangles near the box.
+        corner_face = np.argsort(self.faces.reshape(-1), kind="stable") // 3
+        self._face_start = np.searchsorted(np.sort(self.faces.reshape(-1)), np.arange(len(weights) + 1))
+        self._vertex_faces = corner_face
 
     def collide(self, pose, joints: np.ndarray, table) -> TableCollision:
         """Collision of the posed body with ``table`` in every frame.
@@ -109,40 +127,43 @@ class TableCollider:
         in_collision = np.zeros(frames, dtype=bool)
         depth = np.zeros(frames)
         box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
-        # Consecutive frames with the same joints near the table pose the same vertices together.
-        breaks = np.flatnonzero((np.diff(candidates) != 1) | (near_joints[candidates[1:]] != near_joints[candidates[:-1]]).any(axis=1)) + 1
-        for group in np.split(candidates, breaks) if len(candidates) else []:
-            vertex_ids = np.flatnonzero(near_joints[group[0]][self.nearest_joint])
-            with torch.no_grad():
-                posed = self.shaped_body.mesh_vertices(pose[torch.as_tensor(group)], torch.as_tensor(vertex_ids)).vertices
-            posed = posed.double().cpu().numpy().reshape(len(group), len(vertex_ids), 3)
-            slot = np.full(len(self.nearest_joint), -1)
-            slot[vertex_ids] = np.arange(len(vertex_ids))
-            face_slots = slot[self.faces]
-            face_ids = np.flatnonzero((face_slots >= 0).all(axis=1))
-            faces = face_slots[face_ids]
-            for vertices, frame in zip(posed, group):
-                local = _box_signed_distance((vertices - centre) @ rotation, half)
-                deepest = float(-local.min())
-                if deepest > 0:  # a vertex inside the box: in collision, as deep as that vertex
-                    in_collision[frame] = True
-                    depth[frame] = deepest
-                    continue
+        longest = float(self.edge_length.max())
+
+        def settle(frame: int, vertex_ids: np.ndarray, vertices: np.ndarray, local: np.ndarray) -> None:
+            deepest = float(-local.min())
+            if deepest > 0:  # a vertex inside the box: in collision, as deep as that vertex
+                in_collision[frame], depth[frame] = True, deepest
+            elif -deepest < longest:
                 # No vertex inside: only a box edge through a triangle can still collide, and only
                 # a triangle with a vertex within its longest edge of the box. fcl decides those.
-                near = faces[local[faces].min(axis=1) < self.edge_length[face_ids]]
-                if not len(near):
-                    continue
-                used, compact = np.unique(near, return_inverse=True)
-                mesh = fcl.BVHModel()
-                mesh.beginModel(len(used), len(near))
-                mesh.addSubModel(vertices[used], compact.reshape(-1, 3).astype(np.int32))
-                mesh.endModel()
-                request = fcl.CollisionRequest(num_max_contacts=8, enable_contact=True, gjk_solver_type=fcl.GJKSolverType.GST_INDEP)
-                result = fcl.CollisionResult()
-                if fcl.collide(fcl.CollisionObject(mesh, fcl.Transform()), box, request, result):
-                    in_collision[frame] = True
-                    depth[frame] = max(min(abs(c.penetration_depth), REACH_MARGIN_M) for c in result.contacts)
+                frame_depth = self._fcl_depth(vertex_ids, vertices, local, box)
+                if frame_depth is not None:
+                    in_collision[frame], depth[frame] = True, frame_depth
+
+        if self._compiled and len(candidates):
+            with torch.no_grad():
+                transforms = self.shaped_body.bone_transforms(pose[torch.as_tensor(candidates)])
+            transforms = np.ascontiguousarray(transforms.double().cpu().numpy())  # (C, N, 3, 4)
+            frame_of, vertex_of = np.nonzero(near_joints[candidates][:, self.nearest_joint])
+            to_local = np.c_[rotation.T, -rotation.T @ centre]
+            posed, local = _core.skinned_box_distances(
+                self._rest, self._weight_start, self._weight_bone, self._weight, transforms,
+                frame_of.astype(np.int64), vertex_of.astype(np.int64), to_local, np.asarray(half, dtype=np.float64),
+            )
+            bounds = np.searchsorted(frame_of, np.arange(len(candidates) + 1))
+            for position in np.flatnonzero(np.diff(bounds)):
+                rows = slice(bounds[position], bounds[position + 1])
+                settle(candidates[position], vertex_of[rows], posed[rows], local[rows])
+        elif len(candidates):
+            # Consecutive frames with the same joints near the table pose the same vertices together.
+            breaks = np.flatnonzero((np.diff(candidates) != 1) | (near_joints[candidates[1:]] != near_joints[candidates[:-1]]).any(axis=1)) + 1
+            for group in np.split(candidates, breaks):
+                vertex_ids = np.flatnonzero(near_joints[group[0]][self.nearest_joint])
+                with torch.no_grad():
+                    posed = self.shaped_body.mesh_vertices(pose[torch.as_tensor(group)], torch.as_tensor(vertex_ids)).vertices
+                posed = posed.double().cpu().numpy().reshape(len(group), len(vertex_ids), 3)
+                for vertices, frame in zip(posed, group):
+                    settle(frame, vertex_ids, vertices, _box_signed_distance((vertices - centre) @ rotation, half))
         return TableCollision(
             in_collision=in_collision,
             depth_m=depth,
@@ -150,3 +171,33 @@ class TableCollider:
             max_depth_cm=float(depth.max() * 100.0) if frames else 0.0,
             frames_posed=int(len(candidates)),
         )
+
+    def _fcl_depth(self, vertex_ids: np.ndarray, vertices: np.ndarray, local: np.ndarray, box) -> float | None:
+        """fcl's verdict on one frame whose posed vertices (``vertex_ids``, positions, signed box
+        distances) all lie outside the box: the contact depth (m) where a box edge crosses a
+        triangle near it, else None."""
+        fcl = self._fcl
+        slot = np.full(len(self.nearest_joint), -1)
+        slot[vertex_ids] = np.arange(len(vertex_ids))
+        # Only triangles around a vertex within the longest edge of the box can have one within
+        # their own edge: gather those, keep the ones with all three corners posed.
+        close = vertex_ids[local < self.edge_length.max()]
+        counts = self._face_start[close + 1] - self._face_start[close]
+        corners = np.repeat(self._face_start[close] - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        face_ids = np.unique(self._vertex_faces[corners])
+        face_slots = slot[self.faces[face_ids]]
+        posed = (face_slots >= 0).all(axis=1)
+        face_ids, faces = face_ids[posed], face_slots[posed]
+        near = faces[local[faces].min(axis=1) < self.edge_length[face_ids]]
+        if not len(near):
+            return None
+        used, compact = np.unique(near, return_inverse=True)
+        mesh = fcl.BVHModel()
+        mesh.beginModel(len(used), len(near))
+        mesh.addSubModel(vertices[used], compact.reshape(-1, 3).astype(np.int32))
+        mesh.endModel()
+        request = fcl.CollisionRequest(num_max_contacts=8, enable_contact=True, gjk_solver_type=fcl.GJKSolverType.GST_INDEP)
+        result = fcl.CollisionResult()
+        if not fcl.collide(fcl.CollisionObject(mesh, fcl.Transform()), box, request, result):
+            return None
+        return max(min(abs(c.penetration_depth), REACH_MARGIN_M) for c in result.contacts)

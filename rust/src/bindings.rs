@@ -527,12 +527,97 @@ fn chamfer<'py>(
     })
 }
 
+fn contiguous_slice<'a, T: Element>(
+    name: &str,
+    array: &'a numpy::PyReadonlyArray1<'_, T>,
+) -> PyResult<&'a [T]> {
+    array
+        .as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous 1-D array")))
+}
+
+/// skinned_box_distances(rest (V, 3) f64, weight_start (V + 1,) i64, weight_bone (E,) i64,
+/// weight (E,) f64, transforms (C, N, 3, 4) f64, frame_of (P,) i64, vertex_of (P,) i64,
+/// box_to_local (3, 4) f64, half (3,) f64) -> (posed (P, 3) f64, distance (P,) f64):
+/// linear blend skinning of the chosen (frame, vertex) pairs with compressed-row weights, and
+/// each posed vertex's signed distance to the box (negative inside).
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+fn skinned_box_distances<'py>(
+    py: Python<'py>,
+    rest: PyReadonlyArray2<'py, f64>,
+    weight_start: numpy::PyReadonlyArray1<'py, i64>,
+    weight_bone: numpy::PyReadonlyArray1<'py, i64>,
+    weight: numpy::PyReadonlyArray1<'py, f64>,
+    transforms: numpy::PyReadonlyArray4<'py, f64>,
+    frame_of: numpy::PyReadonlyArray1<'py, i64>,
+    vertex_of: numpy::PyReadonlyArray1<'py, i64>,
+    box_to_local: PyReadonlyArray2<'py, f64>,
+    half: numpy::PyReadonlyArray1<'py, f64>,
+) -> PyResult<Bound<'py, PyTuple>> {
+    use crate::skinning::{BoxFrame, SparseWeights};
+    guarded(|| {
+        let rest = triples("rest", &rest)?;
+        let shape = transforms.shape();
+        if shape[2] != 3 || shape[3] != 4 || !transforms.is_c_contiguous() {
+            return Err(PyValueError::new_err(format!(
+                "transforms must be a C-contiguous (C, N, 3, 4) array, got shape {shape:?}"
+            )));
+        }
+        let bones = shape[1];
+        let flat = transforms
+            .as_slice()
+            .map_err(|_| PyValueError::new_err("transforms must be C-contiguous"))?;
+        let transforms = flat.as_chunks::<12>().0;
+        let box_shape = box_to_local.shape();
+        let half = contiguous_slice("half", &half)?;
+        if box_shape != [3, 4] || half.len() != 3 {
+            return Err(PyValueError::new_err(format!(
+                "box_to_local must be (3, 4) and half (3,), got {box_shape:?} and ({},)",
+                half.len()
+            )));
+        }
+        let b = box_to_local.as_array();
+        let box_frame = BoxFrame {
+            to_local: [0, 1, 2].map(|r| [b[[r, 0]], b[[r, 1]], b[[r, 2]], b[[r, 3]]]),
+            half: [half[0], half[1], half[2]],
+        };
+        let weights = SparseWeights {
+            start: contiguous_slice("weight_start", &weight_start)?,
+            bones: contiguous_slice("weight_bone", &weight_bone)?,
+            weights: contiguous_slice("weight", &weight)?,
+        };
+        let frame_of = contiguous_slice("frame_of", &frame_of)?;
+        let vertex_of = contiguous_slice("vertex_of", &vertex_of)?;
+        let mut posed = vec![[0.0f64; 3]; frame_of.len()];
+        let mut distance = vec![0.0f64; frame_of.len()];
+        detached(py, || {
+            crate::skinning::skinned_box_distances(
+                rest,
+                &weights,
+                transforms,
+                bones,
+                frame_of,
+                vertex_of,
+                &box_frame,
+                &mut posed,
+                &mut distance,
+            )
+        })?;
+        PyTuple::new(
+            py,
+            [xyz_array(py, posed), distance.into_pyarray(py).into_any()],
+        )
+    })
+}
+
 fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyMesh>()?;
     m.add_function(wrap_pyfunction!(intersection_volume, m)?)?;
     m.add_function(wrap_pyfunction!(intersection_volumes, m)?)?;
     m.add_function(wrap_pyfunction!(nearest_neighbors, m)?)?;
     m.add_function(wrap_pyfunction!(chamfer, m)?)?;
+    m.add_function(wrap_pyfunction!(skinned_box_distances, m)?)?;
     Ok(())
 }
 // --------------------------------------------------------------------- end of geometry core --

@@ -10,6 +10,7 @@ pub mod error;
 pub mod ik;
 pub mod knn;
 pub mod mesh;
+pub mod skinning;
 pub mod volume;
 pub mod voxel;
 
