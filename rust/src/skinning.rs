@@ -126,7 +126,7 @@ pub fn skinned_box_distances(
     distance: &mut [f64],
 ) -> GeometryResult<()> {
     check_weights(weights, rest.len(), bones)?;
-    if bones == 0 || transforms.len() % bones != 0 {
+    if bones == 0 || !transforms.len().is_multiple_of(bones) {
         return Err(GeometryError::Shape {
             what: "transforms",
             expected: "(C, N, 3, 4) with N >= 1",
