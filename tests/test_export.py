@@ -444,3 +444,16 @@ def test_bad_input_gets_clear_errors(tmp_path, anny_body, anny_motion, smplx_bod
         locked.mkdir(mode=0o500)
         with pytest.raises(PermissionError, match="not writable"):
             export.write_npz(anny_motion, locked / "walk.npz", anny_body)
+
+
+def test_bvhio_reads_the_same_joints(tmp_path, anny_body, anny_motion):
+    bvhio = pytest.importorskip("bvhio")
+    path = export.write_bvh(anny_motion, tmp_path / "walk.bvh", anny_body)
+    root = bvhio.readAsHierarchy(str(path))
+    joints = anny_motion.joints.double().numpy()
+    for frame in (0, anny_motion.length - 1):
+        root.loadPose(frame)
+        for joint, _, _ in root.layout():
+            position = np.array(list(joint.PositionWorld), dtype=np.float64) @ Z_UP_TO_Y_UP
+            expected = joints[frame, anny_body.joint_names.index(joint.Name)]
+            assert np.linalg.norm(position - expected) < 1 * MM, joint.Name

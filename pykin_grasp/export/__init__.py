@@ -58,6 +58,8 @@ def write_glb(motion, path: str | os.PathLike, body_model=None, grasp_object=Non
     check_motion(motion)
     if grasp_object is None and motion.object is not None:
         grasp_object = motion.object.load()
+    if grasp_object is not None and not hasattr(grasp_object, "mesh"):
+        raise TypeError(f"grasp_object must be an objects.GraspObject (or None), got {type(grasp_object).__name__}")
     return _write(motion, path, body_model, ".glb", _glb_writer(grasp_object))
 
 
