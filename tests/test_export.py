@@ -26,10 +26,13 @@ MM = 1e-3
 
 def interp_motion(body_model, length=12, seed=0, angle=0.35):
     """`interp` from the standing pose to that pose with every rotation turned by a random
-    ~`angle` rad, moved and raised a little; a mug on a table in front."""
-    ref = BodyRef(body_model.backend, body_model.default_shape()[0].cpu().numpy())
+    ~`angle` rad, moved and raised a little; a mug on a table in front. The shape is a random
+    one: at Anny's default phenotype its rest and reference bone orientations coincide
+    (S_c = I), which would hide a wrong bind frame."""
+    shape = body_model.random_shapes(1, seed=seed + 7)
+    ref = BodyRef(body_model.backend, shape[0].cpu().numpy())
     context = MethodContext.of(body_model, ref)
-    start = body_model.standing_pose()
+    start = body_model.standing_pose(shape)
     generator = torch.Generator().manual_seed(seed)
     turns = axis_angle_to_matrix(angle * torch.randn(body_model.slot_count, 3, generator=generator, dtype=torch.float64))
     target = Pose.from_matrices(
@@ -394,6 +397,17 @@ def test_bvh_forward_kinematics_gives_the_joints(tmp_path, backend, request):
     for finger in body_model.fingers:
         tip = site_positions[names.index(body_model.joint_names[finger.joints[2]])] @ Z_UP_TO_Y_UP
         assert np.linalg.norm(tip - joints[:, finger.tip], axis=-1).max() < 1 * MM
+
+
+def test_a_motion_without_object_or_table(tmp_path, anny_body, anny_motion):
+    import trimesh
+
+    alone = anny_motion.replace(object=None, table=None)
+    paths = export.export(alone, tmp_path, body_model=anny_body)
+    scene = trimesh.load(paths["glb"])
+    assert list(scene.geometry) == ["body"]
+    data = np.load(paths["npz"], allow_pickle=False)
+    assert "object_pose" not in data.files and np.isnan(data["table"]).all()
 
 
 # ---- export() and bad input ---------------------------------------------------------------------

@@ -99,6 +99,8 @@ def export(
     if unknown or not formats:
         raise ValueError(f"unknown export format(s) {unknown or formats!r}: expected some of {EXPORT_FORMATS}")
     check_motion(motion)
+    if "glb" in formats:
+        _import_pygltflib()  # before anything is written
     if not isinstance(folder, (str, os.PathLike)):
         raise TypeError(f"folder must be a str or os.PathLike, got {type(folder).__name__}")
     folder = Path(folder)
