@@ -96,7 +96,9 @@ class GltfFile:
         """(nodes, 4, 4) float64 local transforms, animated nodes sampled at `frame_time` (LINEAR)."""
         nodes = self.gltf.nodes
         rotation = {i: np.array(n.rotation if n.rotation else [0, 0, 0, 1], dtype=np.float64) for i, n in enumerate(nodes)}
-        translation = {i: np.array(n.translation if n.translation else [0, 0, 0], dtype=np.float64) for i, n in enumerate(nodes)}
+        translation = {
+            i: np.array(n.translation if n.translation else [0, 0, 0], dtype=np.float64) for i, n in enumerate(nodes)
+        }
         animation = self.gltf.animations[0]
         for channel in animation.channels:
             sampler = animation.samplers[channel.sampler]
@@ -223,7 +225,8 @@ def bvh_positions(names, parents, offsets, channels, sites, values):
             world_rotation[:, joint], world_position[:, joint] = local, translation
         else:
             world_rotation[:, joint] = world_rotation[:, parent] @ local
-            world_position[:, joint] = world_position[:, parent] + np.einsum("tij,tj->ti", world_rotation[:, parent], translation)
+            moved = np.einsum("tij,tj->ti", world_rotation[:, parent], translation)
+            world_position[:, joint] = world_position[:, parent] + moved
     for joint, offset in sites.items():
         site_positions[joint] = world_position[:, joint] + world_rotation[:, joint] @ offset
     return world_position, site_positions
@@ -243,7 +246,8 @@ def test_smplx_npz_feeds_smplx_directly(tmp_path, smplx_body, smplx_motion, synt
     assert str(data["surface_model_type"]) == "smplx" and str(data["gender"]) == "neutral"
     assert float(data["mocap_frame_rate"]) == 30.0 and np.isclose(float(data["mocap_time_length"]), T / 30.0)
     np.testing.assert_array_equal(data["pose_hand"][:, :45], 0.0)  # the left hand stays at rest
-    np.testing.assert_array_equal(np.concatenate([data["root_orient"], data["pose_body"], data["pose_jaw"], data["pose_eye"], data["pose_hand"]], 1), data["poses"])
+    parts = [data[key] for key in ("root_orient", "pose_body", "pose_jaw", "pose_eye", "pose_hand")]
+    np.testing.assert_array_equal(np.concatenate(parts, 1), data["poses"])
 
     model = smplx.create(
         str(synthetic_smplx_dir / "SMPLX_NEUTRAL.npz"), model_type="smplx", gender=str(data["gender"]), use_pca=False,
@@ -263,7 +267,8 @@ def test_smplx_npz_feeds_smplx_directly(tmp_path, smplx_body, smplx_motion, synt
     )
     kinematic = list(range(22)) + list(range(40, 55))
     # AMASS's world is Z-up: smplx answers there directly, no turn to undo.
-    error = np.linalg.norm(output.joints[:, kinematic].detach().numpy() - smplx_motion.joints[:, :37].double().numpy(), axis=-1)
+    joints = output.joints[:, kinematic].detach().numpy()
+    error = np.linalg.norm(joints - smplx_motion.joints[:, :37].double().numpy(), axis=-1)
     assert error.max() < 1 * MM, f"max joint error {error.max() / MM:.3f} mm"
     # And a mistake in trans (the project's transl instead) would show: the offset is not small.
     assert np.linalg.norm(data["trans"] - smplx_motion.X[:, :3].double().numpy(), axis=1).max() > 1 * MM
@@ -281,7 +286,8 @@ def test_anny_npz_reposes(tmp_path, anny_body, anny_motion):
     joint_bones = [list(data["bone_names"]).index(name) for name in data["joint_names"][:37]]
 
     # A numpy FK of the file's own bone data: G_c = G_p D_c, p_c = p_p + G_p o_c.
-    parents, local, offsets = data["bone_parents"], data["bone_local_rotations"].astype(np.float64), data["bone_rest_offsets"]
+    parents, offsets = data["bone_parents"], data["bone_rest_offsets"]
+    local = data["bone_local_rotations"].astype(np.float64)
     world, heads = np.zeros((T, N, 3, 3)), np.zeros((T, N, 3))
     for bone in range(N):
         if parents[bone] < 0:
@@ -305,7 +311,8 @@ def test_anny_npz_reposes(tmp_path, anny_body, anny_motion):
     assert error.max() < 1 * MM, f"max joint error (Anny's forward) {error.max() / MM:.3f} mm"
     # The body model re-poses the file's X and shape to the same joints.
     with torch.no_grad():
-        joints = anny_body.forward(Pose.from_vector(torch.as_tensor(data["X"]), anny_body), torch.as_tensor(data["shape"])).joints
+        pose = Pose.from_vector(torch.as_tensor(data["X"]), anny_body)
+        joints = anny_body.forward(pose, torch.as_tensor(data["shape"])).joints
     np.testing.assert_allclose(joints.numpy(), anny_motion.joints.numpy(), atol=1 * MM, rtol=0)
 
 
@@ -349,14 +356,16 @@ def test_anny_glb_skins_to_the_body_models_vertices(tmp_path, anny_body, anny_mo
         turns = keys.rotation_matrices()
         middle = rotations.slerp(turns[0], turns[1], torch.tensor([0.5]))[0]
         middle_pose = Pose.from_matrices(keys.transl.mean(0), middle, len(anny_body.body_joints) - 1)
-        between = anny_body.with_shape(anny_motion.body.shape_tensor()).forward(middle_pose, vertices=True).vertices.double().numpy()
+        shaped = anny_body.with_shape(anny_motion.body.shape_tensor())
+        between = shaped.forward(middle_pose, vertices=True).vertices.double().numpy()
     halfway = file.skinned_vertices((key + 0.5) / anny_motion.fps) @ Z_UP_TO_Y_UP
     assert np.linalg.norm(halfway - between, axis=1).max() < 1 * MM
 
     # The object sits where the motion placed it.
     grasp_object = anny_motion.object.load()
     node = next(i for i, n in enumerate(gltf.nodes) if n.name == "object_mug")
-    placed = (file.global_matrices(0.0)[node] @ np.c_[grasp_object.mesh.vertices, np.ones(len(grasp_object.mesh.vertices))].T).T[:, :3]
+    corners = np.c_[grasp_object.mesh.vertices, np.ones(len(grasp_object.mesh.vertices))]
+    placed = (file.global_matrices(0.0)[node] @ corners.T).T[:, :3]
     expected_object = grasp_object.mesh.vertices @ anny_motion.object.pose[:3, :3].T + anny_motion.object.pose[:3, 3]
     np.testing.assert_allclose(placed @ Z_UP_TO_Y_UP, expected_object, atol=1e-5)
 

@@ -96,13 +96,16 @@ def resolve_body_model(motion, body_model=None):
         raise ValueError(f"the motion is for the {ref.gender} SMPL-X model but body_model is the {gender} one")
     if ref.shape.shape[0] != body_model.shape_size:
         raise ValueError(
-            f"the motion's shape has {ref.shape.shape[0]} parameters, this {body_model.backend} model takes {body_model.shape_size}"
+            f"the motion's shape has {ref.shape.shape[0]} parameters, "
+            f"this {body_model.backend} model takes {body_model.shape_size}"
         )
     pose_size = 9 + 6 * (len(body_model.body_joints) - 1 + len(body_model.hand_joints))
     if motion.X.shape[1] != pose_size:
         raise ValueError(f"the motion's pose vectors have {motion.X.shape[1]} numbers, this body model's have {pose_size}")
     if motion.joints.shape[1] != body_model.joint_count:
-        raise ValueError(f"the motion has {motion.joints.shape[1]} joints per frame, this body model has {body_model.joint_count}")
+        raise ValueError(
+            f"the motion has {motion.joints.shape[1]} joints per frame, this body model has {body_model.joint_count}"
+        )
     return body_model
 
 

@@ -32,6 +32,7 @@ from pykin_grasp.export._common import Z_UP_TO_Y_UP, PosedRig, continuous_quater
 # The largest number of bone influences per vertex the file keeps (two sets of 4).
 MAX_INFLUENCES = 8
 _FLOAT, _UNSIGNED_BYTE, _UNSIGNED_SHORT, _UNSIGNED_INT = 5126, 5121, 5123, 5125
+_DTYPES = {_FLOAT: np.float32, _UNSIGNED_BYTE: np.uint8, _UNSIGNED_SHORT: np.uint16, _UNSIGNED_INT: np.uint32}
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 _COLOURS = {"body": (0.82, 0.64, 0.54, 1.0), "object": (0.25, 0.5, 0.85, 1.0), "table": (0.55, 0.42, 0.3, 1.0)}
 
@@ -47,8 +48,7 @@ class _Buffer:
     def accessor(self, array: np.ndarray, component: int, kind: str, target: int | None = None, bounds: bool = False) -> int:
         import pygltflib
 
-        dtype = {_FLOAT: np.float32, _UNSIGNED_BYTE: np.uint8, _UNSIGNED_SHORT: np.uint16, _UNSIGNED_INT: np.uint32}[component]
-        data = np.ascontiguousarray(array, dtype=dtype)
+        data = np.ascontiguousarray(array, dtype=_DTYPES[component])
         raw = data.tobytes()
         self.gltf.bufferViews.append(
             pygltflib.BufferView(buffer=0, byteOffset=self.length, byteLength=len(raw), target=target)
@@ -109,7 +109,8 @@ def joint_locals(rig: PosedRig, local_rotations: np.ndarray, root_positions: np.
     parents[0] = 0
     rotations = U[parents].transpose(0, 2, 1)[None] @ local_rotations @ U[None]
     rotations[:, 0] = local_rotations[:, 0] @ U[0]
-    translations = np.broadcast_to(np.einsum("nji,nj->ni", U[parents], rig.rest_offsets), (len(local_rotations), len(U), 3)).copy()
+    constant = np.einsum("nji,nj->ni", U[parents], rig.rest_offsets)
+    translations = np.broadcast_to(constant, (len(local_rotations), len(U), 3)).copy()
     translations[:, 0] = root_positions
     return rotations, translations
 
@@ -125,7 +126,9 @@ def _mesh(gltf, buffer: _Buffer, name: str, vertices, faces, normals, material: 
         setattr(attributes, key, value)
     indices = buffer.accessor(np.asarray(faces).reshape(-1), _UNSIGNED_INT, "SCALAR", _ELEMENT_ARRAY_BUFFER, bounds=True)
     gltf.meshes.append(
-        pygltflib.Mesh(name=name, primitives=[pygltflib.Primitive(attributes=attributes, indices=indices, material=material)])
+        pygltflib.Mesh(
+            name=name, primitives=[pygltflib.Primitive(attributes=attributes, indices=indices, material=material)]
+        )
     )
     return len(gltf.meshes) - 1
 
@@ -153,7 +156,9 @@ def build_gltf(motion, rig: PosedRig, grasp_object=None):
         gltf.materials.append(
             pygltflib.Material(
                 name=name,
-                pbrMetallicRoughness=pygltflib.PbrMetallicRoughness(baseColorFactor=list(colour), metallicFactor=0.0, roughnessFactor=0.8),
+                pbrMetallicRoughness=pygltflib.PbrMetallicRoughness(
+                    baseColorFactor=list(colour), metallicFactor=0.0, roughnessFactor=0.8
+                ),
                 doubleSided=False,
             )
         )
@@ -194,7 +199,8 @@ def build_gltf(motion, rig: PosedRig, grasp_object=None):
         columns = slice(4 * index, 4 * index + 4)
         skin_attributes[f"JOINTS_{index}"] = buffer.accessor(joints[:, columns], joint_component, "VEC4", _ARRAY_BUFFER)
         skin_attributes[f"WEIGHTS_{index}"] = buffer.accessor(kept[:, columns], _FLOAT, "VEC4", _ARRAY_BUFFER)
-    body_mesh = _mesh(gltf, buffer, "body", vertices, faces, _unit_normals(vertices, faces), material["body"], skin_attributes)
+    normals = _unit_normals(vertices, faces)
+    body_mesh = _mesh(gltf, buffer, "body", vertices, faces, normals, material["body"], skin_attributes)
     # Column-major: the transpose's rows are the matrix's columns.
     inverse_binds = bind_matrices(rig).transpose(0, 2, 1)
     gltf.skins.append(
@@ -216,7 +222,8 @@ def build_gltf(motion, rig: PosedRig, grasp_object=None):
         index = _mesh(gltf, buffer, grasp_object.name, object_vertices, object_faces,
                       _unit_normals(object_vertices, object_faces), material["object"])  # fmt: skip
         pose = np.eye(4) if motion.object is None else motion.object.pose
-        gltf.nodes.append(pygltflib.Node(name=f"object_{grasp_object.name}", mesh=index, matrix=[float(v) for v in pose.T.reshape(-1)]))
+        matrix = [float(v) for v in pose.T.reshape(-1)]  # column-major
+        gltf.nodes.append(pygltflib.Node(name=f"object_{grasp_object.name}", mesh=index, matrix=matrix))
         gltf.nodes[0].children.append(len(gltf.nodes) - 1)
     if motion.table is not None:
         box = motion.table.box()
@@ -236,12 +243,18 @@ def build_gltf(motion, rig: PosedRig, grasp_object=None):
     times = np.arange(rig.frame_count, dtype=np.float64) / motion.fps
     time_accessor = buffer.accessor(times, _FLOAT, "SCALAR", bounds=True)
     samplers, channels = [], []
+
+    def animate(node: int, path: str, values: np.ndarray, kind: str) -> None:
+        output = buffer.accessor(values, _FLOAT, kind)
+        samplers.append(pygltflib.AnimationSampler(input=time_accessor, output=output, interpolation="LINEAR"))
+        target = pygltflib.AnimationChannelTarget(node=node, path=path)
+        channels.append(pygltflib.AnimationChannel(sampler=len(samplers) - 1, target=target))
+
     for bone in np.flatnonzero(rig.driven):
-        samplers.append(pygltflib.AnimationSampler(input=time_accessor, output=buffer.accessor(quaternions[:, bone], _FLOAT, "VEC4"), interpolation="LINEAR"))
-        channels.append(pygltflib.AnimationChannel(sampler=len(samplers) - 1, target=pygltflib.AnimationChannelTarget(node=1 + int(bone), path="rotation")))
-    samplers.append(pygltflib.AnimationSampler(input=time_accessor, output=buffer.accessor(translations[:, 0], _FLOAT, "VEC3"), interpolation="LINEAR"))
-    channels.append(pygltflib.AnimationChannel(sampler=len(samplers) - 1, target=pygltflib.AnimationChannelTarget(node=1, path="translation")))
-    gltf.animations.append(pygltflib.Animation(name=str(motion.info.get("method", "motion")), samplers=samplers, channels=channels))
+        animate(1 + int(bone), "rotation", quaternions[:, bone], "VEC4")
+    animate(1, "translation", translations[:, 0], "VEC3")
+    name = str(motion.info.get("method", "motion"))
+    gltf.animations.append(pygltflib.Animation(name=name, samplers=samplers, channels=channels))
 
     blob = buffer.blob()
     gltf.buffers.append(pygltflib.Buffer(byteLength=len(blob)))
