@@ -244,7 +244,7 @@ def test_smplx_npz_feeds_smplx_directly(tmp_path, smplx_body, smplx_motion, synt
     assert data["poses"].shape == (T, 165) and data["pose_body"].shape == (T, 63) and data["pose_hand"].shape == (T, 90)
     assert data["trans"].shape == (T, 3) and data["betas"].shape == (10,)
     assert str(data["surface_model_type"]) == "smplx" and str(data["gender"]) == "neutral"
-    assert float(data["mocap_frame_rate"]) == 30.0 and np.isclose(float(data["mocap_time_length"]), T / 30.0)
+    assert float(data["mocap_frame_rate"]) == float(data["mocap_framerate"]) == 30.0 and np.isclose(float(data["mocap_time_length"]), T / 30.0)
     np.testing.assert_array_equal(data["pose_hand"][:, :45], 0.0)  # the left hand stays at rest
     parts = [data[key] for key in ("root_orient", "pose_body", "pose_jaw", "pose_eye", "pose_hand")]
     np.testing.assert_array_equal(np.concatenate(parts, 1), data["poses"])

@@ -91,6 +91,8 @@ def _amass_arrays(motion, rig: PosedRig) -> dict[str, np.ndarray]:
         "gender": np.array(getattr(model, "gender", motion.body.gender)),
         "surface_model_type": np.array("smplx"),
         "mocap_frame_rate": np.array(motion.fps),
+        # The SMPL-H era of AMASS (and the loaders written for it) spell it without the underscore.
+        "mocap_framerate": np.array(motion.fps),
         "mocap_time_length": np.array(count / motion.fps),
     }
 
