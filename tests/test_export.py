@@ -244,7 +244,8 @@ def test_smplx_npz_feeds_smplx_directly(tmp_path, smplx_body, smplx_motion, synt
     assert data["poses"].shape == (T, 165) and data["pose_body"].shape == (T, 63) and data["pose_hand"].shape == (T, 90)
     assert data["trans"].shape == (T, 3) and data["betas"].shape == (10,)
     assert str(data["surface_model_type"]) == "smplx" and str(data["gender"]) == "neutral"
-    assert float(data["mocap_frame_rate"]) == float(data["mocap_framerate"]) == 30.0 and np.isclose(float(data["mocap_time_length"]), T / 30.0)
+    assert float(data["mocap_frame_rate"]) == float(data["mocap_framerate"]) == 30.0
+    assert np.isclose(float(data["mocap_time_length"]), T / 30.0)
     np.testing.assert_array_equal(data["pose_hand"][:, :45], 0.0)  # the left hand stays at rest
     parts = [data[key] for key in ("root_orient", "pose_body", "pose_jaw", "pose_eye", "pose_hand")]
     np.testing.assert_array_equal(np.concatenate(parts, 1), data["poses"])
@@ -339,6 +340,23 @@ def test_anny_glb_skins_to_the_body_models_vertices(tmp_path, anny_body, anny_mo
     primitive = gltf.meshes[next(n for n in gltf.nodes if n.skin is not None).mesh].primitives[0]
     weights = file.array(primitive.attributes.WEIGHTS_0).astype(np.float64) + file.array(primitive.attributes.WEIGHTS_1)
     np.testing.assert_allclose(weights.sum(1), 1.0, atol=1e-6)
+    # Rules of the glTF spec that its validator checks and readers rely on.
+    attributes = primitive.attributes
+    influences = np.concatenate([file.array(attributes.JOINTS_0), file.array(attributes.JOINTS_1)], 1)
+    set_weights = np.concatenate([file.array(attributes.WEIGHTS_0), file.array(attributes.WEIGHTS_1)], 1)
+    assert influences.max() < len(skin.joints) and set_weights.min() >= 0.0
+    for row, row_weights in zip(influences[:2000], set_weights[:2000]):
+        used = row[row_weights > 0]
+        assert len(set(used.tolist())) == len(used)  # no joint twice with a nonzero weight
+    position = gltf.accessors[primitive.attributes.POSITION]
+    positions = file.array(primitive.attributes.POSITION)
+    assert position.min == positions.min(0).tolist() and position.max == positions.max(0).tolist()
+    np.testing.assert_allclose(np.linalg.norm(file.array(primitive.attributes.NORMAL), axis=1), 1.0, atol=1e-5)
+    for sampler in gltf.animations[0].samplers:
+        output = file.array(sampler.output)
+        if output.shape[1] == 4:
+            np.testing.assert_allclose(np.linalg.norm(output, axis=1), 1.0, atol=1e-5)
+    assert len({n.name for n in gltf.nodes}) == len(gltf.nodes)
     assert len(file.array(primitive.indices)) == 3 * len(anny_body.faces)
 
     frames = [0, T // 3, T - 1]
