@@ -498,3 +498,76 @@ def test_bvhio_reads_the_same_joints(tmp_path, anny_body, anny_motion):
             position = np.array(list(joint.PositionWorld), dtype=np.float64) @ Z_UP_TO_Y_UP
             expected = joints[frame, anny_body.joint_names.index(joint.Name)]
             assert np.linalg.norm(position - expected) < 1 * MM, joint.Name
+
+
+BLENDER_SCRIPT = r'''
+import builtins, json, sys
+numpy_parent, glb, bvh, out = sys.argv[sys.argv.index("--") + 1 :]
+sys.path.append(numpy_parent)  # this test's numpy, if Blender's Python has none (its glTF importer needs it)
+# Debian's Blender 3.4 runs on Python 3.11, where its BVH importer's open(path, "rU") fails.
+_open = builtins.open
+builtins.open = lambda file, mode="r", *a, **k: _open(file, mode.replace("U", ""), *a, **k)
+import bpy
+
+frames = [0, 5, 11]
+result = {}
+bpy.ops.wm.read_factory_settings(use_empty=True)
+scene = bpy.context.scene
+scene.render.fps = 30
+bpy.ops.import_scene.gltf(filepath=glb)
+body = bpy.data.objects["body"]
+armature = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+result["bones"] = len(armature.data.bones)
+result["frame_range"] = list(armature.animation_data.action.frame_range)
+result["glb"] = []
+for frame in frames:  # the importer puts time 0 at frame 0
+    scene.frame_set(frame)
+    evaluated = body.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    mesh = evaluated.to_mesh()
+    result["glb"].append([list(evaluated.matrix_world @ v.co) for v in mesh.vertices])
+    evaluated.to_mesh_clear()
+bpy.ops.wm.read_factory_settings(use_empty=True)
+scene = bpy.context.scene
+bpy.ops.import_anim.bvh(filepath=bvh, global_scale=1.0, frame_start=1, use_fps_scale=False, axis_forward="-Z", axis_up="Y")
+armature = next(o for o in bpy.data.objects if o.type == "ARMATURE")
+result["bvh_names"] = [b.name for b in armature.pose.bones]
+result["bvh"] = []
+for frame in frames:
+    scene.frame_set(frame + 1)
+    result["bvh"].append([list(armature.matrix_world @ b.head) for b in armature.pose.bones])
+with open(out, "w") as stream:
+    json.dump(result, stream)
+'''
+
+
+def test_blender_imports_the_glb_and_the_bvh(tmp_path, anny_body, anny_motion):
+    """The real importer of the tool most users animate in: skips where Blender is not installed."""
+    import json
+    import shutil
+    import subprocess
+
+    blender = shutil.which("blender")
+    if blender is None:
+        pytest.skip("Blender is not installed")
+    glb = export.write_glb(anny_motion, tmp_path / "walk.glb", anny_body)
+    bvh = export.write_bvh(anny_motion, tmp_path / "walk.bvh", anny_body)
+    script, out = tmp_path / "check.py", tmp_path / "blender.json"
+    script.write_text(BLENDER_SCRIPT)
+    numpy_parent = os.path.dirname(os.path.dirname(np.__file__))
+    completed = subprocess.run(
+        [blender, "-b", "--factory-startup", "--python", str(script), "--", numpy_parent, str(glb), str(bvh), str(out)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert completed.returncode == 0 and out.exists(), completed.stdout[-3000:] + completed.stderr[-3000:]
+    result = json.loads(out.read_text())
+    assert result["bones"] == 104 and result["frame_range"] == [0.0, anny_motion.length - 1.0]
+    frames = [0, 5, 11]
+    # Blender turns glTF's Y-up into its Z-up: the project's world, no turn to undo.
+    expected = reference_vertices(anny_body, anny_motion, frames)
+    error = np.linalg.norm(np.array(result["glb"]) - expected, axis=-1)
+    assert error.max() < 1 * MM, f"Blender's skinning differs by {error.max() / MM:.3f} mm"
+    order = [anny_body.joint_names.index(name) for name in result["bvh_names"]]
+    joints = anny_motion.joints.double().numpy()[frames][:, order]
+    assert len(result["bvh_names"]) == 37
+    error = np.linalg.norm(np.array(result["bvh"]) - joints, axis=-1)
+    assert error.max() < 1 * MM, f"Blender's BVH joints differ by {error.max() / MM:.3f} mm"
