@@ -449,6 +449,8 @@ def test_export_writes_every_format_into_the_folder(tmp_path, anny_body, anny_mo
     assert list(only) == ["bvh"]
     with pytest.raises(ValueError, match=r"unknown export format.*'fbx'.*npz.*glb.*bvh"):
         export.export(anny_motion, tmp_path / "none", formats=("npz", "fbx"), body_model=anny_body)
+    with pytest.raises(ValueError, match="no export format given"):
+        export.export(anny_motion, tmp_path / "none", formats="", body_model=anny_body)
     assert not (tmp_path / "none").exists()
 
 

@@ -95,9 +95,11 @@ def export(
     if isinstance(formats, str):
         formats = [name.strip() for name in formats.split(",") if name.strip()]
     formats = list(formats)
+    if not formats:
+        raise ValueError(f"no export format given: expected some of {EXPORT_FORMATS}")
     unknown = [name for name in formats if name not in EXPORT_FORMATS]
-    if unknown or not formats:
-        raise ValueError(f"unknown export format(s) {unknown or formats!r}: expected some of {EXPORT_FORMATS}")
+    if unknown:
+        raise ValueError(f"unknown export format(s) {unknown!r}: expected some of {EXPORT_FORMATS}")
     check_motion(motion)
     if "glb" in formats:
         _import_pygltflib()  # before anything is written
