@@ -175,11 +175,7 @@ fn dot(a: Vec3, b: Vec3) -> f64 {
 }
 #[inline(always)]
 fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 #[inline(always)]
 fn norm(a: Vec3) -> f64 {
@@ -221,10 +217,7 @@ fn swing_perpendicular(from: Vec3, to: Vec3, v: Vec3) -> Vec3 {
     // Rodrigues with the unnormalised axis k = from x to: |k|^2 = (1 - c)(1 + c), so the
     // (1 - c)/|k|^2 factor is 1/(1 + c), finite away from the antiparallel case above.
     let k = cross(from, to);
-    add(
-        add(scale(v, cos), cross(k, v)),
-        scale(k, dot(k, v) / (1.0 + cos)),
-    )
+    add(add(scale(v, cos), cross(k, v)), scale(k, dot(k, v) / (1.0 + cos)))
 }
 
 /// Sine of the angle at the root of the triangle (upper, lower, reach), from the factored
@@ -232,17 +225,10 @@ fn swing_perpendicular(from: Vec3, to: Vec3, v: Vec3) -> Vec3 {
 /// folded chain (1e-8 instead of 0), the factors vanish exactly there.
 #[inline(always)]
 fn sine_at_root(upper: f64, lower: f64, reach: f64) -> f64 {
-    let product = (reach + lower - upper)
-        * (upper + lower - reach)
-        * (upper + reach - lower)
-        * (upper + reach + lower);
+    let product = (reach + lower - upper) * (upper + lower - reach) * (upper + reach - lower) * (upper + reach + lower);
     let sine = product.max(0.0).sqrt() / (2.0 * upper * reach).max(f64::MIN_POSITIVE);
     // At the clamped ends the factor that should vanish can be left at rounding level.
-    if reach >= upper + lower || reach <= (upper - lower).abs() {
-        0.0
-    } else {
-        sine
-    }
+    if reach >= upper + lower || reach <= (upper - lower).abs() { 0.0 } else { sine }
 }
 
 /// `sum_i new_i old_i^T` for two orthonormal frames given by their first and third axes:
@@ -288,26 +274,17 @@ pub fn solve_chain(
         .flatten()
         .fold(0.0f64, |m, c| m.max(c.abs()));
     if largest > MAX_IK_COORDINATE {
-        return Err(IkError::OutOfRange {
-            chain,
-            value: largest,
-        });
+        return Err(IkError::OutOfRange { chain, value: largest });
     }
     let upper = sub(mid, root);
     let lower = sub(end, mid);
     let upper_length = norm(upper);
     let lower_length = norm(lower);
     if upper_length < MIN_BONE_LENGTH {
-        return Err(IkError::ZeroLengthBone {
-            chain,
-            bone: Bone::Upper,
-        });
+        return Err(IkError::ZeroLengthBone { chain, bone: Bone::Upper });
     }
     if lower_length < MIN_BONE_LENGTH {
-        return Err(IkError::ZeroLengthBone {
-            chain,
-            bone: Bone::Lower,
-        });
+        return Err(IkError::ZeroLengthBone { chain, bone: Bone::Lower });
     }
     let upper_dir = scale(upper, 1.0 / upper_length);
     let lower_dir = scale(lower, 1.0 / lower_length);
@@ -321,11 +298,7 @@ pub fn solve_chain(
         upper_dir // folded flat with equal bones: the end sits on the root
     };
     let has_bend_plane = norm(cross(upper_dir, lower_dir)) > STRAIGHT_SINE;
-    let old_y = if has_bend_plane {
-        Some(unit(perpendicular(upper, old_x)))
-    } else {
-        None
-    };
+    let old_y = if has_bend_plane { Some(unit(perpendicular(upper, old_x))) } else { None };
 
     // The new chain: the end goes as far along root->target as the bones allow.
     let to_target = sub(target, root);
@@ -366,8 +339,8 @@ pub fn solve_chain(
     };
     // A chain without a bend plane takes the one the new chain gets, carried back by the same
     // smallest swing, so its rotations are that swing plus a hinge.
-    let old_y =
-        old_y.unwrap_or_else(|| unit(perpendicular(swing_perpendicular(axis, old_x, bend), old_x)));
+    let old_y = old_y
+        .unwrap_or_else(|| unit(perpendicular(swing_perpendicular(axis, old_x, bend), old_x)));
 
     let new_upper_dir = add(scale(axis, cos_root), scale(bend, sin_root));
     let new_mid = add(root, scale(new_upper_dir, upper_length));
@@ -390,22 +363,12 @@ pub fn solve_chain(
         new_lower_dir,
         unit(perpendicular(new_normal, new_lower_dir)),
     );
-    Ok(SolvedChain {
-        mid: new_mid,
-        end: new_end,
-        root_rotation,
-        mid_rotation,
-        reached,
-    })
+    Ok(SolvedChain { mid: new_mid, end: new_end, root_rotation, mid_rotation, reached })
 }
 
 #[inline(always)]
 fn read3<T: IkScalar>(values: &[T], i: usize) -> Vec3 {
-    [
-        values[3 * i].to_f64(),
-        values[3 * i + 1].to_f64(),
-        values[3 * i + 2].to_f64(),
-    ]
+    [values[3 * i].to_f64(), values[3 * i + 1].to_f64(), values[3 * i + 2].to_f64()]
 }
 
 #[inline(always)]
@@ -417,23 +380,14 @@ fn write<T: IkScalar, const K: usize>(out: &mut [T], values: &[f64; K]) {
 
 fn check_lengths<T>(chains: &Chains<'_, T>, out: &SolutionMut<'_, T>) -> Result<usize, IkError> {
     let n = chains.root.len() / 3;
-    let mut inputs = vec![
-        ("root", chains.root),
-        ("mid", chains.mid),
-        ("end", chains.end),
-        ("target", chains.target),
-    ];
+    let mut inputs = vec![("root", chains.root), ("mid", chains.mid), ("end", chains.end), ("target", chains.target)];
     if let Some(pole) = chains.pole {
         inputs.push(("pole", pole));
     }
     for (name, values) in inputs {
         if values.len() != 3 * n || values.len() % 3 != 0 {
             return Err(IkError::Shape {
-                what: format!(
-                    "{name} must hold {n} chains of 3 coordinates ({} values), got {}",
-                    3 * n,
-                    values.len()
-                ),
+                what: format!("{name} must hold {n} chains of 3 coordinates ({} values), got {}", 3 * n, values.len()),
             });
         }
     }
@@ -446,9 +400,7 @@ fn check_lengths<T>(chains: &Chains<'_, T>, out: &SolutionMut<'_, T>) -> Result<
     ];
     for (name, got, expected) in outputs {
         if got != expected {
-            return Err(IkError::Shape {
-                what: format!("output {name} must hold {expected} values, got {got}"),
-            });
+            return Err(IkError::Shape { what: format!("output {name} must hold {expected} values, got {got}") });
         }
     }
     Ok(n)
@@ -472,14 +424,8 @@ impl<T: IkScalar> TaskOut<'_, T> {
     fn store(&mut self, local: usize, solved: &SolvedChain) {
         write(&mut self.mid[3 * local..3 * local + 3], &solved.mid);
         write(&mut self.end[3 * local..3 * local + 3], &solved.end);
-        write(
-            &mut self.root_rotation[9 * local..9 * local + 9],
-            &solved.root_rotation,
-        );
-        write(
-            &mut self.mid_rotation[9 * local..9 * local + 9],
-            &solved.mid_rotation,
-        );
+        write(&mut self.root_rotation[9 * local..9 * local + 9], &solved.root_rotation);
+        write(&mut self.mid_rotation[9 * local..9 * local + 9], &solved.mid_rotation);
         self.reached[local] = solved.reached;
     }
 }
@@ -517,15 +463,9 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
         // x * 0 is 0 for finite x and NaN for NaN/Inf: one comparison tests every input.
         let mut finite_probe = 0.0;
         let mut largest = 0.0f64;
-        for point in [root, mid, end, target, pole]
-            .iter()
-            .take(if POLE { 5 } else { 4 })
-        {
+        for point in [root, mid, end, target, pole].iter().take(if POLE { 5 } else { 4 }) {
             finite_probe += (point[0] + point[1] + point[2]) * 0.0;
-            largest = largest
-                .max(point[0].abs())
-                .max(point[1].abs())
-                .max(point[2].abs());
+            largest = largest.max(point[0].abs()).max(point[1].abs()).max(point[2].abs());
         }
         let upper = sub(mid, root);
         let lower = sub(end, mid);
@@ -547,8 +487,7 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
         let reach = target_distance.max(shortest).min(longest);
         // sine_at_root's formula, sharing the one division with the cosine.
         let inverse_twice_product = 1.0 / (2.0 * upper_length * reach);
-        let cos_root = ((upper_length * upper_length + reach * reach
-            - lower_length * lower_length)
+        let cos_root = ((upper_length * upper_length + reach * reach - lower_length * lower_length)
             * inverse_twice_product)
             .clamp(-1.0, 1.0);
         let sine_product = (reach + lower_length - upper_length)
@@ -571,10 +510,7 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
         } else {
             let cos = dot(old_x, axis);
             let k = cross(old_x, axis);
-            let swung = add(
-                add(scale(old_y, cos), cross(k, old_y)),
-                scale(k, dot(k, old_y) / (1.0 + cos)),
-            );
+            let swung = add(add(scale(old_y, cos), cross(k, old_y)), scale(k, dot(k, old_y) / (1.0 + cos)));
             // A rotation keeps old_y unit and perpendicular to the new axis; its rounding grows
             // like 1/(1 + cos), so swings within ~2.5 degrees of a half turn go to the careful
             // one-chain solver, which re-orthonormalises.
@@ -614,24 +550,11 @@ fn solve_lanes<const POLE: bool>(input: &[[[f64; LANES]; 3]; 5], out: &mut Lanes
 /// irregular lanes one by one. Returns the task's first error.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
-fn solve_task<T: IkScalar, const POLE: bool>(
-    chains: &Chains<'_, T>,
-    out: &mut TaskOut<'_, T>,
-) -> Option<IkError> {
+fn solve_task<T: IkScalar, const POLE: bool>(chains: &Chains<'_, T>, out: &mut TaskOut<'_, T>) -> Option<IkError> {
     let count = out.reached.len();
     let blocks = count / LANES;
-    let sources = [
-        chains.root,
-        chains.mid,
-        chains.end,
-        chains.target,
-        chains.pole.unwrap_or(chains.root),
-    ];
-    let mut lanes = Lanes {
-        values: [[0.0; LANES]; 24],
-        reached: [false; LANES],
-        regular: [false; LANES],
-    };
+    let sources = [chains.root, chains.mid, chains.end, chains.target, chains.pole.unwrap_or(chains.root)];
+    let mut lanes = Lanes { values: [[0.0; LANES]; 24], reached: [false; LANES], regular: [false; LANES] };
     for block in 0..blocks {
         let local0 = block * LANES;
         let chain0 = out.first + local0;
@@ -639,10 +562,7 @@ fn solve_task<T: IkScalar, const POLE: bool>(
         for (k, source) in sources.iter().enumerate().take(if POLE { 5 } else { 4 }) {
             // Widen the block in one vector pass, then de-interleave in f64.
             let mut wide = [0.0f64; 3 * LANES];
-            for (w, v) in wide
-                .iter_mut()
-                .zip(&source[3 * chain0..3 * (chain0 + LANES)])
-            {
+            for (w, v) in wide.iter_mut().zip(&source[3 * chain0..3 * (chain0 + LANES)]) {
                 *w = v.to_f64();
             }
             for l in 0..LANES {
@@ -729,20 +649,12 @@ fn dot_f32(a: Vec3f, b: Vec3f) -> f32 {
 }
 #[inline(always)]
 fn cross_f32(a: Vec3f, b: Vec3f) -> Vec3f {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 /// `b - a` in f64, where the difference of two f32 values is exact.
 #[inline(always)]
 fn exact_difference(a: Vec3f, b: Vec3f) -> Vec3 {
-    [
-        b[0] as f64 - a[0] as f64,
-        b[1] as f64 - a[1] as f64,
-        b[2] as f64 - a[2] as f64,
-    ]
+    [b[0] as f64 - a[0] as f64, b[1] as f64 - a[1] as f64, b[2] as f64 - a[2] as f64]
 }
 #[inline(always)]
 fn to_f32(v: Vec3) -> Vec3f {
@@ -792,10 +704,7 @@ fn solve_lanes_f32<const POLE: bool>(input: &[[[f32; LANES_F32]; 3]; 5], out: &m
         let v = |k: usize| [input[k][0][l], input[k][1][l], input[k][2][l]];
         let (root, mid, end, target, pole) = (v(0), v(1), v(2), v(3), v(4));
         let mut finite_probe = 0.0;
-        for point in [root, mid, end, target, pole]
-            .iter()
-            .take(if POLE { 5 } else { 4 })
-        {
+        for point in [root, mid, end, target, pole].iter().take(if POLE { 5 } else { 4 }) {
             finite_probe += (point[0] + point[1] + point[2]) * 0.0;
         }
         // The quantities that cancel -- squared lengths, sine^2 at the root, the bend-plane
@@ -804,10 +713,7 @@ fn solve_lanes_f32<const POLE: bool>(input: &[[[f32; LANES_F32]; 3]; 5], out: &m
         let lower_exact = exact_difference(mid, end);
         let upper_squared = dot(upper_exact, upper_exact);
         let lower_squared = dot(lower_exact, lower_exact);
-        let target_squared = dot(
-            exact_difference(root, target),
-            exact_difference(root, target),
-        );
+        let target_squared = dot(exact_difference(root, target), exact_difference(root, target));
         let normal = to_f32(cross(lower_exact, upper_exact));
         let upper_length = (upper_squared as f32).sqrt();
         let lower_length = (lower_squared as f32).sqrt();
@@ -835,15 +741,13 @@ fn solve_lanes_f32<const POLE: bool>(input: &[[[f32; LANES_F32]; 3]; 5], out: &m
         let margin = F32_DECISION_MARGIN * longest;
         let too_far = target_distance >= longest;
         let too_close = target_distance <= shortest;
-        let clear_of_limits = (target_distance - longest).abs() > margin
-            && (target_distance - shortest).abs() > margin;
+        let clear_of_limits = (target_distance - longest).abs() > margin && (target_distance - shortest).abs() > margin;
         let reached = !too_far && !too_close;
         let reach = target_distance.max(shortest).min(longest);
         // Law of cosines at the root for a reachable target; 1 - cos^2 as
         // (4 u^2 d^2 - (u^2 + d^2 - l^2)^2) / (4 u^2 d^2) in f64, where it cancels.
         let cosine_numerator = upper_squared + target_squared - lower_squared;
-        let sine_numerator =
-            (4.0 * upper_squared * target_squared - cosine_numerator * cosine_numerator).max(0.0);
+        let sine_numerator = (4.0 * upper_squared * target_squared - cosine_numerator * cosine_numerator).max(0.0);
         let inverse_twice_product = 1.0 / (2.0 * upper_length * target_distance);
         // The lower bone's angle to the axis by the same law at the end joint, rather than
         // (end - mid) / lower, which loses digits when the lower bone is much the shorter.
@@ -878,30 +782,21 @@ fn solve_lanes_f32<const POLE: bool>(input: &[[[f32; LANES_F32]; 3]; 5], out: &m
             let offset_length = (dot(offset_exact, offset_exact) as f32).sqrt();
             (
                 bend,
-                across_length > F32_MIN_BEND_SINE * offset_length
-                    && across_length > margin
-                    && offset_length <= F32_MAX_LENGTH,
+                across_length > F32_MIN_BEND_SINE * offset_length && across_length > margin && offset_length <= F32_MAX_LENGTH,
             )
         } else {
             // Reflect through the plane normal to old_x (which leaves old_y alone), then through
             // the one normal to h = old_x + axis: the smallest rotation old_x -> axis.
             let h = add_f32(old_x, axis);
             let h_squared = dot_f32(h, h);
-            (
-                sub_f32(old_y, scale_f32(h, 2.0 * dot_f32(axis, old_y) / h_squared)),
-                h_squared > F32_MIN_HALF_TURN_GAP,
-            )
+            (sub_f32(old_y, scale_f32(h, 2.0 * dot_f32(axis, old_y) / h_squared)), h_squared > F32_MIN_HALF_TURN_GAP)
         };
         let new_upper_dir = add_f32(scale_f32(axis, cos_root), scale_f32(bend, sin_root));
         let mid_offset = scale_f32(new_upper_dir, upper_length);
         let end_offset = scale_f32(axis, reach);
         let new_mid = add_f32(root, mid_offset);
         // A reached end is the target itself, not the target rebuilt from its direction.
-        let new_end = if reached {
-            target
-        } else {
-            add_f32(root, end_offset)
-        };
+        let new_end = if reached { target } else { add_f32(root, end_offset) };
         let new_lower_dir = sub_f32(scale_f32(axis, cos_end), scale_f32(bend, sin_end));
         let new_normal = cross_f32(axis, bend);
         let root_rotation = frame_rotation_f32(upper_dir, old_normal, new_upper_dir, new_normal);
@@ -963,11 +858,7 @@ fn interleave9(columns: &[[f32; LANES_F32]], out: &mut [f32]) {
         interleave3(&[columns[c], columns[3 + c], columns[6 + c]], row);
     }
     for (chunk, out_chunk) in out.chunks_exact_mut(3 * LANES_F32).enumerate() {
-        let part = |c: usize| -> [f32; LANES_F32] {
-            rows[c][LANES_F32 * chunk..LANES_F32 * (chunk + 1)]
-                .try_into()
-                .unwrap()
-        };
+        let part = |c: usize| -> [f32; LANES_F32] { rows[c][LANES_F32 * chunk..LANES_F32 * (chunk + 1)].try_into().unwrap() };
         interleave3(&[part(0), part(1), part(2)], out_chunk);
     }
 }
@@ -988,17 +879,12 @@ mod interleave_avx512 {
             let position = 16 * j + i;
             let lane = (position / 3) as i32;
             indices[0][i] = if position % 3 == 1 { 16 + lane } else { lane };
-            indices[1][i] = if position % 3 == 2 {
-                16 + lane
-            } else {
-                i as i32
-            };
+            indices[1][i] = if position % 3 == 2 { 16 + lane } else { i as i32 };
             i += 1;
         }
         indices
     }
-    const STRIDE3: [[[i32; 16]; 2]; 3] =
-        [stride3_indices(0), stride3_indices(1), stride3_indices(2)];
+    const STRIDE3: [[[i32; 16]; 2]; 3] = [stride3_indices(0), stride3_indices(1), stride3_indices(2)];
 
     #[inline]
     #[target_feature(enable = "avx512f")]
@@ -1008,10 +894,7 @@ mod interleave_avx512 {
         for (j, vector) in out.iter_mut().enumerate() {
             // SAFETY: the index arrays are 16 i32s, one unaligned 512-bit load each.
             let (first, second) = unsafe {
-                (
-                    _mm512_loadu_epi32(STRIDE3[j][0].as_ptr()),
-                    _mm512_loadu_epi32(STRIDE3[j][1].as_ptr()),
-                )
+                (_mm512_loadu_epi32(STRIDE3[j][0].as_ptr()), _mm512_loadu_epi32(STRIDE3[j][1].as_ptr()))
             };
             *vector = _mm512_permutex2var_ps(_mm512_permutex2var_ps(a, first, b), second, c);
         }
@@ -1054,10 +937,7 @@ mod interleave_avx512 {
                 *u_c = interleave3(v[first + c], v[first + 3 + c], v[first + 6 + c]);
             }
             for m in 0..3 {
-                store(
-                    &interleave3(u[0][m], u[1][m], u[2][m]),
-                    &mut out[48 * m..48 * (m + 1)],
-                );
+                store(&interleave3(u[0][m], u[1][m], u[2][m]), &mut out[48 * m..48 * (m + 1)]);
             }
         }
     }
@@ -1067,18 +947,8 @@ mod interleave_avx512 {
 /// irregular lanes with [`solve_chain`], into `out`. Returns the first error.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
-fn solve_in_f64_lanes<const POLE: bool>(
-    chains: &Chains<'_, f32>,
-    out: &mut TaskOut<'_, f32>,
-    pending: &[usize],
-) -> Option<IkError> {
-    let sources = [
-        chains.root,
-        chains.mid,
-        chains.end,
-        chains.target,
-        chains.pole.unwrap_or(chains.root),
-    ];
+fn solve_in_f64_lanes<const POLE: bool>(chains: &Chains<'_, f32>, out: &mut TaskOut<'_, f32>, pending: &[usize]) -> Option<IkError> {
+    let sources = [chains.root, chains.mid, chains.end, chains.target, chains.pole.unwrap_or(chains.root)];
     let mut input = [[[0.0; LANES]; 3]; 5];
     for l in 0..LANES {
         // Unused lanes repeat the first chain.
@@ -1090,11 +960,7 @@ fn solve_in_f64_lanes<const POLE: bool>(
             }
         }
     }
-    let mut lanes = Lanes {
-        values: [[0.0; LANES]; 24],
-        reached: [false; LANES],
-        regular: [false; LANES],
-    };
+    let mut lanes = Lanes { values: [[0.0; LANES]; 24], reached: [false; LANES], regular: [false; LANES] };
     solve_lanes::<POLE>(&input, &mut lanes);
     for (l, &chain) in pending.iter().enumerate() {
         let solved = if lanes.regular[l] {
@@ -1188,25 +1054,11 @@ impl BlockStore for Avx512 {
 /// interleaved straight into the outputs.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)] // lane indices are the point: they become vector lanes
-fn solve_task_f32<const POLE: bool, S: BlockStore>(
-    chains: &Chains<'_, f32>,
-    out: &mut TaskOut<'_, f32>,
-    store: S,
-) -> Option<IkError> {
+fn solve_task_f32<const POLE: bool, S: BlockStore>(chains: &Chains<'_, f32>, out: &mut TaskOut<'_, f32>, store: S) -> Option<IkError> {
     let count = out.reached.len();
     let blocks = count / LANES_F32;
-    let sources = [
-        chains.root,
-        chains.mid,
-        chains.end,
-        chains.target,
-        chains.pole.unwrap_or(chains.root),
-    ];
-    let mut lanes = LanesF32 {
-        values: [[0.0; LANES_F32]; 24],
-        reached: [false; LANES_F32],
-        regular: [false; LANES_F32],
-    };
+    let sources = [chains.root, chains.mid, chains.end, chains.target, chains.pole.unwrap_or(chains.root)];
+    let mut lanes = LanesF32 { values: [[0.0; LANES_F32]; 24], reached: [false; LANES_F32], regular: [false; LANES_F32] };
     // Chains the f32 kernel handed back (a few percent), solved 8 at a time by the f64 kernel:
     // one at a time by solve_chain they cost half as much as all the others together. Errors
     // still come out lowest chain first: only the f64 pass finds them, and it goes in order.
@@ -1255,47 +1107,25 @@ fn solve_task_f32<const POLE: bool, S: BlockStore>(
 
 /// [`solve_task`] compiled for the best vector unit this CPU has (checked at run time, so one
 /// binary runs everywhere).
-fn solve_task_dispatch<T: IkScalar>(
-    chains: &Chains<'_, T>,
-    out: &mut TaskOut<'_, T>,
-) -> Option<IkError> {
+fn solve_task_dispatch<T: IkScalar>(chains: &Chains<'_, T>, out: &mut TaskOut<'_, T>) -> Option<IkError> {
     #[cfg(target_arch = "x86_64")]
     {
         #[target_feature(enable = "avx512f,avx512vl,avx512dq,avx2,fma")]
-        unsafe fn avx512<T: IkScalar, const POLE: bool>(
-            c: &Chains<'_, T>,
-            o: &mut TaskOut<'_, T>,
-            store: Avx512,
-        ) -> Option<IkError> {
+        unsafe fn avx512<T: IkScalar, const POLE: bool>(c: &Chains<'_, T>, o: &mut TaskOut<'_, T>, store: Avx512) -> Option<IkError> {
             solve_task_for_storage::<T, POLE, Avx512>(c, o, store)
         }
         #[target_feature(enable = "avx2,fma")]
-        unsafe fn avx2<T: IkScalar, const POLE: bool>(
-            c: &Chains<'_, T>,
-            o: &mut TaskOut<'_, T>,
-        ) -> Option<IkError> {
+        unsafe fn avx2<T: IkScalar, const POLE: bool>(c: &Chains<'_, T>, o: &mut TaskOut<'_, T>) -> Option<IkError> {
             solve_task_for_storage::<T, POLE, PortableStore>(c, o, PortableStore)
         }
         let has_pole = chains.pole.is_some();
         // SAFETY: each variant runs only on a CPU that reports the features it was built for.
         unsafe {
-            if let (Some(store), true, true) = (
-                Avx512::detect(),
-                is_x86_feature_detected!("avx512vl"),
-                is_x86_feature_detected!("avx512dq"),
-            ) {
-                return if has_pole {
-                    avx512::<T, true>(chains, out, store)
-                } else {
-                    avx512::<T, false>(chains, out, store)
-                };
+            if let (Some(store), true, true) = (Avx512::detect(), is_x86_feature_detected!("avx512vl"), is_x86_feature_detected!("avx512dq")) {
+                return if has_pole { avx512::<T, true>(chains, out, store) } else { avx512::<T, false>(chains, out, store) };
             }
             if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-                return if has_pole {
-                    avx2::<T, true>(chains, out)
-                } else {
-                    avx2::<T, false>(chains, out)
-                };
+                return if has_pole { avx2::<T, true>(chains, out) } else { avx2::<T, false>(chains, out) };
             }
         }
     }
@@ -1308,25 +1138,10 @@ fn solve_task_dispatch<T: IkScalar>(
 
 /// The float32 lane kernel for float32 storage, the f64 one otherwise.
 #[inline(always)]
-fn solve_task_for_storage<T: IkScalar, const POLE: bool, S: BlockStore>(
-    chains: &Chains<'_, T>,
-    out: &mut TaskOut<'_, T>,
-    store: S,
-) -> Option<IkError> {
-    let single_chains = (
-        T::as_f32(chains.root),
-        T::as_f32(chains.mid),
-        T::as_f32(chains.end),
-        T::as_f32(chains.target),
-    );
+fn solve_task_for_storage<T: IkScalar, const POLE: bool, S: BlockStore>(chains: &Chains<'_, T>, out: &mut TaskOut<'_, T>, store: S) -> Option<IkError> {
+    let single_chains = (T::as_f32(chains.root), T::as_f32(chains.mid), T::as_f32(chains.end), T::as_f32(chains.target));
     if let (Some(root), Some(mid), Some(end), Some(target)) = single_chains {
-        let single = Chains {
-            root,
-            mid,
-            end,
-            target,
-            pole: chains.pole.and_then(T::as_f32),
-        };
+        let single = Chains { root, mid, end, target, pole: chains.pole.and_then(T::as_f32) };
         let single_out = (
             T::as_f32_mut(out.mid),
             T::as_f32_mut(out.end),
@@ -1334,14 +1149,7 @@ fn solve_task_for_storage<T: IkScalar, const POLE: bool, S: BlockStore>(
             T::as_f32_mut(out.mid_rotation),
         );
         if let (Some(mid), Some(end), Some(root_rotation), Some(mid_rotation)) = single_out {
-            let mut single_out = TaskOut {
-                first: out.first,
-                mid,
-                end,
-                root_rotation,
-                mid_rotation,
-                reached: out.reached,
-            };
+            let mut single_out = TaskOut { first: out.first, mid, end, root_rotation, mid_rotation, reached: out.reached };
             return solve_task_f32::<POLE, S>(&single, &mut single_out, store);
         }
     }
@@ -1350,10 +1158,7 @@ fn solve_task_for_storage<T: IkScalar, const POLE: bool, S: BlockStore>(
 
 /// Solves every chain into `out`, in parallel. On failure `out` is partly written and the
 /// error names the lowest-numbered chain that failed.
-pub fn two_bone_ik_into<T: IkScalar>(
-    chains: Chains<'_, T>,
-    out: SolutionMut<'_, T>,
-) -> Result<(), IkError> {
+pub fn two_bone_ik_into<T: IkScalar>(chains: Chains<'_, T>, out: SolutionMut<'_, T>) -> Result<(), IkError> {
     let n = check_lengths(&chains, &out)?;
     if n == 0 {
         return Ok(());
@@ -1366,19 +1171,10 @@ pub fn two_bone_ik_into<T: IkScalar>(
         .zip(out.mid_rotation.par_chunks_mut(9 * CHAINS_PER_TASK))
         .zip(out.reached.par_chunks_mut(CHAINS_PER_TASK))
         .enumerate()
-        .filter_map(
-            |(task, ((((mid, end), root_rotation), mid_rotation), reached))| {
-                let mut task_out = TaskOut {
-                    first: task * CHAINS_PER_TASK,
-                    mid,
-                    end,
-                    root_rotation,
-                    mid_rotation,
-                    reached,
-                };
-                solve_task_dispatch(&chains, &mut task_out)
-            },
-        )
+        .filter_map(|(task, ((((mid, end), root_rotation), mid_rotation), reached))| {
+            let mut task_out = TaskOut { first: task * CHAINS_PER_TASK, mid, end, root_rotation, mid_rotation, reached };
+            solve_task_dispatch(&chains, &mut task_out)
+        })
         .min_by_key(IkError::chain);
     match first_error {
         Some(error) => Err(error),
@@ -1444,16 +1240,8 @@ mod tests {
         assert_rotation(&s.mid_rotation);
         let rebuilt_mid = add(root, apply(&s.root_rotation, sub(mid, root)));
         let rebuilt_end = add(rebuilt_mid, apply(&s.mid_rotation, sub(end, mid)));
-        assert!(
-            close(rebuilt_mid, s.mid, 1e-12),
-            "{rebuilt_mid:?} vs {:?}",
-            s.mid
-        );
-        assert!(
-            close(rebuilt_end, s.end, 1e-12),
-            "{rebuilt_end:?} vs {:?}",
-            s.end
-        );
+        assert!(close(rebuilt_mid, s.mid, 1e-12), "{rebuilt_mid:?} vs {:?}", s.mid);
+        assert!(close(rebuilt_end, s.end, 1e-12), "{rebuilt_end:?} vs {:?}", s.end);
         assert!((norm(sub(s.mid, root)) - norm(sub(mid, root))).abs() < 1e-12);
         assert!((norm(sub(s.end, s.mid)) - norm(sub(end, mid))).abs() < 1e-12);
     }
@@ -1469,11 +1257,7 @@ mod tests {
         check(ROOT, MID, END, &s);
         assert!(s.reached);
         assert!(close(s.end, target, 1e-12));
-        assert!(
-            s.mid[1].abs() < 1e-12,
-            "the mid joint left the x-z bend plane: {:?}",
-            s.mid
-        );
+        assert!(s.mid[1].abs() < 1e-12, "the mid joint left the x-z bend plane: {:?}", s.mid);
         // the knee still bends forwards of the root-target line
         let axis = unit(sub(target, ROOT));
         let side = cross(axis, sub(s.mid, ROOT))[1];
@@ -1506,10 +1290,7 @@ mod tests {
         let full = norm(sub(MID, ROOT)) + norm(sub(END, MID));
         let axis = unit(sub(target, ROOT));
         assert!(close(s.end, add(ROOT, scale(axis, full)), 1e-12));
-        assert!(
-            norm(cross(unit(sub(s.mid, ROOT)), axis)) < 1e-9,
-            "mid is not on the line"
-        );
+        assert!(norm(cross(unit(sub(s.mid, ROOT)), axis)) < 1e-9, "mid is not on the line");
     }
 
     #[test]
@@ -1541,15 +1322,7 @@ mod tests {
         let err = solve_chain(7, ROOT, straight_mid, END, [0.0, 0.0, 0.5], None).unwrap_err();
         assert_eq!(err, IkError::UndefinedBendPlane { chain: 7 });
         // ... but fine with a pole, or when no bend is needed
-        let s = solve_chain(
-            7,
-            ROOT,
-            straight_mid,
-            END,
-            [0.0, 0.0, 0.5],
-            Some([1.0, 0.0, 0.7]),
-        )
-        .unwrap();
+        let s = solve_chain(7, ROOT, straight_mid, END, [0.0, 0.0, 0.5], Some([1.0, 0.0, 0.7])).unwrap();
         check(ROOT, straight_mid, END, &s);
         assert!(s.reached && s.mid[0] > 0.0);
         let s = solve_chain(7, ROOT, straight_mid, END, [5.0, 0.0, 1.0], None).unwrap();
@@ -1571,17 +1344,11 @@ mod tests {
     fn bad_chains_are_named() {
         assert_eq!(
             solve_chain(3, ROOT, ROOT, END, END, None).unwrap_err(),
-            IkError::ZeroLengthBone {
-                chain: 3,
-                bone: Bone::Upper
-            }
+            IkError::ZeroLengthBone { chain: 3, bone: Bone::Upper }
         );
         assert_eq!(
             solve_chain(3, ROOT, MID, MID, END, None).unwrap_err(),
-            IkError::ZeroLengthBone {
-                chain: 3,
-                bone: Bone::Lower
-            }
+            IkError::ZeroLengthBone { chain: 3, bone: Bone::Lower }
         );
         assert_eq!(
             solve_chain(2, ROOT, MID, END, [f64::NAN, 0.0, 0.0], None).unwrap_err(),
@@ -1599,9 +1366,8 @@ mod tests {
     /// swing nears its cut-off: 16 eps for unit-length rotation entries and 16 eps times the
     /// chain's size (|root| + both bones) for positions.
     fn assert_f32_matches_f64(chains: &[[Vec3; 5]], with_pole: bool) {
-        let columns: Vec<Vec<f32>> = (0..5)
-            .map(|k| chains.iter().flat_map(|c| c[k].map(|v| v as f32)).collect())
-            .collect();
+        let columns: Vec<Vec<f32>> =
+            (0..5).map(|k| chains.iter().flat_map(|c| c[k].map(|v| v as f32)).collect()).collect();
         let single = two_bone_ik(Chains {
             root: &columns[0],
             mid: &columns[1],
@@ -1615,40 +1381,20 @@ mod tests {
             let [root, mid, end, target, pole] = [0, 1, 2, 3, 4].map(|k| read3(&columns[k], i));
             let s = solve_chain(i, root, mid, end, target, with_pole.then_some(pole)).unwrap();
             let size = norm(root).max(norm(target)) + norm(sub(mid, root)) + norm(sub(end, mid));
-            let worst = |got: &[f32], want: &[f64]| {
-                got.iter()
-                    .zip(want)
-                    .map(|(a, b)| (*a as f64 - b).abs())
-                    .fold(0.0, f64::max)
-            };
-            let position_error = worst(&single.mid[3 * i..3 * i + 3], &s.mid)
-                .max(worst(&single.end[3 * i..3 * i + 3], &s.end));
+            let worst = |got: &[f32], want: &[f64]| got.iter().zip(want).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
+            let position_error = worst(&single.mid[3 * i..3 * i + 3], &s.mid).max(worst(&single.end[3 * i..3 * i + 3], &s.end));
             let rotation_error = worst(&single.root_rotation[9 * i..9 * i + 9], &s.root_rotation)
-                .max(worst(
-                    &single.mid_rotation[9 * i..9 * i + 9],
-                    &s.mid_rotation,
-                ));
-            assert!(
-                position_error <= 16.0 * eps * size,
-                "chain {i}: positions off by {position_error:e} ({chain:?})"
-            );
-            assert!(
-                rotation_error <= 16.0 * eps,
-                "chain {i}: rotations off by {rotation_error:e} ({chain:?})"
-            );
-            assert_eq!(
-                single.reached[i], s.reached,
-                "chain {i}: reached differs ({chain:?})"
-            );
+                .max(worst(&single.mid_rotation[9 * i..9 * i + 9], &s.mid_rotation));
+            assert!(position_error <= 16.0 * eps * size, "chain {i}: positions off by {position_error:e} ({chain:?})");
+            assert!(rotation_error <= 16.0 * eps, "chain {i}: rotations off by {rotation_error:e} ({chain:?})");
+            assert_eq!(single.reached[i], s.reached, "chain {i}: reached differs ({chain:?})");
         }
     }
 
     fn random_generator(seed: u64) -> impl FnMut() -> f64 {
         let mut state = seed;
         move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
         }
     }
@@ -1682,13 +1428,7 @@ mod tests {
             // chains (and nearly folded ones); still bent enough for f64 (1e-6)
             let bend = 10f64.powi(-1 - i % 5);
             let along = if i % 2 == 0 { 1.0 } else { -1.0 };
-            let lower = scale(
-                unit(add(
-                    scale(unit(upper), along),
-                    scale(unit(perpendicular(kink, unit(upper))), bend),
-                )),
-                lower_length,
-            );
+            let lower = scale(unit(add(scale(unit(upper), along), scale(unit(perpendicular(kink, unit(upper))), bend))), lower_length);
             let mid = add(root, upper);
             let end = add(mid, lower);
             let old_x = unit(sub(end, root));
@@ -1699,61 +1439,28 @@ mod tests {
                 // targets at and around the reach limits
                 0 => add(root, scale(direction, longest * (1.0 + 1e-6 * next()))),
                 1 => add(root, scale(direction, shortest * (1.0 + 1e-6 * next()))),
-                2 => add(
-                    root,
-                    scale(direction, longest * (1.0 - 1e-3 * next().abs())),
-                ),
+                2 => add(root, scale(direction, longest * (1.0 - 1e-3 * next().abs()))),
                 // swings near a half turn: the target nearly behind the chain
-                _ => add(
-                    root,
-                    scale(
-                        unit(add(
-                            scale(old_x, -1.0),
-                            scale(direction, 0.5 * next().abs().powi(3)),
-                        )),
-                        0.5 * longest,
-                    ),
-                ),
+                _ => add(root, scale(unit(add(scale(old_x, -1.0), scale(direction, 0.5 * next().abs().powi(3)))), 0.5 * longest)),
             };
             // poles near the root-target line
-            let pole = add(
-                root,
-                add(
-                    scale(unit(sub(target, root)), next()),
-                    scale(direction, 1e-4 * next().powi(2)),
-                ),
-            );
+            let pole = add(root, add(scale(unit(sub(target, root)), next()), scale(direction, 1e-4 * next().powi(2))));
             chains.push([root, mid, end, target, pole]);
         }
         // tiny bones, one much shorter than the other
         for i in 0..500 {
             let root = [next(), next(), next()];
-            let mid = add(
-                root,
-                scale(unit([next(), next(), next()]), 1e-3 * (1 + i % 3) as f64),
-            );
+            let mid = add(root, scale(unit([next(), next(), next()]), 1e-3 * (1 + i % 3) as f64));
             let end = add(mid, scale(unit([next(), next(), next()]), 0.3));
-            chains.push([
-                root,
-                mid,
-                end,
-                add(root, [next() * 0.3, next() * 0.3, next() * 0.3]),
-                add(root, [next(), next(), next()]),
-            ]);
+            chains.push([root, mid, end, add(root, [next() * 0.3, next() * 0.3, next() * 0.3]), add(root, [next(), next(), next()])]);
         }
         assert_f32_matches_f64(&chains, false);
         assert_f32_matches_f64(&chains, true);
         // straight chains (bend sine 0 to 1e-6: no bend plane of their own) take the pole's
         for (i, chain) in chains.iter_mut().enumerate().take(1000) {
             let [root, mid, end, ..] = *chain;
-            let straight = scale(
-                unit(sub(mid, root)),
-                norm(sub(end, mid)) * if i % 2 == 0 { 1.0 } else { -1.0 },
-            );
-            chain[2] = add(
-                add(mid, straight),
-                scale([next(), next(), next()], 1e-7 * (i % 11) as f64),
-            );
+            let straight = scale(unit(sub(mid, root)), norm(sub(end, mid)) * if i % 2 == 0 { 1.0 } else { -1.0 });
+            chain[2] = add(add(mid, straight), scale([next(), next(), next()], 1e-7 * (i % 11) as f64));
             chain[4] = add(root, [next(), next(), next()]);
         }
         assert_f32_matches_f64(&chains[..1000], true);
@@ -1762,80 +1469,39 @@ mod tests {
     #[test]
     fn float32_path_without_avx512_gives_the_same_answers() {
         let mut next = random_generator(17);
-        let columns: Vec<Vec<f32>> = (0..5)
-            .map(|_| (0..3 * 5000).map(|_| next() as f32).collect())
-            .collect();
+        let columns: Vec<Vec<f32>> = (0..5).map(|_| (0..3 * 5000).map(|_| next() as f32).collect()).collect();
         for pole in [None, Some(&columns[4][..])] {
-            let chains = Chains {
-                root: &columns[0],
-                mid: &columns[1],
-                end: &columns[2],
-                target: &columns[3],
-                pole,
-            };
+            let chains = Chains { root: &columns[0], mid: &columns[1], end: &columns[2], target: &columns[3], pole };
             let dispatched = two_bone_ik(chains).unwrap();
             let n = 5000;
-            let (mut mid, mut end, mut root_rotation, mut mid_rotation) = (
-                vec![0.0; 3 * n],
-                vec![0.0; 3 * n],
-                vec![0.0; 9 * n],
-                vec![0.0; 9 * n],
-            );
+            let (mut mid, mut end, mut root_rotation, mut mid_rotation) = (vec![0.0; 3 * n], vec![0.0; 3 * n], vec![0.0; 9 * n], vec![0.0; 9 * n]);
             let mut reached = vec![false; n];
-            let mut out = TaskOut {
-                first: 0,
-                mid: &mut mid,
-                end: &mut end,
-                root_rotation: &mut root_rotation,
-                mid_rotation: &mut mid_rotation,
-                reached: &mut reached,
-            };
+            let mut out = TaskOut { first: 0, mid: &mut mid, end: &mut end, root_rotation: &mut root_rotation, mid_rotation: &mut mid_rotation, reached: &mut reached };
             let error = if pole.is_some() {
                 solve_task_for_storage::<f32, true, PortableStore>(&chains, &mut out, PortableStore)
             } else {
-                solve_task_for_storage::<f32, false, PortableStore>(
-                    &chains,
-                    &mut out,
-                    PortableStore,
-                )
+                solve_task_for_storage::<f32, false, PortableStore>(&chains, &mut out, PortableStore)
             };
             assert!(error.is_none());
-            assert_eq!(
-                (mid, end, reached),
-                (dispatched.mid, dispatched.end, dispatched.reached)
-            );
-            assert_eq!(
-                (root_rotation, mid_rotation),
-                (dispatched.root_rotation, dispatched.mid_rotation)
-            );
+            assert_eq!((mid, end, reached), (dispatched.mid, dispatched.end, dispatched.reached));
+            assert_eq!((root_rotation, mid_rotation), (dispatched.root_rotation, dispatched.mid_rotation));
         }
     }
 
     #[test]
     fn block_interleave_writes_rows_in_chain_order() {
-        let values: [[f32; LANES_F32]; 24] =
-            std::array::from_fn(|k| std::array::from_fn(|l| (100 * k + l) as f32));
+        let values: [[f32; LANES_F32]; 24] = std::array::from_fn(|k| std::array::from_fn(|l| (100 * k + l) as f32));
         fn check<S: BlockStore>(values: &[[f32; LANES_F32]; 24], store: S, avx512: bool) {
             let (mut mid, mut end) = ([0.0; 48], [0.0; 48]);
             let (mut root_rotation, mut mid_rotation) = ([0.0; 144], [0.0; 144]);
-            store.store_block(
-                values,
-                &mut mid,
-                &mut end,
-                &mut root_rotation,
-                &mut mid_rotation,
-            );
+            store.store_block(values, &mut mid, &mut end, &mut root_rotation, &mut mid_rotation);
             for l in 0..LANES_F32 {
                 for axis in 0..3 {
                     assert_eq!(mid[3 * l + axis], values[axis][l]);
                     assert_eq!(end[3 * l + axis], values[3 + axis][l]);
                 }
                 for k in 0..9 {
-                    assert_eq!(
-                        root_rotation[9 * l + k],
-                        values[6 + k][l],
-                        "avx512 {avx512}, chain {l}, entry {k}"
-                    );
+                    assert_eq!(root_rotation[9 * l + k], values[6 + k][l], "avx512 {avx512}, chain {l}, entry {k}");
                     assert_eq!(mid_rotation[9 * l + k], values[15 + k][l]);
                 }
             }
@@ -1858,20 +1524,8 @@ mod tests {
                 let bone = if i % 8 == 7 { huge } else { 0.4 };
                 let mid = add(root, scale([next(), next(), next()], bone));
                 let end = add(mid, scale([next(), next(), next()], bone));
-                let target = add(
-                    root,
-                    scale(
-                        [next(), next(), next()],
-                        if i % 2 == 0 { huge } else { 0.5 },
-                    ),
-                );
-                let pole = add(
-                    root,
-                    scale(
-                        [next(), next(), next()],
-                        if i % 4 == 1 { huge } else { 1.0 },
-                    ),
-                );
+                let target = add(root, scale([next(), next(), next()], if i % 2 == 0 { huge } else { 0.5 }));
+                let pole = add(root, scale([next(), next(), next()], if i % 4 == 1 { huge } else { 1.0 }));
                 [root, mid, end, target, pole]
             })
             .collect();
@@ -1884,9 +1538,7 @@ mod tests {
         let n = 20_000;
         let mut state = 12345u64;
         let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
         };
         let mut arrays = [vec![], vec![], vec![], vec![]];
@@ -1897,128 +1549,55 @@ mod tests {
                 }
             }
         }
-        let chains = Chains {
-            root: &arrays[0],
-            mid: &arrays[1],
-            end: &arrays[2],
-            target: &arrays[3],
-            pole: None,
-        };
+        let chains = Chains { root: &arrays[0], mid: &arrays[1], end: &arrays[2], target: &arrays[3], pole: None };
         let solution = two_bone_ik(chains).unwrap();
         for i in (0..n).step_by(997) {
-            let s = solve_chain(
-                i,
-                read3(&arrays[0], i),
-                read3(&arrays[1], i),
-                read3(&arrays[2], i),
-                read3(&arrays[3], i),
-                None,
-            )
-            .unwrap();
+            let s = solve_chain(i, read3(&arrays[0], i), read3(&arrays[1], i), read3(&arrays[2], i), read3(&arrays[3], i), None)
+                .unwrap();
             // the lane kernel and the one-chain solver agree to rounding
             for (a, b) in solution.mid[3 * i..3 * i + 3].iter().zip(&s.mid) {
                 assert!((a - b).abs() < 1e-12, "{a} vs {b}");
             }
-            for (a, b) in solution.root_rotation[9 * i..9 * i + 9]
-                .iter()
-                .zip(&s.root_rotation)
-            {
+            for (a, b) in solution.root_rotation[9 * i..9 * i + 9].iter().zip(&s.root_rotation) {
                 assert!((a - b).abs() < 1e-12, "{a} vs {b}");
             }
             assert_eq!(solution.reached[i], s.reached);
         }
-        let as_f32: Vec<Vec<f32>> = arrays
-            .iter()
-            .map(|a| a.iter().map(|&v| v as f32).collect())
-            .collect();
-        let single = two_bone_ik(Chains {
-            root: &as_f32[0],
-            mid: &as_f32[1],
-            end: &as_f32[2],
-            target: &as_f32[3],
-            pole: None,
-        })
-        .unwrap();
-        let worst = single
-            .end
-            .iter()
-            .zip(&solution.end)
-            .map(|(a, b)| (*a as f64 - b).abs())
-            .fold(0.0, f64::max);
+        let as_f32: Vec<Vec<f32>> = arrays.iter().map(|a| a.iter().map(|&v| v as f32).collect()).collect();
+        let single = two_bone_ik(Chains { root: &as_f32[0], mid: &as_f32[1], end: &as_f32[2], target: &as_f32[3], pole: None })
+            .unwrap();
+        let worst = single.end.iter().zip(&solution.end).map(|(a, b)| (*a as f64 - b).abs()).fold(0.0, f64::max);
         assert!(worst < 1e-5, "float32 and float64 disagree by {worst}");
 
         let mut broken = arrays[1].clone();
         broken[3 * 15_000..3 * 15_000 + 3].copy_from_slice(&arrays[0][3 * 15_000..3 * 15_000 + 3]);
         broken[3 * 9_000] = f64::NAN;
-        let err = two_bone_ik(Chains {
-            mid: &broken,
-            ..chains
-        })
-        .unwrap_err();
+        let err = two_bone_ik(Chains { mid: &broken, ..chains }).unwrap_err();
         assert_eq!(err, IkError::NonFinite { chain: 9_000 });
         // float32 storage: bad chains reach the f64 solvers in batches, still lowest first
         let broken_f32: Vec<f32> = broken.iter().map(|&v| v as f32).collect();
-        let single_chains = Chains {
-            root: &as_f32[0],
-            mid: &broken_f32,
-            end: &as_f32[2],
-            target: &as_f32[3],
-            pole: None,
-        };
-        assert_eq!(
-            two_bone_ik(single_chains).unwrap_err(),
-            IkError::NonFinite { chain: 9_000 }
-        );
+        let single_chains = Chains { root: &as_f32[0], mid: &broken_f32, end: &as_f32[2], target: &as_f32[3], pole: None };
+        assert_eq!(two_bone_ik(single_chains).unwrap_err(), IkError::NonFinite { chain: 9_000 });
         let mut zero_first = as_f32[1].clone();
-        zero_first[3 * 15_000..3 * 15_000 + 3]
-            .copy_from_slice(&as_f32[0][3 * 15_000..3 * 15_000 + 3]);
+        zero_first[3 * 15_000..3 * 15_000 + 3].copy_from_slice(&as_f32[0][3 * 15_000..3 * 15_000 + 3]);
         zero_first[3 * 15_007] = f32::INFINITY;
         assert_eq!(
-            two_bone_ik(Chains {
-                mid: &zero_first,
-                ..single_chains
-            })
-            .unwrap_err(),
-            IkError::ZeroLengthBone {
-                chain: 15_000,
-                bone: Bone::Upper
-            }
+            two_bone_ik(Chains { mid: &zero_first, ..single_chains }).unwrap_err(),
+            IkError::ZeroLengthBone { chain: 15_000, bone: Bone::Upper }
         );
         let short = &arrays[3][..30];
-        assert!(matches!(
-            two_bone_ik(Chains {
-                target: short,
-                ..chains
-            }),
-            Err(IkError::Shape { .. })
-        ));
+        assert!(matches!(two_bone_ik(Chains { target: short, ..chains }), Err(IkError::Shape { .. })));
     }
 
     #[test]
     fn coordinates_beyond_the_range_are_an_error_not_a_panic() {
-        let chain = |s: f64| {
-            [
-                [0.0, 0.0, 0.0],
-                [0.3 * s, 0.1 * s, 0.0],
-                [0.6 * s, 0.0, 0.05 * s],
-                [0.4 * s, 0.2 * s, 0.1 * s],
-            ]
-        };
+        let chain = |s: f64| [[0.0, 0.0, 0.0], [0.3 * s, 0.1 * s, 0.0], [0.6 * s, 0.0, 0.05 * s], [0.4 * s, 0.2 * s, 0.1 * s]];
         for n in [1usize, 9, 40] {
             let [root, mid, end, target] = chain(1e160);
             let repeat = |p: Vec3| -> Vec<f64> { (0..n).flat_map(|_| p).collect() };
             let (root, mid, end, target) = (repeat(root), repeat(mid), repeat(end), repeat(target));
-            let chains = Chains {
-                root: &root,
-                mid: &mid,
-                end: &end,
-                target: &target,
-                pole: None,
-            };
-            assert!(matches!(
-                two_bone_ik(chains),
-                Err(IkError::OutOfRange { chain: 0, .. })
-            ));
+            let chains = Chains { root: &root, mid: &mid, end: &end, target: &target, pole: None };
+            assert!(matches!(two_bone_ik(chains), Err(IkError::OutOfRange { chain: 0, .. })));
         }
         let [root, mid, end, target] = chain(1e50);
         let solved = solve_chain(0, root, mid, end, target, None).unwrap();

@@ -56,10 +56,7 @@ impl WideNode {
     };
 
     fn set(&mut self, lane: usize, (lo, hi): (Vector, Vector)) {
-        for (axis, (l, h)) in [(lo.x, hi.x), (lo.y, hi.y), (lo.z, hi.z)]
-            .into_iter()
-            .enumerate()
-        {
+        for (axis, (l, h)) in [(lo.x, hi.x), (lo.y, hi.y), (lo.z, hi.z)].into_iter().enumerate() {
             self.lo[axis][lane] = l;
             self.hi[axis][lane] = h;
         }
@@ -85,19 +82,11 @@ pub struct PointTree {
 /// (no NaN reaches here: inputs are checked finite, and padding is +-inf, never inf - inf).
 #[inline(always)]
 fn min(a: f32, b: f32) -> f32 {
-    if a < b {
-        a
-    } else {
-        b
-    }
+    if a < b { a } else { b }
 }
 #[inline(always)]
 fn max(a: f32, b: f32) -> f32 {
-    if a > b {
-        a
-    } else {
-        b
-    }
+    if a > b { a } else { b }
 }
 
 /// The smallest of the lanes, by halving (a few vector operations, not a chain of 15).
@@ -154,13 +143,8 @@ static SPREAD: [u32; 1 << MORTON_BITS] = {
 /// time, and stable, so equal codes keep their input order.
 pub fn radix_order(keys: &[u32]) -> Vec<u32> {
     const DIGITS: usize = 1 << MORTON_BITS;
-    let digit =
-        |pair: u64, pass: u32| ((pair >> (32 + pass * MORTON_BITS)) as usize) & (DIGITS - 1);
-    let mut pairs: Vec<u64> = keys
-        .iter()
-        .enumerate()
-        .map(|(i, &k)| (u64::from(k) << 32) | i as u64)
-        .collect();
+    let digit = |pair: u64, pass: u32| ((pair >> (32 + pass * MORTON_BITS)) as usize) & (DIGITS - 1);
+    let mut pairs: Vec<u64> = keys.iter().enumerate().map(|(i, &k)| (u64::from(k) << 32) | i as u64).collect();
     let mut scratch = vec![0u64; pairs.len()];
     let mut counts = [[0usize; DIGITS]; 3];
     for &pair in &pairs {
@@ -205,10 +189,7 @@ fn near_children(node: &WideNode, lo: [f32; 3], hi: [f32; 3], bound: f32) -> u32
     let mut d = [0.0f32; WIDTH];
     for axis in 0..3 {
         for (k, d) in d.iter_mut().enumerate() {
-            let gap = max(
-                max(node.lo[axis][k] - hi[axis], lo[axis] - node.hi[axis][k]),
-                0.0,
-            );
+            let gap = max(max(node.lo[axis][k] - hi[axis], lo[axis] - node.hi[axis][k]), 0.0);
             *d += gap * gap;
         }
     }
@@ -317,10 +298,7 @@ impl PointTree {
             .chunks(WIDTH)
             .map(|chunk| {
                 chunk.iter().fold(
-                    (
-                        Vector::splat(f32::INFINITY),
-                        Vector::splat(f32::NEG_INFINITY),
-                    ),
+                    (Vector::splat(f32::INFINITY), Vector::splat(f32::NEG_INFINITY)),
                     |(lo, hi), p| (lo.min(*p), hi.max(*p)),
                 )
             })
@@ -340,24 +318,14 @@ impl PointTree {
                 .chunks(WIDTH)
                 .map(|chunk| {
                     chunk.iter().fold(
-                        (
-                            Vector::splat(f32::INFINITY),
-                            Vector::splat(f32::NEG_INFINITY),
-                        ),
+                        (Vector::splat(f32::INFINITY), Vector::splat(f32::NEG_INFINITY)),
                         |(lo, hi), b| (lo.min(b.0), hi.max(b.1)),
                     )
                 })
                 .collect();
         }
         debug_assert!(levels.len() <= MAX_LEVELS);
-        Ok(PointTree {
-            points,
-            leaf_x,
-            leaf_y,
-            leaf_z,
-            original,
-            levels,
-        })
+        Ok(PointTree { points, leaf_x, leaf_y, leaf_z, original, levels })
     }
 
     /// Squared distances from `q` to a node's 16 child boxes (0 inside a box).
@@ -470,13 +438,7 @@ impl PointTree {
 
     /// Writes `answers` (for the queries whose caller rows are `rows`) as distances and the
     /// caller's reference rows.
-    fn write_answers<T: Scalar>(
-        &self,
-        answers: &[(f32, u32)],
-        rows: &[u32],
-        distances: &mut [T],
-        indices: &mut [i64],
-    ) {
+    fn write_answers<T: Scalar>(&self, answers: &[(f32, u32)], rows: &[u32], distances: &mut [T], indices: &mut [i64]) {
         for (&row, &(d2, slot)) in rows.iter().zip(answers) {
             distances[row as usize] = T::from_f32(d2.sqrt());
             indices[row as usize] = self.original[slot as usize] as i64;
@@ -509,10 +471,7 @@ impl PointTree {
                     let mut d = [0.0f32; WIDTH];
                     for axis in 0..3 {
                         let boxes = &candidates.boxes;
-                        let (blo, bhi) = (
-                            &boxes[axis][block * WIDTH..][..WIDTH],
-                            &boxes[3 + axis][block * WIDTH..][..WIDTH],
-                        );
+                        let (blo, bhi) = (&boxes[axis][block * WIDTH..][..WIDTH], &boxes[3 + axis][block * WIDTH..][..WIDTH]);
                         for k in 0..WIDTH {
                             let gap = max(max(blo[k] - qc[axis], qc[axis] - bhi[k]), 0.0);
                             d[k] += gap * gap;
@@ -520,8 +479,7 @@ impl PointTree {
                     }
                     let mut near = lanes_mask(&d, |x| x < start);
                     while near != 0 {
-                        let leaf = candidates.leaves[block * WIDTH + near.trailing_zeros() as usize]
-                            as usize;
+                        let leaf = candidates.leaves[block * WIDTH + near.trailing_zeros() as usize] as usize;
                         near &= near - 1;
                         let d = self.point_distances(leaf, *q);
                         for k in 0..WIDTH {
@@ -563,17 +521,9 @@ impl PointTree {
             let mut d = _mm512_setzero_ps();
             for axis in 0..3 {
                 // SAFETY: each row is 16 contiguous f32.
-                let (clo, chi) = unsafe {
-                    (
-                        _mm512_loadu_ps(node.lo[axis].as_ptr()),
-                        _mm512_loadu_ps(node.hi[axis].as_ptr()),
-                    )
-                };
+                let (clo, chi) = unsafe { (_mm512_loadu_ps(node.lo[axis].as_ptr()), _mm512_loadu_ps(node.hi[axis].as_ptr())) };
                 let gap = _mm512_max_ps(
-                    _mm512_max_ps(
-                        _mm512_sub_ps(clo, _mm512_set1_ps(hi[axis])),
-                        _mm512_sub_ps(_mm512_set1_ps(lo[axis]), chi),
-                    ),
+                    _mm512_max_ps(_mm512_sub_ps(clo, _mm512_set1_ps(hi[axis])), _mm512_sub_ps(_mm512_set1_ps(lo[axis]), chi)),
                     _mm512_setzero_ps(),
                 );
                 d = _mm512_fmadd_ps(gap, gap, d);
@@ -594,11 +544,7 @@ impl PointTree {
                 continue;
             }
             for (q, answer) in group.iter().zip(answers.iter_mut()) {
-                let (qx, qy, qz) = (
-                    _mm512_set1_ps(q.x),
-                    _mm512_set1_ps(q.y),
-                    _mm512_set1_ps(q.z),
-                );
+                let (qx, qy, qz) = (_mm512_set1_ps(q.x), _mm512_set1_ps(q.y), _mm512_set1_ps(q.z));
                 let start = (*q - anchor).length_squared();
                 let mut nearest = _mm512_set1_ps(start);
                 let mut nearest_leaf = _mm512_set1_epi32(-1);
@@ -611,21 +557,15 @@ impl PointTree {
                         let (blo, bhi) = unsafe {
                             (
                                 _mm512_loadu_ps(candidates.boxes[axis].as_ptr().add(block * WIDTH)),
-                                _mm512_loadu_ps(
-                                    candidates.boxes[3 + axis].as_ptr().add(block * WIDTH),
-                                ),
+                                _mm512_loadu_ps(candidates.boxes[3 + axis].as_ptr().add(block * WIDTH)),
                             )
                         };
-                        let gap = _mm512_max_ps(
-                            _mm512_max_ps(_mm512_sub_ps(blo, c), _mm512_sub_ps(c, bhi)),
-                            _mm512_setzero_ps(),
-                        );
+                        let gap = _mm512_max_ps(_mm512_max_ps(_mm512_sub_ps(blo, c), _mm512_sub_ps(c, bhi)), _mm512_setzero_ps());
                         d = _mm512_fmadd_ps(gap, gap, d);
                     }
                     let mut near = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d, _mm512_set1_ps(start));
                     while near != 0 {
-                        let leaf = candidates.leaves[block * WIDTH + near.trailing_zeros() as usize]
-                            as usize;
+                        let leaf = candidates.leaves[block * WIDTH + near.trailing_zeros() as usize] as usize;
                         near &= near - 1;
                         // SAFETY: each leaf row is 16 contiguous f32.
                         let (xs, ys, zs) = unsafe {
@@ -635,34 +575,20 @@ impl PointTree {
                                 _mm512_loadu_ps(self.leaf_z[leaf].as_ptr()),
                             )
                         };
-                        let (dx, dy, dz) = (
-                            _mm512_sub_ps(xs, qx),
-                            _mm512_sub_ps(ys, qy),
-                            _mm512_sub_ps(zs, qz),
-                        );
-                        let d =
-                            _mm512_fmadd_ps(dz, dz, _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx)));
+                        let (dx, dy, dz) = (_mm512_sub_ps(xs, qx), _mm512_sub_ps(ys, qy), _mm512_sub_ps(zs, qz));
+                        let d = _mm512_fmadd_ps(dz, dz, _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx)));
                         let nearer = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d, nearest);
                         nearest = _mm512_mask_mov_ps(nearest, nearer, d);
-                        nearest_leaf = _mm512_mask_mov_epi32(
-                            nearest_leaf,
-                            nearer,
-                            _mm512_set1_epi32(leaf as i32),
-                        );
+                        nearest_leaf = _mm512_mask_mov_epi32(nearest_leaf, nearer, _mm512_set1_epi32(leaf as i32));
                     }
                 }
                 let best = _mm512_reduce_min_ps(nearest);
-                let lane = _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(nearest, _mm512_set1_ps(best))
-                    .trailing_zeros() as usize;
+                let lane = _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(nearest, _mm512_set1_ps(best)).trailing_zeros() as usize;
                 let mut leaves = [0i32; WIDTH];
                 // SAFETY: `leaves` is 16 i32, 64 bytes.
                 unsafe { _mm512_storeu_si512(leaves.as_mut_ptr().cast(), nearest_leaf) };
                 // A lane never beaten keeps the anchor point (leaf -1).
-                *answer = if leaves[lane] < 0 {
-                    (best, first_slot)
-                } else {
-                    (best, (leaves[lane] as usize * WIDTH + lane) as u32)
-                };
+                *answer = if leaves[lane] < 0 { (best, first_slot) } else { (best, (leaves[lane] as usize * WIDTH + lane) as u32) };
             }
             hint = answers[answers.len() - 1].1;
         }
@@ -678,26 +604,16 @@ impl PointTree {
     #[target_feature(enable = "avx512f,fma")]
     unsafe fn nearest_avx512(&self, q: Vector, hint: u32) -> (f32, u32) {
         use std::arch::x86_64::*;
-        let (qx, qy, qz) = (
-            _mm512_set1_ps(q.x),
-            _mm512_set1_ps(q.y),
-            _mm512_set1_ps(q.z),
-        );
+        let (qx, qy, qz) = (_mm512_set1_ps(q.x), _mm512_set1_ps(q.y), _mm512_set1_ps(q.z));
         let zero = _mm512_setzero_ps();
         let box_distances = |node: &WideNode| {
             let mut d = zero;
             for (axis, c) in [qx, qy, qz].into_iter().enumerate() {
                 // SAFETY: each row is 16 contiguous f32.
                 let (lo, hi) = unsafe {
-                    (
-                        _mm512_loadu_ps(node.lo[axis].as_ptr()),
-                        _mm512_loadu_ps(node.hi[axis].as_ptr()),
-                    )
+                    (_mm512_loadu_ps(node.lo[axis].as_ptr()), _mm512_loadu_ps(node.hi[axis].as_ptr()))
                 };
-                let gap = _mm512_max_ps(
-                    _mm512_max_ps(_mm512_sub_ps(lo, c), _mm512_sub_ps(c, hi)),
-                    zero,
-                );
+                let gap = _mm512_max_ps(_mm512_max_ps(_mm512_sub_ps(lo, c), _mm512_sub_ps(c, hi)), zero);
                 d = _mm512_fmadd_ps(gap, gap, d);
             }
             d
@@ -716,8 +632,7 @@ impl PointTree {
             if candidates != 0 && level == 0 {
                 // The leaves under this node that may hold a nearer point, all of them against
                 // one running minimum per lane (independent work: no reduction per leaf).
-                let (mut nearest, mut nearest_slot) =
-                    (_mm512_set1_ps(best), _mm512_set1_epi32(best_slot as i32));
+                let (mut nearest, mut nearest_slot) = (_mm512_set1_ps(best), _mm512_set1_epi32(best_slot as i32));
                 let mut remaining = candidates;
                 while remaining != 0 {
                     let leaf = nodes[0] * WIDTH + remaining.trailing_zeros() as usize;
@@ -730,11 +645,7 @@ impl PointTree {
                             _mm512_loadu_ps(self.leaf_z[leaf].as_ptr()),
                         )
                     };
-                    let (dx, dy, dz) = (
-                        _mm512_sub_ps(xs, qx),
-                        _mm512_sub_ps(ys, qy),
-                        _mm512_sub_ps(zs, qz),
-                    );
+                    let (dx, dy, dz) = (_mm512_sub_ps(xs, qx), _mm512_sub_ps(ys, qy), _mm512_sub_ps(zs, qz));
                     let d = _mm512_fmadd_ps(dz, dz, _mm512_fmadd_ps(dy, dy, _mm512_mul_ps(dx, dx)));
                     let nearer = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d, nearest);
                     nearest = _mm512_mask_mov_ps(nearest, nearer, d);
@@ -742,8 +653,7 @@ impl PointTree {
                     nearest_slot = _mm512_mask_mov_epi32(nearest_slot, nearer, slots);
                 }
                 best = _mm512_reduce_min_ps(nearest);
-                let lane = _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(nearest, _mm512_set1_ps(best))
-                    .trailing_zeros();
+                let lane = _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(nearest, _mm512_set1_ps(best)).trailing_zeros();
                 let mut slots = [0u32; WIDTH];
                 // SAFETY: `slots` is 16 u32, 64 bytes.
                 unsafe { _mm512_storeu_si512(slots.as_mut_ptr().cast(), nearest_slot) };
@@ -758,8 +668,7 @@ impl PointTree {
             }
             // Above the leaves: the nearest unvisited child first.
             let nearest = _mm512_reduce_min_ps(d);
-            let lane =
-                _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(d, _mm512_set1_ps(nearest)).trailing_zeros();
+            let lane = _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(d, _mm512_set1_ps(nearest)).trailing_zeros();
             distances[level] = _mm512_mask_mov_ps(d, 1 << lane, _mm512_set1_ps(f32::INFINITY));
             level -= 1;
             nodes[level] = nodes[level + 1] * WIDTH + lane as usize;
@@ -788,12 +697,7 @@ impl PointTree {
     /// For each point of `other`'s reference set, its nearest point of this tree's: the second
     /// half of a chamfer pair, with no sorting (the tree's points are already in Morton order).
     fn query_tree<T: Scalar>(&self, other: &PointTree, distances: &mut [T], indices: &mut [i64]) {
-        self.write_answers(
-            &self.answer(&other.points),
-            &other.original,
-            distances,
-            indices,
-        );
+        self.write_answers(&self.answer(&other.points), &other.original, distances, indices);
     }
 }
 
@@ -821,10 +725,7 @@ pub fn chamfer<T: Scalar>(
 /// The points in Morton order, and the row each came from.
 fn morton_sorted<T: Scalar>(points: &[[T; 3]]) -> (Vec<u32>, Vec<Vector>) {
     let order = radix_order(&morton_codes(points));
-    let sorted = order
-        .iter()
-        .map(|&i| to_vector(&points[i as usize]))
-        .collect();
+    let sorted = order.iter().map(|&i| to_vector(&points[i as usize])).collect();
     (order, sorted)
 }
 
@@ -839,8 +740,7 @@ pub fn morton_codes<T: Scalar>(points: &[[T; 3]]) -> Vec<u32> {
         }
     }
     let cells = ((1u32 << MORTON_BITS) - 1) as f32;
-    let scale: [f32; 3] =
-        std::array::from_fn(|axis| cells / max(hi[axis] - lo[axis], f32::MIN_POSITIVE));
+    let scale: [f32; 3] = std::array::from_fn(|axis| cells / max(hi[axis] - lo[axis], f32::MIN_POSITIVE));
     // (c - lo) * scale lies in [0, cells] up to rounding; the clamp keeps the table index in
     // range, and makes the unchecked conversion sound.
     let cell = |p: &[T; 3], axis: usize| {
@@ -899,9 +799,7 @@ mod tests {
         // Sizes around the leaf and node widths, up to a four-level tree (16^4 points).
         let mut state = 11u64;
         let mut uniform = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (state >> 40) as f32 / (1u64 << 24) as f32
         };
         for size in [1usize, 2, 15, 16, 17, 255, 256, 257, 4095, 4097, 70_000] {
@@ -914,13 +812,7 @@ mod tests {
                 })
                 .collect();
             let queries: Vec<[f32; 3]> = (0..300)
-                .map(|_| {
-                    [
-                        0.3 * uniform() - 0.15,
-                        0.3 * uniform() - 0.15,
-                        0.3 * uniform() - 0.15,
-                    ]
-                })
+                .map(|_| [0.3 * uniform() - 0.15, 0.3 * uniform() - 0.15, 0.3 * uniform() - 0.15])
                 .collect();
             let tree = PointTree::build(&reference).unwrap();
             let mut d = vec![0.0f32; queries.len()];
@@ -931,10 +823,7 @@ mod tests {
                 let best = reference.iter().map(dist).fold(f32::MAX, f32::min);
                 let got = dist(&reference[idx[k] as usize]);
                 assert!(got <= best, "size {size}, query {k}: {got} vs {best}");
-                assert!(
-                    (d[k] * d[k] - best).abs() <= 1e-6 * best.max(1e-12),
-                    "size {size}, query {k}"
-                );
+                assert!((d[k] * d[k] - best).abs() <= 1e-6 * best.max(1e-12), "size {size}, query {k}");
             }
         }
     }
@@ -943,31 +832,17 @@ mod tests {
     fn chamfer_equals_two_queries() {
         let mut state = 5u64;
         let mut uniform = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (state >> 40) as f64 / (1u64 << 24) as f64
         };
         for (na, nb) in [(1usize, 1usize), (3, 700), (775, 4096), (5000, 40)] {
-            let a: Vec<[f64; 3]> = (0..na)
-                .map(|_| [uniform(), uniform(), 0.1 * uniform()])
-                .collect();
-            let b: Vec<[f64; 3]> = (0..nb)
-                .map(|_| [uniform() + 0.3, uniform(), uniform()])
-                .collect();
-            let (mut da, mut ia, mut db, mut ib) =
-                (vec![0.0; na], vec![0i64; na], vec![0.0; nb], vec![0i64; nb]);
+            let a: Vec<[f64; 3]> = (0..na).map(|_| [uniform(), uniform(), 0.1 * uniform()]).collect();
+            let b: Vec<[f64; 3]> = (0..nb).map(|_| [uniform() + 0.3, uniform(), uniform()]).collect();
+            let (mut da, mut ia, mut db, mut ib) = (vec![0.0; na], vec![0i64; na], vec![0.0; nb], vec![0i64; nb]);
             chamfer(&a, &b, &mut da, &mut ia, &mut db, &mut ib).unwrap();
-            let (mut qa, mut ja, mut qb, mut jb) =
-                (vec![0.0; na], vec![0i64; na], vec![0.0; nb], vec![0i64; nb]);
-            PointTree::build(&b)
-                .unwrap()
-                .query(&a, &mut qa, &mut ja)
-                .unwrap();
-            PointTree::build(&a)
-                .unwrap()
-                .query(&b, &mut qb, &mut jb)
-                .unwrap();
+            let (mut qa, mut ja, mut qb, mut jb) = (vec![0.0; na], vec![0i64; na], vec![0.0; nb], vec![0i64; nb]);
+            PointTree::build(&b).unwrap().query(&a, &mut qa, &mut ja).unwrap();
+            PointTree::build(&a).unwrap().query(&b, &mut qb, &mut jb).unwrap();
             assert_eq!((da, db), (qa, qb), "sizes {na}, {nb}");
             // Indices may differ only between equally near points (none here: random points).
             assert_eq!((ia, ib), (ja, jb), "sizes {na}, {nb}");
@@ -980,29 +855,20 @@ mod tests {
         // only through these direct calls).
         let mut state = 3u64;
         let mut uniform = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (state >> 40) as f32 / (1u64 << 24) as f32
         };
         for size in [1usize, 17, 300, 5000] {
-            let reference: Vec<[f32; 3]> = (0..size)
-                .map(|_| [uniform(), uniform(), 0.2 * uniform()])
-                .collect();
+            let reference: Vec<[f32; 3]> = (0..size).map(|_| [uniform(), uniform(), 0.2 * uniform()]).collect();
             let tree = PointTree::build(&reference).unwrap();
             // Clustered queries (groups that pass) and scattered ones (groups that overflow).
-            let mut queries: Vec<[f32; 3]> = (0..200)
-                .map(|_| [uniform() * 1.4 - 0.2, uniform(), uniform() - 0.5])
-                .collect();
+            let mut queries: Vec<[f32; 3]> = (0..200).map(|_| [uniform() * 1.4 - 0.2, uniform(), uniform() - 0.5]).collect();
             queries.extend((0..400).map(|_| [0.5 + 0.02 * uniform(), 0.5 + 0.02 * uniform(), 0.3]));
             let (_, sorted) = morton_sorted(&queries);
             let mut grouped = vec![(0.0, 0); sorted.len()];
             tree.answer_groups(&sorted, &mut grouped);
             for (k, q) in sorted.iter().enumerate() {
-                let best = reference
-                    .iter()
-                    .map(|r| (to_vector(r) - *q).length_squared())
-                    .fold(f32::MAX, f32::min);
+                let best = reference.iter().map(|r| (to_vector(r) - *q).length_squared()).fold(f32::MAX, f32::min);
                 let descended = tree.nearest(*q, 0);
                 for (d2, slot) in [grouped[k], descended] {
                     assert_eq!(d2, best, "size {size}");
