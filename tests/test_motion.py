@@ -63,6 +63,15 @@ def test_load_refuses_foreign_corrupt_and_newer_files(tmp_path):
         Motion.load(tmp_path / "partial.npz")
 
 
+def test_a_saved_file_has_the_permissions_of_a_plain_write(tmp_path):
+    import os
+
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")
+    path = a_motion().save(tmp_path / "m.npz")
+    assert os.stat(path).st_mode & 0o777 == os.stat(plain).st_mode & 0o777
+
+
 def test_a_failed_save_leaves_no_partial_file(tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise OSError("disk full")
