@@ -63,5 +63,10 @@ from pykin_grasp import demo as _demo_command  # noqa: E402
 
 register("demo", _demo_command.HELP, _demo_command.add_arguments, _demo_command.run)
 
+# grasp: one motion of an object on a table, written and measured (pykin_grasp/pipeline/command.py).
+from pykin_grasp.pipeline import command as _grasp_command  # noqa: E402
+
+register("grasp", _grasp_command.HELP, _grasp_command.add_arguments, _grasp_command.run)
+
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,0 +1,122 @@
+"""``pykin-grasp grasp``: one grasping motion from the command line, written and measured.
+
+    pykin-grasp grasp --object mug --distance 1.5 --direction 30 --height 0.8 --out out/mug
+    pykin-grasp grasp --object my_mug.ply --distance 1.2 --direction -20 --height 0.9 --out out/file --export npz
+
+Writes ``OUT/motion.npz`` (``motion.Motion.save``; ``Motion.load`` reads it) and the chosen
+exports, and prints the stage timings and the motion's own metrics: END-MJD (body / hand) against
+its target pose, SKATING, V1/V5/V10 hand-object intersection and the fingertip distances to the
+surface, measured by ``metrics.evaluate`` on the motion itself (its ``data`` row).
+Directions and yaw are in degrees here (radians in the library).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import warnings
+from pathlib import Path
+from typing import Any, Callable
+
+HELP = "make one grasping motion of an object on a table: target pose, model, post-processing; write it and print its timings and metrics"
+
+
+def export_npz(motion, out: Path, body_model) -> Path:
+    """The motion as the project's own npz (``Motion.save``): ``out/motion.npz``."""
+    return motion.save(out / "motion.npz")
+
+
+# Export format -> ``exporter(motion, out_dir, body_model) -> Path`` of the file written.
+EXPORTERS: dict[str, Callable[[Any, Path, Any], Path]] = {"npz": export_npz}
+
+
+def parse_exports(text: str) -> tuple[str, ...]:
+    """The formats of a comma list ("npz,glb"), each a key of EXPORTERS.
+
+    Raises:
+        ValueError: an unknown format, naming the known ones.
+    """
+    formats = tuple(dict.fromkeys(part.strip() for part in text.split(",") if part.strip()))
+    unknown = [f for f in formats if f not in EXPORTERS]
+    if unknown:
+        raise ValueError(f"unknown export format(s) {unknown}: expected a comma list of {sorted(EXPORTERS)}")
+    return formats
+
+
+def parse_steps(text: str) -> tuple[str, ...]:
+    """Post-processing stages of a comma list ("p1,p2,p3"; "none" or "" for none)."""
+    from pykin_grasp.pipeline.generate import _check_steps
+
+    if text.strip().lower() in ("", "none"):
+        return ()
+    return _check_steps(tuple(part.strip() for part in text.split(",") if part.strip()))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--object", required=True, help="a library object name (e.g. mug) or a mesh file path")
+    parser.add_argument("--distance", type=float, default=None, help="object distance from the start, m (default: drawn from --seed)")
+    parser.add_argument("--direction", type=float, default=None, help="degrees about +Z from the character's facing: 0 ahead, 90 its left (default: drawn)")
+    parser.add_argument("--height", type=float, default=None, help="table-top height, m (default: drawn)")
+    parser.add_argument("--yaw", type=float, default=None, help="the object's rotation on the table, degrees (default: drawn)")
+    parser.add_argument("--body", default="anny", help="body model: anny (default) or smplx")
+    parser.add_argument("--length", type=int, default=None, help="frames (default: the length rule of distance and turn)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the drawn values and the target pose (default 0)")
+    parser.add_argument("--steps", default="p1,p2,p3", help="post-processing stages, comma list of p1,p2,p3 or none (default p1,p2,p3)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    parser.add_argument("--export", default="npz", help=f"comma list of export formats, of {sorted(EXPORTERS)} (default npz)")
+    parser.add_argument("--progress", action="store_true", help="a progress bar over the stages")
+
+
+def measure(motion, body_model, grasp_object):
+    """The metrics of one motion (``metrics.harness.SequenceResult``), the harness's own way:
+    ``metrics.evaluate`` of the motion as its own ``data`` sequence."""
+    from pykin_grasp import metrics
+
+    report = metrics.evaluate([motion], "data", body_model=body_model, object_for=lambda ref: grasp_object, progress=False)
+    return report.per_sequence["data"][0]
+
+
+def format_report(motion, result) -> str:
+    """The stage timings and metrics, as printed."""
+    lines = [f"{motion.length} frames ({motion.duration:.2f} s at {motion.fps:g} fps), length {motion.info['length']['rule']}"]
+    if not motion.info.get("reached", True):
+        lines.append("the target pose is a best effort (report.reached False)")
+    lines.append("stage timings (s): " + ", ".join(f"{stage} {seconds:.3f}" for stage, seconds in motion.timings.items()))
+    volumes = "n/a" if result.v1_cm3 is None else f"{result.v1_cm3:.2f} / {result.v5_cm3:.2f} / {result.v10_cm3:.2f}"
+    lines.append(f"END-MJD body {result.end_mjd_body_mm:.2f} mm, hand {result.end_mjd_hand_mm:.2f} mm")
+    lines.append(f"SKATING {result.skating_cm_s:.2f} cm/s")
+    lines.append(f"V1 / V5 / V10 {volumes} cm^3")
+    if result.fingertip_distance_mm is not None:
+        tips = ", ".join(f"{d:.1f}" for d in result.fingertip_distance_mm)
+        lines.append(f"fingertip distance to the surface (mm, thumb..pinky): {tips}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pykin_grasp.pipeline.generate import Placement, UnreachedGraspWarning, generate, load_body
+
+    try:
+        formats = parse_exports(args.export)
+        steps = parse_steps(args.steps)
+        placement = Placement(
+            distance=args.distance,
+            direction=None if args.direction is None else math.radians(args.direction),
+            height=args.height,
+            yaw=None if args.yaw is None else math.radians(args.yaw),
+        )
+        body_model = load_body(args.body)
+        with warnings.catch_warnings():
+            # format_report says so in its own words
+            warnings.simplefilter("ignore", UnreachedGraspWarning)
+            motion = generate(args.object, placement=placement, body=body_model, length=args.length, steps=steps, seed=args.seed, progress=args.progress)
+        grasp_object = motion.object.load()
+        result = measure(motion, body_model, grasp_object)
+        args.out.mkdir(parents=True, exist_ok=True)
+        written = [EXPORTERS[name](motion, args.out, body_model) for name in ("npz",) + tuple(f for f in formats if f != "npz")]
+    except (TypeError, ValueError) as error:
+        print(f"pykin-grasp grasp: {error}", file=sys.stderr)
+        return 2
+    print(format_report(motion, result))
+    print("wrote " + ", ".join(str(path) for path in written))
+    return 0
