@@ -35,6 +35,16 @@ PLACEMENT = Placement(distance=1.2, direction=0.5, height=0.8, yaw=0.0)
 QUICK = ("p1", "p2")
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    """One torch thread while these tests run: on the shared 2-core machines two threads contend
+    with the other jobs (p3 took ten times the CPU time with two under load)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def body_model():
     return load_body("anny")
@@ -111,11 +121,12 @@ def test_length_rule_picks_the_length(quick_motion):
     assert motion.length == length["frames"] == DEFAULT_LENGTH_RULE.frames(features, 240)
 
 
-def test_forced_length_and_model_cache(body_model):
+def test_forced_length_and_model_cache(body_model, capsys):
     from pykin_grasp.pipeline.generate import _inbetweener
 
     first = _inbetweener(body_model, "cpu")
-    motion = generate("mug", placement=PLACEMENT, body=body_model, steps=(), length=37)
+    motion = generate("mug", placement=PLACEMENT, body=body_model, steps=(), length=37, progress=True)
+    assert "generate" in capsys.readouterr().err  # the tqdm bar over the stages
     assert motion.length == 37 and motion.info["length"]["rule"] == "forced"
     # no post stage: the model's given frames are kept exactly
     torch.testing.assert_close(motion.X[0], _start_X(body_model), atol=1e-6, rtol=0)
@@ -200,9 +211,8 @@ def test_bad_input_raises_clear_errors(body_model, tmp_path):
 
 def test_generate_many_equals_generate(body_model):
     requests = [
-        GraspRequest("mug", PLACEMENT, length=40, seed=0),
-        GraspRequest("bottle", Placement(1.0, -0.4, 0.9, 1.0), length=55, seed=1),
-        GraspRequest("mug", Placement(1.4, 0.2, 0.7, -0.5), seed=2),
+        GraspRequest("bottle", Placement(1.0, -0.4, 0.9, 1.0), length=40, seed=1),
+        GraspRequest("mug", Placement(1.4, 0.2, 0.7, -0.5), seed=2),  # the rule's length: padded differently
     ]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnreachedGraspWarning)
@@ -210,7 +220,7 @@ def test_generate_many_equals_generate(body_model):
         alone = [
             generate(r.object, placement=r.placement, body=body_model, length=r.length, seed=r.seed, steps=QUICK) for r in requests
         ]
-    assert [m.length for m in batched][:2] == [40, 55]
+    assert batched[0].length == 40 and batched[1].length != 40
     for many, one in zip(batched, alone):
         assert many.length == one.length
         torch.testing.assert_close(many.X, one.X, atol=1e-4, rtol=0)

@@ -26,6 +26,7 @@ import math
 import os
 import time
 import warnings
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -199,16 +200,43 @@ def _scene_of(request: GraspRequest):
     return grasp_object, ref, scene
 
 
-def _standing_start(body_model, shape: torch.Tensor):
-    """The canonical start (``DESIGN.md``): the standing pose, root above the origin, heading 0."""
+@dataclass(frozen=True)
+class _Character:
+    """What the pipeline needs of one body shape, computed once: its shaped body, the canonical
+    start (``DESIGN.md``: the standing pose, root above the origin, heading 0) and the root
+    joint's position at transl 0, (3,) float64."""
+
+    shaped: Any
+    start: Any
+    root_rest: torch.Tensor
+
+
+# Per (body model, shape): building one costs a few body forwards (0.1-0.2 s), repeated per
+# request otherwise. The weak reference keeps a new model that reuses a dead one's id() from
+# getting its entry; the oldest entries go first past _CHARACTER_CACHE_SIZE.
+_CHARACTERS: dict[tuple[int, bytes], tuple[weakref.ref, _Character]] = {}
+_CHARACTER_CACHE_SIZE = 64
+
+
+def _character(body_model, shape: torch.Tensor) -> _Character:
     from pykin_grasp.body import Pose
 
-    pose = body_model.standing_pose(shape)
+    key = (id(body_model), shape.detach().cpu().numpy().tobytes())
+    cached = _CHARACTERS.get(key)
+    if cached is not None and cached[0]() is body_model:
+        return cached[1]
     with torch.no_grad():
-        root = body_model.forward(pose, shape).joints[0]
+        shaped = body_model.with_shape(shape)
+        root_rest = shaped.forward(body_model.rest_pose()).joints[0].double()
+        pose = body_model.standing_pose(shape)
+        root = shaped.forward(pose).joints[0]
     transl = pose.transl.clone()
     transl[:2] -= root[:2]
-    return Pose(transl, pose.root_orient, pose.body_pose, pose.hand_pose)
+    character = _Character(shaped, Pose(transl, pose.root_orient, pose.body_pose, pose.hand_pose), root_rest)
+    if len(_CHARACTERS) >= _CHARACTER_CACHE_SIZE:
+        _CHARACTERS.pop(next(iter(_CHARACTERS)))
+    _CHARACTERS[key] = (weakref.ref(body_model), character)
+    return character
 
 
 def _prepare(request: GraspRequest, body_model, pose_dim: int, max_length: int, steps: tuple[str, ...], index: int) -> _Prepared:
@@ -245,7 +273,7 @@ def _prepare(request: GraspRequest, body_model, pose_dim: int, max_length: int, 
             if length is not None and length < needed:
                 raise ValueError(f"p3 refines the last {needed - 1} frames and needs length >= {needed}, got {length}")
         if request.init_pose is None:
-            init_pose = _standing_start(body_model, shape)
+            init_pose = _character(body_model, shape).start
         else:
             init_pose = request.init_pose
             if not isinstance(init_pose, Pose):
@@ -289,11 +317,11 @@ class _StartFrame:
     root_rest: torch.Tensor  # (3,) float64: the root joint at transl 0
 
     @classmethod
-    def of(cls, body_model, init_X: torch.Tensor, shape: torch.Tensor) -> "_StartFrame":
+    def of(cls, init_X: torch.Tensor, root_rest: torch.Tensor) -> "_StartFrame":
+        """The start frame of the initial pose vector (D,) of a character whose root joint is at
+        ``root_rest`` (3,) for transl 0."""
         from pykin_grasp import rotations
 
-        with torch.no_grad():
-            root_rest = body_model.forward(body_model.rest_pose(), shape).joints[0].double()
         X = init_X.double()
         origin = torch.cat([X[:2] + root_rest[:2], torch.zeros(1, dtype=torch.float64)])
         heading = float(rotations.yaw_of_matrix(rotations.rotation_6d_to_matrix(X[3:9])))
@@ -413,7 +441,7 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
                 T = max(T, HandRefinementSettings().frames + 1)
             frames.append(T)
             length_info.append({"frames": T, "rule": "forced" if p.forced_length is not None else "fitted", "distance_m": features.distance, "turn_rad": features.turn})
-            frame = _StartFrame.of(body_model, p.init_X, p.shape)
+            frame = _StartFrame.of(p.init_X, _character(body_model, p.shape).root_rest)
             starts.append(frame)
             initial.append(p.init_X if frame.is_identity else frame.to_start(p.init_X))
             final.append(target_X if frame.is_identity else frame.to_start(target_X))
@@ -436,7 +464,7 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
                 context = MethodContext(
                     body_model=body_model,
                     body=body_ref,
-                    shaped_body=body_model.with_shape(p.shape),
+                    shaped_body=_character(body_model, p.shape).shaped,
                     object=p.object_ref,
                     grasp_object=p.grasp_object,
                     table=p.scene.table,
