@@ -75,6 +75,8 @@ def main() -> None:
     stages = ("target", "model") + steps
     single = {stage: [] for stage in stages + ("total",)}
     reached = 0
+    # CPU time as well as wall time: under a load of 6-8 on 2 cores the wall time is mostly waiting.
+    cpu_started, wall_started = time.process_time(), time.perf_counter()
     for request in requests(args.sequences, 0):
         motion = generate(request.object, placement=request.placement, body=body_model, length=60, seed=request.seed, steps=steps)
         for stage in stages:
@@ -82,12 +84,15 @@ def main() -> None:
         single["total"].append(sum(motion.timings[stage] for stage in stages))
         reached += bool(motion.info["reached"])
 
+    single_cpu = (time.process_time() - cpu_started) / args.sequences
+    single_wall = (time.perf_counter() - wall_started) / args.sequences
     batched = {}
-    batch_wall = float("nan")
+    batch_wall = batch_cpu = float("nan")
     if args.batch > 0:
-        started = time.perf_counter()
+        cpu_started, started = time.process_time(), time.perf_counter()
         motions = generate_many(requests(args.batch, 100), body=body_model, steps=steps)
         batch_wall = (time.perf_counter() - started) / args.batch
+        batch_cpu = (time.process_time() - cpu_started) / args.batch
         batched = {stage: statistics.median(m.timings[stage] for m in motions) for stage in stages}
     load_after = os.getloadavg()
 
@@ -102,6 +107,7 @@ def main() -> None:
         print(f"| {stage} | {statistics.median(single[stage]):.3f} | {share} |")
     total = statistics.median(single["total"])
     print(f"| **total** | **{total:.3f}** | **{batch_wall:.3f}** (wall / {args.batch}) |")
+    print(f"| process CPU time per sequence | {single_cpu:.3f} (wall {single_wall:.3f}) | {batch_cpu:.3f} |")
     print()
     print("| pipeline | s per sequence | ours faster by |")
     print("| --- | --- | --- |")

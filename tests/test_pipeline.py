@@ -119,6 +119,7 @@ def test_length_rule_picks_the_length(quick_motion):
     features = length_features(motion.X[0], motion.target_X)
     assert length["distance_m"] == pytest.approx(features.distance) and length["turn_rad"] == pytest.approx(features.turn)
     assert motion.length == length["frames"] == DEFAULT_LENGTH_RULE.frames(features, 240)
+    assert length["fitted_rule"] == DEFAULT_LENGTH_RULE.describe()
 
 
 def test_forced_length_and_model_cache(body_model, capsys):

@@ -94,6 +94,7 @@ def format_report(motion, result) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pykin_grasp import objects
     from pykin_grasp.pipeline.generate import Placement, UnreachedGraspWarning, generate, load_body
 
     try:
@@ -106,11 +107,11 @@ def run(args: argparse.Namespace) -> int:
             yaw=None if args.yaw is None else math.radians(args.yaw),
         )
         body_model = load_body(args.body)
+        grasp_object = objects.load(args.object)  # once, for the motion and its metrics
         with warnings.catch_warnings():
             # format_report says so in its own words
             warnings.simplefilter("ignore", UnreachedGraspWarning)
-            motion = generate(args.object, placement=placement, body=body_model, length=args.length, steps=steps, seed=args.seed, progress=args.progress)
-        grasp_object = motion.object.load()
+            motion = generate(grasp_object, placement=placement, body=body_model, length=args.length, steps=steps, seed=args.seed, progress=args.progress)
         result = measure(motion, body_model, grasp_object)
         args.out.mkdir(parents=True, exist_ok=True)
         written = [EXPORTERS[name](motion, args.out, body_model) for name in ("npz",) + tuple(f for f in formats if f != "npz")]

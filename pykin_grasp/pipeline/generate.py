@@ -440,7 +440,15 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
 
                 T = max(T, HandRefinementSettings().frames + 1)
             frames.append(T)
-            length_info.append({"frames": T, "rule": "forced" if p.forced_length is not None else "fitted", "distance_m": features.distance, "turn_rad": features.turn})
+            length_info.append(
+                {
+                    "frames": T,
+                    "rule": "forced" if p.forced_length is not None else "fitted",
+                    "distance_m": features.distance,
+                    "turn_rad": features.turn,
+                    "fitted_rule": length_rule.describe(),
+                }
+            )
             frame = _StartFrame.of(p.init_X, _character(body_model, p.shape).root_rest)
             starts.append(frame)
             initial.append(p.init_X if frame.is_identity else frame.to_start(p.init_X))

@@ -80,6 +80,13 @@ class LengthRule:
         if not 2 <= self.minimum <= self.maximum:
             raise ValueError(f"LengthRule needs 2 <= minimum <= maximum, got {self.minimum}, {self.maximum}")
 
+    def describe(self) -> str:
+        """The rule as a formula, e.g. "T = 51.32 + 28.06·distance + 12.44·|turn|, in [48, 144]"."""
+        return (
+            f"T = {self.intercept:.2f} + {self.per_metre:.2f}·distance + {self.per_radian:.2f}·|turn|, "
+            f"in [{self.minimum}, {self.maximum}]"
+        )
+
     def frames(self, features: LengthFeatures, max_length: int | None = None) -> int:
         """T for one request; ``max_length``: the model's longest T (clamps the maximum)."""
         upper = self.maximum if max_length is None else min(self.maximum, int(max_length))
