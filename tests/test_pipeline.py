@@ -136,6 +136,16 @@ def test_forced_length_and_model_cache(body_model, capsys):
     # the loaded model and body are kept for the next call
     assert _inbetweener(body_model, "cpu") is first
     assert load_body("anny") is load_body("anny")
+    # a model passed in is the one used: the same motion as the shipped one's
+    again = generate("mug", placement=PLACEMENT, body=body_model, steps=(), length=37, model=first)
+    torch.testing.assert_close(again.X, motion.X, atol=1e-6, rtol=0)
+    with pytest.raises(TypeError, match="model must be"):
+        generate("mug", placement=PLACEMENT, body=body_model, model="default")
+    from pykin_grasp import body as body_module
+
+    other = _inbetweener(body_module.load("anny"), "cpu")  # a second Anny instance, its own model
+    with pytest.raises(ValueError, match="another body model"):
+        generate("mug", placement=PLACEMENT, body=body_model, model=other)
 
 
 def test_length_features_and_rule():
@@ -295,6 +305,9 @@ def test_grasp_command_refuses_bad_input_without_writing(tmp_path, capsys):
     assert "unknown export format(s) ['glb']: expected a comma list of ['npz']" in capsys.readouterr().err
     assert cli.main(["grasp", "--object", "mug", "--distance", "1.2", "--height", "3.0", "--steps", "none", "--out", str(out)]) == 2
     assert "reach" in capsys.readouterr().err
+    # SMPL-X: its files are the user's; without them (or without a model for it), a clear refusal
+    assert cli.main(["grasp", "--object", "mug", "--body", "smplx", "--steps", "none", "--out", str(out)]) == 2
+    assert "smpl" in capsys.readouterr().err.lower()
     assert not (out / "motion.npz").exists()
 
 

@@ -115,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         result = measure(motion, body_model, grasp_object)
         args.out.mkdir(parents=True, exist_ok=True)
         written = [EXPORTERS[name](motion, args.out, body_model) for name in ("npz",) + tuple(f for f in formats if f != "npz")]
-    except (TypeError, ValueError) as error:
+    except (TypeError, ValueError, OSError) as error:  # OSError: missing SMPL-X files, an unwritable --out
         print(f"pykin-grasp grasp: {error}", file=sys.stderr)
         return 2
     print(format_report(motion, result))

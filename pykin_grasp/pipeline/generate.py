@@ -133,10 +133,22 @@ def load_body(body="anny", device: str | torch.device = "cpu"):
     return _BODIES[key]
 
 
-def _inbetweener(body_model, device):
-    """The shipped model for ``body_model``; ``model.load_default`` keeps it per body model."""
+def _inbetweener(body_model, device, given=None):
+    """``given`` (an ``model.InBetweener`` for ``body_model``), else the shipped model, which
+    ``model.load_default`` keeps per body model."""
     from pykin_grasp import model
 
+    if given is not None:
+        if not isinstance(given, model.InBetweener):
+            raise TypeError(f"model must be a model.InBetweener (model.load(path, body_model)) or None, got {type(given).__name__}")
+        if given.body_model is not body_model:
+            raise ValueError("model was loaded for another body model: pass the same one as body= (model.load(path, body_model))")
+        return given
+    if body_model.backend != "anny":
+        raise ValueError(
+            f"the shipped model is for Anny; for {body_model.backend!r} train one (pykin-grasp train) and pass it as "
+            "model=model.load(path, body_model)"
+        )
     return model.load_default(body_model, device)
 
 
@@ -400,7 +412,7 @@ class _Progress:
             self.bar.close()
 
 
-def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, length_rule: LengthRule, single: bool) -> list:
+def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, length_rule: LengthRule, single: bool, model=None) -> list:
     from pykin_grasp import grasp
     from pykin_grasp.motion import BodyRef, MethodContext
     from pykin_grasp.post.methods import post_process
@@ -410,7 +422,7 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
     steps = _check_steps(steps)
     started_all = time.perf_counter()
     body_model = load_body(body, device)
-    inbetweener = _inbetweener(body_model, device)
+    inbetweener = _inbetweener(body_model, device, model)
     max_length = int(inbetweener.config.max_length)
     pose_dim = int(inbetweener.network.pose_dim)
     prepared = [_prepare(r, body_model, pose_dim, max_length, steps, -1 if single else i) for i, r in enumerate(requests)]
@@ -534,6 +546,7 @@ def generate(
     seed: int = 0,
     progress: bool = False,
     length_rule: LengthRule = DEFAULT_LENGTH_RULE,
+    model=None,
 ):
     """A whole-body grasping motion of ``object``: target pose, in-between, post-processing.
 
@@ -552,6 +565,8 @@ def generate(
         device: where the model and the post stages run. seed: the placement draws and the target
             pose's choice among equal candidates. progress: a tqdm bar over the stages.
         length_rule: the :class:`length.LengthRule` used when ``length`` is None.
+        model: a ``model.InBetweener`` for ``body`` (e.g. ``model.load(path, body_model)``);
+            None = the shipped model (Anny only).
     Returns:
         a ``motion.Motion`` of T frames at 30 fps: ``X`` (T, D), ``joints`` (T, J, 3), foot
         ``contacts`` (T, 2), ``target_X`` the target pose, ``object`` its ObjectRef and placement,
@@ -573,7 +588,7 @@ def generate(
     if object is None and scene is None:
         raise ValueError("object is required unless a ready scene is given")
     request = GraspRequest(object=object, placement=scene if scene is not None else placement, shape=shape, init_pose=init_pose, length=length, seed=seed)
-    return _run([request], body, steps, device, progress, length_rule, single=True)[0]
+    return _run([request], body, steps, device, progress, length_rule, single=True, model=model)[0]
 
 
 def generate_many(
@@ -584,9 +599,11 @@ def generate_many(
     device: str | torch.device = "cpu",
     progress: bool = False,
     length_rule: LengthRule = DEFAULT_LENGTH_RULE,
+    model=None,
 ) -> list:
     """Motions for several requests (:class:`GraspRequest`), sharing the body model and one batched
     forward of the model (motions of different lengths are padded and masked inside it).
+    ``body``, ``steps``, ``device``, ``progress``, ``length_rule`` and ``model`` as in ``generate``.
 
     The target poses and the post-processing stages run per request (they take one motion at a
     time). Each Motion is what ``generate`` gives for its request, within float tolerance; its
@@ -600,4 +617,4 @@ def generate_many(
         raise TypeError(f"requests must be a list of pipeline.GraspRequest, got {type(requests).__name__}")
     if len(requests) == 0:
         raise ValueError("requests must hold at least one GraspRequest")
-    return _run(list(requests), body, steps, device, progress, length_rule, single=False)
+    return _run(list(requests), body, steps, device, progress, length_rule, single=False, model=model)
