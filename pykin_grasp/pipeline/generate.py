@@ -178,10 +178,6 @@ def _object_of(value):
     return grasp_object, ref
 
 
-def _same_object(a, b) -> bool:
-    return a.key() == b.key()
-
-
 def _scene_of(request: GraspRequest):
     """(GraspObject, ObjectRef with the placement, Scene) of a request."""
     from pykin_grasp import objects
@@ -194,7 +190,7 @@ def _scene_of(request: GraspRequest):
             given = request.object if isinstance(request.object, objects.GraspObject) else None
             if given is not None and given is not placement.obj:
                 raise ValueError("object and scene name different objects: pass scene= alone, or the scene's own obj")
-            if given is None and not _same_object(_object_of(request.object)[1], ref):
+            if given is None and _object_of(request.object)[1].key() != ref.key():
                 raise ValueError(f"object {request.object!r} is not the scene's object {placement.obj.name!r}: pass scene= alone")
         scene = placement
     else:
@@ -389,6 +385,23 @@ def _placement_info(scene) -> dict[str, float | None]:
     }
 
 
+def _motion_info(p: _Prepared, report, steps: tuple[str, ...], length: dict, device) -> dict[str, Any]:
+    """``motion.info`` of a finished request (JSON-able): what was asked and what came of it."""
+    return {
+        "method": "+".join(("model",) + steps),
+        "object": p.object_ref.name,
+        "object_source": p.object_ref.source,
+        "placement": _placement_info(p.scene),
+        "reached": bool(report.reached),
+        "fingers_in_contact": int(report.fingers_in_contact),
+        "target_penetration_cm3": float(report.penetration_exact_cm3),
+        "length": length,
+        "steps": list(steps),
+        "seed": p.seed,
+        "device": str(device),
+    }
+
+
 class _Progress:
     """A tqdm bar over the stages (or nothing)."""
 
@@ -501,21 +514,8 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
                 bar.done()
             timings["total"] = sum(timings.values())
             report = target.report
-            reached = bool(report.reached)
-            info = {
-                "method": "+".join(("model",) + steps),
-                "object": p.object_ref.name,
-                "object_source": p.object_ref.source,
-                "placement": _placement_info(p.scene),
-                "reached": reached,
-                "fingers_in_contact": int(report.fingers_in_contact),
-                "target_penetration_cm3": float(report.penetration_exact_cm3),
-                "length": length_info[b],
-                "steps": list(steps),
-                "seed": p.seed,
-                "device": str(device),
-            }
-            if not reached:
+            info = _motion_info(p, report, steps, length_info[b], device)
+            if not report.reached:
                 where = "" if single else f"request {b}: "
                 warnings.warn(
                     f"{where}the target pose of {p.object_ref.name!r} is a best effort ({report.fingers_in_contact} fingers in contact, "
