@@ -281,10 +281,18 @@ def test_grasp_command_writes_and_measures(body_model, tmp_path, capsys):
     objects.load("mug").mesh.export(mesh_file)
     out = tmp_path / "out"
     argv = ["grasp", "--object", str(mesh_file), "--distance", "1.2", "--direction", str(math.degrees(0.5)), "--height", "0.8",
-            "--yaw", "0", "--steps", "p1,p2", "--out", str(out), "--export", "npz"]  # fmt: skip
+            "--yaw", "0", "--steps", "p1,p2", "--out", str(out), "--export", "npz,glb,bvh,html"]  # fmt: skip
     assert cli.main(argv) == 0
     printed = capsys.readouterr().out
     motion = Motion.load(out / "motion.npz")
+    # every export is there and reads back as its format (the formats' own tests check contents)
+    with np.load(out / "motion_anny.npz") as exported:
+        np.testing.assert_allclose(exported["joints"], motion.joints.numpy(), atol=1e-6)
+    import pygltflib
+
+    assert len(pygltflib.GLTF2().load(str(out / "motion.glb")).animations) == 1
+    assert (out / "motion.bvh").read_text().startswith("HIERARCHY")
+    assert "pykinViewer" in (out / "viewer" / "index.html").read_text()
     assert motion.object.source == "file" and motion.object.name == "my_mug"
     assert motion.info["steps"] == ["p1", "p2"]
     for label in ("stage timings", "target", "model", "p1", "p2", "END-MJD body", "SKATING", "V1 / V5 / V10", "fingertip"):
@@ -301,8 +309,8 @@ def test_grasp_command_refuses_bad_input_without_writing(tmp_path, capsys):
     from pykin_grasp import cli
 
     out = tmp_path / "out"
-    assert cli.main(["grasp", "--object", "mug", "--out", str(out), "--export", "npz,glb"]) == 2
-    assert "unknown export format(s) ['glb']: expected a comma list of ['npz']" in capsys.readouterr().err
+    assert cli.main(["grasp", "--object", "mug", "--out", str(out), "--export", "npz,fbx"]) == 2
+    assert "unknown export format(s) ['fbx']: expected a comma list of ['bvh', 'glb', 'html', 'mp4', 'npz', 'png']" in capsys.readouterr().err
     assert cli.main(["grasp", "--object", "mug", "--distance", "1.2", "--height", "3.0", "--steps", "none", "--out", str(out)]) == 2
     assert "reach" in capsys.readouterr().err
     # SMPL-X: its files are the user's; without them (or without a model for it), a clear refusal

@@ -1,10 +1,11 @@
 """``pykin-grasp grasp``: one grasping motion from the command line, written and measured.
 
     pykin-grasp grasp --object mug --distance 1.5 --direction 30 --height 0.8 --out out/mug
-    pykin-grasp grasp --object my_mug.ply --distance 1.2 --direction -20 --height 0.9 --out out/file --export npz
+    pykin-grasp grasp --object my_mug.ply --distance 1.2 --direction -20 --height 0.9 --out out/file --export glb,bvh,html,mp4
 
 Writes ``OUT/motion.npz`` (``motion.Motion.save``; ``Motion.load`` reads it) and the chosen
-exports, and prints the stage timings and the motion's own metrics: END-MJD (body / hand) against
+exports (``--export npz,glb,bvh,html,mp4,png``: the body model's npz — AMASS keys for SMPL-X —,
+glTF, BVH, the offline viewer, a video, a PNG strip), and prints the stage timings and the motion's own metrics: END-MJD (body / hand) against
 its target pose, SKATING, V1/V5/V10 hand-object intersection and the fingertip distances to the
 surface, measured by ``metrics.evaluate`` on the motion itself (its ``data`` row).
 Directions and yaw are in degrees here (radians in the library).
@@ -22,13 +23,64 @@ from typing import Any, Callable
 HELP = "make one grasping motion of an object on a table: target pose, model, post-processing; write it and print its timings and metrics"
 
 
-def export_npz(motion, out: Path, body_model) -> Path:
-    """The motion as the project's own npz (``Motion.save``): ``out/motion.npz``."""
+def save_motion(motion, out: Path, body_model, grasp_object) -> Path:
+    """The motion itself (``Motion.save``; ``Motion.load`` reads it): ``out/motion.npz``."""
     return motion.save(out / "motion.npz")
 
 
-# Export format -> ``exporter(motion, out_dir, body_model) -> Path`` of the file written.
-EXPORTERS: dict[str, Callable[[Any, Path, Any], Path]] = {"npz": export_npz}
+def export_npz(motion, out: Path, body_model, grasp_object) -> Path:
+    """The body model's own npz (``export.write_npz``): AMASS keys for SMPL-X
+    (``out/motion_smplx.npz``), the documented Anny keys for Anny (``out/motion_anny.npz``)."""
+    from pykin_grasp import export
+
+    return export.write_npz(motion, out / f"motion_{motion.body.backend}.npz", body_model=body_model)
+
+
+def export_glb(motion, out: Path, body_model, grasp_object) -> Path:
+    """The skinned body, its animation, the object and the table as glTF: ``out/motion.glb``."""
+    from pykin_grasp import export
+
+    return export.write_glb(motion, out / "motion.glb", body_model=body_model, grasp_object=grasp_object)
+
+
+def export_bvh(motion, out: Path, body_model, grasp_object) -> Path:
+    """The skeleton and its motion as BVH: ``out/motion.bvh``."""
+    from pykin_grasp import export
+
+    return export.write_bvh(motion, out / "motion.bvh", body_model=body_model)
+
+
+def export_html(motion, out: Path, body_model, grasp_object) -> Path:
+    """The offline viewer: ``out/viewer/index.html``."""
+    from pykin_grasp import viz
+
+    return viz.write_viewer(motion, out / "viewer", body_model=body_model)
+
+
+def export_mp4(motion, out: Path, body_model, grasp_object) -> Path:
+    """A video rendered on the CPU: ``out/motion.mp4`` (``.gif`` where no encoder is found)."""
+    from pykin_grasp import viz
+
+    return viz.write_video(motion, out / "motion.mp4", body_model=body_model)
+
+
+def export_png(motion, out: Path, body_model, grasp_object) -> Path:
+    """A strip of the body at six instants: ``out/motion.png``."""
+    from pykin_grasp import viz
+
+    return viz.draw_strip(motion, out / "motion.png", body_model=body_model)
+
+
+# Export format -> ``exporter(motion, out_dir, body_model, grasp_object) -> Path`` of the file
+# written. The motion itself (``motion.npz``) is always written.
+EXPORTERS: dict[str, Callable[[Any, Path, Any, Any], Path]] = {
+    "npz": export_npz,
+    "glb": export_glb,
+    "bvh": export_bvh,
+    "html": export_html,
+    "mp4": export_mp4,
+    "png": export_png,
+}
 
 
 def parse_exports(text: str) -> tuple[str, ...]:
@@ -64,7 +116,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the drawn values and the target pose (default 0)")
     parser.add_argument("--steps", default="p1,p2,p3", help="post-processing stages, comma list of p1,p2,p3 or none (default p1,p2,p3)")
     parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
-    parser.add_argument("--export", default="npz", help=f"comma list of export formats, of {sorted(EXPORTERS)} (default npz)")
+    parser.add_argument("--export", default="", help=f"comma list of exports besides OUT/motion.npz, of {sorted(EXPORTERS)} (default none)")
     parser.add_argument("--progress", action="store_true", help="a progress bar over the stages")
 
 
@@ -114,7 +166,8 @@ def run(args: argparse.Namespace) -> int:
             motion = generate(grasp_object, placement=placement, body=body_model, length=args.length, steps=steps, seed=args.seed, progress=args.progress)
         result = measure(motion, body_model, grasp_object)
         args.out.mkdir(parents=True, exist_ok=True)
-        written = [EXPORTERS[name](motion, args.out, body_model) for name in ("npz",) + tuple(f for f in formats if f != "npz")]
+        written = [save_motion(motion, args.out, body_model, grasp_object)]
+        written += [EXPORTERS[name](motion, args.out, body_model, grasp_object) for name in formats]
     except (TypeError, ValueError, OSError) as error:  # OSError: missing SMPL-X files, an unwritable --out
         print(f"pykin-grasp grasp: {error}", file=sys.stderr)
         return 2
