@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import numpy as np
 import trimesh
 
 from pykin_grasp.objects.library import LIBRARY
+from pykin_grasp.objects.repair import MeshRepairWarning, RepairReport, repair_mesh
 
 SURFACE_SAMPLES = 4096
 
@@ -28,6 +30,8 @@ class GraspObject:
         source: the file it came from, or None for a library object.
         offset: (3,) float64 translation that was added to the source vertices (the file's, or the
             builder's) to put the object in its frame (bottom at z = 0, bounding box centred on z).
+        repair: RepairReport of what was wrong with the source mesh and what was changed (volume
+            before/after, Hausdorff distance), or None when it was a clean solid already.
     """
 
     name: str
@@ -37,6 +41,7 @@ class GraspObject:
     seed: int
     source: Path | None = None
     offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    repair: RepairReport | None = None
 
     @functools.cached_property
     def core_mesh(self):
@@ -76,7 +81,7 @@ def names() -> list[str]:
     return list(LIBRARY)
 
 
-def load(name_or_path: str | os.PathLike, seed: int = 0, scale: float = 1.0) -> GraspObject:
+def load(name_or_path: str | os.PathLike, seed: int = 0, scale: float = 1.0, repair: bool = True) -> GraspObject:
     """Load a library object by name, or any mesh file trimesh reads (``.ply``, ``.obj``, ``.stl``, ...).
 
     Args:
@@ -84,13 +89,18 @@ def load(name_or_path: str | os.PathLike, seed: int = 0, scale: float = 1.0) -> 
         seed: chooses the library object's size/proportion variation and the surface samples.
         scale: multiplies a file's coordinates (e.g. 0.001 for a file in millimetres); the result
             is in metres. Library objects are already in metres and must use 1.0.
+        repair: a file that is not a clean solid (open seams, holes, several overlapping or
+            touching parts, crossing faces, inward faces) is made one (see ``objects.repair``);
+            the object's ``repair`` says what changed and a ``MeshRepairWarning`` is issued.
+            False refuses such a file instead.
 
     Returns:
         GraspObject in the object frame (z up, bottom at z = 0, bounding box centred on the z axis).
 
     Raises:
-        ValueError: unknown name, missing or unreadable file, empty mesh, or a mesh that is not
-            watertight and that trimesh cannot repair (the message says which edges are open).
+        ValueError: unknown name, missing or unreadable file, empty mesh, a mesh with no inside
+            (an open sheet: the message says so), or, with ``repair=False``, a mesh that is not a
+            clean solid (the message names its problems).
         TypeError: ``name_or_path`` is not a string or path, or ``seed`` is not an integer.
     """
     if not isinstance(name_or_path, (str, os.PathLike)):
@@ -115,21 +125,21 @@ def load(name_or_path: str | os.PathLike, seed: int = 0, scale: float = 1.0) -> 
     path = Path(text)
     if not path.suffix and not path.exists():
         raise ValueError(f"unknown object {text!r}: expected one of {names()} or a path to a mesh file")
-    mesh = _read_mesh_file(path, scale)
+    mesh, report = _read_mesh_file(path, scale, repair)
     mesh, offset = _to_object_frame(mesh)
-    return _with_samples(path.stem, mesh, int(seed), source=path, offset=offset)
+    return _with_samples(path.stem, mesh, int(seed), source=path, offset=offset, repair=report)
 
 
-def from_trimesh(mesh: trimesh.Trimesh, name: str = "mesh", seed: int = 0) -> GraspObject:
+def from_trimesh(mesh: trimesh.Trimesh, name: str = "mesh", seed: int = 0, repair: bool = True) -> GraspObject:
     """Wrap an in-memory mesh (metres) as a GraspObject, repairing and re-framing it as ``load`` does."""
     if not isinstance(mesh, trimesh.Trimesh):
         raise TypeError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
-    mesh = _repaired(mesh.copy(), name)
+    mesh, report = _repaired(mesh.copy(), name, repair)
     mesh, offset = _to_object_frame(mesh)
-    return _with_samples(name, mesh, int(seed), source=None, offset=offset)
+    return _with_samples(name, mesh, int(seed), source=None, offset=offset, repair=report)
 
 
-def _read_mesh_file(path: Path, scale: float) -> trimesh.Trimesh:
+def _read_mesh_file(path: Path, scale: float, repair: bool) -> tuple[trimesh.Trimesh, RepairReport | None]:
     if not path.exists():
         raise ValueError(f"mesh file not found: {path}")
     if not path.is_file():
@@ -144,36 +154,17 @@ def _read_mesh_file(path: Path, scale: float) -> trimesh.Trimesh:
         raise ValueError(f"{path} has NaN or infinite vertex coordinates")
     if scale != 1.0:
         loaded.apply_scale(scale)
-    return _repaired(loaded, str(path))
+    return _repaired(loaded, str(path), repair, stacklevel=4)
 
 
-def _repaired(mesh: trimesh.Trimesh, label: str) -> trimesh.Trimesh:
-    """Make ``mesh`` a closed, outward-wound solid, or raise saying what is wrong with it."""
-    if len(mesh.faces) == 0:
-        raise ValueError(f"{label}: the mesh has no faces")
-    mesh.merge_vertices()
-    mesh.update_faces(mesh.nondegenerate_faces())
-    mesh.update_faces(mesh.unique_faces())
-    mesh.remove_unreferenced_vertices()
-    if not mesh.is_watertight:
-        trimesh.repair.fill_holes(mesh)
-    if not mesh.is_watertight:
-        edges = mesh.edges_sorted
-        _, counts = np.unique(edges, axis=0, return_counts=True)
-        open_edges = int(np.sum(counts == 1))
-        shared_by_more = int(np.sum(counts > 2))
-        raise ValueError(
-            f"{label}: the mesh is not watertight and trimesh could not close it "
-            f"({open_edges} open boundary edges, {shared_by_more} edges shared by more than two faces); "
-            "a closed surface is needed for signed distances and volumes"
-        )
-    if not mesh.is_winding_consistent:
-        trimesh.repair.fix_winding(mesh)
-    if mesh.volume < 0:
-        mesh.invert()
-    if mesh.volume <= 1e-12:
-        raise ValueError(f"{label}: the mesh encloses no volume (flat or degenerate)")
-    return mesh
+def _repaired(mesh: trimesh.Trimesh, label: str, repair: bool, stacklevel: int = 3) -> tuple[trimesh.Trimesh, RepairReport | None]:
+    """``mesh`` as one closed, outward-wound solid and the report of what changed (None: nothing),
+    or a ValueError saying why it has no inside."""
+    result = repair_mesh(mesh, label, repair=repair)
+    if result.report is not None:
+        # once per mesh, where the user called load/from_trimesh: their solid is not their file
+        warnings.warn(result.report.summary(), MeshRepairWarning, stacklevel=stacklevel + 1)
+    return result.mesh, result.report
 
 
 def _to_object_frame(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, np.ndarray]:
@@ -185,7 +176,12 @@ def _to_object_frame(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, np.ndarray
 
 
 def _with_samples(
-    name: str, mesh: trimesh.Trimesh, seed: int, source: Path | None, offset: np.ndarray
+    name: str,
+    mesh: trimesh.Trimesh,
+    seed: int,
+    source: Path | None,
+    offset: np.ndarray,
+    repair: RepairReport | None = None,
 ) -> GraspObject:
     points, face_index = trimesh.sample.sample_surface(mesh, SURFACE_SAMPLES, seed=seed)
     normals = mesh.face_normals[face_index]
@@ -197,4 +193,5 @@ def _with_samples(
         seed=seed,
         source=source,
         offset=offset,
+        repair=repair,
     )
