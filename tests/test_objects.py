@@ -129,13 +129,16 @@ def test_an_inside_out_mesh_is_turned_outward():
     assert fixed.mesh.contains(fixed.points[:50] - 1e-4 * fixed.normals[:50]).all()
 
 
-def test_a_mesh_that_cannot_be_closed_raises_saying_why(tmp_path):
+def test_a_mesh_with_a_big_hole_is_closed_or_refused_with_repair_false(tmp_path):
     sphere = trimesh.creation.icosphere(subdivisions=2)
     open_cap = trimesh.Trimesh(sphere.vertices, sphere.faces[sphere.triangles_center[:, 2] < 0.5], process=False)
     path = tmp_path / "open.ply"
     open_cap.export(path)
-    with pytest.raises(ValueError, match="not watertight.*open boundary edges"):
-        objects.load(path)
+    with pytest.raises(ValueError, match="not a clean solid.*open boundary edges"):
+        objects.load(path, repair=False)
+    with pytest.warns(objects.MeshRepairWarning, match="closed 1 boundary loop"):
+        closed = objects.load(path)
+    assert closed.mesh.is_watertight and closed.volume > 0
 
 
 def test_bad_paths_and_corrupt_files_raise_clearly(tmp_path):

@@ -601,7 +601,7 @@ class SurfaceDistances:
     buried_area: float
 
 
-def surface_distances(source: trimesh.Trimesh, result: trimesh.Trimesh, samples: int = 4000) -> SurfaceDistances:
+def surface_distances(source: trimesh.Trimesh, result: trimesh.Trimesh, samples: int = 20000) -> SurfaceDistances:
     """Directed Hausdorff distances between two surfaces by point sampling (their vertices plus
     ``samples`` area-uniform points each), with nearest points from the compiled core."""
     from pykin_grasp import geometry
