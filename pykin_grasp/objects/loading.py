@@ -163,7 +163,7 @@ def _repaired(mesh: trimesh.Trimesh, label: str, repair: bool, stacklevel: int =
     result = repair_mesh(mesh, label, repair=repair)
     if result.report is not None:
         # once per mesh, where the user called load/from_trimesh: their solid is not their file
-        warnings.warn(result.report.summary(), MeshRepairWarning, stacklevel=stacklevel + 1)
+        warnings.warn(result.report.summary(), MeshRepairWarning, stacklevel=stacklevel)
     return result.mesh, result.report
 
 

@@ -433,10 +433,12 @@ def _as_manifold(piece: trimesh.Trimesh, invert: bool = False):
 
 def _to_trimesh(solid) -> trimesh.Trimesh:
     data = solid.to_mesh()
+    # manifold3d's output is already one indexed manifold; trimesh's merging would fuse the
+    # near-coincident vertices a level set snaps together and leave degenerate faces
     return trimesh.Trimesh(
         np.asarray(data.vert_properties, dtype=np.float64)[:, :3],
         np.asarray(data.tri_verts, dtype=np.int64),
-        process=True,
+        process=False,
     )
 
 
