@@ -452,26 +452,43 @@ def crossing_face_pairs(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     Returns:
         (P, 2) int64 face index pairs, i < j.
     """
-    from scipy.spatial import cKDTree
-
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     triangles = vertices[faces]
-    centres = triangles.mean(axis=1)
-    radii = np.linalg.norm(triangles - centres[:, None], axis=2).max(axis=1)
-    # two triangles can only touch if their centres are within r_i + r_j <= 2 max(r_i, r_j): the
-    # larger one's query finds every such pair
-    found = cKDTree(centres).query_ball_point(centres, 2 * radii + 1e-12, return_sorted=False)
-    lengths = np.fromiter((len(f) for f in found), dtype=np.int64, count=len(found))
-    first = np.repeat(np.arange(len(faces)), lengths)
-    second = np.fromiter((j for f in found for j in f), dtype=np.int64, count=int(lengths.sum()))
-    keep = (radii[first] > radii[second]) | ((radii[first] == radii[second]) & (first < second))
-    first, second = first[keep], second[keep]
-    low, high = triangles.min(axis=1), triangles.max(axis=1)
-    overlap = np.all((low[first] <= high[second]) & (low[second] <= high[first]), axis=1)
-    first, second = first[overlap], second[overlap]
-    shared = (faces[first][:, :, None] == faces[second][:, None, :]).any(axis=(1, 2))
-    first, second = first[~shared], second[~shared]
+    low, high = triangles.min(axis=1).astype(np.float32), triangles.max(axis=1).astype(np.float32)
+    # float32 bounds, widened by a float32 step so that rounding never drops a touching pair
+    pad = np.float32(4 * np.finfo(np.float32).eps) * np.abs(np.concatenate([low, high])).max(initial=1.0)
+    low, high = low - pad, high + pad
+    # sweep and prune along the axis that gives the fewest candidates: after sorting by the low
+    # end, face k's candidates are the faces after it whose low end is below its high end
+    best = None
+    for axis in range(3):
+        order = np.argsort(low[:, axis], kind="stable")
+        end = np.searchsorted(low[order, axis], high[order, axis], side="right")
+        counts = np.maximum(end - np.arange(1, len(faces) + 1), 0)
+        if best is None or counts.sum() < best[2].sum():
+            best = (axis, order, counts)
+    axis, order, counts = best
+    others = [k for k in range(3) if k != axis]
+    low, high, faces_sorted = low[order], high[order], faces[order]
+    first_parts, second_parts = [], []
+    budget = 1 << 21  # candidate pairs per batch, bounding the memory
+    cumulative = np.concatenate([[0], np.cumsum(counts)])
+    begin = 0
+    while begin < len(faces):
+        stop = max(begin + 1, int(np.searchsorted(cumulative, cumulative[begin] + budget, side="right")) - 1)
+        batch = counts[begin:stop]
+        first = np.repeat(np.arange(begin, stop), batch)
+        second = first + 1 + np.arange(int(batch.sum())) - np.repeat(np.cumsum(batch) - batch, batch)
+        for k in others:  # one axis at a time: 1-D gathers, and each step shrinks the next
+            column_low, column_high = low[:, k], high[:, k]
+            keep = (column_low[first] <= column_high[second]) & (column_low[second] <= column_high[first])
+            first, second = first[keep], second[keep]
+        shared = (faces_sorted[first][:, :, None] == faces_sorted[second][:, None, :]).any(axis=(1, 2))
+        first_parts.append(order[first[~shared]])
+        second_parts.append(order[second[~shared]])
+        begin = stop
+    first, second = np.concatenate(first_parts), np.concatenate(second_parts)
     if not len(first):
         return np.zeros((0, 2), dtype=np.int64)
     scale = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
@@ -532,6 +549,46 @@ def winding_numbers(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
     return result
 
 
+def clustered_winding_numbers(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, cell: float) -> np.ndarray:
+    """``winding_numbers`` with the far field approximated (Barill et al. 2018, first order):
+    faces are grouped into cubes of side ``cell``; a group seen from farther than twice its
+    radius counts as one dipole (its summed area vector at its centre), nearer points get the
+    exact sum. Within about 1e-2 of the exact value away from the surface, exact near it.
+
+    Args:
+        vertices: (V, 3) float64. faces: (F, 3) int. points: (N, 3) float64. cell: metres.
+
+    Returns:
+        (N,) float64.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    points = np.asarray(points, dtype=np.float64)
+    triangles = vertices[faces]
+    centres = triangles.mean(axis=1)
+    area_vectors = 0.5 * np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    areas = np.linalg.norm(area_vectors, axis=1) + 1e-300
+    keys = np.floor((centres - centres.min(axis=0)) / cell).astype(np.int64)
+    _, cluster = np.unique(keys, axis=0, return_inverse=True)
+    cluster = cluster.reshape(-1)
+    order = np.argsort(cluster, kind="stable")
+    starts = np.searchsorted(cluster[order], np.arange(cluster.max() + 2))
+    result = np.zeros(len(points))
+    for k in range(len(starts) - 1):
+        members = order[starts[k] : starts[k + 1]]
+        centre = (centres[members] * areas[members, None]).sum(axis=0) / areas[members].sum()
+        radius = float(np.linalg.norm(triangles[members] - centre, axis=2).max())
+        offset = centre - points
+        distance = np.linalg.norm(offset, axis=1)
+        near = distance < 2 * radius
+        far = ~near
+        dipole = area_vectors[members].sum(axis=0)
+        result[far] += offset[far] @ dipole / (4 * np.pi * distance[far] ** 3)
+        if near.any():
+            result[near] += winding_numbers(vertices, faces[members], points[near])
+    return result
+
+
 def winding_remesh(vertices: np.ndarray, faces: np.ndarray, resolution: int = WINDING_RESOLUTION):
     """The solid where the generalized winding number of the soup exceeds 1/2, as a
     ``manifold3d.Manifold`` (marching tetrahedra on a grid of ``resolution`` cells along the
@@ -557,7 +614,7 @@ def winding_remesh(vertices: np.ndarray, faces: np.ndarray, resolution: int = WI
         band[index[:, 0], index[:, 1], index[:, 2]] = True
     values = np.zeros(shape)
     nodes = np.argwhere(band)
-    values[band] = winding_numbers(vertices, faces, origin + nodes * pitch)
+    values[band] = clustered_winding_numbers(vertices, faces, origin + nodes * pitch, 8 * pitch)
     regions, region_count = ndimage.label(~band)
     # the nodes of each region the surface does not cross, grouped by one sort
     order = np.argsort(regions, axis=None, kind="stable")
@@ -567,11 +624,11 @@ def winding_remesh(vertices: np.ndarray, faces: np.ndarray, resolution: int = WI
     for region in range(1, region_count + 1):
         members = order[starts[region] : starts[region + 1]]
         probe = members[rng.choice(len(members), size=min(16, len(members)), replace=False)]
-        probed = winding_numbers(vertices, faces, origin + np.column_stack(np.unravel_index(probe, shape)) * pitch)
+        probed = clustered_winding_numbers(vertices, faces, origin + np.column_stack(np.unravel_index(probe, shape)) * pitch, 8 * pitch)
         if np.all(probed > 0.5) or np.all(probed <= 0.5):
             flat[members] = float(np.median(probed))
         else:
-            flat[members] = winding_numbers(vertices, faces, origin + np.column_stack(np.unravel_index(members, shape)) * pitch)
+            flat[members] = clustered_winding_numbers(vertices, faces, origin + np.column_stack(np.unravel_index(members, shape)) * pitch, 8 * pitch)
     grid = (values - 0.5).tolist()
     top = shape - 1
 
