@@ -150,6 +150,23 @@ def test_a_closed_solid_with_a_stray_sheet_keeps_the_solid():
     assert any("dropped 1 part with no inside" in action for action in result.report.actions)
 
 
+def test_nested_parts_unite_and_inward_inner_shells_stay_cavities():
+    outer = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    inner = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+    nested = repair.repair_mesh(broken_meshes.soup(outer, inner), "nested")
+    assert nested.report.problems.overlapping_parts == 1
+    assert nested.mesh.volume == pytest.approx(outer.volume, rel=1e-6)
+    cavity = inner.copy()
+    cavity.invert()
+    hollow = repair.repair_mesh(broken_meshes.soup(outer, cavity), "hollow")
+    assert hollow.report is None  # a hollow ball is a clean solid already
+    holed = trimesh.Trimesh(outer.vertices, outer.faces[1:], process=False)
+    repaired = repair.repair_mesh(broken_meshes.soup(holed, cavity), "holed hollow")
+    _check_solid(repaired.mesh)
+    assert repaired.mesh.volume == pytest.approx(outer.volume - inner.volume, rel=1e-5)
+    assert any("cavity" in action for action in repaired.report.actions)
+
+
 def test_the_users_mug_file_loads_as_one_solid_with_a_warning(tmp_path):
     case = broken_meshes.mug_with_open_handle()
     path = tmp_path / "mug.obj"

@@ -114,7 +114,7 @@ class RepairReport:
             parts, which a union removes by design).
         buried_area: m^2 of input surface that ended up inside the result.
         added_area: m^2 of hole patches added.
-        seconds: wall time of the repair.
+        seconds: wall time of the check and the repair.
     """
 
     label: str
@@ -170,6 +170,7 @@ def repair_mesh(mesh: trimesh.Trimesh, label: str = "mesh", repair: bool = True)
         raise TypeError(f"mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
     if len(mesh.faces) == 0:
         raise ValueError(f"{label}: the mesh has no faces")
+    start = time.perf_counter()
     if not np.all(np.isfinite(mesh.vertices)):
         raise ValueError(f"{label}: the mesh has NaN or infinite vertex coordinates")
     _clean_in_place(mesh)
@@ -191,7 +192,6 @@ def repair_mesh(mesh: trimesh.Trimesh, label: str = "mesh", repair: bool = True)
             f"{label}: the mesh is not a clean solid ({problems.describe()}); "
             "a closed surface is needed for signed distances and volumes (repair=True repairs it)"
         )
-    start = time.perf_counter()
     closed = not (problems.open_edges or problems.nonmanifold_edges or problems.inconsistent_winding)
     volume_before = abs(float(mesh.volume)) if closed else None
     seams_only = problems.clean
@@ -277,11 +277,16 @@ def _nested_parts(mesh: trimesh.Trimesh, labels: np.ndarray, parts: int) -> int:
     pieces = [mesh.submesh([np.flatnonzero(labels == k)], append=True) for k in range(parts)]
     signs = [np.sign(piece.volume) for piece in pieces]
     for k, piece in enumerate(pieces):
-        probe = piece.vertices[:1]
+        probe = np.asarray(piece.vertices[:1], dtype=np.float64)
         for j, other in enumerate(pieces):
-            if j != k and signs[j] == signs[k] and other.bounding_box.contains(probe)[0] and other.contains(probe)[0]:
-                nested += 1
-                break
+            if j == k or signs[j] != signs[k]:
+                continue
+            low, high = other.bounds
+            if np.all(probe >= low) and np.all(probe <= high):
+                # the parts do not cross, so one vertex tells whether this part lies inside the other
+                if abs(winding_numbers(other.vertices, other.faces, probe)[0]) > 0.5:
+                    nested += 1
+                    break
     return nested
 
 
@@ -352,8 +357,11 @@ def _rebuild(mesh: trimesh.Trimesh, label: str):
             flipped += 1
     if flipped:
         actions.append(f"turned {flipped} inward-wound part{'s' if flipped != 1 else ''} outward")
-    if len(solids) + len(cavities) > 1:
-        actions.append(f"united {len(solids) + len(cavities)} parts into one solid (manifold3d)")
+    if len(solids) + flipped > 1:
+        actions.append(f"united {len(solids) + flipped} parts into one solid (manifold3d)")
+    if len(cavities) > flipped:
+        kept = len(cavities) - flipped
+        actions.append(f"kept {kept} inward-wound part{'s' if kept != 1 else ''} inside as cavit{'ies' if kept != 1 else 'y'}")
     if union.status() != manifold3d.Error.NoError or union.volume() <= 0:
         raise ValueError(f"{label}: repair did not give a solid (manifold3d: {union.status()}); the mesh has no clear inside")
     return _to_trimesh(union), actions, method, added_area
