@@ -58,13 +58,14 @@ def with_repair(mesh):
     return repair.repair_mesh(mesh, "bench").mesh
 
 
-CANDIDATES = {
-    "trimesh": with_trimesh,
-    "pymeshfix": with_pymeshfix(False),
-    "pymeshfix (all parts)": with_pymeshfix(True),
-    "winding (64)": with_winding,
-    "objects.repair": with_repair,
-}
+CANDIDATES = {"trimesh": with_trimesh}
+try:
+    import pymeshfix  # noqa: F401 -- a peer only (pip install pymeshfix, or the bench extra)
+
+    CANDIDATES.update({"pymeshfix": with_pymeshfix(False), "pymeshfix (all parts)": with_pymeshfix(True)})
+except ImportError:
+    print("pymeshfix not installed: its rows are left out (pip install pymeshfix)")
+CANDIDATES.update({"winding (64)": with_winding, "objects.repair": with_repair})
 
 
 def is_solid(mesh):
