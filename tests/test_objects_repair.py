@@ -117,6 +117,18 @@ def test_crossing_faces_are_found_and_touching_ones_are_not():
     assert set(map(tuple, pairs.tolist())) == brute
 
 
+@pytest.mark.parametrize("count", [5, 60, 400])
+def test_the_grid_broad_phase_finds_every_overlapping_pair_of_boxes(count):
+    rng = np.random.default_rng(count)
+    low = rng.uniform(0.0, 1.0, (count, 3))
+    high = low + rng.exponential(0.05, (count, 3))
+    high[:3] += 0.8  # a few huge boxes, as the fan triangles of a cap
+    first, second = repair._overlapping_boxes(low, high)
+    brute = {(i, j) for i in range(count) for j in range(i + 1, count)
+             if np.all(low[i] <= high[j]) and np.all(low[j] <= high[i])}
+    assert set(zip(first.tolist(), second.tolist())) == brute
+
+
 def test_winding_numbers_are_one_inside_zero_outside_and_a_fraction_through_a_hole():
     sphere = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
     rng = np.random.default_rng(0)

@@ -36,6 +36,9 @@ SHEET_FILL_FRACTION = 0.5
 MERGE_FRACTION = 1e-6
 # Grid cells along the longest side for the winding-number rebuild.
 WINDING_RESOLUTION = 64
+# Broad-phase grid cell for crossing faces, as a multiple of the median face size (measured on
+# the library objects: 0.5 to 1 equally fast, 0.25 and 2 slower).
+BROAD_PHASE_CELL = 1.0
 
 
 class MeshRepairWarning(UserWarning):
@@ -240,8 +243,10 @@ def _open_edge_count(mesh: trimesh.Trimesh) -> int:
 
 def _edge_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Directed edges (3F, 2), the index of each one's undirected edge, and each undirected edge's use count."""
-    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    _, inverse, counts = np.unique(np.sort(directed, axis=1), axis=0, return_inverse=True, return_counts=True)
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).astype(np.int64)
+    # one int64 key per undirected edge: np.unique on a 1-D array is far faster than on rows
+    key = np.minimum(directed[:, 0], directed[:, 1]) * (int(faces.max(initial=0)) + 1) + np.maximum(directed[:, 0], directed[:, 1])
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     return directed, inverse.reshape(-1), counts
 
 
@@ -463,40 +468,10 @@ def crossing_face_pairs(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     triangles = vertices[faces]
-    low, high = triangles.min(axis=1).astype(np.float32), triangles.max(axis=1).astype(np.float32)
-    # float32 bounds, widened by a float32 step so that rounding never drops a touching pair
-    pad = np.float32(4 * np.finfo(np.float32).eps) * np.abs(np.concatenate([low, high])).max(initial=1.0)
-    low, high = low - pad, high + pad
-    # sweep and prune along the axis that gives the fewest candidates: after sorting by the low
-    # end, face k's candidates are the faces after it whose low end is below its high end
-    best = None
-    for axis in range(3):
-        order = np.argsort(low[:, axis], kind="stable")
-        end = np.searchsorted(low[order, axis], high[order, axis], side="right")
-        counts = np.maximum(end - np.arange(1, len(faces) + 1), 0)
-        if best is None or counts.sum() < best[2].sum():
-            best = (axis, order, counts)
-    axis, order, counts = best
-    others = [k for k in range(3) if k != axis]
-    low, high, faces_sorted = low[order], high[order], faces[order]
-    first_parts, second_parts = [], []
-    budget = 1 << 21  # candidate pairs per batch, bounding the memory
-    cumulative = np.concatenate([[0], np.cumsum(counts)])
-    begin = 0
-    while begin < len(faces):
-        stop = max(begin + 1, int(np.searchsorted(cumulative, cumulative[begin] + budget, side="right")) - 1)
-        batch = counts[begin:stop]
-        first = np.repeat(np.arange(begin, stop), batch)
-        second = first + 1 + np.arange(int(batch.sum())) - np.repeat(np.cumsum(batch) - batch, batch)
-        for k in others:  # one axis at a time: 1-D gathers, and each step shrinks the next
-            column_low, column_high = low[:, k], high[:, k]
-            keep = (column_low[first] <= column_high[second]) & (column_low[second] <= column_high[first])
-            first, second = first[keep], second[keep]
-        shared = (faces_sorted[first][:, :, None] == faces_sorted[second][:, None, :]).any(axis=(1, 2))
-        first_parts.append(order[first[~shared]])
-        second_parts.append(order[second[~shared]])
-        begin = stop
-    first, second = np.concatenate(first_parts), np.concatenate(second_parts)
+    low, high = triangles.min(axis=1), triangles.max(axis=1)
+    first, second = _overlapping_boxes(low, high)
+    shared = (faces[first][:, :, None] == faces[second][:, None, :]).any(axis=(1, 2))
+    first, second = first[~shared], second[~shared]
     if not len(first):
         return np.zeros((0, 2), dtype=np.int64)
     scale = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
@@ -506,6 +481,44 @@ def crossing_face_pairs(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
             hit |= _segment_crosses_triangle(triangles[a, i], triangles[a, j], triangles[b], scale)
     pairs = np.sort(np.column_stack([first[hit], second[hit]]), axis=1)
     return np.unique(pairs, axis=0)
+
+
+def _overlapping_boxes(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (i < j) of axis-aligned boxes that overlap or touch, by a uniform grid whose cell is
+    the typical box size: every box goes into each cell it covers, pairs come from shared cells
+    (one sort, no Python loop over boxes). low, high: (N, 3) float64. Returns two (P,) int64."""
+    count = len(low)
+    size = BROAD_PHASE_CELL * float(np.median((high - low).max(axis=1)))
+    span = float((high.max(axis=0) - low.min(axis=0)).max())
+    cell = max(size, span * 1e-6, 1e-300)
+    origin = low.min(axis=0)
+    while True:
+        first_cell = np.floor((low - origin) / cell).astype(np.int64)
+        last_cell = np.floor((high - origin) / cell).astype(np.int64)
+        widths = last_cell - first_cell + 1
+        per_box = widths.prod(axis=1)
+        if per_box.sum() <= 64 * count + 1024:
+            break
+        cell *= 2  # a few huge boxes would fill too many cells: coarser cells
+    box = np.repeat(np.arange(count), per_box)
+    local = np.arange(int(per_box.sum())) - np.repeat(np.cumsum(per_box) - per_box, per_box)
+    w = widths[box]
+    offset = np.column_stack([local // (w[:, 1] * w[:, 2]), (local // w[:, 2]) % w[:, 1], local % w[:, 2]])
+    coords = first_cell[box] + offset
+    dims = last_cell.max(axis=0) + 1
+    key = (coords[:, 0] * dims[1] + coords[:, 1]) * dims[2] + coords[:, 2]
+    order = np.argsort(key, kind="stable")
+    key, box = key[order], box[order]
+    group_end = np.searchsorted(key, key, side="right")
+    later = group_end - np.arange(len(key)) - 1  # entries after this one in its cell
+    first = np.repeat(np.arange(len(key)), later)
+    second = first + 1 + np.arange(int(later.sum())) - np.repeat(np.cumsum(later) - later, later)
+    first, second = box[first], box[second]
+    first, second = np.minimum(first, second), np.maximum(first, second)
+    unique = np.unique(first * count + second)
+    first, second = unique // count, unique % count
+    keep = np.all((low[first] <= high[second]) & (low[second] <= high[first]), axis=1)
+    return first[keep], second[keep]
 
 
 def _segment_crosses_triangle(p: np.ndarray, q: np.ndarray, triangle: np.ndarray, scale: float) -> np.ndarray:
