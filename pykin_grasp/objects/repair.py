@@ -508,17 +508,18 @@ def _overlapping_boxes(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, n
     dims = last_cell.max(axis=0) + 1
     key = (coords[:, 0] * dims[1] + coords[:, 1]) * dims[2] + coords[:, 2]
     order = np.argsort(key, kind="stable")
-    key, box = key[order], box[order]
+    key, box, coords = key[order], box[order], coords[order]
     group_end = np.searchsorted(key, key, side="right")
     later = group_end - np.arange(len(key)) - 1  # entries after this one in its cell
-    first = np.repeat(np.arange(len(key)), later)
-    second = first + 1 + np.arange(int(later.sum())) - np.repeat(np.cumsum(later) - later, later)
-    first, second = box[first], box[second]
-    first, second = np.minimum(first, second), np.maximum(first, second)
-    unique = np.unique(first * count + second)
-    first, second = unique // count, unique % count
+    entry = np.repeat(np.arange(len(key)), later)
+    other = entry + 1 + np.arange(int(later.sum())) - np.repeat(np.cumsum(later) - later, later)
+    first, second = box[entry], box[other]
+    # two boxes share every cell of their overlap; count the pair only in its lowest corner cell
+    lowest = np.all(coords[entry] == np.maximum(first_cell[first], first_cell[second]), axis=1)
+    first, second = first[lowest], second[lowest]
     keep = np.all((low[first] <= high[second]) & (low[second] <= high[first]), axis=1)
-    return first[keep], second[keep]
+    first, second = first[keep], second[keep]
+    return np.minimum(first, second), np.maximum(first, second)
 
 
 def _segment_crosses_triangle(p: np.ndarray, q: np.ndarray, triangle: np.ndarray, scale: float) -> np.ndarray:
