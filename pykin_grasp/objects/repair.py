@@ -212,6 +212,12 @@ def repair_mesh(mesh: trimesh.Trimesh, label: str = "mesh", repair: bool = True)
         solid, actions, method, added = _rebuild(mesh, label)
     if merged:
         actions.insert(0, f"merged {merged} vertices closer than {MERGE_FRACTION * float(np.linalg.norm(mesh.extents)) * 1e3:.2g} mm")
+    from pykin_grasp import geometry
+
+    # the compiled core's own test of a solid is the one the signs and the metrics rely on
+    problem = geometry.Mesh(np.asarray(solid.vertices, dtype=np.float64), np.asarray(solid.faces, dtype=np.int64)).solid_problem
+    if problem is not None:
+        raise ValueError(f"{label}: the repair ({'; '.join(actions)}) did not give a solid: {problem}")
     distances = surface_distances(mesh, solid)
     report = RepairReport(
         label=label,
@@ -330,6 +336,8 @@ def _rebuild(mesh: trimesh.Trimesh, label: str):
             solids.append(manifold)
     if not solids and not cavities and not rebuild:
         area, patch = (sum(values) for values in zip(*sheets))
+        if patch == 0:
+            raise ValueError(f"{label}: the mesh encloses no volume (closed but flat: faces back to back); a solid is needed")
         raise ValueError(
             f"{label}: the mesh is an open sheet and has no inside: closing its boundary would add "
             f"{patch:.3g} m^2 of invented surface to {area:.3g} m^2 of its own (more than "
