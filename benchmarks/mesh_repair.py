@@ -15,6 +15,7 @@ The broken meshes are the tests' (tests/broken_meshes.py).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import platform
 import sys
@@ -59,11 +60,9 @@ def with_repair(mesh):
 
 
 CANDIDATES = {"trimesh": with_trimesh}
-try:
-    import pymeshfix  # noqa: F401 -- a peer only (pip install pymeshfix, or the bench extra)
-
+if importlib.util.find_spec("pymeshfix") is not None:  # a peer only (pip install pymeshfix, or the bench extra)
     CANDIDATES.update({"pymeshfix": with_pymeshfix(False), "pymeshfix (all parts)": with_pymeshfix(True)})
-except ImportError:
+else:
     print("pymeshfix not installed: its rows are left out (pip install pymeshfix)")
 CANDIDATES.update({"winding (64)": with_winding, "objects.repair": with_repair})
 
