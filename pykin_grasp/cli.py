@@ -32,6 +32,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Commands that choose their own torch threads (train: --threads).
+_OWN_THREADS = {"train"}
+
+
+def _torch_threads() -> None:
+    """One torch CPU thread unless the user asked otherwise (PYKIN_GRASP_THREADS, or
+    OMP_NUM_THREADS). The jobs besides training are thousands of small tensor operations; on a
+    2-core machine with anything else running, two OpenMP threads spinning at every barrier made
+    the first target pose 45.7 s instead of 0.8 s (measured, load 3)."""
+    import os
+
+    if "OMP_NUM_THREADS" in os.environ and "PYKIN_GRASP_THREADS" not in os.environ:
+        return
+    threads = os.environ.get("PYKIN_GRASP_THREADS", "1")
+    try:
+        count = int(threads)
+    except ValueError:
+        raise SystemExit(f"pykin-grasp: PYKIN_GRASP_THREADS must be a positive integer, got {threads!r}")
+    if count < 1:
+        raise SystemExit(f"pykin-grasp: PYKIN_GRASP_THREADS must be a positive integer, got {threads!r}")
+    import torch
+
+    torch.set_num_threads(count)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -40,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    if args.command not in _OWN_THREADS:
+        _torch_threads()
     return int(_COMMANDS[args.command][2](args) or 0)
 
 
