@@ -249,6 +249,7 @@ class BodyModel(torch.nn.Module):
             chain_parents.append(driven_position[ancestor])
             chain_paths[i, path] = 1.0
         self.chain_levels = kinematics.depth_levels(chain_parents)
+        self.chain_parents = chain_parents  # per driven bone, its driven parent's position (-1 root)
         # The outputs: the joint bones, then the skinning bones, each as (driven anchor, path).
         outputs = list(joint_bones) + [fast_bones[p] for p in skin_positions]
         anchors, output_paths = [], torch.zeros(len(outputs), len(bone_parents), dtype=vertex_bone_weights.dtype)
@@ -481,6 +482,47 @@ class BodyModel(torch.nn.Module):
 
 
 @dataclass(eq=False)
+class FrozenPose:
+    """Poses of a `ShapedBody` of which only a few pose rotations (``slots``) will change, all
+    else posed once (`ShapedBody.freeze`); `ShapedBody.forward_frozen` re-poses only the bones
+    below the changing rotations (an optimiser of the fingers skips the whole body's chain).
+
+    Attributes:
+        slots: (k,) int64 pose-rotation slots that change (indices into the 1 + Jb + Jh rotations).
+        base: the `BodyOutput` of the frozen poses (joints (..., J, 3), hand_vertices (..., Vh, 3)).
+        levels: per depth of the changing subtree, (its parents' positions among the sources:
+            the fixed ones, then the earlier levels' bones; the positions of its rotations in
+            ``slots`` then the carried ones; its driven bones' positions).
+        sources_fixed: (n, ..., 3, 3), (n, ..., 3) world rotations and heads of the unchanged
+            driven bones that parent a changing one.
+        joint_rows, joint_anchors: (a,) joint-bone outputs below the change and the positions of
+            their driven anchors among the changing bones; skin_rows, skin_anchors: the same for
+            skinning bones. tip_rows: (t,) fingertips (0..4) riding a changed skinning bone and
+            their rows among ``skin_rows``.
+        fixed_rotations: (M, k, 3, 3) the frozen rotations of the slots; carried_rotations:
+            (c, M, 3, 3) the fixed rotations of the moving bones below them that no slot of
+            ``slots`` turns (read after the k changing ones).
+        vertex_ids: (Vc,) hand vertices weighted on a changed skinning bone; features: (Vc, 4 Ks)
+            their weights times homogeneous rest positions; base_transforms: (Ks, ..., 3, 4).
+    """
+
+    slots: torch.Tensor
+    base: BodyOutput
+    levels: list
+    sources_fixed: tuple
+    joint_rows: torch.Tensor
+    joint_anchors: torch.Tensor
+    skin_rows: torch.Tensor
+    skin_anchors: torch.Tensor
+    tip_rows: tuple
+    vertex_ids: torch.Tensor
+    features: torch.Tensor
+    base_transforms: torch.Tensor
+    fixed_rotations: torch.Tensor
+    carried_rotations: torch.Tensor
+
+
+@dataclass(eq=False)
 class ShapedBody:
     """A body model with Bs fixed shapes, posed many times (build it with `BodyModel.with_shape`).
 
@@ -624,6 +666,165 @@ class ShapedBody:
         return BodyOutput(
             joints=joints, hand_vertices=hand_vertices, vertices=all_vertices, joint_rotations=joint_rotations
         )
+
+    def freeze(self, transl: torch.Tensor, rotations: torch.Tensor, slots) -> FrozenPose:
+        """Pose once, for `forward_frozen` to re-pose only what changing ``slots`` move.
+
+        Args:
+            transl: (M, 3) root translations; rotations: (M, 1 + Jb + Jh, 3, 3) local rotations
+                (as `forward_matrices`), one shape (Bs = 1); neither is differentiated.
+            slots: the pose-rotation slots that will change (e.g. finger joints: the body's
+                slot of a joint j >= 1 is j).
+        Returns:
+            the `FrozenPose`.
+        Raises:
+            ValueError: several shapes, a backend whose rest vertices change with the pose (its
+                hand would need the whole body's rotations), or slots out of range.
+        """
+        model = self.model
+        if self.shape_count != 1 or transl.dim() != 2:
+            raise ValueError(f"freeze poses one shape over (M, 3) translations, got {self.shape_count} shapes and {tuple(transl.shape)}")
+        if model.has_pose_correctives:
+            raise ValueError("freeze needs rest vertices that do not change with the pose (not SMPL-X's pose correctives)")
+        slots = torch.as_tensor(list(slots), dtype=torch.int64)
+        if len(slots) == 0 or slots.min() < 1 or slots.max() >= model.slot_count:
+            raise ValueError(f"slots must be in 1..{model.slot_count - 1}, got {slots.tolist()}")
+        with torch.no_grad():
+            base = self.forward_matrices(transl, rotations)
+            spread, _ = self._spreaders(transl.shape[:-1])
+            identity = torch.eye(3, dtype=model.dtype, device=model.device).expand(1, *transl.shape[:-1], 3, 3)
+            slot_rotations = torch.cat([rotations.movedim(-3, 0), identity], dim=0)
+            world, heads = kinematics.forward_kinematics(
+                model.chain_levels,
+                slot_rotations.index_select(0, model.slot_of_bone[model.chain_bones]),
+                spread(self.chain_offsets),
+                transl + spread(self.rest.heads)[0],
+            )
+        bone_slots = model.slot_of_bone[model.chain_bones].tolist()
+        parents = model.chain_parents
+        slot_position = {int(slot): k for k, slot in enumerate(slots.tolist())}
+        # the moving bones: those a changing slot turns and their driven descendants, whose own
+        # (fixed) rotations are read after the changing ones
+        changed_depth: dict[int, int] = {}
+        carried: list[int] = []
+        for bone in range(len(parents)):  # driven bones come parent first (depth order of the rig's bones)
+            parent = parents[bone]
+            if bone_slots[bone] in slot_position or parent in changed_depth:
+                changed_depth[bone] = changed_depth.get(parent, -1) + 1
+                if bone_slots[bone] not in slot_position:
+                    slot_position[bone_slots[bone]] = len(slots) + len(carried)
+                    carried.append(bone_slots[bone])
+        if not changed_depth:
+            raise ValueError(f"no driven bone uses slots {slots.tolist()}")
+        fixed_parents = sorted({parents[b] for b, d in changed_depth.items() if d == 0})
+        source_of = {bone: i for i, bone in enumerate(fixed_parents)}
+        levels = []
+        for depth in range(max(changed_depth.values()) + 1):
+            bones = [b for b, d in changed_depth.items() if d == depth]
+            parent_sources = [source_of[parents[b]] for b in bones]
+            for b in bones:
+                source_of[b] = len(source_of)
+            levels.append(
+                (torch.tensor(parent_sources), torch.tensor([slot_position[bone_slots[b]] for b in bones]), torch.tensor(bones))
+            )
+        order = list(source_of)  # fixed parents, then the changing bones level by level
+        changing = {bone: source_of[bone] for bone in changed_depth}
+        anchors = model.output_anchors.tolist()
+        joint_count = model.joint_bone_count
+        joint_rows = [r for r in range(joint_count) if anchors[r] in changing]
+        skin_rows = [r for r in range(len(anchors) - joint_count) if anchors[joint_count + r] in changing]
+        skinned = [r for r in skin_rows if r < len(model.hand_skin_rows)]
+        weights = model.hand_skin_weights[:, skinned]
+        vertex_ids = torch.nonzero((weights != 0).any(1)).flatten()
+        rest = self.hand_rest[0, vertex_ids]
+        homogeneous = torch.cat([rest, torch.ones_like(rest[:, :1])], dim=-1)
+        features = (weights[vertex_ids][:, :, None] * homogeneous[:, None, :]).reshape(len(vertex_ids), 4 * len(skinned))
+        tips = model.tip_skin_positions.tolist()
+        tip_rows = tuple((t, skin_rows.index(tips[t])) for t in range(len(tips)) if tips[t] in skin_rows)
+        with torch.no_grad():
+            skin_outputs = torch.tensor([joint_count + r for r in skinned], dtype=torch.int64)
+            anchor_rot = world.index_select(0, model.output_anchors[skin_outputs])
+            anchor_head = heads.index_select(0, model.output_anchors[skin_outputs])
+            base_transforms = kinematics.skinning_transforms(
+                anchor_rot,
+                anchor_head + kinematics.apply_rotations(anchor_rot, spread(self.output_offsets)[skin_outputs]),
+                spread(self.rest.heads)[model.skin_bones[skinned]],
+                None if self.rest.rotation_offsets is None else spread(self.rest.rotation_offsets)[model.skin_bones[skinned]],
+            )
+        fixed = torch.tensor(fixed_parents, dtype=torch.int64)
+        return FrozenPose(
+            slots=slots,
+            base=base,
+            levels=levels,
+            sources_fixed=(world.index_select(0, fixed), heads.index_select(0, fixed)),
+            joint_rows=torch.tensor(joint_rows, dtype=torch.int64),
+            joint_anchors=torch.tensor([changing[anchors[r]] for r in joint_rows], dtype=torch.int64),
+            skin_rows=torch.tensor(skin_rows, dtype=torch.int64),
+            skin_anchors=torch.tensor([changing[anchors[joint_count + r]] for r in skin_rows], dtype=torch.int64),
+            tip_rows=tip_rows,
+            vertex_ids=vertex_ids,
+            features=features,
+            base_transforms=base_transforms,
+            fixed_rotations=rotations.index_select(-3, slots),
+            carried_rotations=rotations.index_select(-3, torch.tensor(carried, dtype=torch.int64)).movedim(-3, 0),
+        )
+
+    def forward_frozen(self, frozen: FrozenPose, slot_rotations: torch.Tensor) -> BodyOutput:
+        """Joints and hand vertices of the frozen poses with new rotations of their slots.
+
+        Equal to ``forward_matrices(transl, rotations with rotations[..., frozen.slots] =
+        slot_rotations)`` (joints, hand_vertices; ``joint_rotations`` None), at the cost of the
+        changing subtree only; differentiable in ``slot_rotations``.
+
+        Args:
+            frozen: from `freeze`. slot_rotations: (M, k, 3, 3) local rotations of its slots.
+        """
+        model = self.model
+        if tuple(slot_rotations.shape) != tuple(frozen.fixed_rotations.shape):
+            raise ValueError(f"slot_rotations must have shape {tuple(frozen.fixed_rotations.shape)}, got {tuple(slot_rotations.shape)}")
+        local = torch.cat([slot_rotations.movedim(-3, 0), frozen.carried_rotations])  # (k + c, M, 3, 3), bone-major like the core
+        offsets = self.chain_offsets[0]
+        # G_c = G_p D_c, p_c = p_p + G_p o_c (kinematics.forward_kinematics), level by level of
+        # the changing subtree, the parents read from the fixed sources or an earlier level
+        rotations_so_far, heads_so_far = [frozen.sources_fixed[0]], [frozen.sources_fixed[1]]
+        for parent_sources, slot_rows, bones in frozen.levels:
+            all_rotations, all_heads = torch.cat(rotations_so_far), torch.cat(heads_so_far)
+            parent_rotations = all_rotations.index_select(0, parent_sources)
+            parent_heads = all_heads.index_select(0, parent_sources)
+            rotations_so_far.append(kinematics._matmul3(parent_rotations, local.index_select(0, slot_rows)))
+            heads_so_far.append(parent_heads + kinematics.apply_rotations(parent_rotations, offsets[bones][:, None]))
+        fixed_count = len(frozen.sources_fixed[0])
+        world = torch.cat(rotations_so_far[1:])
+        heads = torch.cat(heads_so_far[1:])
+        output_offsets = self.output_offsets[0]
+        joint_count = model.joint_bone_count
+
+        def outputs(rows, anchors):
+            rotation = world.index_select(0, anchors - fixed_count)
+            return rotation, heads.index_select(0, anchors - fixed_count) + kinematics.apply_rotations(rotation, output_offsets[rows][:, None])
+
+        joint_rotation, joint_heads = outputs(frozen.joint_rows, frozen.joint_anchors)
+        skin_rotation, skin_heads = outputs(frozen.skin_rows + joint_count, frozen.skin_anchors)
+        skin_bones = model.skin_bones[frozen.skin_rows]
+        transforms = kinematics.skinning_transforms(
+            skin_rotation,
+            skin_heads,
+            self.rest.heads[0, skin_bones][:, None],
+            None if self.rest.rotation_offsets is None else self.rest.rotation_offsets[0, skin_bones][:, None],
+        )
+        joints = frozen.base.joints.index_copy(-2, frozen.joint_rows, joint_heads.movedim(0, -2))
+        if frozen.tip_rows:
+            tip_ids = torch.tensor([t for t, _ in frozen.tip_rows])
+            tip_transforms = transforms.index_select(0, torch.tensor([r for _, r in frozen.tip_rows]))
+            tip_rest = self.tip_rest[0, tip_ids][:, None]
+            tips = (tip_transforms[..., :3] * tip_rest[..., None, :]).sum(-1) + tip_transforms[..., 3]
+            joints = joints.index_copy(-2, joint_count + tip_ids, tips.movedim(0, -2))
+        skinned = len(frozen.base_transforms)
+        change = (transforms[:skinned] - frozen.base_transforms).permute(0, 3, 1, 2)  # (Ks, 4, M, 3)
+        delta = frozen.features @ change.reshape(4 * skinned, -1)  # (Vc, M * 3)
+        moved = delta.reshape(len(frozen.vertex_ids), -1, 3).transpose(0, 1)
+        hand = frozen.base.hand_vertices.index_add(-2, frozen.vertex_ids, moved)
+        return BodyOutput(joints=joints, hand_vertices=hand)
 
     def _spreaders(self, batch_shape):
         """The two reshapes that broadcast per-shape tensors over a pose's leading dims (B, ...).

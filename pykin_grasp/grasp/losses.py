@@ -18,7 +18,10 @@ __all__ = [
     "tolerant_penetration",
     "hand_in_object",
     "object_in_hand",
+    "HandObjectQueries",
+    "HandObjectDistances",
     "vertex_normals",
+    "vertex_normals_at",
     "finger_contact",
     "finger_bone_points",
     "finger_separation",
@@ -136,16 +139,142 @@ def _incidence(faces: torch.Tensor, vertex_count: int) -> torch.Tensor:
 _FRAME_SPACING = 10.0
 # no point inside a hand is farther than this from the hand's surface vertices (m)
 _HAND_THICKNESS = 0.025
+# hand vertices whose signed distance may be below this (m) are measured exactly at each call
+# of `HandObjectQueries`, and they are the ones an object point inside the hand must lie near
+_SURFACE_BAND = 0.002
+
+
+@dataclass(frozen=True)
+class HandObjectDistances:
+    """One call's hand-object distances (:class:`HandObjectQueries`).
+
+    signed: (T, V) signed distances of the hand vertices to the object (negative inside): exact
+        (as ``ObjectInWorld.signed_distance(hand, near)``) wherever they may be below 2 mm and for
+        the ``always`` vertices; elsewhere a lower bound that is at least 2 mm (no penalty).
+    object_in_hand: (T,) eq. 11's first term per frame (:func:`object_in_hand`), metres.
+    """
+
+    signed: torch.Tensor
+    object_in_hand: torch.Tensor
+
+
+class HandObjectQueries:
+    """The hand-object distances of eqs. 11-12 for an optimiser that moves the same T hands at
+    each of many steps, querying only what can matter.
+
+    - Signed distances of the hand vertices: each vertex keeps its last measured distance s and
+      where it was then; a signed distance moves no faster than its point, so s - (how far it
+      moved since) bounds the distance from below, and only the vertices whose bound may be
+      under 2 mm (and the ``always`` ones) are measured again. The others cost nothing in
+      eq. 11 (its penalty starts below -δ) and keep the bound.
+    - Object points inside the hand: an object point inside the hand lies on the border of a
+      region where hand and object overlap, and hand vertices inside (or at) the object bound
+      that region, so only the object points within the hand's thickness of a vertex at most
+      2 mm from the surface are candidates. (An object part that pierces a face between
+      vertices, none of them at the surface, is left to eq. 11's other term.)
+
+    Args:
+        obj: the placed object. hand_faces: (F, 3) int64 watertight triangles (outward).
+        tolerance: δ of eq. 11, metres. near: see ``ObjectInWorld.signed_distance``.
+        always: optional (T, V) bool mask of vertices whose signed distance is always measured
+            where near (the contact fingers' vertices of eq. 12, which pull from afar).
+    """
+
+    def __init__(self, obj: ObjectInWorld, hand_faces: torch.Tensor, tolerance: float = 0.004, *, near: float = 0.02,
+                 always: torch.Tensor | None = None):
+        self.obj, self.hand_faces, self.tolerance, self.near, self.always = obj, hand_faces, float(tolerance), float(near), always
+        self.known: torch.Tensor | None = None  # (T, V) last measured signed distances
+        self.known_at: torch.Tensor | None = None  # (T, V, 3) where the vertices were then
+
+    def __call__(self, hand_vertices: torch.Tensor) -> HandObjectDistances:
+        """Both terms for hand vertices (T, V, 3) float32 (differentiable)."""
+        signed = self._signed(hand_vertices)
+        return HandObjectDistances(signed, self._object_in_hand(hand_vertices, signed.detach()))
+
+    def _signed(self, hand_vertices: torch.Tensor) -> torch.Tensor:
+        from pykin_grasp import geometry
+
+        obj, vertices = self.obj, hand_vertices.detach()
+        local = obj.to_local(hand_vertices)
+        outside = (torch.relu(obj.low - local) + torch.relu(local - obj.high)).norm(dim=-1)
+        near = outside < self.near
+        if self.known is None or self.known.shape != vertices.shape[:-1]:
+            self.known = torch.full(vertices.shape[:-1], float("-inf"))
+            self.known_at = vertices.clone()
+        bound = self.known - (vertices - self.known_at).norm(dim=-1)
+        query = near & (bound < _SURFACE_BAND)
+        if self.always is not None:
+            query = query | (near & self.always)
+        values = torch.where(near, bound, outside)
+        if not bool(query.any()):
+            return values
+        measured = geometry.signed_distance_torch(obj.mesh, local[query])
+        self.known[query] = measured.detach()
+        self.known_at[query] = vertices[query]
+        return values.masked_scatter(query, measured)
+
+    def _object_in_hand(self, hand_vertices: torch.Tensor, signed: torch.Tensor) -> torch.Tensor:
+        from pykin_grasp import geometry
+
+        obj = self.obj
+        vertices = hand_vertices.detach()
+        T, V = vertices.shape[:2]
+        totals = hand_vertices.new_zeros(T)
+        at_surface = signed < _SURFACE_BAND
+        if not bool(at_surface.any()):
+            return totals
+        # the candidates: in the hand's box and in the box of its vertices at the surface, grown
+        # by the reach (frames with none of them have none)
+        inf = torch.tensor(float("inf"))
+        surface_low = torch.where(at_surface[..., None], vertices, inf).amin(1) - _HAND_THICKNESS
+        surface_high = torch.where(at_surface[..., None], vertices, -inf).amax(1) + _HAND_THICKNESS
+        low = torch.maximum(vertices.amin(1) - self.tolerance, surface_low)
+        high = torch.minimum(vertices.amax(1) + self.tolerance, surface_high)
+        frame, point = torch.nonzero(((obj.points >= low[:, None]) & (obj.points <= high[:, None])).all(-1), as_tuple=True)
+        if len(frame) == 0:
+            return totals
+        shift = torch.zeros(T, 3)
+        shift[:, 0] = _FRAME_SPACING * torch.arange(T, dtype=torch.float32)
+        shifted = vertices + shift[:, None]
+        queries = obj.points[point] + shift[frame]
+        # and within the reach of one of those vertices (the sign of a farther point would be its
+        # nearest vertex's guess: no hand vertex is at the object there)
+        reach = geometry.nearest_neighbors(queries.numpy(), shifted[at_surface].numpy()).distances
+        near = torch.from_numpy(reach) <= _HAND_THICKNESS
+        frame, point, queries = frame[near], point[near], queries[near]
+        if len(frame) == 0:
+            return totals
+        # a point within the thickness of its nearest vertex is on the object, so that vertex is
+        # within the thickness of the object's box: no farther vertex can be anyone's nearest
+        reference_ids = torch.nonzero((obj.box_distance(vertices) < _HAND_THICKNESS).reshape(-1)).flatten()
+        if len(reference_ids) == 0:
+            return totals
+        found = geometry.nearest_neighbors(queries.numpy(), shifted.reshape(-1, 3)[reference_ids].numpy())
+        nearest = reference_ids[torch.from_numpy(found.indices)]
+        close = torch.from_numpy(found.distances) <= _HAND_THICKNESS
+        frame, point, queries, nearest = frame[close], point[close], queries[close], nearest[close]
+        if len(frame) == 0:
+            return totals
+        points = obj.points[point]
+        offset = points - vertices.reshape(-1, 3)[nearest]
+        ids, which = torch.unique(nearest, return_inverse=True)
+        normals = vertex_normals_at(vertices, self.hand_faces, ids // V, ids % V)[which]
+        inside = (offset * normals).sum(-1) < 0
+        if not bool(inside.any()):
+            return totals
+        distance = (hand_vertices.reshape(-1, 3)[nearest[inside]] - points[inside]).norm(dim=-1)
+        return totals.index_add(0, frame[inside], tolerant_penetration(-distance, self.tolerance))
 
 
 def object_in_hand(hand_vertices: torch.Tensor, hand_faces: torch.Tensor, obj: ObjectInWorld, tolerance: float = 0.004) -> torch.Tensor:
     """Eq. 11's first term per frame: Σ_p d(S±(p, hand)) over the object's points P_o.
 
-    The object points within each frame's hand bounding box get their nearest hand vertex from
-    the compiled nearest-neighbour search (one call for all frames, each frame set apart); a
-    point is inside the hand where it lies behind that vertex's outward normal (the signed
-    chamfer of the paper), and then its signed distance is minus its distance to the vertex,
-    whose gradient moves the vertex onto the point, i.e. the hand off the object.
+    Each object point near the hand's contact with the object (:class:`HandObjectQueries`)
+    gets its nearest hand vertex from the compiled nearest-neighbour search (one call for all
+    frames, each frame set apart); it is inside the hand where that vertex is within the hand's
+    thickness (2.5 cm) and the point lies behind its outward normal (the signed chamfer of the
+    paper), and then its signed distance is minus its distance to the vertex, whose gradient
+    moves the vertex onto the point, i.e. the hand off the object.
 
     Args:
         hand_vertices: (T, V, 3) float32 world hand vertices (differentiable).
@@ -154,34 +283,30 @@ def object_in_hand(hand_vertices: torch.Tensor, hand_faces: torch.Tensor, obj: O
     Returns:
         (T,) metres.
     """
-    from pykin_grasp import geometry
+    return HandObjectQueries(obj, hand_faces, tolerance)(hand_vertices).object_in_hand
 
-    vertices = hand_vertices.detach()
-    T, V = vertices.shape[:2]
-    low, high = vertices.amin(1) - tolerance, vertices.amax(1) + tolerance
-    candidates = ((obj.points >= low[:, None]) & (obj.points <= high[:, None])).all(-1)  # (T, P)
-    frame, point = torch.nonzero(candidates, as_tuple=True)
-    totals = hand_vertices.new_zeros(T)
-    if len(frame) == 0:
-        return totals
-    # an object point inside the hand is within the hand's thickness of its nearest vertex, so
-    # only vertices that near the object can be anyone's nearest: the search tree stays small
-    reference_ids = torch.nonzero((obj.box_distance(vertices) < _HAND_THICKNESS).reshape(-1)).flatten()
-    if len(reference_ids) == 0:
-        return totals
-    shift = torch.zeros(T, 3)
-    shift[:, 0] = _FRAME_SPACING * torch.arange(T, dtype=torch.float32)
-    queries = obj.points[point] + shift[frame]
-    reference = (vertices + shift[:, None]).reshape(-1, 3)[reference_ids]
-    nearest = reference_ids[torch.from_numpy(geometry.nearest_neighbors(queries.numpy(), reference.numpy()).indices)]
-    flat_vertices = hand_vertices.reshape(-1, 3)
-    normals = vertex_normals(vertices, hand_faces).reshape(-1, 3)
-    offset = obj.points[point] - vertices.reshape(-1, 3)[nearest]
-    inside = (offset * normals[nearest]).sum(-1) < 0
-    if not bool(inside.any()):
-        return totals
-    distance = (flat_vertices[nearest[inside]] - obj.points[point[inside]]).norm(dim=-1)
-    return totals.index_add(0, frame[inside], tolerant_penetration(-distance, tolerance))
+
+_VERTEX_FACES: dict[tuple[int, int, int], tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def vertex_normals_at(vertices: torch.Tensor, faces: torch.Tensor, frame: torch.Tensor, vertex: torch.Tensor) -> torch.Tensor:
+    """(n, 3) the :func:`vertex_normals` of some vertices only: ``vertex`` (n,) of frame ``frame``
+    (n,) of the meshes (T, V, 3); only the faces around them are formed."""
+    key = (faces.data_ptr(), len(faces), vertices.shape[1])
+    if key not in _VERTEX_FACES:
+        V = vertices.shape[1]
+        corner_of = faces.reshape(-1)
+        face_of = torch.arange(len(faces)).repeat_interleave(3)
+        order = torch.argsort(corner_of, stable=True)
+        counts = torch.bincount(corner_of, minlength=V)
+        slot = torch.arange(len(order)) - torch.repeat_interleave(torch.cumsum(counts, 0) - counts, counts)
+        table = torch.full((V, int(counts.max())), len(faces), dtype=torch.int64)  # len(faces): a degenerate face
+        table[corner_of[order], slot] = face_of[order]
+        _VERTEX_FACES[key] = (table, torch.cat([faces, faces.new_zeros(1, 3)]))
+    table, padded = _VERTEX_FACES[key]
+    corners = padded[table[vertex]]  # (n, D, 3)
+    a, b, c = (vertices[frame[:, None], corners[..., k]] for k in range(3))
+    return torch.nn.functional.normalize(torch.linalg.cross(b - a, c - a).sum(1), dim=-1)
 
 
 def finger_contact(signed: torch.Tensor, finger_vertex_ids, nearest: int = 4) -> torch.Tensor:

@@ -252,8 +252,10 @@ def refine_hand_with_report(
     base = torch.as_tensor(local[window], dtype=dtype)
     transl = motion.X[window, :3].to(dtype)
     slots = torch.tensor(REFINED_JOINTS)
+    # only the refined fingers' subtree is re-posed at each step (the rest of the body is fixed)
+    frozen = shaped.freeze(transl, base, REFINED_JOINTS) if not model.has_pose_correctives else None
     with torch.no_grad():
-        start = shaped.forward_matrices(transl, base)
+        start = frozen.base if frozen is not None else shaped.forward_matrices(transl, base)
     finger_ids = losses.finger_vertex_groups(start.hand_vertices[-1].float(), start.joints[-1].float(), FINGER_CHAINS, wrist)
     contact_ids = [torch.nonzero(finger_ids == g).flatten() for g in range(CONTACT_FINGERS)]
     before_window = torch.as_tensor(joints[T - L - 1, list(HAND_JOINTS)], dtype=torch.float32)
@@ -266,15 +268,21 @@ def refine_hand_with_report(
     def turns() -> torch.Tensor:
         return torch.einsum("lk,kjd->ljd", basis, controls)
     torch_faces = model.hand_faces
+    pads = torch.zeros(L, start.hand_vertices.shape[1], dtype=torch.bool)
+    pads[-1, torch.cat(contact_ids)] = True  # eq. 12 pulls these from afar: always measured
+    queries = losses.HandObjectQueries(obj, torch_faces, settings.tolerance_m, always=pads)
 
     def energies() -> dict[str, torch.Tensor]:
-        rotations_now = base.index_copy(1, slots, base[:, slots] @ _skew_exp(turns()))
-        out = shaped.forward_matrices(transl, rotations_now)
+        turned = base[:, slots] @ _skew_exp(turns())
+        if frozen is not None:
+            out = shaped.forward_frozen(frozen, turned)
+        else:  # a backend whose hand changes with every rotation (SMPL-X's pose correctives)
+            out = shaped.forward_matrices(transl, base.index_copy(1, slots, turned))
         hand = out.hand_vertices.float()
         began = time.perf_counter()
         if peer is None:
-            signed = obj.signed_distance(hand)
-            into_hand = losses.object_in_hand(hand, torch_faces, obj, settings.tolerance_m)
+            distances = queries(hand)
+            signed, into_hand = distances.signed, distances.object_in_hand
         else:
             signed = peer.signed_distance(hand)
             into_hand = peer.object_in_hand(hand, torch_faces, settings.tolerance_m)

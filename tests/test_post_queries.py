@@ -1,0 +1,132 @@
+"""The fast paths p3 runs at each optimiser step, against independent references: the finger
+subtree forward (``ShapedBody.freeze`` / ``forward_frozen``) against the body model's full
+forward, and the stepped hand-object queries (``grasp.losses.HandObjectQueries``) against
+trimesh's signed distances and a brute-force nearest vertex."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from pykin_grasp import objects
+from pykin_grasp.grasp import losses
+from pykin_grasp.rotations import axis_angle_to_matrix
+
+REFINED = ("thumb", "index", "middle", "ring")
+
+
+@pytest.fixture(scope="module")
+def shaped(anny_body):
+    return anny_body.with_shape(anny_body.random_shapes(1, seed=2))
+
+
+def random_poses(bm, frames, seed, scale=0.4):
+    g = torch.Generator().manual_seed(seed)
+    transl = torch.randn(frames, 3, generator=g) * 0.3
+    rotations = axis_angle_to_matrix(torch.randn(frames, bm.slot_count, 3, generator=g).double() * scale).float()
+    return transl, rotations
+
+
+def test_the_finger_subtree_forward_equals_the_full_forward(anny_body, shaped):
+    transl, rotations = random_poses(anny_body, 6, seed=0)
+    slots = [j for finger in anny_body.fingers if finger.name in REFINED for j in finger.joints]
+    frozen = shaped.freeze(transl, rotations, slots)
+    g = torch.Generator().manual_seed(1)
+    new = axis_angle_to_matrix(torch.randn(6, len(slots), 3, generator=g).double() * 0.6).float().requires_grad_(True)
+    out = shaped.forward_frozen(frozen, new)
+    full_rotations = rotations.index_copy(1, torch.tensor(slots), new)
+    reference = shaped.forward_matrices(transl, full_rotations)
+    np.testing.assert_allclose(out.joints.detach(), reference.joints.detach(), atol=2e-6)
+    np.testing.assert_allclose(out.hand_vertices.detach(), reference.hand_vertices.detach(), atol=2e-6)
+    # the same gradients as through the whole body
+    weights = torch.randn(reference.hand_vertices.shape, generator=g)
+    (grad,) = torch.autograd.grad((out.hand_vertices * weights).sum() + out.joints[..., 30:, :].sum(), new)
+    (grad_reference,) = torch.autograd.grad((reference.hand_vertices * weights).sum() + reference.joints[..., 30:, :].sum(), new)
+    np.testing.assert_allclose(grad, grad_reference, rtol=1e-4, atol=1e-4)
+    # the frozen rotations give back the frozen pose; the rest of the body never moves
+    again = shaped.forward_frozen(frozen, rotations[:, slots])
+    np.testing.assert_allclose(again.hand_vertices, frozen.base.hand_vertices, atol=1e-6)
+    assert torch.equal(out.joints[:, :22], frozen.base.joints[:, :22])
+
+
+def test_freeze_refuses_what_it_cannot_do(anny_body, shaped):
+    transl, rotations = random_poses(anny_body, 2, seed=0)
+    with pytest.raises(ValueError, match="slots"):
+        shaped.freeze(transl, rotations, [0])
+    with pytest.raises(ValueError, match="one shape"):
+        anny_body.with_shape(anny_body.random_shapes(2)).freeze(transl, rotations, [30])
+    frozen = shaped.freeze(transl, rotations, [30, 31])  # a joint and its child
+    with pytest.raises(ValueError, match="slot_rotations"):
+        shaped.forward_frozen(frozen, rotations[:, :3])
+
+
+@pytest.fixture(scope="module")
+def hand_and_object(anny_body, shaped):
+    """Hands of a few poses and the mug placed where it cuts through their fingers."""
+    transl, rotations = random_poses(anny_body, 4, seed=3, scale=0.15)
+    with torch.no_grad():
+        hand = shaped.forward_matrices(transl, rotations).hand_vertices
+    grasp_object = objects.load("mug")
+    pose = np.eye(4)
+    pose[:3, 3] = hand[0].mean(0).numpy() + np.array([0.0, 0.0, -0.03])
+    return hand, grasp_object, pose
+
+
+def test_the_stepped_queries_match_trimesh_and_brute_force(anny_body, hand_and_object):
+    hand, grasp_object, pose = hand_and_object
+    obj = losses.ObjectInWorld.of(grasp_object, pose)
+    faces = anny_body.hand_faces
+    queries = losses.HandObjectQueries(obj, faces, tolerance=0.001)
+    placed = grasp_object.mesh.copy()
+    placed.apply_transform(pose)
+    g = torch.Generator().manual_seed(5)
+    vertices = hand.clone()
+    for step in range(6):  # hands moving a few mm per step, as the optimiser moves them
+        vertices = vertices + 0.004 * torch.randn(vertices.shape[:-1] + (1,), generator=g) * torch.randn(3, generator=g)
+        got = queries(vertices)
+        # trimesh: positive inside, so its minus is ours; exact wherever below the 2 mm band
+        truth = -trimesh.proximity.signed_distance(placed, vertices.reshape(-1, 3).numpy()).reshape(vertices.shape[:-1])
+        near = obj.box_distance(vertices) < 0.02
+        low = near & torch.as_tensor(truth < 0.002)
+        assert bool(low.any()) and bool((torch.as_tensor(truth) < 0).any())
+        np.testing.assert_allclose(got.signed[low], truth[low.numpy()], atol=5e-5)  # float32 core vs trimesh
+        # elsewhere a lower bound that costs nothing in eq. 11
+        assert bool((got.signed[near] <= torch.as_tensor(truth)[near] + 5e-5).all())
+        assert bool((got.signed[near & ~low] >= 0.002 - 2e-5).all())
+        # eq. 11's first term by brute force: each object point's nearest vertex (cdist), its
+        # normal (all of them, the sparse-product path), the reach of the vertices at the surface
+        expected = []
+        normals = losses.vertex_normals(vertices, faces)
+        for t in range(len(vertices)):
+            distance = torch.cdist(obj.points, vertices[t])
+            nearest = distance.argmin(1)
+            offset = obj.points - vertices[t, nearest]
+            surface = vertices[t, torch.as_tensor(truth[t] < 0.002)]
+            reach = torch.cdist(obj.points, surface).amin(1) if len(surface) else torch.full((len(obj.points),), 1.0)
+            inside = (distance.amin(1) <= 0.025) & ((offset * normals[t, nearest]).sum(-1) < 0) & (reach <= 0.025)
+            expected.append(torch.relu(offset[inside].norm(dim=-1) - 0.001).sum())
+        # (a vertex within 1e-5 m of the 2 mm band may fall on either side of it: rtol 1e-3)
+        np.testing.assert_allclose(got.object_in_hand, torch.stack(expected), rtol=5e-3, atol=1e-6)
+        assert float(got.object_in_hand.sum()) > 0
+
+
+def test_normals_of_some_vertices_are_those_of_all(anny_body, hand_and_object):
+    hand = hand_and_object[0]
+    frame = torch.tensor([0, 1, 3, 3])
+    vertex = torch.tensor([0, 17, 800, 1554])
+    every = losses.vertex_normals(hand, anny_body.hand_faces)
+    np.testing.assert_allclose(losses.vertex_normals_at(hand, anny_body.hand_faces, frame, vertex), every[frame, vertex], atol=1e-6)
+
+
+def test_a_partial_finger_carries_its_distal_bone(anny_body, shaped):
+    transl, rotations = random_poses(anny_body, 3, seed=4)
+    index = next(finger for finger in anny_body.fingers if finger.name == "index")
+    slots = list(index.joints[:2])  # the distal joint keeps its rotation and rides along
+    frozen = shaped.freeze(transl, rotations, slots)
+    new = axis_angle_to_matrix(torch.randn(3, 2, 3, generator=torch.Generator().manual_seed(2)).double() * 0.5).float()
+    out = shaped.forward_frozen(frozen, new)
+    reference = shaped.forward_matrices(transl, rotations.index_copy(1, torch.tensor(slots), new))
+    np.testing.assert_allclose(out.joints, reference.joints, atol=2e-6)
+    np.testing.assert_allclose(out.hand_vertices, reference.hand_vertices, atol=2e-6)
