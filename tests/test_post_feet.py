@@ -73,21 +73,7 @@ def test_mean_filter_keeps_the_ends_and_smooths(anny_body, walks):
         post.mean_filter(noisy, size=4, body=anny_body)
 
 
-@pytest.mark.parametrize(
-    "index",
-    [
-        0,
-        pytest.param(
-            1,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="known p2 defect (issue 12): on the -Y-facing gait's 1.4 m walk the knee's acceleration at a "
-                "contact onset is 1.7x the input's largest (the pin snaps the sliding foot onto the run's mean)",
-            ),
-        ),
-        2,
-    ],
-)
+@pytest.mark.parametrize("index", [0, 1, 2])
 def test_foot_skating_is_removed_by_the_legs_alone(anny_body, walks, index):
     clean, sliding = walks[index]
     assert contact_speeds(sliding, sliding.joints.double().numpy()).mean() > 3.0  # it does slide
@@ -147,3 +133,34 @@ def test_bad_input_gets_a_clear_error(anny_body, walks):
     bad[3, 4] = float("nan")
     with pytest.raises(ValueError, match="NaN"):
         clean.replace(X=bad)
+
+
+def test_the_hinge_side_picks_the_mirror_solution_in_the_plane():
+    """solve_limb's hinge_side: of the two in-plane solutions, the one on the side point's side;
+    both reach the target, keep the bone lengths and turn the middle joint about the axis."""
+    from pykin_grasp.body.limb import solve_limb
+
+    parents = [-1, 0, 1, 2]
+    joints = np.array([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, -0.05, 0.55], [0.0, 0.1, 0.1]]])  # hip (twice), knee, foot
+    local = np.broadcast_to(np.eye(3), (1, 4, 3, 3)).copy()
+    axis = np.array([[1.0, 0.0, 0.0]])
+    target = np.array([[0.0, 0.15, 0.2]])
+    knees = []
+    for side in (-1.0, 1.0):
+        solution = solve_limb(
+            local, (1, 2, 3), target, world=local, joints=joints, parents=parents, hinge_axis=axis,
+            hinge_side=np.array([[0.0, 0.0, 0.55]]) + side * np.array([[0.0, 0.5, 0.0]]),
+        )
+        assert solution.reached.all()
+        np.testing.assert_allclose(solution.end, target, atol=1e-9)
+        np.testing.assert_allclose(np.linalg.norm(solution.mid - joints[:, 1], axis=-1), np.linalg.norm(joints[0, 2] - joints[0, 1]), atol=1e-9)
+        np.testing.assert_allclose(np.linalg.norm(solution.end - solution.mid, axis=-1), np.linalg.norm(joints[0, 3] - joints[0, 2]), atol=1e-9)
+        np.testing.assert_allclose(solution.mid[:, 0], 0.0, atol=1e-12)  # stays in the hinge plane x = 0
+        # the middle joint on the side point's side of the hip-target line
+        line = target[0] - joints[0, 1]
+        across = np.cross(axis[0], line)
+        assert np.sign((solution.mid[0] - joints[0, 1]) @ across) == side * np.sign(np.array([0.0, 0.5, 0.0]) @ across)
+        knees.append(solution.mid[0])
+    assert np.linalg.norm(knees[0] - knees[1]) > 0.05
+    with pytest.raises(ValueError, match="needs hinge_axis"):
+        solve_limb(local, (1, 2, 3), target, world=local, joints=joints, parents=parents, hinge_side=target)

@@ -133,6 +133,13 @@ def bend_poles(root: np.ndarray, mid: np.ndarray, end: np.ndarray, fallback: np.
     return mid + reach * direction / np.linalg.norm(direction, axis=-1, keepdims=True)
 
 
+def _turn_about(axis: np.ndarray, start: np.ndarray, stop: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations about the unit ``axis`` (N, 3) by the signed angle from ``start`` to
+    ``stop`` (N, 3), both seen in the plane normal to the axis."""
+    angle = np.arctan2(np.sum(np.cross(start, stop) * axis, axis=-1), np.sum(start * stop, axis=-1))
+    return rotations.axis_angle_to_matrix(axis * angle[:, None])
+
+
 def _check_points(name: str, value, count: int) -> np.ndarray:
     array = np.asarray(value, dtype=np.float64)
     if array.shape != (count, 3):
@@ -152,6 +159,7 @@ def solve_limb(
     joints,
     parents,
     hinge_axis=None,
+    hinge_side=None,
     end_rotation=None,
 ) -> LimbSolution:
     """Moves a chain's end joint to ``target`` by turning its root and middle joints, and
@@ -177,6 +185,10 @@ def solve_limb(
         parents: (J,) parent index per joint.
         hinge_axis: optional (N, 3) the middle joint's hinge axes (e.g. :func:`hinge_plane_normals`
             of knee, ankle, foot); not with ``pole``.
+        hinge_side: optional (N, 3) points, only with ``hinge_axis``: of the two mirror in-plane
+            solutions, the one whose middle joint lies on their side of the root-target line
+            (else the chain keeps its own in-plane bend, whose side flips where the chain passes
+            through straight).
         end_rotation: None keeps the end joint's local rotation (its world rotation turns with
             the chain); "world" keeps its world rotation; an (N, 3, 3) array sets it (a wrist or
             an ankle placed with its own orientation). Only for an end that is a child of ``mid``.
@@ -212,6 +224,8 @@ def solve_limb(
     target = _check_points("target", target, count)
     if pole is not None and hinge_axis is not None:
         raise ValueError("give either pole or hinge_axis, not both: each decides the bend plane")
+    if hinge_side is not None and hinge_axis is None:
+        raise ValueError("hinge_side picks the side of the in-plane solve: it needs hinge_axis")
 
     root_p, mid_p, end_p = joints[:, root].copy(), joints[:, mid].copy(), joints[:, end].copy()
     if hinge_axis is None:
@@ -236,11 +250,26 @@ def solve_limb(
         direction = np.where(size > 1e-9, in_plane / np.maximum(size, 1e-300), fallback / np.linalg.norm(fallback, axis=-1, keepdims=True))
         target_in_plane = root_p + along[:, None] * axis + np.sqrt(np.maximum(distance**2 - along**2, 0.0))[:, None] * direction
         ik = geometry.two_bone_ik(projected_root, mid_p, end_p, target_in_plane)
+        planar_root, planar_mid = np.asarray(ik.root_rotation).copy(), np.asarray(ik.mid_rotation).copy()
+        if hinge_side is not None:
+            side = _check_points("hinge_side", hinge_side, count)
+            # where the middle joint landed across the root-target line from the side point, take
+            # the mirror solution in the plane (both joints still turning about the axis only)
+            line = target_in_plane - projected_root
+            across = np.cross(axis, line / np.maximum(np.linalg.norm(line, axis=-1, keepdims=True), 1e-300))
+            solved = np.asarray(ik.mid) - projected_root
+            wrong = np.sum(solved * across, axis=-1) * np.sum((side - projected_root) * across, axis=-1) < 0
+            if wrong.any():
+                mirrored = projected_root + solved - 2.0 * np.sum(solved * across, axis=-1, keepdims=True) * across
+                root_turn = _turn_about(axis, mid_p - projected_root, mirrored - projected_root)
+                lower = np.einsum("nij,nj->ni", root_turn, end_p - mid_p)
+                mid_turn = _turn_about(axis, lower, target_in_plane - mirrored) @ root_turn
+                planar_root[wrong], planar_mid[wrong] = root_turn[wrong], mid_turn[wrong]
         # both rotations of the planar solve are about the axis, so they turn about the real
         # root as about its projection; then one turn about the root onto the real target
         onto = rotations.rotation_between(target_in_plane - root_p, reach)
-        root_delta = onto @ np.asarray(ik.root_rotation)
-        mid_delta = onto @ np.asarray(ik.mid_rotation)
+        root_delta = onto @ planar_root
+        mid_delta = onto @ planar_mid
         new_mid = root_p + np.einsum("nij,nj->ni", root_delta, mid_p - root_p)
         new_end = new_mid + np.einsum("nij,nj->ni", mid_delta, end_p - mid_p)
         reached = np.asarray(ik.reached) & (np.linalg.norm(new_end - target, axis=-1) < 1e-6)

@@ -167,6 +167,56 @@ def _into_reach(position: np.ndarray, hips: np.ndarray, reach: np.ndarray, itera
     return position
 
 
+def _signed_knee_angle(hip, knee, ankle, axis) -> np.ndarray:
+    """(N,) the thigh-shank angle about the hinge axis, radians (its sign: the bend's side)."""
+    thigh, shank = knee - hip, ankle - knee
+    return np.arctan2(np.sum(np.cross(thigh, shank) * axis, axis=-1), np.sum(thigh * shank, axis=-1))
+
+
+def _solve_leg(local, chain, targets, world, joints, axis, bend_sign, runs):
+    """The hip-knee-foot chain (ankle fixed) solved in the knee-ankle-foot plane, per contact
+    run the one of the two mirror in-plane solutions whose knee bends the leg's way (thigh-shank
+    angles of sign ``bend_sign``) and nearest the frames' own bends over the run.
+
+    The chain's own in-plane bend cannot decide it: the foot joint lies ahead of the ankle, so a
+    nearly straight leg's hip-knee-foot chain passes through straight while the knee stays bent,
+    and the kept side then flips the knee between two frames; nor can each frame alone (the
+    nearer of the two can change mid-run). Each side is continuous along a run (the pin is
+    fixed, the hip moves smoothly), so one side per run is. Both solutions come from one
+    compiled call (the frames twice, a side point on each side of the hip-target line).
+
+    runs: (N,) the contact run of each frame.
+    """
+    hip, knee, ankle, foot = chain
+    count = len(targets)
+    across = np.cross(axis, targets - joints[:, hip])
+    across /= np.maximum(np.linalg.norm(across, axis=-1, keepdims=True), 1e-12)
+    sides = np.concatenate([joints[:, knee] + 0.3 * across, joints[:, knee] - 0.3 * across])
+    twice = lambda a: np.concatenate([a, a])  # noqa: E731
+    both = solve_limb(
+        twice(local), (hip, knee, foot), twice(targets), world=twice(world), joints=twice(joints), parents=PARENTS,
+        hinge_axis=twice(axis), hinge_side=sides,
+    )
+    own = _signed_knee_angle(joints[:, hip], joints[:, knee], joints[:, ankle], axis)
+    new_ankle = both.mid + np.einsum("nij,nj->ni", both.mid_delta, twice(joints[:, ankle] - joints[:, knee]))
+    angle = _signed_knee_angle(twice(joints[:, hip]), both.mid, new_ankle, twice(axis))
+    change = np.abs(np.angle(np.exp(1j * (angle - twice(own))))).reshape(2, count)
+    change += np.where(np.sign(angle) == bend_sign, 0.0, 2 * np.pi).reshape(2, count)  # a knee bent backwards last
+    run_ids, run_of = np.unique(runs, return_inverse=True)
+    per_run = np.stack([np.bincount(run_of, weights=change[k], minlength=len(run_ids)) for k in range(2)])
+    first = (per_run[0] <= per_run[1])[run_of]
+    pick = np.where(first, np.arange(count), count + np.arange(count))
+    return LimbPick(local=both.local[pick], reached=both.reached[pick])
+
+
+@dataclass(frozen=True)
+class LimbPick:
+    """The picked leg solutions: local (N, R, 3, 3) rotations and reached (N,) flags."""
+
+    local: np.ndarray
+    reached: np.ndarray
+
+
 def fix_foot_skating_with_report(motion: Motion, threshold: float = 0.5) -> tuple[Motion, FootSkatingReport]:
     """:func:`fix_foot_skating` and its :class:`FootSkatingReport`."""
     started = time.perf_counter()
@@ -213,15 +263,10 @@ def fix_foot_skating_with_report(motion: Motion, threshold: float = 0.5) -> tupl
             if group.foot == side:
                 targets[group.start : group.stop] = group.position
         # 2. every contact frame of this leg in one compiled call, in the knee-ankle-foot plane
-        solution = solve_limb(
-            local[frames],
-            (hip, knee, foot),
-            targets[frames],
-            world=world[frames],
-            joints=joints[frames],
-            parents=PARENTS,
-            hinge_axis=axes[side][frames],
-        )
+        # knees bend one way: the sign of the leg's usual thigh-shank angle over the motion
+        bend_sign = np.sign(np.median(_signed_knee_angle(joints[:, hip], joints[:, knee], joints[:, chain[2]], axes[side])))
+        run_of = np.cumsum(np.diff(np.concatenate([[-2], frames])) > 1)
+        solution = _solve_leg(local[frames], chain, targets[frames], world[frames], joints[frames], axes[side][frames], bend_sign, run_of)
         unreached += int((~solution.reached).sum())
         leg_local[frames, 2 * side] = solution.local[:, hip]
         leg_local[frames, 2 * side + 1] = solution.local[:, knee]
