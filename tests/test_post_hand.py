@@ -98,11 +98,6 @@ def finger_surface_mm(bm, vertices, joints, obj, pose):
     return [float(surface[finger_of == g].min()) * 1e3 for g in range(4)]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known p3 shortfall (issue 12): on the merged generator's target pose the frames before the last keep "
-    "V5 = 0.75 cm3 > 0.7 after refinement (V1 0.06 is met)",
-)
 def test_refinement_takes_the_fingers_out_and_onto_the_surface(anny_body, grasp):
     motion, obj = grasp
     clean = exact_volumes_cm3(anny_body, motion, obj)

@@ -30,8 +30,12 @@ def test_interp_chain_labels_contacts_and_times_each_stage(anny_body):
 
 
 def test_model_chains_say_the_model_is_missing(anny_body):
-    if "model" in METHODS:
-        pytest.skip("a model is installed")
+    try:  # the model registers itself lazily: ask for it, not for its name in METHODS
+        get_method("model")
+    except ValueError:
+        pass
+    else:
+        pytest.skip("a model is installed (the shipped default model)")
     character = procedural.character_of(anny_body, anny_body.random_shapes(1, seed=7)[0])
     reference = walk_motion(anny_body, character, 0.6, 0.0, 1)
     context = MethodContext.of(anny_body, reference)

@@ -12,7 +12,8 @@
    finger's distance to the object at the last frame, eq. 12), E3 (fingers at least 1.2 cm apart,
    eq. 13) and E4 (hand joints no slower than generated, eq. 14), weighted α1..α5 = 1, 1, 50,
    100, 10. The terms are ``grasp.losses``; distances and signs come from the compiled core.
-3. A mean filter of size 3 over the joints that changed (ends kept).
+3. A mean filter of size 3 over the changes of the joints that changed (ends kept): the
+   changes, so that the generated motion's own finger timing is kept.
 
 ``backend="torch"`` runs the same refinement "as in the paper": brute-force chamfer terms with
 ``torch.cdist`` against the object's 4096 points, signs from the nearest point's normal (the
@@ -218,6 +219,7 @@ def refine_hand_with_report(
 
     # 1. the wrist path into the cone (eq. 10), the arm following by two-bone IK
     local = local_rotations(motion.X)
+    generated = local.copy()
     joints = motion.joints.double().numpy()
     shoulder, elbow, wrist = ARM_CHAIN
     target_wrist = joints_of(shaped, motion.target_X[None])[0, wrist].double().numpy()
@@ -310,11 +312,14 @@ def refine_hand_with_report(
     local[window, list(REFINED_JOINTS)] = refined.double().numpy()
     changed |= set(REFINED_JOINTS)
 
-    # 3. a mean filter of size 3 over the changed joints, from the first changed frame on
+    # 3. a mean filter of size 3 over the changes of the changed joints, from the first changed
+    # frame on: filtering the rotations themselves would also pull the generated motion's own
+    # finger closing a frame early (onto a hand not yet at the grasp, into the object)
     first_changed = min(T - L, T - wrist_frames) if corrected else T - L
     span = slice(max(first_changed - 1, 0), T)
     columns = sorted(changed)
-    local[span, columns] = filter_rows(local[span, columns], 3, rotation=True)
+    change = local[span, columns] @ np.swapaxes(generated[span, columns], -1, -2)
+    local[span, columns] = filter_rows(change, 3, rotation=True) @ generated[span, columns]
     new_X = motion.X.clone()
     six_d = torch.from_numpy(rotations.matrix_to_rotation_6d(local[:, columns])).float()
     for k, joint in enumerate(columns):
