@@ -164,3 +164,21 @@ def test_the_hinge_side_picks_the_mirror_solution_in_the_plane():
     assert np.linalg.norm(knees[0] - knees[1]) > 0.05
     with pytest.raises(ValueError, match="needs hinge_axis"):
         solve_limb(local, (1, 2, 3), target, world=local, joints=joints, parents=parents, hinge_side=target)
+
+
+def test_the_slower_foot_rule_finds_plants_of_sliding_feet(anny_body, walks):
+    """On feet that slide faster than the speed rule allows (the network's motions), the
+    slower-foot rule still finds a plant in most frames; on the clean walk it agrees with the
+    data as well as the speed rule does."""
+    clean, sliding = walks[1]
+    fast = sliding.replace(joints=sliding.joints.clone())
+    # every frame's feet pushed along +x at 30 cm/s: no foot is ever slower than 0.2 m/s
+    drift = torch.arange(len(fast), dtype=torch.float32)[:, None] * 0.3 / FPS
+    joints = fast.joints.clone()
+    joints[:, :, 0] += drift
+    fast = fast.replace(joints=joints)
+    assert post.label_foot_contacts(fast).sum() == 0
+    labels = post.label_foot_contacts(fast, slower_foot=True)
+    assert (labels.max(1).values > 0).float().mean() > 0.6
+    truth = clean.contacts > 0.5
+    assert (post.label_foot_contacts(clean, slower_foot=True).bool() == truth).float().mean() > 0.85
