@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from pykin_grasp.body.pose import Pose
+from pykin_grasp.grasp.losses import finger_vertex_groups
 from pykin_grasp.grasp.posing import FixedShapePosing
 from pykin_grasp.rotations import axis_angle_to_matrix
 
@@ -170,7 +171,7 @@ def build_rig(body_model, shape: torch.Tensor) -> GraspRig:
     # the thumb closes towards the space in front of the palm, where the object is
     thumb_goal = centre0 + 0.04 * palm_normal
     hinge_axes = _curl_axes(posing, standing, hinge_joints, slots, body_count, chains, palm_normal, thumb_goal)
-    finger_of_vertex = _finger_of_vertex(hand_vertices, joints, chains, wrist)
+    finger_of_vertex = finger_vertex_groups(hand_vertices, joints, [chains[name] for name in FINGERS], wrist)
 
     hand_set = set(hand_joints) | {j for chain in chains.values() for j in chain}
     body_joint_ids = [j for j in range(joints.shape[0]) if j not in hand_set]
@@ -221,25 +222,6 @@ def build_rig(body_model, shape: torch.Tensor) -> GraspRig:
         posing=posing,
         spine_joints=[j for j in arm_path if j not in (parents[shoulder], shoulder, elbow, wrist)],
     )
-
-
-def _finger_of_vertex(hand_vertices, joints, chains, wrist) -> torch.Tensor:
-    """(Vh,) per hand vertex the finger whose bones (base onwards) are nearest, -1 if the palm's
-    bones (wrist to the finger bases) are nearer."""
-    segments, owners = [], []
-    for number, name in enumerate(FINGERS):
-        chain = chains[name]
-        segments.append((joints[wrist], joints[chain[0]]))
-        owners.append(-1)
-        for start, end in zip(chain[:-1], chain[1:]):
-            segments.append((joints[start], joints[end]))
-            owners.append(number)
-    starts = torch.stack([a for a, _ in segments])
-    ends = torch.stack([b for _, b in segments])
-    along = ends - starts
-    t = (((hand_vertices[:, None] - starts) * along).sum(-1) / (along * along).sum(-1).clamp(min=1e-12)).clamp(0, 1)
-    distance = (hand_vertices[:, None] - (starts + t[..., None] * along)).norm(dim=-1)
-    return torch.tensor(owners)[distance.argmin(1)]
 
 
 def _curl_axes(posing, standing, hinge_joints, slots, body_count, chains, palm_normal, thumb_goal) -> torch.Tensor:
