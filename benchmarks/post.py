@@ -17,6 +17,7 @@ import argparse
 import os
 import platform
 import statistics
+import time
 
 import numpy as np
 import torch
@@ -50,7 +51,7 @@ def main() -> None:
     bm = body.load("anny")
     dataset = GraspMotionDataset(args.data, "test")
     count = min(args.sequences, len(dataset))
-    rows = {"p1": [], "p2": [], "p3": [], "p3-torch": []}
+    rows = {"p1": [], "p2": [], "p3": [], "p3 cpu": [], "p3-torch": []}
     frames = []
     for index in range(count):
         reference = item_motion(dataset[index])
@@ -60,10 +61,12 @@ def main() -> None:
         frames.append(motion.length)
         filtered, report = post.mean_filter_with_report(motion, body=context.shaped_body)
         rows["p1"].append(report.seconds * per_60)
-        labelled = filtered.replace(contacts=post.label_foot_contacts(filtered))
+        labelled = filtered.replace(contacts=post.label_foot_contacts(filtered, slower_foot=True))  # as the chains label
         planted, report = post.fix_foot_skating_with_report(labelled)
         rows["p2"].append(report.seconds * per_60)
+        cpu = time.process_time()
         _, report = post.refine_hand_with_report(planted, context.grasp_object, body=context.shaped_body)
+        rows["p3 cpu"].append((time.process_time() - cpu) * per_60)
         rows["p3"].append(report.seconds * per_60)
         if index < args.peer_sequences:
             _, peer = post.refine_hand_with_report(planted, context.grasp_object, body=context.shaped_body, backend="torch")
@@ -71,7 +74,7 @@ def main() -> None:
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__} (1 thread); load {os.getloadavg()[0]:.1f}")
     print(f"{count} interp motions of the test split, {min(frames)}-{max(frames)} frames; times per 60-frame sequence (median)")
     print(f"{'stage':<10} {'median ms':>10} {'max ms':>10}")
-    for stage in ("p1", "p2", "p3"):
+    for stage in ("p1", "p2", "p3", "p3 cpu"):  # "p3 cpu": its process time (steadier on a shared machine)
         values = np.array(rows[stage]) * 1e3
         print(f"{stage:<10} {statistics.median(values):>10.1f} {values.max():>10.1f}")
     if rows["p3-torch"]:
