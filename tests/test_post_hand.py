@@ -12,7 +12,7 @@ import pytest
 import torch
 import trimesh
 
-from pykin_grasp import post, rotations
+from pykin_grasp import post
 from pykin_grasp.body import Pose
 from pykin_grasp.data import procedural
 from pykin_grasp.motion import BodyRef, Motion, ObjectRef

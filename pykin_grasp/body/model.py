@@ -727,7 +727,6 @@ class ShapedBody:
             levels.append(
                 (torch.tensor(parent_sources), torch.tensor([slot_position[bone_slots[b]] for b in bones]), torch.tensor(bones))
             )
-        order = list(source_of)  # fixed parents, then the changing bones level by level
         changing = {bone: source_of[bone] for bone in changed_depth}
         anchors = model.output_anchors.tolist()
         joint_count = model.joint_bone_count
