@@ -12,7 +12,8 @@
    finger's distance to the object at the last frame, eq. 12), E3 (fingers at least 1.2 cm apart,
    eq. 13) and E4 (hand joints no slower than generated, eq. 14), weighted α1..α5 = 1, 1, 50,
    100, 10. The terms are ``grasp.losses``; distances and signs come from the compiled core.
-3. A mean filter of size 3 over the joints that changed (ends kept).
+3. A mean filter of size 3 over the changes of the joints that changed (ends kept): the
+   changes, so that the generated motion's own finger timing is kept.
 
 ``backend="torch"`` runs the same refinement "as in the paper": brute-force chamfer terms with
 ``torch.cdist`` against the object's 4096 points, signs from the nearest point's normal (the
@@ -218,6 +219,7 @@ def refine_hand_with_report(
 
     # 1. the wrist path into the cone (eq. 10), the arm following by two-bone IK
     local = local_rotations(motion.X)
+    generated = local.copy()
     joints = motion.joints.double().numpy()
     shoulder, elbow, wrist = ARM_CHAIN
     target_wrist = joints_of(shaped, motion.target_X[None])[0, wrist].double().numpy()
@@ -252,8 +254,10 @@ def refine_hand_with_report(
     base = torch.as_tensor(local[window], dtype=dtype)
     transl = motion.X[window, :3].to(dtype)
     slots = torch.tensor(REFINED_JOINTS)
+    # only the refined fingers' subtree is re-posed at each step (the rest of the body is fixed)
+    frozen = shaped.freeze(transl, base, REFINED_JOINTS) if not model.has_pose_correctives else None
     with torch.no_grad():
-        start = shaped.forward_matrices(transl, base)
+        start = frozen.base if frozen is not None else shaped.forward_matrices(transl, base)
     finger_ids = losses.finger_vertex_groups(start.hand_vertices[-1].float(), start.joints[-1].float(), FINGER_CHAINS, wrist)
     contact_ids = [torch.nonzero(finger_ids == g).flatten() for g in range(CONTACT_FINGERS)]
     before_window = torch.as_tensor(joints[T - L - 1, list(HAND_JOINTS)], dtype=torch.float32)
@@ -266,15 +270,21 @@ def refine_hand_with_report(
     def turns() -> torch.Tensor:
         return torch.einsum("lk,kjd->ljd", basis, controls)
     torch_faces = model.hand_faces
+    pads = torch.zeros(L, start.hand_vertices.shape[1], dtype=torch.bool)
+    pads[-1, torch.cat(contact_ids)] = True  # eq. 12 pulls these from afar: always measured
+    queries = losses.HandObjectQueries(obj, torch_faces, settings.tolerance_m, always=pads)
 
     def energies() -> dict[str, torch.Tensor]:
-        rotations_now = base.index_copy(1, slots, base[:, slots] @ _skew_exp(turns()))
-        out = shaped.forward_matrices(transl, rotations_now)
+        turned = base[:, slots] @ _skew_exp(turns())
+        if frozen is not None:
+            out = shaped.forward_frozen(frozen, turned)
+        else:  # a backend whose hand changes with every rotation (SMPL-X's pose correctives)
+            out = shaped.forward_matrices(transl, base.index_copy(1, slots, turned))
         hand = out.hand_vertices.float()
         began = time.perf_counter()
         if peer is None:
-            signed = obj.signed_distance(hand)
-            into_hand = losses.object_in_hand(hand, torch_faces, obj, settings.tolerance_m)
+            distances = queries(hand)
+            signed, into_hand = distances.signed, distances.object_in_hand
         else:
             signed = peer.signed_distance(hand)
             into_hand = peer.object_in_hand(hand, torch_faces, settings.tolerance_m)
@@ -302,11 +312,14 @@ def refine_hand_with_report(
     local[window, list(REFINED_JOINTS)] = refined.double().numpy()
     changed |= set(REFINED_JOINTS)
 
-    # 3. a mean filter of size 3 over the changed joints, from the first changed frame on
+    # 3. a mean filter of size 3 over the changes of the changed joints, from the first changed
+    # frame on: filtering the rotations themselves would also pull the generated motion's own
+    # finger closing a frame early (onto a hand not yet at the grasp, into the object)
     first_changed = min(T - L, T - wrist_frames) if corrected else T - L
     span = slice(max(first_changed - 1, 0), T)
     columns = sorted(changed)
-    local[span, columns] = filter_rows(local[span, columns], 3, rotation=True)
+    change = local[span, columns] @ np.swapaxes(generated[span, columns], -1, -2)
+    local[span, columns] = filter_rows(change, 3, rotation=True) @ generated[span, columns]
     new_X = motion.X.clone()
     six_d = torch.from_numpy(rotations.matrix_to_rotation_6d(local[:, columns])).float()
     for k, joint in enumerate(columns):
