@@ -154,3 +154,19 @@ def test_bad_input_gets_a_clear_error(anny_body, grasp):
         post.refine_hand(motion, obj, body=anny_body, backend="cuda")
     with pytest.raises(TypeError, match="GraspObject"):
         post.refine_hand(motion, obj.mesh, body=anny_body)
+
+
+@pytest.mark.parametrize("cone", [0.05, 0.3])
+def test_the_wrist_turn_never_takes_the_hand_deeper_into_the_object(anny_body, grasp, cone):
+    """Eq. 10 straightens the wrist path towards OA; a straightened path may cut through an object
+    the generated path went around. Forced hard (a narrow cone), p3's motion must still be no
+    deeper in the object over its last frames than the motion it was given (exact volumes)."""
+    motion, obj = grasp
+    settings = post.HandRefinementSettings(cone=cone, steps=0)
+    refined, report = post.refine_hand_with_report(motion, obj, settings, body=anny_body)
+    before, after = exact_volumes_cm3(anny_body, motion, obj), exact_volumes_cm3(anny_body, refined, obj)
+    assert report.wrist_corrected or report.wrist_refused
+    for value, own in zip(after, before):
+        assert value <= own + 0.1, (before, after, report.wrist_depth_mm)
+    if report.wrist_corrected:
+        assert report.wrist_depth_mm[1] <= report.wrist_depth_mm[0] + 1000 * settings.tolerance_m

@@ -87,6 +87,10 @@ class HandRefinementReport:
     wrist_frames: frames whose wrist was within reach of the target wrist.
     cone_angle_rad: the largest angle AOB of that wrist path before the correction.
     wrist_corrected: whether the path was turned into the cone (angle > π/4).
+    wrist_refused: the turn was computed but not kept: it put the hand deeper into the object
+        than the generated frames were (eq. 10 straightens the path towards OA, which can cut
+        through an object the generated path curved around).
+    wrist_depth_mm: (generated, turned) deepest hand vertex inside the object over those frames, mm.
     energies_before / energies_after: E1..E4 (weighted) at the first and the last step.
     steps: gradient steps taken. seconds: wall time of the stage.
     geometry_seconds: of which in the distance / sign queries.
@@ -95,6 +99,8 @@ class HandRefinementReport:
     wrist_frames: int
     cone_angle_rad: float
     wrist_corrected: bool
+    wrist_refused: bool = False
+    wrist_depth_mm: tuple[float, float] = (0.0, 0.0)
     energies_before: dict[str, float] = field(default_factory=dict)
     energies_after: dict[str, float] = field(default_factory=dict)
     steps: int = 0
@@ -127,6 +133,14 @@ def cone_wrist_path(wrists: np.ndarray, target: np.ndarray, cone: float = math.p
     new_angles = angles / largest * cone
     turned = length[:, None] * (np.cos(new_angles)[:, None] * first + np.sin(new_angles)[:, None] * side)
     return np.where(length[:, None] > 1e-9, target + turned, wrists), largest
+
+
+def _hand_depth_mm(shaped, transl: torch.Tensor, local: np.ndarray, obj) -> float:
+    """The deepest right-hand vertex inside the object over frames (local rotations (N, R, 3, 3)), mm."""
+    dtype = shaped.model.dtype
+    with torch.no_grad():
+        hand = shaped.forward_matrices(transl.to(dtype), torch.as_tensor(local, dtype=dtype)).hand_vertices.float()
+        return float(1000.0 * (-obj.signed_distance(hand)).clamp(min=0.0).max())
 
 
 def _window_basis(frames: int, controls: int) -> torch.Tensor:
@@ -225,7 +239,7 @@ def refine_hand_with_report(
     target_wrist = joints_of(shaped, motion.target_X[None])[0, wrist].double().numpy()
     near = np.linalg.norm(joints[:, wrist] - target_wrist, axis=-1) < settings.reach_m
     changed = set()
-    wrist_frames, cone_angle, corrected = 0, 0.0, False
+    wrist_frames, cone_angle, corrected, refused, depths = 0, 0.0, False, False, (0.0, 0.0)
     if near[-1]:
         first = T - int(np.argmin(near[::-1])) if not near.all() else 0
         frames = np.arange(first, T)
@@ -243,10 +257,15 @@ def refine_hand_with_report(
             solution = solve_limb(
                 local[frames], ARM_CHAIN, path, pole, world=world, joints=joints[frames], parents=PARENTS, end_rotation="world"
             )
-            local[frames] = solution.local
-            joints[frames] = solution.moved_joints(joints[frames], PARENTS)
-            changed |= set(ARM_CHAIN)
-            corrected = True
+            transl = motion.X[frames, :3]
+            depths = (_hand_depth_mm(shaped, transl, local[frames], obj), _hand_depth_mm(shaped, transl, solution.local, obj))
+            if depths[1] > depths[0] + 1000 * settings.tolerance_m:
+                refused = True
+            else:
+                local[frames] = solution.local
+                joints[frames] = solution.moved_joints(joints[frames], PARENTS)
+                changed |= set(ARM_CHAIN)
+                corrected = True
 
     # 2. gradient descent on the fingers over the last L frames
     window = slice(T - L, T)
@@ -312,14 +331,18 @@ def refine_hand_with_report(
     local[window, list(REFINED_JOINTS)] = refined.double().numpy()
     changed |= set(REFINED_JOINTS)
 
-    # 3. a mean filter of size 3 over the changes of the changed joints, from the first changed
-    # frame on: filtering the rotations themselves would also pull the generated motion's own
-    # finger closing a frame early (onto a hand not yet at the grasp, into the object)
-    first_changed = min(T - L, T - wrist_frames) if corrected else T - L
-    span = slice(max(first_changed - 1, 0), T)
+    # 3. a mean filter of size 3 over the fingers' changes, from the window's first frame on:
+    # filtering the rotations themselves would also pull the generated motion's own finger
+    # closing a frame early (onto a hand not yet at the grasp, into the object). The arm is left
+    # as the IK put it: its path is eq. 10's smooth turn of the generated one, and filtering the
+    # three arm rotations apart moved the wrist off that path into the object (0 -> 11 mm deep
+    # on a bottle grasp of the demo's data).
+    span = slice(T - L - 1, T)
+    fingers = sorted(REFINED_JOINTS)
+    change = local[span, fingers] @ np.swapaxes(generated[span, fingers], -1, -2)
+    local[span, fingers] = filter_rows(change, 3, rotation=True) @ generated[span, fingers]
     columns = sorted(changed)
-    change = local[span, columns] @ np.swapaxes(generated[span, columns], -1, -2)
-    local[span, columns] = filter_rows(change, 3, rotation=True) @ generated[span, columns]
+    span = slice(min(T - L - 1, T - wrist_frames) if corrected else T - L - 1, T)
     new_X = motion.X.clone()
     six_d = torch.from_numpy(rotations.matrix_to_rotation_6d(local[:, columns])).float()
     for k, joint in enumerate(columns):
@@ -330,6 +353,8 @@ def refine_hand_with_report(
         wrist_frames=wrist_frames,
         cone_angle_rad=cone_angle,
         wrist_corrected=corrected,
+        wrist_refused=refused,
+        wrist_depth_mm=depths,
         energies_before=first_terms or {},
         energies_after=last_terms,
         steps=settings.steps,
