@@ -184,7 +184,9 @@ class TableCollider:
         close = vertex_ids[local < self.edge_length.max()]
         counts = self._face_start[close + 1] - self._face_start[close]
         corners = np.repeat(self._face_start[close] - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
-        face_ids = np.unique(self._vertex_faces[corners])
+        around = np.zeros(len(self.faces), dtype=bool)
+        around[self._vertex_faces[corners]] = True
+        face_ids = np.flatnonzero(around)
         face_slots = slot[self.faces[face_ids]]
         posed = (face_slots >= 0).all(axis=1)
         face_ids, faces = face_ids[posed], face_slots[posed]
