@@ -94,6 +94,11 @@ class TableCollider:
         edges = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=-1).max(axis=1)
         # Skinning stretches a triangle a little; 1.5x its rest edge bounds it in practice.
         self.edge_length = 1.5 * edges + 1e-4  # (F,)
+        # The joints' reach, vertex by vertex: a vertex can only be in (or, for fcl's triangles,
+        # within an edge of) the box if its joint is within its own rest distance + the margin
+        # (+ the longest edge) of it. Posing only those pairs skips a near joint's far side.
+        # (Never beyond the joint's own reach, which picks the frames.)
+        self.vertex_reach = np.minimum(distance + REACH_MARGIN_M + float(self.edge_length.max()), self.joint_reach[nearest])  # (V,)
         # The skinning weights as compressed rows for the compiled gather (Anny: 2.5 per vertex).
         self._compiled = not model.has_pose_correctives
         weights = model.vertex_bone_weights.double().cpu().numpy()
@@ -144,7 +149,7 @@ class TableCollider:
             with torch.no_grad():
                 transforms = self.shaped_body.bone_transforms(pose[torch.as_tensor(candidates)])
             transforms = np.ascontiguousarray(transforms.double().cpu().numpy())  # (C, N, 3, 4)
-            frame_of, vertex_of = np.nonzero(near_joints[candidates][:, self.nearest_joint])
+            frame_of, vertex_of = np.nonzero(joint_distance[candidates][:, self.nearest_joint] < self.vertex_reach[None])
             to_local = np.c_[rotation.T, -rotation.T @ centre]
             posed, local = _core.skinned_box_distances(
                 self._rest, self._weight_start, self._weight_bone, self._weight, transforms,
