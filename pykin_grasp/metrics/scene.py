@@ -149,11 +149,13 @@ class TableCollider:
             with torch.no_grad():
                 transforms = self.shaped_body.bone_transforms(pose[torch.as_tensor(candidates)])
             transforms = np.ascontiguousarray(transforms.double().cpu().numpy())  # (C, N, 3, 4)
-            frame_of, vertex_of = np.nonzero(joint_distance[candidates][:, self.nearest_joint] < self.vertex_reach[None])
+            # (flat indices, then divmod: contiguous int64, and cheaper than a 2-D nonzero)
+            flat = np.flatnonzero(joint_distance[candidates][:, self.nearest_joint] < self.vertex_reach[None])
+            frame_of, vertex_of = np.divmod(flat, len(self.nearest_joint))
             to_local = np.c_[rotation.T, -rotation.T @ centre]
             posed, local = _core.skinned_box_distances(
                 self._rest, self._weight_start, self._weight_bone, self._weight, transforms,
-                frame_of.astype(np.int64), vertex_of.astype(np.int64), to_local, np.asarray(half, dtype=np.float64),
+                frame_of, vertex_of, to_local, np.asarray(half, dtype=np.float64),
             )
             bounds = np.searchsorted(frame_of, np.arange(len(candidates) + 1))
             for position in np.flatnonzero(np.diff(bounds)):
