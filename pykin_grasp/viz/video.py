@@ -49,8 +49,25 @@ def _check_size(size) -> tuple[int, int]:
     return int(size[0]), int(size[1])
 
 
+def side_view_yaw(motion) -> float:
+    """The camera azimuth (radians) that looks at a grasp from the character's right side, a
+    little from in front: across its walk from the start to the object, with the right hand (the
+    grasping one) and the table top in view. -1.1 (the viewer's opening view) without an object."""
+    if motion.object is None:
+        return -1.1
+    start = motion.joints[0, 0, :2].double().numpy()
+    walk = np.asarray(motion.object.pose, dtype=np.float64)[:2, 3] - start
+    if np.linalg.norm(walk) < 1e-6:
+        return -1.1
+    walk /= np.linalg.norm(walk)
+    right = np.array([walk[1], -walk[0]])  # the character faces the object: its right hand side
+    eye = right + 0.35 * walk
+    return float(np.arctan2(eye[1], eye[0]))
+
+
 def write_video(motion, path: str | os.PathLike, body_model=None, fps: float | None = None, size=(640, 480)) -> Path:
-    """Render ``motion`` (a ``motion.Motion``) to a video from the HTML viewer's opening view.
+    """Render ``motion`` (a ``motion.Motion``) to a video, seen from the character's right side
+    (:func:`side_view_yaw`).
 
     Every frame shows the body mesh, the object, the table and the ground. The file is an H.264
     MP4 when an ffmpeg encoder is found (imageio-ffmpeg ships one); otherwise, or when ``path``
@@ -75,7 +92,7 @@ def write_video(motion, path: str | os.PathLike, body_model=None, fps: float | N
     fps = motion.fps if fps is None else fps
     if not (isinstance(fps, (int, float)) and np.isfinite(fps) and fps > 0):
         raise ValueError(f"fps must be a positive number, got {fps!r}")
-    renderer = MotionRenderer(motion_meshes(motion, body_model), (width, height))
+    renderer = MotionRenderer(motion_meshes(motion, body_model), (width, height), yaw=side_view_yaw(motion))
     frames = (renderer.frame(t) for t in range(renderer.meshes.length))
     ffmpeg = ffmpeg_path() if path.suffix.lower() == ".mp4" else None
     if ffmpeg is not None:
@@ -111,7 +128,8 @@ def write_video(motion, path: str | os.PathLike, body_model=None, fps: float | N
 
 def draw_strip(motion, path: str | os.PathLike, body_model=None, frames: int = 6) -> Path:
     """Write a PNG of the body mesh at ``frames`` instants from the first frame to the last,
-    side by side, each panel from the viewer's opening view and labelled with its time.
+    side by side, each panel seen from the character's right side (:func:`side_view_yaw`) and
+    labelled with its time.
 
     Args:
         motion: a ``motion.Motion``.
@@ -124,7 +142,7 @@ def draw_strip(motion, path: str | os.PathLike, body_model=None, frames: int = 6
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
         raise ValueError(f"frames must be an int >= 1, got {frames!r}")
     Image, ImageDraw = _pillow()
-    renderer = MotionRenderer(motion_meshes(motion, body_model), (_PANEL, _PANEL))
+    renderer = MotionRenderer(motion_meshes(motion, body_model), (_PANEL, _PANEL), yaw=side_view_yaw(motion))
     T = renderer.meshes.length
     instants = np.unique(np.linspace(0, T - 1, int(frames)).round().astype(int))
     strip = Image.fromarray(np.concatenate([renderer.frame(int(t)) for t in instants], axis=1))
