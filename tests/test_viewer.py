@@ -18,6 +18,7 @@ from pykin_grasp.body import Pose
 from pykin_grasp.motion import BodyRef, MethodContext, ObjectRef, get_method
 from pykin_grasp.viz import draw_strip, motion_meshes, write_video, write_viewer
 from pykin_grasp.viz import video as video_module
+from pykin_grasp.viz.video import side_view_yaw
 from pykin_grasp.viz.meshes import as_named_motions
 from pykin_grasp.viz.render import Camera, Canvas, MotionRenderer
 from pykin_grasp.viz.viewer import quantise_frames
@@ -330,7 +331,7 @@ def test_video_is_an_mp4_ffmpeg_reads_back(anny_body, motions, tmp_path):
     assert frames.reshape(len(frames), -1).std(1).min() > 10
     assert np.abs(frames[0] - frames[-1]).mean() > 1.0
     # The encoded frames are the renderer's to within the codec's loss.
-    rendered = MotionRenderer(motion_meshes(motion, anny_body), (320, 240)).frame(10).astype(np.float64)
+    rendered = MotionRenderer(motion_meshes(motion, anny_body), (320, 240), yaw=side_view_yaw(motion)).frame(10).astype(np.float64)
     assert np.abs(frames[10] - rendered).mean() < 4.0
 
 
