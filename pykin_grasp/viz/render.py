@@ -246,7 +246,7 @@ def rasterise(vertices, faces, colors, camera: Camera, background=BACKGROUND, li
 
 
 class MotionRenderer:
-    """Renders the frames of one motion's scene from one fixed camera (the viewer's opening view).
+    """Renders the frames of one motion's scene from one fixed camera (azimuth ``yaw``, elevation ``pitch``).
 
     The static parts (ground, table, object) are drawn once; each frame draws the posed body over them.
     """
