@@ -151,3 +151,32 @@ def test_the_compiled_and_the_dense_paths_agree(approach):
     np.testing.assert_array_equal(a.in_collision, b.in_collision)
     np.testing.assert_allclose(a.depth_m, b.depth_m, atol=1e-6)  # float32 body model against float64 skinning
     assert a.frames_posed == b.frames_posed
+
+
+def test_a_box_edge_through_a_triangle_with_no_vertex_inside_is_caught(approach):
+    """fcl's part: a body triangle (posed by hand here) straddling the table's top edge, all three
+    corners outside the box, is in collision; moved 1 cm clear of the edge it is not."""
+    import fcl
+
+    from pykin_grasp.metrics.scene import _box_signed_distance
+
+    bm, shape, X, table = approach
+    collider = TableCollider(bm.with_shape(shape))
+    face = int(np.argmax(collider.edge_length))  # the longest triangle: room around the edge
+    ids = collider.faces[face].astype(np.int64)
+    transform = table.transform()
+    rotation, centre, half = transform[:3, :3], transform[:3, 3], table.half_extents()
+    size = 0.3 * float(collider.edge_length[face])
+    # In the box's frame: the top front edge runs along x at (y, z) = (-hy, hz); the triangle's
+    # corners sit in front of the front face and above the top face, the edge pokes through it.
+    corners = np.array([[-size, -half[1] - size, half[2] - size],
+                        [size, -half[1] - size, half[2] - size],
+                        [0.0, -half[1] + 2 * size, half[2] + 0.5 * size]])  # fmt: skip
+    for shift, expected in ((0.0, True), (0.01 + size, False)):
+        local_corners = corners + [0.0, -shift, shift]
+        vertices = local_corners @ rotation.T + centre
+        local = _box_signed_distance(local_corners, half)
+        assert (local > 0).all()  # no corner inside
+        box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
+        depth = collider._fcl_depth(ids, vertices, local, box, (rotation, centre, half))
+        assert (depth is not None) == expected, (shift, depth)

@@ -141,7 +141,7 @@ class TableCollider:
             elif -deepest < longest:
                 # No vertex inside: only a box edge through a triangle can still collide, and only
                 # a triangle with a vertex within its longest edge of the box. fcl decides those.
-                frame_depth = self._fcl_depth(vertex_ids, vertices, local, box)
+                frame_depth = self._fcl_depth(vertex_ids, vertices, local, box, (rotation, centre, half))
                 if frame_depth is not None:
                     in_collision[frame], depth[frame] = True, frame_depth
 
@@ -179,10 +179,10 @@ class TableCollider:
             frames_posed=int(len(candidates)),
         )
 
-    def _fcl_depth(self, vertex_ids: np.ndarray, vertices: np.ndarray, local: np.ndarray, box) -> float | None:
+    def _fcl_depth(self, vertex_ids: np.ndarray, vertices: np.ndarray, local: np.ndarray, box, frame) -> float | None:
         """fcl's verdict on one frame whose posed vertices (``vertex_ids``, positions, signed box
         distances) all lie outside the box: the contact depth (m) where a box edge crosses a
-        triangle near it, else None."""
+        triangle near it, else None. ``frame``: the box's (rotation, centre, half extents)."""
         fcl = self._fcl
         slot = np.full(len(self.nearest_joint), -1)
         slot[vertex_ids] = np.arange(len(vertex_ids))
@@ -198,6 +198,11 @@ class TableCollider:
         posed = (face_slots >= 0).all(axis=1)
         face_ids, faces = face_ids[posed], face_slots[posed]
         near = faces[local[faces].min(axis=1) < self.edge_length[face_ids]]
+        # A triangle can only meet the box where its bounding box in the box's frame does (a
+        # triangle lying flat in front of a face, the common case, does not): fcl judges the rest.
+        rotation, centre, half = frame
+        corners_local = (vertices[near] - centre) @ rotation  # (n, 3, 3)
+        near = near[((corners_local.min(axis=1) <= half) & (corners_local.max(axis=1) >= -half)).all(axis=-1)]
         if not len(near):
             return None
         used, compact = np.unique(near, return_inverse=True)
