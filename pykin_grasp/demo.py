@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,7 +62,7 @@ class DemoResult:
 
 def write_two_part_mug(path: Path) -> Path:
     """A mug as meshes often come: a cup and a handle as two separate closed parts that overlap
-    (a cylinder, and a torus pushed into its wall), in one OBJ file, in millimetres-free metres."""
+    (a cylinder, and a torus pushed into its wall), in one OBJ file, in metres."""
     import numpy as np
     import trimesh
 
@@ -107,7 +108,7 @@ def run_demo(
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    stages = tqdm(total=4, desc="demo", disable=not progress, leave=False)
+    stages = tqdm(total=3, desc="demo", disable=not progress, leave=False)
     stages.set_postfix_str("dataset")
     dataset_dir = out / "dataset"
     settings = ProceduralSettings(objects=DEMO_OBJECTS, starts_per_target=starts_per_target)
@@ -142,7 +143,7 @@ def run_demo(
 
 def _generate_grasps(result: DemoResult, out: Path, grasps, body_model, seed: int, progress: bool) -> None:
     """The pipeline as a user calls it, then everything a user takes away from it."""
-    from pykin_grasp import export, viz
+    from pykin_grasp.objects import MeshRepairWarning
     from pykin_grasp.pipeline import GraspRequest, Placement, generate_many
 
     requests = []
@@ -152,6 +153,16 @@ def _generate_grasps(result: DemoResult, out: Path, grasps, body_model, seed: in
             name = str(result.mesh_file)
         requests.append(GraspRequest(name, Placement(distance, direction, height, yaw), seed=seed))
     motions = generate_many(requests, body=body_model, progress=progress)
+    with warnings.catch_warnings():
+        # The mesh file's repair was reported when generate loaded it; the writers below load
+        # the object again from its ObjectRef and would repeat it.
+        warnings.simplefilter("ignore", MeshRepairWarning)
+        _write_grasps(result, out, grasps, motions, body_model)
+
+
+def _write_grasps(result: DemoResult, out: Path, grasps, motions, body_model) -> None:
+    from pykin_grasp import export, viz
+
     for (label, _, _), motion in zip(grasps, motions):
         folder = out / "grasps" / label
         written = {"motion": motion.save(folder / "motion.npz")}
