@@ -161,13 +161,15 @@ def _generate_grasps(result: DemoResult, out: Path, grasps, body_model, seed: in
 
 
 def _write_grasps(result: DemoResult, out: Path, grasps, motions, body_model) -> None:
-    from pykin_grasp import export, viz
+    from pykin_grasp import viz
+    from pykin_grasp.pipeline.command import EXPORTERS, save_motion
 
     for (label, _, _), motion in zip(grasps, motions):
+        # The files `pykin-grasp grasp --export npz,glb,bvh` writes, named as it names them.
         folder = out / "grasps" / label
-        written = {"motion": motion.save(folder / "motion.npz")}
-        written.update(export.export(motion, folder, formats=("glb", "bvh"), body_model=body_model))
-        written["npz"] = export.write_npz(motion, folder / f"motion_{motion.body.backend}.npz", body_model=body_model)
+        grasp_object = motion.object.load()
+        written = {"motion": save_motion(motion, folder, body_model, grasp_object)}
+        written.update({name: EXPORTERS[name](motion, folder, body_model, grasp_object) for name in ("npz", "glb", "bvh")})
         result.motions[label] = motion
         result.exports[label] = written
     result.viewer = viz.write_viewer(result.motions, out / "viewer", body_model=body_model, title="pykin-grasp demo")
