@@ -108,9 +108,10 @@ class TableCollider:
         self._weight_bone = bone.astype(np.int64)
         self._weight = np.ascontiguousarray(weights[vertex, bone])
         # The faces around each vertex (compressed rows), to find the triangles near the box.
-        corner_face = np.argsort(self.faces.reshape(-1), kind="stable") // 3
-        self._face_start = np.searchsorted(np.sort(self.faces.reshape(-1)), np.arange(len(weights) + 1))
-        self._vertex_faces = corner_face
+        corners = self.faces.reshape(-1)
+        by_vertex = np.argsort(corners, kind="stable")
+        self._face_start = np.searchsorted(corners[by_vertex], np.arange(len(weights) + 1))
+        self._vertex_faces = by_vertex // 3
 
     def collide(self, pose, joints: np.ndarray, table) -> TableCollision:
         """Collision of the posed body with ``table`` in every frame.
