@@ -304,7 +304,20 @@ mod tests {
             ],
             half: [0.5; 3],
         };
-        let (mut posed, mut distance) = (vec![[0.0; 3]; 1], vec![0.0; 1]);
+        let run = |weights: &SparseWeights, frame: i64, vertex: i64| {
+            let (mut posed, mut distance) = (vec![[0.0; 3]; 1], vec![0.0; 1]);
+            skinned_box_distances(
+                &rest,
+                weights,
+                &transforms,
+                1,
+                &[frame],
+                &[vertex],
+                &unit,
+                &mut posed,
+                &mut distance,
+            )
+        };
         let good = SparseWeights {
             start: &[0, 1],
             bones: &[0],
@@ -320,65 +333,10 @@ mod tests {
             bones: &[0],
             weights: &[f64::NAN],
         };
-        assert!(skinned_box_distances(
-            &rest,
-            &bad_bone,
-            &transforms,
-            1,
-            &[0],
-            &[0],
-            &unit,
-            &mut posed,
-            &mut distance
-        )
-        .is_err());
-        assert!(skinned_box_distances(
-            &rest,
-            &nan,
-            &transforms,
-            1,
-            &[0],
-            &[0],
-            &unit,
-            &mut posed,
-            &mut distance
-        )
-        .is_err());
-        assert!(skinned_box_distances(
-            &rest,
-            &good,
-            &transforms,
-            1,
-            &[1],
-            &[0],
-            &unit,
-            &mut posed,
-            &mut distance
-        )
-        .is_err());
-        assert!(skinned_box_distances(
-            &rest,
-            &good,
-            &transforms,
-            1,
-            &[0],
-            &[-1],
-            &unit,
-            &mut posed,
-            &mut distance
-        )
-        .is_err());
-        assert!(skinned_box_distances(
-            &rest,
-            &good,
-            &transforms,
-            1,
-            &[0],
-            &[0],
-            &unit,
-            &mut posed,
-            &mut distance
-        )
-        .is_ok());
+        assert!(run(&bad_bone, 0, 0).is_err());
+        assert!(run(&nan, 0, 0).is_err());
+        assert!(run(&good, 1, 0).is_err()); // no frame 1
+        assert!(run(&good, 0, -1).is_err());
+        assert!(run(&good, 0, 0).is_ok());
     }
 }
