@@ -182,3 +182,33 @@ def test_the_slower_foot_rule_finds_plants_of_sliding_feet(anny_body, walks):
     assert (labels.max(1).values > 0).float().mean() > 0.6
     truth = clean.contacts > 0.5
     assert (post.label_foot_contacts(clean, slower_foot=True).bool() == truth).float().mean() > 0.85
+
+
+@pytest.mark.parametrize("pair", [0, 1, 2])
+def test_slower_foot_labels_leave_no_step_with_both_feet_moving(anny_body, walks, pair):
+    """interp between a walk's two ends glides both feet the whole way (as the network's feet
+    slide); with the slower-foot labels every frame step has a foot planted at both of its
+    frames, and p2 then leaves the slower foot still: SKATING (per step the smaller of the two
+    foot speeds, mean) under 1 cm/s through the body model's own forward, from interp's ~10+."""
+    from pykin_grasp.motion import MethodContext, get_method
+
+    clean, _ = walks[pair]
+    context = MethodContext.of(anny_body, clean)
+    glide = get_method("interp")(clean.X[0], clean.X[-1], context, clean.length)
+    glide = post.mean_filter(glide, body=anny_body)
+
+    def skating(joints):
+        steps = np.linalg.norm(np.diff(joints[:, FEET], axis=0), axis=-1) * FPS * 100
+        return steps.min(axis=1).mean()
+
+    assert skating(forward_joints(anny_body, glide)) > 5.0
+    labels = post.label_foot_contacts(glide, slower_foot=True).numpy() > 0.5
+    assert (labels[1:] & labels[:-1]).any(axis=1).all()
+    fixed = post.fix_foot_skating(glide.replace(contacts=torch.from_numpy(labels.astype(np.float32))))
+    joints = forward_joints(anny_body, fixed)
+    np.testing.assert_allclose(joints, fixed.joints.double().numpy(), atol=1e-4)
+    assert skating(joints) < 1.0
+    # each plant's pin serves a foot that glided at most travel_m (0.2 m) in the input
+    for group in post.foot_contact_groups(labels, glide.joints[:, FEET].numpy()):
+        path = glide.joints[group.start : group.stop, FEET[group.foot], :2].numpy()
+        assert np.linalg.norm(path - path[0], axis=-1).max() <= 0.2 + 1e-6 or group.stop - group.start <= 4

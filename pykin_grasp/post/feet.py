@@ -340,6 +340,54 @@ def fix_foot_skating(motion: Motion, threshold: float = 0.5) -> Motion:
     return fix_foot_skating_with_report(motion, threshold)[0]
 
 
+def _plant_other_foot(labels: np.ndarray, feet: np.ndarray, travel_m: float, swing: int) -> None:
+    """In place: a plant whose foot has glided farther than ``travel_m`` (horizontally, from where
+    it began) is cut into two, the foot free for ``swing`` frames between (it steps to its new
+    pin there), and the other foot planted over the free frames and one frame each side, so that
+    the step is taken while the other foot stands."""
+    T = len(labels)
+    for foot in range(2):
+        other = 1 - foot
+        for start, stop in _runs(labels[:, foot]):
+            anchor = start
+            frame = start + 1
+            while frame < stop:
+                if np.linalg.norm(feet[frame, foot, :2] - feet[anchor, foot, :2]) > travel_m:
+                    free = slice(frame, min(frame + swing, stop))
+                    labels[free, foot] = False
+                    labels[max(frame - 1, 0) : min(free.stop + 1, T), other] = True
+                    anchor = free.stop
+                    frame = free.stop
+                frame += 1
+
+
+def _cover_steps(labels: np.ndarray, speed: np.ndarray) -> None:
+    """In place: every frame step t -> t+1 gets a foot planted at both of its frames (one plant
+    holds it still across the step), so that no step has both feet moving: where one plant ends
+    and the other foot's begins on the next frame, the ending plant is kept one frame longer
+    (or the beginning one starts a frame earlier) -- the foot whose extension does not join two
+    plants of the same foot and that is the slower over the step; where neither foot is planted
+    at either frame, the slower foot is planted at both."""
+    T = len(labels)
+    for t in range(T - 1):
+        if (labels[t] & labels[t + 1]).any():
+            continue
+        options = []
+        for foot in range(2):
+            if labels[t, foot] and not labels[t + 1, foot]:
+                joins = t + 2 < T and labels[t + 2, foot]
+                options.append((joins, speed[t + 1, foot], foot, t + 1))
+            elif labels[t + 1, foot] and not labels[t, foot]:
+                joins = t > 0 and labels[t - 1, foot]
+                options.append((joins, speed[t, foot], foot, t))
+        if options:
+            _, _, foot, frame = min(options)
+            labels[frame, foot] = True
+        else:
+            foot = int(np.argmin(speed[t] + speed[t + 1]))
+            labels[t : t + 2, foot] = True
+
+
 def label_foot_contacts(
     motion: Motion,
     height_m: float = 0.03,
@@ -347,6 +395,7 @@ def label_foot_contacts(
     smooth: int = 3,
     slower_foot: bool = False,
     travel_m: float | None = None,
+    swing: int = 4,
 ) -> torch.Tensor:
     """Foot contacts from the motion itself, as the data's labels mean them: a foot is planted
     where its joint is low and slow.
@@ -357,15 +406,20 @@ def label_foot_contacts(
         speed_m_s: ... and slow below this speed (central differences at ``motion.fps``).
         smooth: runs shorter than this many frames (contact or not) are merged into their
             neighbours, so that one noisy frame does not split a plant.
-        slower_foot: a low foot that is the slower of the two is planted even above
-            ``speed_m_s``: the rule for a motion whose feet both slide (a network's: on the
+        slower_foot: the rule for a motion whose feet both slide (a network's: on the
             procedural test split the model's feet move at 25 cm/s, so that the speed rule
-            alone finds almost no plant), where the planted foot of a gait is the slower one.
+            alone finds almost no plant): a low foot that is the slower of the two is planted
+            even above ``speed_m_s`` (the planted foot of a gait is the slower one), and every
+            frame step has a foot planted at both of its frames (where one plant ends and the
+            other foot's begins, one of them is held a frame longer), so that p2 leaves no step
+            with both feet moving.
         travel_m: a plant whose foot has moved farther than this (horizontally, from where the
-            plant began) ends there and a new one begins after one free frame: one pin cannot
-            serve a foot that glides (default: 0.3 m with ``slower_foot``, else no limit; on 32 test
-            sequences model+p1+p2 leaves SKATING 4.2 cm/s with 0.3 m, 3.7 with none, 13.8 with 5 cm:
-            each cut is a step of the foot onto a new pin).
+            plant began) ends there: one pin cannot serve a foot that glides. The foot is then
+            free for ``swing`` frames (it steps onto its next pin) while the other foot is
+            planted (with ``slower_foot``; without it, one free frame). Default: 0.2 m with
+            ``slower_foot``, else no limit (on 48 test sequences model+p1+p2 leaves SKATING 0.66
+            cm/s with 0.3 m, 0.54 with 0.2, 0.49 with 0.15; the jerk grows with the steps).
+        swing: frames of the step a cut plant takes, with ``slower_foot`` and ``travel_m``.
     Returns:
         (T, 2) float32 labels (left, right), 1 = planted.
     """
@@ -373,6 +427,8 @@ def label_foot_contacts(
         raise TypeError(f"label_foot_contacts takes a Motion, got {type(motion).__name__}")
     if not (height_m > 0 and speed_m_s > 0):
         raise ValueError(f"height_m and speed_m_s must be > 0, got {height_m}, {speed_m_s}")
+    if isinstance(swing, bool) or not isinstance(swing, int) or swing < 1:
+        raise ValueError(f"swing must be an int >= 1 (frames), got {swing!r}")
     feet = motion.joints[:, list(FEET)].double().numpy()
     velocity = np.gradient(feet, axis=0) * motion.fps
     speed = np.linalg.norm(velocity, axis=-1)
@@ -388,8 +444,12 @@ def label_foot_contacts(
                 if stop - start < smooth and start > 0 and stop < len(flags):
                     flags[start:stop] = not value
     if travel_m is None and slower_foot:
-        travel_m = 0.3
-    if travel_m is not None:
+        travel_m = 0.2
+    if slower_foot:
+        if travel_m is not None:
+            _plant_other_foot(labels, feet, travel_m, swing)
+        _cover_steps(labels, speed)
+    elif travel_m is not None:
         for foot in range(2):
             for start, stop in _runs(labels[:, foot]):
                 anchor = start
