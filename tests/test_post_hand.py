@@ -12,7 +12,7 @@ import pytest
 import torch
 import trimesh
 
-from pykin_grasp import post
+from pykin_grasp import post, rotations
 from pykin_grasp.body import Pose
 from pykin_grasp.data import procedural
 from pykin_grasp.motion import BodyRef, Motion, ObjectRef
@@ -170,3 +170,74 @@ def test_the_wrist_turn_never_takes_the_hand_deeper_into_the_object(anny_body, g
         assert value <= own + 0.1, (before, after, report.wrist_depth_mm)
     if report.wrist_corrected:
         assert report.wrist_depth_mm[1] <= report.wrist_depth_mm[0] + 1000 * settings.tolerance_m
+
+
+def per_frame_volumes_cm3(bm, motion, obj, frames, X=None):
+    """manifold3d volume of the posed hand inside the placed object at each of ``frames``."""
+    vertices, _ = hand_vertices(bm, motion, X)
+    placed = obj.mesh.copy()
+    placed.apply_transform(motion.object.pose)
+    solid = manifold3d.Manifold(manifold3d.Mesh(vert_properties=placed.vertices.astype(np.float32), tri_verts=placed.faces.astype(np.uint32)))
+    faces = bm.hand_faces.numpy().astype(np.uint32)
+    return np.array(
+        [(manifold3d.Manifold(manifold3d.Mesh(vert_properties=vertices[t].astype(np.float32), tri_verts=faces)) ^ solid).volume() * 1e6 for t in frames]
+    )
+
+
+@pytest.fixture(scope="module")
+def camera_grasp(anny_body):
+    """A procedural grasp of a solid object (the camera: a palm that sinks in stays in)."""
+    settings = procedural.ProceduralSettings(objects=("camera",), grasp=())
+    group = procedural.make_target_group(anny_body, 2, settings)
+    sequence = procedural.make_sequence(anny_body, group, 3, settings)
+    motion = Motion(
+        X=sequence["X"],
+        joints=sequence["joints"],
+        contacts=sequence["contacts"],
+        body=BodyRef("anny", sequence["shape"]),
+        object=ObjectRef(group.object_name, seed=group.object_seed, pose=sequence["object_pose"].astype(np.float64)),
+    )
+    return motion, motion.object.load()
+
+
+def test_a_palm_sunk_in_on_the_way_in_is_carried_out(anny_body, camera_grasp):
+    """The approach bent so that the palm goes 2 cm into a solid object a few frames before the
+    grasp (the whole body carried by the palm's offset to the surface and beyond, and back: the
+    procedural arm reaches out straight), the cone left out (it can mend some such paths
+    itself): no finger can mend that; p3 carries the hand out by the arm (its volume in the
+    object over those frames, measured by manifold3d, falls to a small part), keeps the last
+    frame, and without the clearance (``palm_margin_m=None``) the hand stays in."""
+    from pykin_grasp.post import hand
+
+    motion, obj = camera_grasp
+    T = motion.length
+    frames = np.arange(T - 12, T - 1)
+    placed = obj.mesh.copy()
+    placed.apply_transform(motion.object.pose)
+    vertices, joints = hand_vertices(anny_body, motion)
+    groups = post.hand.losses.finger_vertex_groups(
+        torch.from_numpy(vertices[-1]).float(), torch.from_numpy(joints[-1]).float(), hand.FINGER_CHAINS, hand.ARM_CHAIN[2]
+    ).numpy()
+    palm = vertices[frames][:, groups < 0].mean(axis=1)
+    nearest, _, _ = trimesh.proximity.closest_point(placed, palm)
+    offset = nearest - palm
+    offset += 0.02 * offset / np.linalg.norm(offset, axis=-1, keepdims=True)
+    bump = np.sin(np.pi * np.arange(1, len(frames) + 1) / (len(frames) + 1))
+    X = motion.X.clone()
+    X[frames, :3] += torch.from_numpy(bump[:, None] * offset).float()
+    sunk = motion.replace(X=X, joints=torch.from_numpy(hand_vertices(anny_body, motion, X)[1]).float())
+    window = np.arange(T - 10, T - 1)
+    before = per_frame_volumes_cm3(anny_body, sunk, obj, window)
+    assert before.max() > 5.0  # the hand really is in the object
+    no_cone = post.HandRefinementSettings(cone=np.pi)
+    without = post.refine_hand(sunk, obj, dataclasses.replace(no_cone, palm_margin_m=None), body=anny_body)
+    without = per_frame_volumes_cm3(anny_body, sunk, obj, window, without.X)
+    refined, report = post.refine_hand_with_report(sunk, obj, no_cone, body=anny_body)
+    after = per_frame_volumes_cm3(anny_body, sunk, obj, window, refined.X)
+    assert not report.wrist_corrected
+    assert report.palm_cleared and report.palm_depth_mm[1] < report.palm_depth_mm[0]
+    assert after.max() < 0.25 * before.max() and after.sum() < 0.25 * without.sum(), (before, without, after)
+    # the last frame (the target pose) keeps everything but the refined fingers
+    fingers = [c for joint in hand.REFINED_JOINTS for c in range(3 + 6 * joint, 9 + 6 * joint)]
+    kept = np.setdiff1d(np.arange(X.shape[1]), fingers)
+    torch.testing.assert_close(refined.X[-1, kept], sunk.X[-1, kept], rtol=0, atol=1e-6)

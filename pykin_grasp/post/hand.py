@@ -62,6 +62,14 @@ class HandRefinementSettings:
     learning_rate: Adam step on the finger rotations, radians.
     contact_vertices: per finger, how many of its vertices nearest the surface make its eq. 12
         term (``grasp.losses.finger_contact``: zero once they touch).
+    palm_margin_m: before the fingers are refined, wherever the palm (the hand's vertices nearer
+        the palm's bones than a finger's) is inside the object from where the wrist comes within
+        ``reach_m`` of the target (at least the last L frames; the last frame is kept), the wrist is moved out along the surface normals until the palm is this far out, the arm
+        following by two-bone IK (the hand keeping its orientation), eased in and out over
+        ``palm_ease_frames``, up to ``palm_rounds`` times (the normals are those of the last
+        round's hand); each kept only if it takes the hand less deep (the
+        deepest hand vertex per frame, mean over the frames). None: not done (the
+        paper moves only the fingers, which cannot lift a palm the approach sinks in).
     controls: the finger changes over the window are a smooth (raised-cosine) blend of this many
         control frames, the last at the last frame, from zero at the frame before the window:
         frame-by-frame changes would let Adam's steps make the fingers jitter (E4 only bounds
@@ -78,6 +86,9 @@ class HandRefinementSettings:
     learning_rate: float = 0.01
     contact_vertices: int = 4
     controls: int = 4
+    palm_margin_m: float | None = 0.002
+    palm_ease_frames: int = 3
+    palm_rounds: int = 3
 
 
 @dataclass(frozen=True)
@@ -91,6 +102,9 @@ class HandRefinementReport:
         than the generated frames were (eq. 10 straightens the path towards OA, which can cut
         through an object the generated path curved around).
     wrist_depth_mm: (generated, turned) deepest hand vertex inside the object over those frames, mm.
+    palm_cleared: the hand was carried out of the object on the way in (the palm passed through it
+        near the target) and that was kept (it took the hand less deep, on average over the frames).
+    palm_depth_mm: (before, after) per frame the deepest hand vertex inside, mean over those frames, mm.
     energies_before / energies_after: E1..E4 (weighted) at the first and the last step.
     steps: gradient steps taken. seconds: wall time of the stage.
     geometry_seconds: of which in the distance / sign queries.
@@ -101,6 +115,8 @@ class HandRefinementReport:
     wrist_corrected: bool
     wrist_refused: bool = False
     wrist_depth_mm: tuple[float, float] = (0.0, 0.0)
+    palm_cleared: bool = False
+    palm_depth_mm: tuple[float, float] = (0.0, 0.0)
     energies_before: dict[str, float] = field(default_factory=dict)
     energies_after: dict[str, float] = field(default_factory=dict)
     steps: int = 0
@@ -135,12 +151,74 @@ def cone_wrist_path(wrists: np.ndarray, target: np.ndarray, cone: float = math.p
     return np.where(length[:, None] > 1e-9, target + turned, wrists), largest
 
 
-def _hand_depth_mm(shaped, transl: torch.Tensor, local: np.ndarray, obj) -> float:
-    """The deepest right-hand vertex inside the object over frames (local rotations (N, R, 3, 3)), mm."""
+def _arm_to(local: np.ndarray, joints: np.ndarray, wrists: np.ndarray):
+    """The shoulder-elbow-wrist chain of frames (local (N, R, 3, 3), joints (N, J, 3)) solved by
+    two-bone IK onto ``wrists`` (N, 3), the hand keeping its world orientation."""
+    shoulder, elbow, wrist = ARM_CHAIN
+    world = world_rotations(local, PARENTS)
+    # keep the elbow's bend plane; a stretched arm has none and bends its elbow back and down,
+    # as the procedural data's arms do
+    forward = np.zeros((len(local), 3))
+    forward[:, :2] = rotations.heading_vector(rotations.yaw_of_matrix(local[:, 0]))
+    elbow_out = -forward - np.array([0.0, 0.0, 0.5])
+    elbow_out /= np.linalg.norm(elbow_out, axis=-1, keepdims=True)
+    pole = bend_poles(joints[:, shoulder], joints[:, elbow], joints[:, wrist], elbow_out, 0.3)
+    return solve_limb(local, ARM_CHAIN, wrists, pole, world=world, joints=joints, parents=PARENTS, end_rotation="world")
+
+
+def _palm_pushes(hand: torch.Tensor, palm: torch.Tensor, obj, margin: float, rounds: int = 16) -> np.ndarray:
+    """(N, 3) per frame a translation taking every palm vertex (``hand`` (N, Vh, 3), ``palm``
+    their indices) at least ``margin`` out of the object, linearised at the vertices: each
+    vertex v of signed distance s and outward normal n (the distance's gradient) asks n . d >=
+    margin - s; d is found by projecting onto the most violated of these half-spaces in turn
+    (zero where none is violated)."""
+    with torch.enable_grad():
+        points = hand[:, palm].detach().float().requires_grad_(True)
+        signed = obj.signed_distance(points, near=margin + 1e-9)  # farther out: no push asked
+        (normals,) = torch.autograd.grad(signed.sum(), points)
+    normals = torch.nn.functional.normalize(normals, dim=-1).double().numpy()
+    need = margin - signed.detach().double().numpy()
+    push = np.zeros((len(hand), 3))
+    rows = np.arange(len(hand))
+    for _ in range(rounds):
+        violation = need - np.einsum("npd,nd->np", normals, push)
+        worst = violation.argmax(axis=1)
+        amount = violation[rows, worst]
+        active = amount > 1e-6
+        if not active.any():
+            break
+        push[active] += amount[active, None] * normals[rows, worst][active]
+    return push
+
+
+def _spread_pushes(push: np.ndarray, reach: int) -> np.ndarray:
+    """(N, 3) pushes spread in time so that the hand eases out of and back onto its path: each
+    frame takes the largest of its neighbours' pushes within ``reach`` frames, scaled down
+    linearly with the distance (1 at the frame itself), then a mean filter of size 3."""
+    N = len(push)
+    size = np.linalg.norm(push, axis=-1)
+    offsets = np.arange(-reach, reach + 1)
+    frames = np.clip(np.arange(N)[:, None] + offsets, 0, N - 1)
+    weights = 1.0 - np.abs(offsets) / (reach + 1.0)
+    pick = np.argmax(size[frames] * weights, axis=1)
+    spread = push[frames[np.arange(N), pick]] * weights[pick][:, None]
+    smooth = spread.copy()
+    smooth[1:-1] = (spread[:-2] + spread[1:-1] + spread[2:]) / 3.0
+    return smooth
+
+
+def _frame_depths_mm(shaped, transl: torch.Tensor, local: np.ndarray, obj) -> np.ndarray:
+    """(N,) per frame (local rotations (N, R, 3, 3)) the deepest right-hand vertex inside the object, mm."""
     dtype = shaped.model.dtype
     with torch.no_grad():
         hand = shaped.forward_matrices(transl.to(dtype), torch.as_tensor(local, dtype=dtype)).hand_vertices.float()
-        return float(1000.0 * (-obj.signed_distance(hand)).clamp(min=0.0).max())
+        # only vertices inside the bounding box can be inside: the others skip the query
+        return (1000.0 * (-obj.signed_distance(hand, near=1e-9)).clamp(min=0.0)).amax(-1).double().numpy()
+
+
+def _hand_depth_mm(shaped, transl: torch.Tensor, local: np.ndarray, obj) -> float:
+    """The deepest right-hand vertex inside the object over frames (local rotations (N, R, 3, 3)), mm."""
+    return float(_frame_depths_mm(shaped, transl, local, obj).max())
 
 
 def _window_basis(frames: int, controls: int) -> torch.Tensor:
@@ -246,17 +324,7 @@ def refine_hand_with_report(
         wrist_frames = len(frames)
         path, cone_angle = cone_wrist_path(joints[frames, wrist], target_wrist, settings.cone)
         if cone_angle > settings.cone:
-            world = world_rotations(local[frames], PARENTS)
-            # keep the elbow's bend plane; a stretched arm has none and bends its elbow back and
-            # down, as the procedural data's arms do
-            forward = np.zeros((len(frames), 3))
-            forward[:, :2] = rotations.heading_vector(rotations.yaw_of_matrix(local[frames, 0]))
-            elbow_out = -forward - np.array([0.0, 0.0, 0.5])
-            elbow_out /= np.linalg.norm(elbow_out, axis=-1, keepdims=True)
-            pole = bend_poles(joints[frames, shoulder], joints[frames, elbow], joints[frames, wrist], elbow_out, 0.3)
-            solution = solve_limb(
-                local[frames], ARM_CHAIN, path, pole, world=world, joints=joints[frames], parents=PARENTS, end_rotation="world"
-            )
+            solution = _arm_to(local[frames], joints[frames], path)
             transl = motion.X[frames, :3]
             depths = (_hand_depth_mm(shaped, transl, local[frames], obj), _hand_depth_mm(shaped, transl, solution.local, obj))
             if depths[1] > depths[0] + 1000 * settings.tolerance_m:
@@ -266,6 +334,38 @@ def refine_hand_with_report(
                 joints[frames] = solution.moved_joints(joints[frames], PARENTS)
                 changed |= set(ARM_CHAIN)
                 corrected = True
+
+    # 1b. the hand carried out of the object where its palm passes through it on the way in:
+    # the fingers (step 2) cannot lift a palm that the approach sinks into the object
+    cleared, palm_depths = False, (0.0, 0.0)
+    if settings.palm_margin_m is not None:
+        # from where the wrist comes near the target (at least the last L frames); the last
+        # frame is the target pose: kept
+        first = min(T - L, T - int(np.argmin(near[::-1])) if not near.all() else 0)
+        frames = np.arange(first, T - 1)
+        transl = motion.X[frames, :3].to(shaped.model.dtype)
+        palm = None
+        for _ in range(settings.palm_rounds):
+            with torch.no_grad():
+                posed = shaped.forward_matrices(transl, torch.as_tensor(local[frames], dtype=shaped.model.dtype))
+            if palm is None:
+                groups = losses.finger_vertex_groups(posed.hand_vertices[-1].float(), posed.joints[-1].float(), FINGER_CHAINS, wrist)
+                palm = torch.nonzero(groups < 0).flatten()
+                depth = float(_frame_depths_mm(shaped, transl, local[frames], obj).mean())
+                palm_depths = (depth, depth)
+            pushes = _palm_pushes(posed.hand_vertices, palm, obj, settings.palm_margin_m)
+            if np.abs(pushes).max() == 0.0:
+                break
+            pushes = _spread_pushes(np.concatenate([pushes, np.zeros((1, 3))]), settings.palm_ease_frames)[:-1]
+            solution = _arm_to(local[frames], joints[frames], joints[frames, wrist] + pushes)
+            depth = float(_frame_depths_mm(shaped, transl, solution.local, obj).mean())
+            if depth >= palm_depths[1]:
+                break
+            local[frames] = solution.local
+            joints[frames] = solution.moved_joints(joints[frames], PARENTS)
+            changed |= set(ARM_CHAIN)
+            cleared, palm_depths = True, (palm_depths[0], depth)
+            wrist_frames = max(wrist_frames, len(frames) + 1)
 
     # 2. gradient descent on the fingers over the last L frames
     window = slice(T - L, T)
@@ -342,7 +442,7 @@ def refine_hand_with_report(
     change = local[span, fingers] @ np.swapaxes(generated[span, fingers], -1, -2)
     local[span, fingers] = filter_rows(change, 3, rotation=True) @ generated[span, fingers]
     columns = sorted(changed)
-    span = slice(min(T - L - 1, T - wrist_frames) if corrected else T - L - 1, T)
+    span = slice(min(T - L - 1, T - wrist_frames) if corrected or cleared else T - L - 1, T)
     new_X = motion.X.clone()
     six_d = torch.from_numpy(rotations.matrix_to_rotation_6d(local[:, columns])).float()
     for k, joint in enumerate(columns):
@@ -355,6 +455,8 @@ def refine_hand_with_report(
         wrist_corrected=corrected,
         wrist_refused=refused,
         wrist_depth_mm=depths,
+        palm_cleared=cleared,
+        palm_depth_mm=palm_depths,
         energies_before=first_terms or {},
         energies_after=last_terms,
         steps=settings.steps,
