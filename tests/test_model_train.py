@@ -89,6 +89,38 @@ def test_train_refusals(straight_run, dataset_dir, tmp_path, capsys):
     assert "--config must be one of" in capsys.readouterr().err
 
 
+def test_init_starts_a_new_run_from_a_checkpoints_weights(straight_run, dataset_dir, tmp_path, capsys):
+    """--init (fine-tuning): the new run's first loss is the checkpoint's own loss on that batch
+    (its weights, not a fresh init), it trains at its own --lr, and it records its lineage;
+    another architecture and --init with --resume are refused."""
+    import hashlib
+
+    start = straight_run / "last.safetensors"
+    tuned = tmp_path / "tuned"
+    assert run_train("--data", dataset_dir, "--out", tuned, "--steps", 2, "--lr", "1e-5", "--init", start, *TINY_ARGS) == 0
+    fresh = tmp_path / "fresh"
+    assert run_train("--data", dataset_dir, "--out", fresh, "--steps", 2, "--lr", "1e-5", *TINY_ARGS) == 0
+    tuned_rows = list(csv.DictReader((tuned / "log.csv").open()))
+    fresh_rows = list(csv.DictReader((fresh / "log.csv").open()))
+    straight_rows = list(csv.DictReader((straight_run / "log.csv").open()))
+    # the same first batch (seed 0): trained weights give a lower loss than the fresh init did
+    assert float(tuned_rows[0]["loss"]) < float(fresh_rows[0]["loss"]) and float(straight_rows[0]["loss"]) == float(fresh_rows[0]["loss"])
+    a, b = weights(straight_run).tensors, weights(tuned).tensors
+    moved = max(float((a[k] - b[k]).abs().max()) for k in a if a[k].is_floating_point())
+    assert 0.0 < moved < 1e-2  # two small steps from the checkpoint's weights
+    record = weights(tuned).metadata["training"]
+    assert record["init"]["sha256"] == hashlib.sha256(start.read_bytes()).hexdigest()
+    assert record["init"]["step"] == 4 and "--steps 4" in record["init"]["commands"][0]
+    assert weights(tuned).metadata["config"]["lr"] == 1e-5
+    # a resumed fine-tuning run keeps its lineage
+    assert run_train("--data", dataset_dir, "--out", tuned, "--steps", 3, "--lr", "1e-5", "--resume", *TINY_ARGS) == 0
+    assert weights(tuned).metadata["training"]["init"] == record["init"]
+    assert run_train("--data", dataset_dir, "--out", tmp_path / "z", "--init", start, "--resume", *TINY_ARGS) == 2
+    assert "pass one of them" in capsys.readouterr().err
+    assert run_train("--data", dataset_dir, "--out", tmp_path / "w", "--config", "default", "--batch", "4", "--steps", 1, "--threads", "1", "--no-progress", "--init", start) == 2
+    assert "another architecture" in capsys.readouterr().err
+
+
 @pytest.mark.skipif(shutil.which("torchrun") is None, reason="torchrun is not installed")
 def test_ddp_two_processes_equal_one_process_with_the_doubled_batch(dataset_dir, tmp_path):
     """In float64 (--double): in float32 the round-off of the batch split flips the sign of

@@ -26,6 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--time-limit", type=float, default=None, help="stop after this many minutes with a checkpoint (continue with --resume)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly (weights, Adam, step, RNG)")
+    parser.add_argument(
+        "--init", type=Path, default=None,
+        help="start from this checkpoint's weights (a run's last.safetensors or the shipped default; same --config): fine-tuning, e.g. at a lower --lr",
+    )
     parser.add_argument("--double", action="store_true", help="train in float64 (for exact comparisons; the checkpoint stays float32)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -53,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
                 time_limit_s=None if args.time_limit is None else 60.0 * args.time_limit,
                 command=command,
                 double=args.double,
+                init=args.init,
             )
         )
     except (ValueError, CheckpointError) as error:

@@ -18,6 +18,7 @@ step, RNG: what ``--resume`` continues from) and ``loss.png`` at the end.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import os
@@ -30,7 +31,7 @@ from typing import Any
 
 import torch
 
-from pykin_grasp.model.checkpoint import CheckpointError, index_hash, read_tensors, save_tensors
+from pykin_grasp.model.checkpoint import CheckpointError, index_hash, load_checkpoint, read_tensors, save_tensors
 from pykin_grasp.model.config import ModelConfig
 from pykin_grasp.model.inbetweener import BodyKinematics, InBetweener
 from pykin_grasp.model.losses import LossCounts, LossTerms, loss_counts, loss_terms
@@ -59,7 +60,9 @@ class TrainSettings:
     after this many seconds; command: the exact command line, recorded in the checkpoint;
     double: train in float64 (the checkpoint still stores float32): float32 round-off flips the
     sign of near-zero L1 residuals, which Adam's normalised steps amplify, so only float64 runs
-    compare tightly across batch splits (the DDP test).
+    compare tightly across batch splits (the DDP test). init: a checkpoint (``last.safetensors``
+    of a run, or the shipped default) whose weights start this new run (fine-tuning: same
+    architecture and body model; Adam, step and RNG start afresh; its lineage is recorded).
     """
 
     data: str | os.PathLike
@@ -72,6 +75,7 @@ class TrainSettings:
     time_limit_s: float | None = None
     command: str = ""
     double: bool = False
+    init: str | os.PathLike | None = None
 
 
 @dataclass
@@ -294,6 +298,37 @@ def _plot_losses(log_path: Path, png_path: Path) -> None:
     plt.close(figure)
 
 
+_ARCHITECTURE_FREE = (*_SCHEDULE_FIELDS, "lr", "batch", "seed")
+
+
+def _load_init(network: InBetweenTransformer, path: Path, config: ModelConfig, signature) -> dict[str, Any]:
+    """Loads a checkpoint's weights (and input statistics) into ``network`` for a new run; returns
+    its lineage (path, sha256, step, the commands that made it). Refuses another body model or
+    architecture with a clear message."""
+    checkpoint = load_checkpoint(path)
+    problem = checkpoint.body.mismatch(signature)
+    if problem is not None:
+        raise CheckpointError(f"--init {path} does not fit this dataset's body model: {problem}")
+    stored = {key: value for key, value in (checkpoint.metadata.get("config") or {}).items() if key not in _ARCHITECTURE_FREE}
+    current = {key: value for key, value in config.to_json().items() if key not in _ARCHITECTURE_FREE}
+    if stored != current:
+        changed = sorted(key for key in set(stored) | set(current) if stored.get(key) != current.get(key))
+        raise CheckpointError(f"--init {path} has another architecture (differs in {changed}); pass its --config (only --steps/--batch/--lr/--seed may change)")
+    expected = network.state_dict()
+    if set(expected) != set(checkpoint.tensors) or any(tuple(checkpoint.tensors[k].shape) != tuple(v.shape) for k, v in expected.items()):
+        raise CheckpointError(f"--init {path}: its tensors do not fit its config")
+    network.load_state_dict({key: value.to(expected[key].dtype) for key, value in checkpoint.tensors.items()})
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    training = checkpoint.metadata.get("training") or {}
+    return {
+        "path": str(path),
+        "sha256": digest,
+        "step": training.get("step"),
+        "commands": list(training.get("commands") or []),
+        "data_index_hash": training.get("data_index_hash"),
+    }
+
+
 def train(settings: TrainSettings) -> TrainResult:
     """Train (or resume) a run; see the module docstring."""
     from pykin_grasp.data import GraspMotionDataset, collate_sequences
@@ -312,6 +347,8 @@ def train(settings: TrainSettings) -> TrainResult:
     if not (data_dir / "index.json").is_file():
         raise ValueError(f"--data {data_dir} is not a dataset folder (no index.json); make one with `pykin-grasp make-dataset`")
     state_path, model_path, log_path = out / "train_state.safetensors", out / "last.safetensors", out / "log.csv"
+    if settings.init is not None and settings.resume:
+        raise ValueError("--init starts a new run from a checkpoint's weights and --resume continues a run: pass one of them")
     if not settings.resume and state_path.exists():
         raise ValueError(f"{out} already holds a run: pass --resume to continue it, or choose another --out")
     if settings.resume and not state_path.exists():
@@ -333,6 +370,9 @@ def train(settings: TrainSettings) -> TrainResult:
     torch.manual_seed(config.seed)
     network = InBetweenTransformer(config, signature.pose_dim, signature.num_joints, signature.num_bones, signature.body_counts).to(dtype=dtype)
     optimizer_step = 0
+    lineage = None
+    if settings.init is not None:
+        lineage = _load_init(network, Path(settings.init), config, signature)
     if settings.resume:
         saved = read_tensors(state_path, magic=_STATE_MAGIC)
         stored = {key: value for key, value in (saved.metadata.get("config") or {}).items() if key not in _SCHEDULE_FIELDS}
@@ -344,7 +384,7 @@ def train(settings: TrainSettings) -> TrainResult:
             raise CheckpointError(f"--resume: the run in {out} was trained on other data (index hash differs from {data_dir})")
         network.load_state_dict({key[len("model."):]: value for key, value in saved.tensors.items() if key.startswith("model.")})
         optimizer_step = int(saved.metadata["step"])
-    else:
+    elif lineage is None:
         compute_statistics(network, kinematics, train_set)
     network.to(device=device)
     optimizer = torch.optim.Adam(network.parameters(), lr=config.lr)
@@ -364,6 +404,7 @@ def train(settings: TrainSettings) -> TrainResult:
 
     # A resumed run keeps the commands of its earlier invocations.
     earlier: list[str] = []
+    previous: dict[str, Any] = {}
     if settings.resume and model_path.exists():
         previous = read_tensors(model_path).metadata.get("training", {})
         earlier = list(previous.get("commands") or ([previous["command"]] if previous.get("command") else []))
@@ -379,6 +420,10 @@ def train(settings: TrainSettings) -> TrainResult:
         "device": str(device),
         "dtype": str(dtype).replace("torch.", ""),
     }
+    if lineage is not None:
+        training_record["init"] = lineage
+    elif "init" in previous:
+        training_record["init"] = previous["init"]
     writer = None
     # Seconds of training before this invocation (a resumed run's log and record count on).
     elapsed_before = 0.0
