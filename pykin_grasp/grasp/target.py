@@ -28,7 +28,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from pykin_grasp.body.limb import solve_limb
 from pykin_grasp.body.pose import Pose
+from pykin_grasp.grasp import losses as losses_module
 from pykin_grasp.grasp import measure
 from pykin_grasp.grasp.candidates import GraspFrames, grasp_frames
 from pykin_grasp.grasp.rig import CONTACT_FINGERS, FINGERS, GraspRig, build_rig, palm_frame
@@ -309,6 +311,7 @@ def target_pose(
     ).requires_grad_(True)
 
     table_radius = torch.tensor([rig.table_clearance.get(j, 0.1) for j in rig.body_joint_ids])
+    finger_chains = list(rig.finger_chains.values())
     with torch.no_grad():
         joints_initial, _ = posing(*pose_matrices(), hand=False)
     feet_centre0 = joints_initial[:, rig.foot_joint_ids, :2].mean(1)
@@ -333,7 +336,7 @@ def target_pose(
             terms["table"] = (torch.relu(table_radius - table_sd) ** 2).sum(-1) / 0.01**2
             hand_table = scene.table.signed_distance(hand, scene.ground_z)
             terms["hand_table"] = (torch.relu(0.002 - hand_table) ** 2).sum(-1) / 0.002**2
-        terms["finger_overlap"] = _finger_overlap(joints, rig) / 0.002**2
+        terms["finger_overlap"] = losses_module.finger_overlap(joints, finger_chains) / 0.002**2
         signed = signed_distance_world(hand)
         pads = torch.stack(
             [signed[:, rig.pad_vertex_ids[name]].min(-1).values for name in CONTACT_FINGERS], dim=-1
@@ -423,8 +426,6 @@ def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_le
     the spine leaned forward as little as lets the shoulder reach the wrist target, the arm solved
     by two-bone IK (elbow towards a pole below and behind it) and the wrist turned so the palm
     frame matches ``targets`` exactly when the wrist target is reachable."""
-    from pykin_grasp import geometry
-
     count = transl.shape[0]
     shoulder, elbow, wrist = (int(j) for j in body_model.arm_chain)
     standing = rig.standing.rotation_matrices()
@@ -473,43 +474,31 @@ def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_le
         goal_position, _ = wrist_goal(joints, world)
         down_back = torch.tensor([0.0, 0.0, -0.3]) - 0.15 * _turned(forward_rest, yaw)
         pole = joints[:, elbow] + down_back
-        solution = geometry.two_bone_ik(
-            joints[:, shoulder].double().numpy(), joints[:, elbow].double().numpy(),
-            joints[:, wrist].double().numpy(), goal_position.double().numpy(), pole=pole.double().numpy(),
+        # the shared limb solve (two-bone IK, elbow towards the pole); it reads the rotations by
+        # joint index, which the body's rotation slots are up to the wrist
+        if any(rig.matrix_slot(j) != j for j in range(1, wrist + 1)):
+            raise ValueError("the grasp reach needs a body whose rotation slots are its joint indices")
+        solution = solve_limb(
+            rotations.double().numpy(), (shoulder, elbow, wrist), goal_position.double().numpy(), pole.double().numpy(),
+            world=world.double().numpy(), joints=joints.double().numpy(), parents=body_model.parents,
         )
-        upper = torch.as_tensor(solution.root_rotation, dtype=torch.float32)
-        lower = torch.as_tensor(solution.mid_rotation, dtype=torch.float32)
-        parent = body_model.parents[shoulder]
+        # its world turns composed here in float32, as the rest of the optimisation runs
+        upper = torch.as_tensor(solution.root_delta, dtype=torch.float32)
+        lower = torch.as_tensor(solution.mid_delta, dtype=torch.float32)
         shoulder_world = upper @ world[:, shoulder]
         elbow_world = lower @ world[:, elbow]
-        rotations[:, rig.matrix_slot(shoulder)] = world[:, parent].transpose(-1, -2) @ shoulder_world
-        rotations[:, rig.matrix_slot(elbow)] = shoulder_world.transpose(-1, -2) @ elbow_world
+        rotations[:, shoulder] = world[:, body_model.parents[shoulder]].transpose(-1, -2) @ shoulder_world
+        rotations[:, elbow] = shoulder_world.transpose(-1, -2) @ elbow_world
         # the palm frame measured after the arm moved, so the wrist turn is exact
         joints, world = rig.posing(transl, rotations, world_rotations=True)
         _, goal_rotation = wrist_goal(joints, world)
-        rotations[:, rig.matrix_slot(wrist)] = world[:, elbow].transpose(-1, -2) @ goal_rotation
+        rotations[:, wrist] = world[:, elbow].transpose(-1, -2) @ goal_rotation
     return rotations
 
 
 def _turned(vector: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
     """(3,) vector turned about z by each of (K,) yaws -> (K, 3)."""
     return yaw_matrix(yaw) @ vector
-
-
-def _finger_overlap(joints: torch.Tensor, rig: GraspRig, radius: float = 0.008) -> torch.Tensor:
-    """(K,) sum of squared overlaps of spheres (radius m) along different fingers' bones."""
-    names = list(rig.finger_chains)
-    samples = []
-    for name in names:
-        chain = joints[:, rig.finger_chains[name][1:]]
-        midpoints = 0.5 * (joints[:, rig.finger_chains[name][:-1]] + chain)
-        samples.append(torch.cat([chain, midpoints], dim=1))
-    total = torch.zeros(joints.shape[0])
-    for a in range(len(names)):
-        for b in range(a + 1, len(names)):
-            distance = torch.cdist(samples[a], samples[b])
-            total = total + (torch.relu(2 * radius - distance) ** 2).sum((-1, -2))
-    return total
 
 
 def _in_heading_frame(vector_xy: np.ndarray, yaw: float) -> np.ndarray:
