@@ -137,6 +137,23 @@ def _rig_for(body_model, shape: torch.Tensor) -> GraspRig:
     return _RIG_CACHE[key][1]
 
 
+@dataclass(frozen=True)
+class TargetRequest:
+    """One target pose to find (:func:`target_poses`); the fields are ``target_pose``'s arguments.
+
+    Attributes:
+        scene: the placed object (``objects.Scene``).
+        shape: (S,) or (1, S) body shape; None = ``body_model.default_shape()``.
+        init_pose: the character's initial ``body.Pose`` (only its root xy is used), or None.
+        seed: picks the candidate frames among equally good ones.
+    """
+
+    scene: Scene
+    shape: torch.Tensor | None = None
+    init_pose: Pose | None = None
+    seed: int = 0
+
+
 def target_pose(
     body_model,
     scene: Scene,
@@ -166,20 +183,91 @@ def target_pose(
         ValueError: the object is hopelessly out of reach (more than an arm above the head, or
             below the knees), with the heights in the message.
     """
+    return target_poses(body_model, [TargetRequest(scene, shape, init_pose, seed)], settings)[0]
+
+
+def target_poses(body_model, requests, settings: GraspSettings = GraspSettings()) -> list[GraspTarget]:
+    """``target_pose`` for several requests (:class:`TargetRequest`) at once: the candidates of
+    all requests that share a body shape are optimised together, one batched forward, backward
+    and Adam step per iteration over all of them (each request's object and table queried for
+    its own candidates). Each result is what ``target_pose`` gives for its request.
+
+    Returns:
+        one GraspTarget per request, in order; ``report.time_s`` is the call's wall time shared
+        out equally over the requests.
+    Raises:
+        TypeError / ValueError: as ``target_pose``, for a batch of more than one the message
+        starting "request i: "; every request is checked before any optimisation runs.
+    """
     started = time.perf_counter()
+    requests = list(requests)
+    if len(requests) == 0:
+        raise ValueError("requests must hold at least one TargetRequest")
+    problems = []
+    for index, request in enumerate(requests):
+        try:
+            if not isinstance(request, TargetRequest):
+                raise TypeError(f"requests must hold grasp.TargetRequest, got {type(request).__name__}")
+            problems.append(_problem(body_model, request, settings))
+        except (TypeError, ValueError) as error:
+            if len(requests) == 1:
+                raise
+            raise type(error)(f"request {index}: {error}") from error
+    groups: dict[bytes, list[int]] = {}
+    for index, problem in enumerate(problems):
+        groups.setdefault(problem.shape_key, []).append(index)
+    results: list[GraspTarget | None] = [None] * len(problems)
+    for indices in groups.values():
+        for index, target in zip(indices, _solve(body_model, [problems[i] for i in indices], settings)):
+            results[index] = target
+    share = (time.perf_counter() - started) / len(problems)
+    for target in results:
+        target.report.time_s = share
+    return results
+
+
+@dataclass
+class _Problem:
+    """One request, checked, with its candidate frames and stances (numpy, float64)."""
+
+    scene: Scene
+    shape: torch.Tensor
+    shape_key: bytes
+    rig: GraspRig
+    frames: GraspFrames
+    palm_targets: np.ndarray  # (K, 3)
+    stand_xy: np.ndarray  # (K, 2) root xy of each candidate's stance
+    stand_yaw: np.ndarray  # (K,)
+    root_rest_xy: np.ndarray  # (2,)
+    geometry_time: float = 0.0
+
+
+def _arm(body_model, rig: GraspRig) -> tuple[int, int, int, float]:
+    """Shoulder, elbow, wrist and the arm's reach to the palm centre (m) of the standing rig."""
+    joints0 = rig.standing_joints
+    shoulder, elbow, wrist = (int(j) for j in body_model.arm_chain)
+    centre0, _, _, _ = palm_frame(joints0, rig.wrist, rig.finger_bases)
+    arm_length = float(
+        (joints0[shoulder] - joints0[elbow]).norm() + (joints0[elbow] - joints0[wrist]).norm()
+        + (joints0[wrist] - centre0).norm()
+    )
+    return shoulder, elbow, wrist, arm_length
+
+
+def _problem(body_model, request: TargetRequest, settings: GraspSettings) -> _Problem:
+    """Check one request and place its candidates: frames, and a stance per frame facing the
+    object with the right shoulder an arm's reach behind the palm target, clear of the table."""
+    scene, init_pose, seed = request.scene, request.init_pose, request.seed
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be an objects.Scene, got {type(scene).__name__}")
     if init_pose is not None and not isinstance(init_pose, Pose):
         raise TypeError(f"init_pose must be a body.Pose or None, got {type(init_pose).__name__}")
-    shape = body_model.default_shape() if shape is None else shape
+    shape = body_model.default_shape() if request.shape is None else request.shape
     if not isinstance(shape, torch.Tensor) or not torch.isfinite(shape).all():
         raise ValueError("shape must be a finite tensor of the body model's shape parameters")
-    torch.manual_seed(seed)
     rig = _rig_for(body_model, shape)
-    geometry_time = [0.0]
-
     joints0 = rig.standing_joints
-    shoulder, elbow, wrist = (int(j) for j in body_model.arm_chain)
+    shoulder, elbow, wrist, arm_length = _arm(body_model, rig)
     root = int(body_model.body_joints[0])
     root_rest_xy = (joints0[root, :2] - rig.standing.transl[:2]).numpy().astype(np.float64)
     start_xy = np.zeros(2)
@@ -189,42 +277,71 @@ def target_pose(
     frames = grasp_frames(scene, start_xy, count=settings.candidates, seed=seed)
     _check_reach(scene, rig, shoulder, elbow, wrist)
 
-    # 1. stance per candidate
-    centre0, _, _, _ = palm_frame(joints0, rig.wrist, rig.finger_bases)
     palm_offset = rig.palm_half_thickness + settings.palm_gap
     palm_targets = frames.points + frames.normals * palm_offset
-    arm_length = float(
-        (joints0[shoulder] - joints0[elbow]).norm() + (joints0[elbow] - joints0[wrist]).norm()
-        + (joints0[wrist] - centre0).norm()
-    )
     # The standing pose faces the rest facing, heading 0 (-Y): a stance of heading psi is it turned by psi.
     shoulder_local = _in_heading_frame(joints0[shoulder, :2].numpy() - joints0[root, :2].numpy(), 0.0)
-    stand_xy, stand_yaw = [], []
     object_xy = scene.object_center()[:2]
+    heading = object_xy - start_xy
+    heading = heading / max(np.linalg.norm(heading), 1e-9)
+    right = np.array([heading[1], -heading[0]])
+    stand_xy = []
     for target in palm_targets:
-        heading = object_xy - start_xy
-        heading = heading / max(np.linalg.norm(heading), 1e-9)
-        right = np.array([heading[1], -heading[0]])
         drop = float(joints0[shoulder, 2]) - target[2]
         reach = np.sqrt(max((0.75 * arm_length) ** 2 - drop**2, 0.0))
         reach = max(reach, 0.15)
-        root_xy = target[:2] - heading * (shoulder_local[1] + reach) - right * shoulder_local[0]
-        root_xy = _clear_of_table(scene, root_xy, heading)
-        stand_xy.append(root_xy)
-        stand_yaw.append(float(heading_of(heading)))
-    stand_xy = torch.tensor(np.array(stand_xy), dtype=torch.float32)
-    stand_yaw = torch.tensor(stand_yaw, dtype=torch.float32)
+        stand_xy.append(target[:2] - heading * (shoulder_local[1] + reach) - right * shoulder_local[0])
+    stand_xy = _clear_of_table(scene, np.array(stand_xy), heading)
+    stand_yaw = np.full(len(frames), float(heading_of(heading)))
+    return _Problem(
+        scene=scene, shape=shape, shape_key=shape.detach().cpu().numpy().tobytes(), rig=rig, frames=frames,
+        palm_targets=palm_targets, stand_xy=stand_xy, stand_yaw=stand_yaw, root_rest_xy=root_rest_xy,
+    )
 
-    count = len(frames)
+
+class _TableDistance:
+    """``Table.signed_distance`` of one scene's table with its transform made once (the same
+    arithmetic: the optimisation asks it twice per step)."""
+
+    def __init__(self, scene: Scene):
+        transform = torch.as_tensor(scene.table.transform(scene.ground_z), dtype=torch.float32)
+        self.rotation, self.translation = transform[:3, :3], transform[:3, 3]
+        self.half = torch.as_tensor(scene.table.half_extents(), dtype=torch.float32)
+
+    def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        excess = ((points - self.translation) @ self.rotation).abs() - self.half
+        outside = excess.clamp(min=0.0)
+        outside_distance = torch.sqrt((outside * outside).sum(-1) + 1e-12) - 1e-6
+        inside_distance = excess.max(dim=-1).values.clamp(max=0.0)
+        return torch.where(excess.max(dim=-1).values > 0, outside_distance, inside_distance)
+
+
+def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> list[GraspTarget]:
+    """The optimisation of every candidate of ``problems`` (one body shape) as one batch."""
+    rig = problems[0].rig
+    shape = problems[0].shape
+    shoulder, elbow, wrist, arm_length = _arm(body_model, rig)
+    counts = [len(p.frames) for p in problems]  # candidates per request, contiguous in the batch
+
+    def blocks(rows_per_candidate: int = 1):
+        """(request, slice of its rows) for tensors of ``rows_per_candidate`` rows per candidate."""
+        start = 0
+        for problem, count in zip(problems, counts):
+            yield problem, slice(start, start + count * rows_per_candidate)
+            start += count * rows_per_candidate
+
+    count = sum(counts)
     targets = {
-        "centre": torch.tensor(palm_targets, dtype=torch.float32),
-        "normal": torch.tensor(frames.palm_normals, dtype=torch.float32),
-        "fingers": torch.tensor(frames.fingers, dtype=torch.float32),
-        "thumb": torch.tensor(frames.thumbs, dtype=torch.float32),
+        "centre": torch.tensor(np.concatenate([p.palm_targets for p in problems]), dtype=torch.float32),
+        "normal": torch.tensor(np.concatenate([p.frames.palm_normals for p in problems]), dtype=torch.float32),
+        "fingers": torch.tensor(np.concatenate([p.frames.fingers for p in problems]), dtype=torch.float32),
+        "thumb": torch.tensor(np.concatenate([p.frames.thumbs for p in problems]), dtype=torch.float32),
     }
+    stand_xy = torch.tensor(np.concatenate([p.stand_xy for p in problems]), dtype=torch.float32)
+    stand_yaw = torch.tensor(np.concatenate([p.stand_yaw for p in problems]), dtype=torch.float32)
     posing = rig.posing
     body_count = rig.body_count
-    root_rest = torch.tensor(root_rest_xy, dtype=torch.float32)
+    root_rest = torch.tensor(problems[0].root_rest_xy, dtype=torch.float32)
     transl = torch.cat([stand_xy - root_rest, rig.standing.transl[2:].expand(count, 1)], dim=-1)
 
     # 2. reach, in closed form: lean the spine just enough, then two-bone IK for the arm and the
@@ -239,8 +356,6 @@ def target_pose(
         "root_xy": torch.zeros(count, 2, requires_grad=True),
         "free": torch.zeros(count, len(rig.free_joints), 3, requires_grad=True),
     }
-    object_rotation = torch.tensor(scene.object_pose[:3, :3], dtype=torch.float32)
-    object_translation = torch.tensor(scene.object_pose[:3, 3], dtype=torch.float32)
 
     def pose_matrices() -> tuple[torch.Tensor, torch.Tensor]:
         """(K, 3) translations and (K, slots, 3, 3) local rotations of the candidates' poses."""
@@ -252,26 +367,46 @@ def target_pose(
         moved_transl = torch.cat([transl[:, :2] + variables["root_xy"], transl[:, 2:]], dim=-1)
         return moved_transl, rotations
 
-    low, high = (torch.tensor(bound, dtype=torch.float32) for bound in scene.obj.mesh.bounds)
     pad_mask = torch.zeros(rig.standing_hand_vertices.shape[0], dtype=torch.bool)
     for name in CONTACT_FINGERS:
         pad_mask[torch.as_tensor(rig.pad_vertex_ids[name])] = True
+    objects = [
+        (
+            torch.tensor(p.scene.object_pose[:3, :3], dtype=torch.float32),
+            torch.tensor(p.scene.object_pose[:3, 3], dtype=torch.float32),
+            *(torch.tensor(bound, dtype=torch.float32) for bound in p.scene.obj.mesh.bounds),
+        )
+        for p in problems
+    ]
+    tables = [_TableDistance(p.scene) if p.scene.table is not None else None for p in problems]
+    any_table = any(table is not None for table in tables)
 
-    def signed_distance_world(points: torch.Tensor) -> torch.Tensor:
-        """(K, Vh) signed distances of hand vertices to the object (negative inside). Vertices
-        more than 2 cm outside the object's bounding box skip the exact query and take their
-        distance to the box, a lower bound that is exact in sign and pulls pads the right way."""
+    def signed_distance_world(points: torch.Tensor, rows_per_candidate: int = 1) -> torch.Tensor:
+        """(K, Vh) signed distances of hand vertices to each candidate's object (negative
+        inside). Vertices more than 2 cm outside the object's bounding box skip the exact query
+        and take their distance to the box, a lower bound that is exact in sign and pulls pads
+        the right way."""
         from pykin_grasp import geometry
 
-        local = (points - object_translation) @ object_rotation
-        outside = (torch.relu(low - local) + torch.relu(local - high)).norm(dim=-1)
-        near = (outside < 0.02) | pad_mask
-        signed = outside.clone()
-        began = time.perf_counter()
-        if near.any():
-            signed = signed.masked_scatter(near, geometry.signed_distance_torch(scene.obj.core_mesh, local[near]))
-        geometry_time[0] += time.perf_counter() - began
-        return signed
+        parts = []
+        for (problem, rows), (rotation, translation, low, high) in zip(blocks(rows_per_candidate), objects):
+            local = (points[rows] - translation) @ rotation
+            outside = (torch.relu(low - local) + torch.relu(local - high)).norm(dim=-1)
+            near = (outside < 0.02) | pad_mask
+            signed = outside.clone()
+            began = time.perf_counter()
+            if near.any():
+                signed = signed.masked_scatter(near, geometry.signed_distance_torch(problem.scene.obj.core_mesh, local[near]))
+            problem.geometry_time += time.perf_counter() - began
+            parts.append(signed)
+        return torch.cat(parts) if len(parts) > 1 else parts[0]
+
+    def table_distance(points: torch.Tensor) -> torch.Tensor:
+        """(K, n) signed distances of points (K, n, 3) to each candidate's table (inf: none)."""
+        parts = []
+        for (_, rows), table in zip(blocks(), tables):
+            parts.append(table(points[rows]) if table is not None else points.new_full(points[rows].shape[:-1], float("inf")))
+        return torch.cat(parts) if len(parts) > 1 else parts[0]
 
     # 3. close each finger until its pad meets the surface: one batched look over curl angles
     hinge_slots = torch.tensor([rig.matrix_slot(j) for j in rig.hinge_joints])
@@ -287,7 +422,7 @@ def target_pose(
             trial = trial.index_copy(1, hinge_slots, bent)
             joints_trial, hand_trial = posing(moved_transl.repeat_interleave(len(curls), 0), trial)
             joints_trial = joints_trial.reshape(count, len(curls), *joints_trial.shape[1:])
-            signed_trial = signed_distance_world(hand_trial).reshape(count, len(curls), -1)
+            signed_trial = signed_distance_world(hand_trial, len(curls)).reshape(count, len(curls), -1)
             chosen = torch.zeros(count, len(FINGERS))
             placed = []  # (K, n, 3) bone points of the fingers already closed
             # fingers are closed one after another, each kept a finger's width from those before
@@ -317,6 +452,7 @@ def target_pose(
     feet_centre0 = joints_initial[:, rig.foot_joint_ids, :2].mean(1)
 
     def losses() -> dict[str, torch.Tensor]:
+        """(K,) each loss term per candidate."""
         moved_transl, rotations = pose_matrices()
         joints, hand = posing(moved_transl, rotations)
         centre, normal, fingers, _ = palm_frame(joints, rig.wrist, rig.finger_bases)
@@ -331,10 +467,11 @@ def target_pose(
         feet_centre = feet_centre0 + variables["root_xy"]
         offset = body_points[..., :2].mean(-2) - feet_centre
         terms["balance"] = torch.relu(offset.norm(dim=-1) - 0.1) ** 2 / 0.01**2
-        if scene.table is not None:
-            table_sd = scene.table.signed_distance(body_points, scene.ground_z)
+        if any_table:
+            # no table: an infinite distance, whose terms are exactly 0
+            table_sd = table_distance(body_points)
             terms["table"] = (torch.relu(table_radius - table_sd) ** 2).sum(-1) / 0.01**2
-            hand_table = scene.table.signed_distance(hand, scene.ground_z)
+            hand_table = table_distance(hand)
             terms["hand_table"] = (torch.relu(0.002 - hand_table) ** 2).sum(-1) / 0.002**2
         terms["finger_overlap"] = losses_module.finger_overlap(joints, finger_chains) / 0.002**2
         signed = signed_distance_world(hand)
@@ -345,14 +482,19 @@ def target_pose(
         terms["penetration"] = (torch.relu(0.0005 - signed) ** 2).sum(-1) / 0.001**2
         return terms
 
-    # only the most promising candidates after the closing are refined: the refinement is the
-    # expensive part, and it rarely reorders candidates that far apart
+    # only the most promising candidates of each request after the closing are refined: the
+    # refinement is the expensive part, and it rarely reorders candidates that far apart
     with torch.no_grad():
         early = losses()
         early_scores = early["contact"] + early["penetration"] + early.get("table", 0.0)
-    survivors = torch.argsort(early_scores)[: min(settings.refined_candidates, count)].sort().values
-    candidate_ids = survivors.tolist()
-    count = len(candidate_ids)
+    survivors, candidate_ids = [], []
+    for (_, rows), size in zip(blocks(), counts):
+        kept = torch.argsort(early_scores[rows])[: min(settings.refined_candidates, size)].sort().values
+        candidate_ids.append(kept.tolist())
+        survivors.append(kept + rows.start)
+    survivors = torch.cat(survivors)
+    counts = [len(ids) for ids in candidate_ids]
+    count = len(survivors)
     initial, transl, moved_rest, feet_centre0 = initial[survivors], transl[survivors], moved_rest[survivors], feet_centre0[survivors]
     targets = {name: value[survivors] for name, value in targets.items()}
     variables = {name: value.detach()[survivors].clone().requires_grad_(True) for name, value in variables.items()}
@@ -365,14 +507,16 @@ def target_pose(
             {"params": [variables["hinge"]], "lr": settings.learning_rate * 0.5},
         ]
     )
-    history = []
+    histories = [[] for _ in problems]
     steps = 0
     for _ in range(settings.grasp_steps):
         optimizer.zero_grad()
-        total = sum(losses().values()).sum()
-        total.backward()
+        # the candidates' losses are independent: the gradient of their sum is each one's own
+        per_candidate = sum(losses().values())
+        per_candidate.sum().backward()
         optimizer.step()
-        history.append(float(total.detach()))
+        for history, (_, rows) in zip(histories, blocks()):
+            history.append(float(per_candidate[rows].detach().sum()))
         steps += 1
 
     # 5. a last fine closing of each finger from where the refinement left it
@@ -382,38 +526,41 @@ def target_pose(
             rotations, moved_transl, variables["hinge"].detach(), torch.linspace(-0.15, 0.25, settings.curl_samples)
         )
         terms = losses()
-    scores = (terms["contact"] + terms["penetration"] + terms["palm"] + terms.get("table", 0.0)).tolist()
-    # a thin wall (a mug's, a glass's) can pass between hand vertices unseen by the vertex term:
-    # the voxel volume of the whole hand mesh catches it
-    with torch.no_grad():
         final_transl, final_rotations = pose_matrices()
         _, final_hands = posing(final_transl, final_rotations)
-    began = time.perf_counter()
+    all_scores = (terms["contact"] + terms["penetration"] + terms["palm"] + terms.get("table", 0.0)).tolist()
     hand_faces = np.asarray(body_model.hand_faces)
-    for index, hand in enumerate(final_hands.numpy().astype(np.float64)):
-        volume = measure.penetration_volume_voxel_cm3(scene, hand, hand_faces)
-        scores[index] += 1000.0 * max(0.0, volume - 0.5)
-    geometry_time[0] += time.perf_counter() - began
-    if not np.all(np.isfinite(scores)):
-        raise FloatingPointError("the grasp optimisation produced NaN; please report the scene and seed")
-    best_refined = int(np.argmin(scores))
-    best = candidate_ids[best_refined]
-    all_scores = [float("inf")] * len(frames)
-    for candidate, score in zip(candidate_ids, scores):
-        all_scores[candidate] = score
-    with torch.no_grad():
-        transl, rotations = pose_matrices()
-        pose = Pose.from_matrices(transl[best_refined], rotations[best_refined], body_count)
-        # the final numbers come from the body model's forward of the returned 6D pose, its
-        # rest data rebuilt from the shape rather than read from the rig's cached ShapedBody
-        output = body_model.forward(pose, shape)
-    joints = output.joints.detach()
-    hand_vertices = output.hand_vertices.detach()
-    report = _measure(
-        scene, rig, body_model, joints, hand_vertices, targets["centre"][best_refined], frames, best, all_scores,
-        steps, history, started, geometry_time[0],
-    )
-    return GraspTarget(pose=pose, joints=joints, hand_vertices=hand_vertices, frames=frames, report=report)
+    results = []
+    for (problem, rows), ids in zip(blocks(), candidate_ids):
+        scores = all_scores[rows]
+        # a thin wall (a mug's, a glass's) can pass between hand vertices unseen by the vertex
+        # term: the voxel volume of the whole hand mesh catches it
+        began = time.perf_counter()
+        for index, hand in enumerate(final_hands[rows].numpy().astype(np.float64)):
+            volume = measure.penetration_volume_voxel_cm3(problem.scene, hand, hand_faces)
+            scores[index] += 1000.0 * max(0.0, volume - 0.5)
+        problem.geometry_time += time.perf_counter() - began
+        if not np.all(np.isfinite(scores)):
+            raise FloatingPointError("the grasp optimisation produced NaN; please report the scene and seed")
+        best_refined = int(np.argmin(scores))
+        best = ids[best_refined]
+        candidate_scores = [float("inf")] * len(problem.frames)
+        for candidate, score in zip(ids, scores):
+            candidate_scores[candidate] = score
+        chosen = rows.start + best_refined
+        with torch.no_grad():
+            pose = Pose.from_matrices(final_transl[chosen], final_rotations[chosen], body_count)
+            # the final numbers come from the body model's forward of the returned 6D pose, its
+            # rest data rebuilt from the shape rather than read from the rig's cached ShapedBody
+            output = body_model.forward(pose, shape)
+        joints = output.joints.detach()
+        hand_vertices = output.hand_vertices.detach()
+        report = _measure(
+            problem.scene, rig, body_model, joints, hand_vertices, targets["centre"][chosen], problem.frames, best,
+            candidate_scores, steps, histories[len(results)], problem.geometry_time,
+        )
+        results.append(GraspTarget(pose=pose, joints=joints, hand_vertices=hand_vertices, frames=problem.frames, report=report))
+    return results
 
 
 def _rotation_about(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
@@ -509,16 +656,21 @@ def _in_heading_frame(vector_xy: np.ndarray, yaw: float) -> np.ndarray:
 
 
 def _clear_of_table(scene: Scene, root_xy: np.ndarray, heading: np.ndarray, clearance: float = 0.22) -> np.ndarray:
-    """Step back along ``heading`` until the root is ``clearance`` m from the table box."""
+    """Step each of the roots (K, 2) back along ``heading`` (2,) until it is ``clearance`` m from
+    the table box."""
     if scene.table is None:
         return root_xy
+    root_xy = np.array(root_xy, dtype=np.float64)
     height = scene.ground_z + scene.table.height - 0.02
+    moving = np.ones(len(root_xy), dtype=bool)
     for _ in range(40):
-        probe = torch.tensor([[root_xy[0], root_xy[1], height]], dtype=torch.float64)
-        distance = float(scene.table.signed_distance(probe, scene.ground_z))
-        if distance >= clearance:
+        probe = torch.tensor(np.column_stack([root_xy, np.full(len(root_xy), height)]), dtype=torch.float64)
+        distance = scene.table.signed_distance(probe, scene.ground_z).numpy()
+        moving &= distance < clearance
+        if not moving.any():
             break
-        root_xy = root_xy - heading * max(clearance - distance, 0.01)
+        step = np.maximum(clearance - distance, 0.01)
+        root_xy[moving] -= heading * step[moving, None]
     return root_xy
 
 
@@ -547,7 +699,8 @@ def grasp_reached(fingers_in_contact: int, exact_cm3: float, table_clearance_m: 
     return bool(fingers_in_contact >= 3 and exact_cm3 < 1.5 and table_clearance_m > 0.0)
 
 
-def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames, best, scores, steps, history, started, geometry_time) -> GraspReport:
+def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames, best, scores, steps, history, geometry_time) -> GraspReport:
+    """The report of a chosen pose; its ``time_s`` is filled in by the caller."""
     hand_np = hand_vertices.numpy().astype(np.float64)
     began = time.perf_counter()
     contact = measure.contact_distances_mm(scene, hand_np, rig.pad_vertex_ids)
@@ -577,7 +730,7 @@ def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames,
         foot_height_error_m=foot_error,
         table_clearance_m=clearance,
         palm_error_m=palm_error,
-        time_s=time.perf_counter() - started,
+        time_s=0.0,
         geometry_time_s=geometry_time,
         iterations=steps,
         converged=bool(converged),
