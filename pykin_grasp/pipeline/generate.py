@@ -442,14 +442,14 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
     B = len(prepared)
     bar = _Progress(B * (1 + len(steps)) + 1, progress)
     try:
-        # 1. target poses, one optimisation per request
-        targets, target_seconds = [], []
-        for p in prepared:
-            bar.stage("target")
-            started = time.perf_counter()
-            targets.append(grasp.target_pose(body_model, p.scene, shape=p.shape, init_pose=p.init_pose, seed=p.seed))
-            target_seconds.append(time.perf_counter() - started)
-            bar.done()
+        # 1. target poses: the candidates of all requests optimised as one batch
+        bar.stage("target")
+        started = time.perf_counter()
+        targets = grasp.target_poses(
+            body_model, [grasp.TargetRequest(p.scene, shape=p.shape, init_pose=p.init_pose, seed=p.seed) for p in prepared]
+        )
+        target_seconds = [(time.perf_counter() - started) / B] * B
+        bar.done(B)
 
         # 2. lengths, then one batched forward of the model in the start frame
         bar.stage("model")
@@ -605,9 +605,10 @@ def generate_many(
     forward of the model (motions of different lengths are padded and masked inside it).
     ``body``, ``steps``, ``device``, ``progress``, ``length_rule`` and ``model`` as in ``generate``.
 
-    The target poses and the post-processing stages run per request (they take one motion at a
-    time). Each Motion is what ``generate`` gives for its request, within float tolerance; its
-    ``timings["model"]`` is its share of the batched forward and ``"total"`` the sum of its stages.
+    The target poses are optimised as one batch (``grasp.target_poses``); the post-processing
+    stages run per request. Each Motion is what ``generate`` gives for its request, within float
+    tolerance; its ``timings["target"]`` and ``timings["model"]`` are its shares of the batched
+    target poses and forward, and ``"total"`` the sum of its stages.
 
     Raises:
         ValueError / TypeError: as ``generate``, the message naming the request; every request is
