@@ -381,25 +381,69 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
     tables = [_TableDistance(p.scene) if p.scene.table is not None else None for p in problems]
     any_table = any(table is not None for table in tables)
 
-    def signed_distance_world(points: torch.Tensor, rows_per_candidate: int = 1) -> torch.Tensor:
-        """(K, Vh) signed distances of hand vertices to each candidate's object (negative
-        inside). Vertices more than 2 cm outside the object's bounding box skip the exact query
-        and take their distance to the box, a lower bound that is exact in sign and pulls pads
-        the right way."""
+    def signed_distance_world(
+        points: torch.Tensor, rows_per_candidate: int = 1, query: torch.Tensor | None = None, fallback: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(K, Vh) signed distances of hand vertices (K, Vh, 3) to each candidate's object
+        (negative inside), and the (K, Vh) mask of those measured exactly. Vertices more than
+        2 cm outside the object's bounding box skip the exact query and take their distance to
+        the box, a lower bound that is exact in sign and pulls pads the right way; so do the
+        others outside ``query`` (K, Vh) (None: all), which take ``fallback`` (K, Vh) instead."""
         from pykin_grasp import geometry
 
-        parts = []
+        parts, measured = [], []
         for (problem, rows), (rotation, translation, low, high) in zip(blocks(rows_per_candidate), objects):
             local = (points[rows] - translation) @ rotation
             outside = (torch.relu(low - local) + torch.relu(local - high)).norm(dim=-1)
             near = (outside < 0.02) | pad_mask
-            signed = outside.clone()
+            signed = outside.clone() if fallback is None else torch.where(near, fallback[rows], outside)
+            if query is not None:
+                near = near & query[rows]
             began = time.perf_counter()
             if near.any():
                 signed = signed.masked_scatter(near, geometry.signed_distance_torch(problem.scene.obj.core_mesh, local[near]))
             problem.geometry_time += time.perf_counter() - began
             parts.append(signed)
-        return torch.cat(parts) if len(parts) > 1 else parts[0]
+            measured.append(near)
+        if len(parts) == 1:
+            return parts[0], measured[0]
+        return torch.cat(parts), torch.cat(measured)
+
+    # What the losses need of a signed distance s is exact only below a small band: the
+    # penetration terms are zero from 0.5 mm up, a finger's pad term is the smallest of its
+    # pad vertices'. A signed distance moves no faster than its point, so each vertex keeps its
+    # last exact distance and where it was then, and a vertex is measured again only where its
+    # bound s - (how far it moved) may be under the band or may be its finger pad's smallest:
+    # every loss value and gradient is what measuring all of them gives.
+    band = 0.001  # m: twice the penetration term's 0.5 mm, a margin far above float rounding
+    known = {"signed": None, "at": None}  # (K, Vh) last exact distances, (K, Vh, 3) positions
+    finger_pads = {name: torch.as_tensor(rig.pad_vertex_ids[name]) for name in FINGERS}
+
+    def bounded_query(hand: torch.Tensor, pads, below: float, repeat: int = 1) -> tuple[torch.Tensor, torch.Tensor] | tuple[None, None]:
+        """(query, fallback) for hand vertices (K * repeat, Vh, 3) near the last measured ones
+        (each measured row repeated ``repeat`` times): measure a vertex whose lower bound is
+        under ``below`` m or, for a vertex of ``pads``' fingers, not above the smallest upper
+        bound of its finger's pad; the others take their lower bound. (None, None) before any
+        measurement."""
+        if known["signed"] is None:
+            return None, None
+        last, at = known["signed"].repeat_interleave(repeat, 0), known["at"].repeat_interleave(repeat, 0)
+        moved = (hand.detach() - at).norm(dim=-1)
+        lower, upper = last - moved, last + moved
+        query = lower < below
+        for name in pads:
+            ids = finger_pads[name]
+            smallest = upper[:, ids].amin(-1, keepdim=True)
+            query[:, ids] |= lower[:, ids] <= smallest
+        return query, lower
+
+    def remember(hand: torch.Tensor, signed: torch.Tensor, measured: torch.Tensor) -> None:
+        """Keep the exact distances of the vertices just measured (rows of ``hand`` (K, Vh, 3))."""
+        if known["signed"] is None:
+            known["signed"] = torch.full(signed.shape, float("-inf"))
+            known["at"] = hand.detach().clone()
+        known["signed"][measured] = signed.detach()[measured]
+        known["at"][measured] = hand.detach()[measured]
 
     def table_distance(points: torch.Tensor) -> torch.Tensor:
         """(K, n) signed distances of points (K, n, 3) to each candidate's table (inf: none)."""
@@ -411,10 +455,14 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
     # 3. close each finger until its pad meets the surface: one batched look over curl angles
     hinge_slots = torch.tensor([rig.matrix_slot(j) for j in rig.hinge_joints])
 
+    finger_vertices = rig.finger_of_vertex >= 0
+
     def close_fingers(rotations: torch.Tensor, moved_transl: torch.Tensor, start: torch.Tensor, curls: torch.Tensor) -> torch.Tensor:
         """(K, H) hinge angles: per finger, ``start`` (K, H) plus the curl from ``curls`` (C,)
         whose pad is nearest the surface without the finger going in; the hinges' own rotations
-        in ``rotations`` are replaced."""
+        in ``rotations`` are replaced. Of the trial hands' distances only the fingers' going in
+        (below 0) and each pad's smallest count: the rest are bounded from the last exact ones
+        where there are some, and the palm's are not measured."""
         with torch.no_grad():
             trial = rotations.repeat_interleave(len(curls), 0)
             angles = start.repeat_interleave(len(curls), 0) + curls.repeat(count)[:, None]
@@ -422,7 +470,13 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
             trial = trial.index_copy(1, hinge_slots, bent)
             joints_trial, hand_trial = posing(moved_transl.repeat_interleave(len(curls), 0), trial)
             joints_trial = joints_trial.reshape(count, len(curls), *joints_trial.shape[1:])
-            signed_trial = signed_distance_world(hand_trial, len(curls)).reshape(count, len(curls), -1)
+            query, fallback = bounded_query(hand_trial, FINGERS, 0.0005, repeat=len(curls))
+            in_use = finger_vertices.expand(hand_trial.shape[:-1]).clone()
+            for ids in finger_pads.values():
+                in_use[:, ids] = True
+            query = in_use if query is None else query & in_use
+            signed_trial, _ = signed_distance_world(hand_trial, len(curls), query, fallback)
+            signed_trial = signed_trial.reshape(count, len(curls), -1)
             chosen = torch.zeros(count, len(FINGERS))
             placed = []  # (K, n, 3) bone points of the fingers already closed
             # fingers are closed one after another, each kept a finger's width from those before
@@ -474,7 +528,9 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
             hand_table = table_distance(hand)
             terms["hand_table"] = (torch.relu(0.002 - hand_table) ** 2).sum(-1) / 0.002**2
         terms["finger_overlap"] = losses_module.finger_overlap(joints, finger_chains) / 0.002**2
-        signed = signed_distance_world(hand)
+        query, fallback = bounded_query(hand, CONTACT_FINGERS, band)
+        signed, measured = signed_distance_world(hand, 1, query, fallback)
+        remember(hand, signed, measured)
         pads = torch.stack(
             [signed[:, rig.pad_vertex_ids[name]].min(-1).values for name in CONTACT_FINGERS], dim=-1
         )
@@ -496,6 +552,7 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
     counts = [len(ids) for ids in candidate_ids]
     count = len(survivors)
     initial, transl, moved_rest, feet_centre0 = initial[survivors], transl[survivors], moved_rest[survivors], feet_centre0[survivors]
+    known.update(signed=known["signed"][survivors], at=known["at"][survivors])
     targets = {name: value[survivors] for name, value in targets.items()}
     variables = {name: value.detach()[survivors].clone().requires_grad_(True) for name, value in variables.items()}
 
