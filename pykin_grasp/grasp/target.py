@@ -391,14 +391,20 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         others outside ``query`` (K, Vh) (None: all), which take ``fallback`` (K, Vh) instead."""
         from pykin_grasp import geometry
 
+        # one split, not a slice per request: a slice's backward fills a whole-batch zero tensor
+        sizes = [size * rows_per_candidate for size in counts]
+        fallbacks = [None] * len(sizes) if fallback is None else fallback.split(sizes)
+        queries = [None] * len(sizes) if query is None else query.split(sizes)
         parts, measured = [], []
-        for (problem, rows), (rotation, translation, low, high) in zip(blocks(rows_per_candidate), objects):
-            local = (points[rows] - translation) @ rotation
+        for problem, block, block_query, block_fallback, (rotation, translation, low, high) in zip(
+            problems, points.split(sizes), queries, fallbacks, objects
+        ):
+            local = (block - translation) @ rotation
             outside = (torch.relu(low - local) + torch.relu(local - high)).norm(dim=-1)
             near = (outside < 0.02) | pad_mask
-            signed = outside.clone() if fallback is None else torch.where(near, fallback[rows], outside)
-            if query is not None:
-                near = near & query[rows]
+            signed = outside.clone() if block_fallback is None else torch.where(near, block_fallback, outside)
+            if block_query is not None:
+                near = near & block_query
             began = time.perf_counter()
             if near.any():
                 signed = signed.masked_scatter(near, geometry.signed_distance_torch(problem.scene.obj.core_mesh, local[near]))
@@ -448,8 +454,8 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
     def table_distance(points: torch.Tensor) -> torch.Tensor:
         """(K, n) signed distances of points (K, n, 3) to each candidate's table (inf: none)."""
         parts = []
-        for (_, rows), table in zip(blocks(), tables):
-            parts.append(table(points[rows]) if table is not None else points.new_full(points[rows].shape[:-1], float("inf")))
+        for block, table in zip(points.split(counts), tables):
+            parts.append(table(block) if table is not None else block.new_full(block.shape[:-1], float("inf")))
         return torch.cat(parts) if len(parts) > 1 else parts[0]
 
     # 3. close each finger until its pad meets the surface: one batched look over curl angles
