@@ -312,8 +312,8 @@ class _TableDistance:
         excess = ((points - self.translation) @ self.rotation).abs() - self.half
         outside = excess.clamp(min=0.0)
         outside_distance = torch.sqrt((outside * outside).sum(-1) + 1e-12) - 1e-6
-        inside_distance = excess.max(dim=-1).values.clamp(max=0.0)
-        return torch.where(excess.max(dim=-1).values > 0, outside_distance, inside_distance)
+        largest = excess.max(dim=-1).values
+        return torch.where(largest > 0, outside_distance, largest.clamp(max=0.0))
 
 
 def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> list[GraspTarget]:
@@ -451,11 +451,17 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         known["signed"][measured] = signed.detach()[measured]
         known["at"][measured] = hand.detach()[measured]
 
-    def table_distance(points: torch.Tensor) -> torch.Tensor:
-        """(K, n) signed distances of points (K, n, 3) to each candidate's table (inf: none)."""
+    def table_distance(points: torch.Tensor, centres: torch.Tensor | None = None, reach: float = 0.0) -> torch.Tensor:
+        """(K, n) signed distances of points (K, n, 3) to each candidate's table (inf: none).
+        With ``centres`` (K, 3) and ``reach`` (m): a request whose points all lie within
+        ``reach`` of their centre and whose centres are all farther than ``reach`` from the
+        table gets inf too (only distances under that margin are wanted)."""
         parts = []
-        for block, table in zip(points.split(counts), tables):
-            parts.append(table(block) if table is not None else block.new_full(block.shape[:-1], float("inf")))
+        for block, table, centre in zip(points.split(counts), tables, [None] * len(counts) if centres is None else centres.split(counts)):
+            if table is None or (centre is not None and bool((table(centre) > reach).all())):
+                parts.append(block.new_full(block.shape[:-1], float("inf")))
+            else:
+                parts.append(table(block))
         return torch.cat(parts) if len(parts) > 1 else parts[0]
 
     # 3. close each finger until its pad meets the surface: one batched look over curl angles
@@ -531,7 +537,11 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
             # no table: an infinite distance, whose terms are exactly 0
             table_sd = table_distance(body_points)
             terms["table"] = (torch.relu(table_radius - table_sd) ** 2).sum(-1) / 0.01**2
-            hand_table = table_distance(hand)
+            # the hand's term is zero unless a vertex comes within 2 mm of the table: a request
+            # whose hands all keep their wrists farther than that plus their size skips it
+            wrist_points = joints[:, rig.wrist].detach()
+            size = float((hand.detach() - wrist_points[:, None]).norm(dim=-1).amax())
+            hand_table = table_distance(hand, wrist_points, size + 0.0021)
             terms["hand_table"] = (torch.relu(0.002 - hand_table) ** 2).sum(-1) / 0.002**2
         terms["finger_overlap"] = losses_module.finger_overlap(joints, finger_chains) / 0.002**2
         query, fallback = bounded_query(hand, CONTACT_FINGERS, band)
@@ -613,9 +623,9 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         chosen = rows.start + best_refined
         with torch.no_grad():
             pose = Pose.from_matrices(final_transl[chosen], final_rotations[chosen], body_count)
-            # the final numbers come from the body model's forward of the returned 6D pose, its
-            # rest data rebuilt from the shape rather than read from the rig's cached ShapedBody
-            output = body_model.forward(pose, shape)
+            # the final numbers come from the body model's forward of the returned 6D pose (the
+            # rig's ShapedBody: exactly body_model.forward(pose, shape), without redoing the shape)
+            output = rig.posing.shaped.forward(pose)
         joints = output.joints.detach()
         hand_vertices = output.hand_vertices.detach()
         report = _measure(
