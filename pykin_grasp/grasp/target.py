@@ -307,6 +307,7 @@ class _TableDistance:
         transform = torch.as_tensor(scene.table.transform(scene.ground_z), dtype=torch.float32)
         self.rotation, self.translation = transform[:3, :3], transform[:3, 3]
         self.half = torch.as_tensor(scene.table.half_extents(), dtype=torch.float32)
+        self.top = scene.ground_z + scene.table.height  # m: the box lies below this height
 
     def __call__(self, points: torch.Tensor) -> torch.Tensor:
         excess = ((points - self.translation) @ self.rotation).abs() - self.half
@@ -451,17 +452,20 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         known["signed"][measured] = signed.detach()[measured]
         known["at"][measured] = hand.detach()[measured]
 
-    def table_distance(points: torch.Tensor, centres: torch.Tensor | None = None, reach: float = 0.0) -> torch.Tensor:
+    def table_distance(points: torch.Tensor, below: float | None = None) -> torch.Tensor:
         """(K, n) signed distances of points (K, n, 3) to each candidate's table (inf: none).
-        With ``centres`` (K, 3) and ``reach`` (m): a request whose points all lie within
-        ``reach`` of their centre and whose centres are all farther than ``reach`` from the
-        table gets inf too (only distances under that margin are wanted)."""
+        With ``below`` (m), only those that may be under it are computed, the others are inf: a
+        point higher than that above the table's top is at least that far from it."""
         parts = []
-        for block, table, centre in zip(points.split(counts), tables, [None] * len(counts) if centres is None else centres.split(counts)):
-            if table is None or (centre is not None and bool((table(centre) > reach).all())):
+        for block, table in zip(points.split(counts), tables):
+            if table is None:
                 parts.append(block.new_full(block.shape[:-1], float("inf")))
-            else:
+            elif below is None:
                 parts.append(table(block))
+            else:
+                low = block.detach()[..., 2] < table.top + below
+                values = block.new_full(block.shape[:-1], float("inf"))
+                parts.append(values.masked_scatter(low, table(block[low])) if bool(low.any()) else values)
         return torch.cat(parts) if len(parts) > 1 else parts[0]
 
     # 3. close each finger until its pad meets the surface: one batched look over curl angles
@@ -537,11 +541,9 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
             # no table: an infinite distance, whose terms are exactly 0
             table_sd = table_distance(body_points)
             terms["table"] = (torch.relu(table_radius - table_sd) ** 2).sum(-1) / 0.01**2
-            # the hand's term is zero unless a vertex comes within 2 mm of the table: a request
-            # whose hands all keep their wrists farther than that plus their size skips it
-            wrist_points = joints[:, rig.wrist].detach()
-            size = float((hand.detach() - wrist_points[:, None]).norm(dim=-1).amax())
-            hand_table = table_distance(hand, wrist_points, size + 0.0021)
+            # the hand's term is zero for vertices 2 mm or more from the table: only the ones
+            # low enough to be nearer are computed (with a 0.1 mm margin over float rounding)
+            hand_table = table_distance(hand, below=0.0021)
             terms["hand_table"] = (torch.relu(0.002 - hand_table) ** 2).sum(-1) / 0.002**2
         terms["finger_overlap"] = losses_module.finger_overlap(joints, finger_chains) / 0.002**2
         query, fallback = bounded_query(hand, CONTACT_FINGERS, band)
