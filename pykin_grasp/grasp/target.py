@@ -371,14 +371,20 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
     pad_mask = torch.zeros(rig.standing_hand_vertices.shape[0], dtype=torch.bool)
     for name in CONTACT_FINGERS:
         pad_mask[torch.as_tensor(rig.pad_vertex_ids[name])] = True
-    objects = [
-        (
-            torch.tensor(p.scene.object_pose[:3, :3], dtype=torch.float32),
-            torch.tensor(p.scene.object_pose[:3, 3], dtype=torch.float32),
-            *(torch.tensor(bound, dtype=torch.float32) for bound in p.scene.obj.mesh.bounds),
+    # per request: object-to-world rotation (3, 3) and translation (1, 3), its box low and high
+    # (1, 3) in its own frame, stacked (R, ...) to be read per candidate row
+    objects = tuple(
+        torch.stack(values)
+        for values in zip(
+            *(
+                (
+                    torch.tensor(p.scene.object_pose[:3, :3], dtype=torch.float32),
+                    *(torch.tensor(v, dtype=torch.float32)[None] for v in (p.scene.object_pose[:3, 3], *p.scene.obj.mesh.bounds)),
+                )
+                for p in problems
+            )
         )
-        for p in problems
-    ]
+    )
     tables = [_TableDistance(p.scene) if p.scene.table is not None else None for p in problems]
     any_table = any(table is not None for table in tables)
 
@@ -392,29 +398,30 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         others outside ``query`` (K, Vh) (None: all), which take ``fallback`` (K, Vh) instead."""
         from pykin_grasp import geometry
 
-        # one split, not a slice per request: a slice's backward fills a whole-batch zero tensor
-        sizes = [size * rows_per_candidate for size in counts]
-        fallbacks = [None] * len(sizes) if fallback is None else fallback.split(sizes)
-        queries = [None] * len(sizes) if query is None else query.split(sizes)
-        parts, measured = [], []
-        for problem, block, block_query, block_fallback, (rotation, translation, low, high) in zip(
-            problems, points.split(sizes), queries, fallbacks, objects
-        ):
-            local = (block - translation) @ rotation
-            outside = (torch.relu(low - local) + torch.relu(local - high)).norm(dim=-1)
-            near = (outside < 0.02) | pad_mask
-            signed = outside.clone() if block_fallback is None else torch.where(near, block_fallback, outside)
-            if block_query is not None:
-                near = near & block_query
+        # the box distances of the whole batch at once, each row with its request's object
+        # (bit for bit what one request's tensors give alone); then one exact query per object
+        owner = torch.repeat_interleave(torch.arange(len(problems)), torch.tensor(counts) * rows_per_candidate)
+        rotation, translation, low, high = (value[owner] for value in objects)
+        local = (points - translation) @ rotation
+        outside = (torch.relu(low - local) + torch.relu(local - high)).norm(dim=-1)
+        near = (outside < 0.02) | pad_mask
+        signed = outside.clone() if fallback is None else torch.where(near, fallback, outside)
+        if query is not None:
+            near = near & query
+        queried = local[near]
+        # rows are in request order, so the queried points are too: split by request
+        per_request = near.reshape(len(owner), -1).sum(-1)
+        sizes = torch.zeros(len(problems), dtype=torch.int64).index_add_(0, owner, per_request).tolist()
+        exact = []
+        for problem, block in zip(problems, queried.split(sizes)):
+            if len(block) == 0:
+                continue
             began = time.perf_counter()
-            if near.any():
-                signed = signed.masked_scatter(near, geometry.signed_distance_torch(problem.scene.obj.core_mesh, local[near]))
+            exact.append(geometry.signed_distance_torch(problem.scene.obj.core_mesh, block))
             problem.geometry_time += time.perf_counter() - began
-            parts.append(signed)
-            measured.append(near)
-        if len(parts) == 1:
-            return parts[0], measured[0]
-        return torch.cat(parts), torch.cat(measured)
+        if exact:
+            signed = signed.masked_scatter(near, torch.cat(exact) if len(exact) > 1 else exact[0])
+        return signed, near
 
     # What the losses need of a signed distance s is exact only below a small band: the
     # penetration terms are zero from 0.5 mm up, a finger's pad term is the smallest of its
