@@ -443,7 +443,9 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
             return None, None
         last, at = known["signed"].repeat_interleave(repeat, 0), known["at"].repeat_interleave(repeat, 0)
         moved = (hand.detach() - at).norm(dim=-1)
-        lower, upper = last - moved, last + moved
+        # a vertex never measured (-inf) has no upper bound: +inf, so it never lets another
+        # pad vertex be skipped
+        lower, upper = last - moved, torch.where(last > float("-inf"), last + moved, float("inf"))
         query = lower < below
         for name in pads:
             ids = finger_pads[name]
@@ -484,8 +486,8 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         """(K, H) hinge angles: per finger, ``start`` (K, H) plus the curl from ``curls`` (C,)
         whose pad is nearest the surface without the finger going in; the hinges' own rotations
         in ``rotations`` are replaced. Of the trial hands' distances only the fingers' going in
-        (below 0) and each pad's smallest count: the rest are bounded from the last exact ones
-        where there are some, and the palm's are not measured."""
+        (below 0) and each pad's smallest count: the rest are bounded (the bound of
+        ``bounded_query``), and the palm's are not measured."""
         with torch.no_grad():
             trial = rotations.repeat_interleave(len(curls), 0)
             angles = start.repeat_interleave(len(curls), 0) + curls.repeat(count)[:, None]
@@ -493,13 +495,30 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
             trial = trial.index_copy(1, hinge_slots, bent)
             joints_trial, hand_trial = posing(moved_transl.repeat_interleave(len(curls), 0), trial)
             joints_trial = joints_trial.reshape(count, len(curls), *joints_trial.shape[1:])
-            query, fallback = bounded_query(hand_trial, FINGERS, 0.0005, repeat=len(curls))
-            in_use = finger_vertices.expand(hand_trial.shape[:-1]).clone()
+            # the curls one after another, each bounding the next from its distances (exact where
+            # measured, lower bounds elsewhere) and the first from the last exact ones if any
+            hands = hand_trial.reshape(count, len(curls), *hand_trial.shape[1:])
+            in_use = finger_vertices.expand(count, -1).clone()
             for ids in finger_pads.values():
                 in_use[:, ids] = True
-            query = in_use if query is None else query & in_use
-            signed_trial, _ = signed_distance_world(hand_trial, len(curls), query, fallback)
-            signed_trial = signed_trial.reshape(count, len(curls), -1)
+            last, at = known["signed"], known["at"]
+            upper_last = None if last is None else torch.where(last > float("-inf"), last, float("inf"))
+            rows = []
+            for c in range(len(curls)):
+                points = hands[:, c]
+                query, fallback = in_use, None
+                if last is not None:
+                    moved = (points - at).norm(dim=-1)
+                    fallback, upper = last - moved, upper_last + moved
+                    query = fallback < 0.0005
+                    for ids in finger_pads.values():
+                        query[:, ids] |= fallback[:, ids] <= upper[:, ids].amin(-1, keepdim=True)
+                    query &= in_use
+                signed, measured = signed_distance_world(points, 1, query, fallback)
+                rows.append(signed)
+                upper_last = torch.where(measured, signed, float("inf") if last is None else upper)
+                last, at = signed, points
+            signed_trial = torch.stack(rows, dim=1)
             chosen = torch.zeros(count, len(FINGERS))
             placed = []  # (K, n, 3) bone points of the fingers already closed
             # fingers are closed one after another, each kept a finger's width from those before
