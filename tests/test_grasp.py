@@ -135,6 +135,32 @@ def test_same_seed_same_pose(anny_body, results):
     torch.testing.assert_close(again.pose.to_vector(), first.pose.to_vector(), atol=0, rtol=0)
 
 
+def test_batched_target_poses_equal_one_by_one(anny_body, results):
+    """target_poses optimises the candidates of all requests as one batch; each result must be
+    target_pose's for its request bit for bit (per-request objects and tables, a scene without a
+    table, and a second body shape, which goes into a batch of its own)."""
+    floating = objects.Scene(objects.load("bottle", seed=1), objects.yaw_transform(0.4, (0.3, -0.9, 0.95)))
+    shape = anny_body.random_shapes(1, seed=1)
+    requests = [grasp.TargetRequest(results[name][0], seed=0) for name in ("mug", "donut", "camera")]
+    requests += [grasp.TargetRequest(floating, seed=3), grasp.TargetRequest(results["bottle"][0], shape=shape, seed=0)]
+    alone = [results[name][1] for name in ("mug", "donut", "camera")]
+    alone += [grasp.target_pose(anny_body, r.scene, shape=r.shape, seed=r.seed) for r in requests[3:]]
+    batched = grasp.target_poses(anny_body, requests)
+    for many, one in zip(batched, alone):
+        torch.testing.assert_close(many.pose.to_vector(), one.pose.to_vector(), atol=0, rtol=0)
+        torch.testing.assert_close(many.hand_vertices, one.hand_vertices, atol=0, rtol=0)
+        assert many.report.candidate_scores == one.report.candidate_scores
+        assert many.report.contact_mm == one.report.contact_mm and many.report.iterations == one.report.iterations
+    # a bad request is named, before any optimisation
+    high = objects.place_on_table(objects.load("mug"), distance=1.0, direction=0.0, height=2.6, yaw=0.0)
+    with pytest.raises(ValueError, match="request 1: object out of reach"):
+        grasp.target_poses(anny_body, [requests[0], grasp.TargetRequest(high)])
+    with pytest.raises(TypeError, match="request 0: requests must hold grasp.TargetRequest"):
+        grasp.target_poses(anny_body, [results["mug"][0], requests[0]])
+    with pytest.raises(ValueError, match="at least one"):
+        grasp.target_poses(anny_body, [])
+
+
 def test_object_out_of_reach_raises_or_is_flagged(anny_body):
     mug = objects.load("mug")
     high = objects.place_on_table(mug, distance=1.0, direction=0.0, height=2.6, yaw=0.0)
