@@ -6,7 +6,7 @@ How it goes, for K candidate grasp frames at once (one batch):
 1. stance: for each frame, stand facing the object with the right shoulder an arm's reach
    behind the palm target, stepped back until the torso is clear of the table;
 2. reach, in closed form: lean the spine forward just enough for the shoulder to reach, solve
-   the arm by two-bone IK (``geometry.two_bone_ik``) and turn the wrist so the palm frame lands
+   the arm by two-bone IK (``body.solve_limb``) and turn the wrist so the palm frame lands
    exactly on the grasp frame;
 3. close each finger (a hinge per joint) until its pad meets the surface, one batched look over
    curl angles, fingers closed in turn and kept a finger's width apart;
@@ -17,6 +17,11 @@ How it goes, for K candidate grasp frames at once (one batch):
 5. close the fingers once more, finely, from where the refinement left them; keep the candidate
    with the best contact and penetration, and measure it.
 The legs are never moved, so the feet keep the standing pose's flat contact with the ground.
+
+``target_poses`` runs all of this for several requests at once: the candidates of all requests
+(of one body shape) are one batch, each request's object and table queried for its own rows; a
+candidate's numbers never depend on the others', so each result is ``target_pose``'s (bit for
+bit on the tests' and the benchmark's requests).
 """
 
 from __future__ import annotations
@@ -54,7 +59,8 @@ class GraspReport:
         foot_height_error_m: largest |z - z_standing| over the foot joints, m.
         table_clearance_m: smallest signed distance of a body joint to the table box, m (inf: no table).
         palm_error_m: distance of the palm centre from the chosen grasp frame's target, m.
-        time_s: wall time of the whole call, s.
+        time_s: wall time of the whole call, s (of a ``target_poses`` batch: its wall time shared out
+            equally over the requests).
         geometry_time_s: of which in geometry queries (signed distances in the optimisation, and
             the final measurements: distances, voxel and exact volumes), s.
         iterations: optimisation steps taken.
