@@ -6,7 +6,7 @@ How it goes, for K candidate grasp frames at once (one batch):
 1. stance: for each frame, stand facing the object with the right shoulder an arm's reach
    behind the palm target, stepped back until the torso is clear of the table;
 2. reach, in closed form: lean the spine forward just enough for the shoulder to reach, solve
-   the arm by two-bone IK (``geometry.two_bone_ik``) and turn the wrist so the palm frame lands
+   the arm by two-bone IK (``body.solve_limb``) and turn the wrist so the palm frame lands
    exactly on the grasp frame;
 3. close each finger (a hinge per joint) until its pad meets the surface, one batched look over
    curl angles, fingers closed in turn and kept a finger's width apart;
@@ -17,6 +17,11 @@ How it goes, for K candidate grasp frames at once (one batch):
 5. close the fingers once more, finely, from where the refinement left them; keep the candidate
    with the best contact and penetration, and measure it.
 The legs are never moved, so the feet keep the standing pose's flat contact with the ground.
+
+``target_poses`` runs all of this for several requests at once: the candidates of all requests
+(of one body shape) are one batch, each request's object and table queried for its own rows; a
+candidate's numbers never depend on the others', so each result is ``target_pose``'s (bit for
+bit on the tests' and the benchmark's requests).
 """
 
 from __future__ import annotations
@@ -28,7 +33,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from pykin_grasp.body.limb import solve_limb
 from pykin_grasp.body.pose import Pose
+from pykin_grasp.grasp import losses as losses_module
 from pykin_grasp.grasp import measure
 from pykin_grasp.grasp.candidates import GraspFrames, grasp_frames
 from pykin_grasp.grasp.rig import CONTACT_FINGERS, FINGERS, GraspRig, build_rig, palm_frame
@@ -52,7 +59,8 @@ class GraspReport:
         foot_height_error_m: largest |z - z_standing| over the foot joints, m.
         table_clearance_m: smallest signed distance of a body joint to the table box, m (inf: no table).
         palm_error_m: distance of the palm centre from the chosen grasp frame's target, m.
-        time_s: wall time of the whole call, s.
+        time_s: wall time of the whole call, s (of a ``target_poses`` batch: its wall time shared out
+            equally over the requests).
         geometry_time_s: of which in geometry queries (signed distances in the optimisation, and
             the final measurements: distances, voxel and exact volumes), s.
         iterations: optimisation steps taken.
@@ -135,6 +143,23 @@ def _rig_for(body_model, shape: torch.Tensor) -> GraspRig:
     return _RIG_CACHE[key][1]
 
 
+@dataclass(frozen=True)
+class TargetRequest:
+    """One target pose to find (:func:`target_poses`); the fields are ``target_pose``'s arguments.
+
+    Attributes:
+        scene: the placed object (``objects.Scene``).
+        shape: (S,) or (1, S) body shape; None = ``body_model.default_shape()``.
+        init_pose: the character's initial ``body.Pose`` (only its root xy is used), or None.
+        seed: picks the candidate frames among equally good ones.
+    """
+
+    scene: Scene
+    shape: torch.Tensor | None = None
+    init_pose: Pose | None = None
+    seed: int = 0
+
+
 def target_pose(
     body_model,
     scene: Scene,
@@ -164,20 +189,91 @@ def target_pose(
         ValueError: the object is hopelessly out of reach (more than an arm above the head, or
             below the knees), with the heights in the message.
     """
+    return target_poses(body_model, [TargetRequest(scene, shape, init_pose, seed)], settings)[0]
+
+
+def target_poses(body_model, requests, settings: GraspSettings = GraspSettings()) -> list[GraspTarget]:
+    """``target_pose`` for several requests (:class:`TargetRequest`) at once: the candidates of
+    all requests that share a body shape are optimised together, one batched forward, backward
+    and Adam step per iteration over all of them (each request's object and table queried for
+    its own candidates). Each result is what ``target_pose`` gives for its request.
+
+    Returns:
+        one GraspTarget per request, in order; ``report.time_s`` is the call's wall time shared
+        out equally over the requests.
+    Raises:
+        TypeError / ValueError: as ``target_pose``, for a batch of more than one the message
+        starting "request i: "; every request is checked before any optimisation runs.
+    """
     started = time.perf_counter()
+    requests = list(requests)
+    if len(requests) == 0:
+        raise ValueError("requests must hold at least one TargetRequest")
+    problems = []
+    for index, request in enumerate(requests):
+        try:
+            if not isinstance(request, TargetRequest):
+                raise TypeError(f"requests must hold grasp.TargetRequest, got {type(request).__name__}")
+            problems.append(_problem(body_model, request, settings))
+        except (TypeError, ValueError) as error:
+            if len(requests) == 1:
+                raise
+            raise type(error)(f"request {index}: {error}") from error
+    groups: dict[bytes, list[int]] = {}
+    for index, problem in enumerate(problems):
+        groups.setdefault(problem.shape_key, []).append(index)
+    results: list[GraspTarget | None] = [None] * len(problems)
+    for indices in groups.values():
+        for index, target in zip(indices, _solve(body_model, [problems[i] for i in indices], settings)):
+            results[index] = target
+    share = (time.perf_counter() - started) / len(problems)
+    for target in results:
+        target.report.time_s = share
+    return results
+
+
+@dataclass
+class _Problem:
+    """One request, checked, with its candidate frames and stances (numpy, float64)."""
+
+    scene: Scene
+    shape: torch.Tensor
+    shape_key: bytes
+    rig: GraspRig
+    frames: GraspFrames
+    palm_targets: np.ndarray  # (K, 3)
+    stand_xy: np.ndarray  # (K, 2) root xy of each candidate's stance
+    stand_yaw: np.ndarray  # (K,)
+    root_rest_xy: np.ndarray  # (2,)
+    geometry_time: float = 0.0
+
+
+def _arm(body_model, rig: GraspRig) -> tuple[int, int, int, float]:
+    """Shoulder, elbow, wrist and the arm's reach to the palm centre (m) of the standing rig."""
+    joints0 = rig.standing_joints
+    shoulder, elbow, wrist = (int(j) for j in body_model.arm_chain)
+    centre0, _, _, _ = palm_frame(joints0, rig.wrist, rig.finger_bases)
+    arm_length = float(
+        (joints0[shoulder] - joints0[elbow]).norm() + (joints0[elbow] - joints0[wrist]).norm()
+        + (joints0[wrist] - centre0).norm()
+    )
+    return shoulder, elbow, wrist, arm_length
+
+
+def _problem(body_model, request: TargetRequest, settings: GraspSettings) -> _Problem:
+    """Check one request and place its candidates: frames, and a stance per frame facing the
+    object with the right shoulder an arm's reach behind the palm target, clear of the table."""
+    scene, init_pose, seed = request.scene, request.init_pose, request.seed
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be an objects.Scene, got {type(scene).__name__}")
     if init_pose is not None and not isinstance(init_pose, Pose):
         raise TypeError(f"init_pose must be a body.Pose or None, got {type(init_pose).__name__}")
-    shape = body_model.default_shape() if shape is None else shape
+    shape = body_model.default_shape() if request.shape is None else request.shape
     if not isinstance(shape, torch.Tensor) or not torch.isfinite(shape).all():
         raise ValueError("shape must be a finite tensor of the body model's shape parameters")
-    torch.manual_seed(seed)
     rig = _rig_for(body_model, shape)
-    geometry_time = [0.0]
-
     joints0 = rig.standing_joints
-    shoulder, elbow, wrist = (int(j) for j in body_model.arm_chain)
+    shoulder, elbow, wrist, arm_length = _arm(body_model, rig)
     root = int(body_model.body_joints[0])
     root_rest_xy = (joints0[root, :2] - rig.standing.transl[:2]).numpy().astype(np.float64)
     start_xy = np.zeros(2)
@@ -187,42 +283,72 @@ def target_pose(
     frames = grasp_frames(scene, start_xy, count=settings.candidates, seed=seed)
     _check_reach(scene, rig, shoulder, elbow, wrist)
 
-    # 1. stance per candidate
-    centre0, _, _, _ = palm_frame(joints0, rig.wrist, rig.finger_bases)
     palm_offset = rig.palm_half_thickness + settings.palm_gap
     palm_targets = frames.points + frames.normals * palm_offset
-    arm_length = float(
-        (joints0[shoulder] - joints0[elbow]).norm() + (joints0[elbow] - joints0[wrist]).norm()
-        + (joints0[wrist] - centre0).norm()
-    )
     # The standing pose faces the rest facing, heading 0 (-Y): a stance of heading psi is it turned by psi.
     shoulder_local = _in_heading_frame(joints0[shoulder, :2].numpy() - joints0[root, :2].numpy(), 0.0)
-    stand_xy, stand_yaw = [], []
     object_xy = scene.object_center()[:2]
+    heading = object_xy - start_xy
+    heading = heading / max(np.linalg.norm(heading), 1e-9)
+    right = np.array([heading[1], -heading[0]])
+    stand_xy = []
     for target in palm_targets:
-        heading = object_xy - start_xy
-        heading = heading / max(np.linalg.norm(heading), 1e-9)
-        right = np.array([heading[1], -heading[0]])
         drop = float(joints0[shoulder, 2]) - target[2]
         reach = np.sqrt(max((0.75 * arm_length) ** 2 - drop**2, 0.0))
         reach = max(reach, 0.15)
-        root_xy = target[:2] - heading * (shoulder_local[1] + reach) - right * shoulder_local[0]
-        root_xy = _clear_of_table(scene, root_xy, heading)
-        stand_xy.append(root_xy)
-        stand_yaw.append(float(heading_of(heading)))
-    stand_xy = torch.tensor(np.array(stand_xy), dtype=torch.float32)
-    stand_yaw = torch.tensor(stand_yaw, dtype=torch.float32)
+        stand_xy.append(target[:2] - heading * (shoulder_local[1] + reach) - right * shoulder_local[0])
+    stand_xy = _clear_of_table(scene, np.array(stand_xy), heading)
+    stand_yaw = np.full(len(frames), float(heading_of(heading)))
+    return _Problem(
+        scene=scene, shape=shape, shape_key=shape.detach().cpu().numpy().tobytes(), rig=rig, frames=frames,
+        palm_targets=palm_targets, stand_xy=stand_xy, stand_yaw=stand_yaw, root_rest_xy=root_rest_xy,
+    )
 
-    count = len(frames)
+
+class _TableDistance:
+    """``Table.signed_distance`` of one scene's table with its transform made once (the same
+    arithmetic: the optimisation asks it twice per step)."""
+
+    def __init__(self, scene: Scene):
+        transform = torch.as_tensor(scene.table.transform(scene.ground_z), dtype=torch.float32)
+        self.rotation, self.translation = transform[:3, :3], transform[:3, 3]
+        self.half = torch.as_tensor(scene.table.half_extents(), dtype=torch.float32)
+        self.top = scene.ground_z + scene.table.height  # m: the box lies below this height
+
+    def __call__(self, points: torch.Tensor) -> torch.Tensor:
+        excess = ((points - self.translation) @ self.rotation).abs() - self.half
+        outside = excess.clamp(min=0.0)
+        outside_distance = torch.sqrt((outside * outside).sum(-1) + 1e-12) - 1e-6
+        largest = excess.max(dim=-1).values
+        return torch.where(largest > 0, outside_distance, largest.clamp(max=0.0))
+
+
+def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> list[GraspTarget]:
+    """The optimisation of every candidate of ``problems`` (one body shape) as one batch."""
+    rig = problems[0].rig
+    shape = problems[0].shape
+    shoulder, elbow, wrist, arm_length = _arm(body_model, rig)
+    counts = [len(p.frames) for p in problems]  # candidates per request, contiguous in the batch
+
+    def blocks(rows_per_candidate: int = 1):
+        """(request, slice of its rows) for tensors of ``rows_per_candidate`` rows per candidate."""
+        start = 0
+        for problem, count in zip(problems, counts):
+            yield problem, slice(start, start + count * rows_per_candidate)
+            start += count * rows_per_candidate
+
+    count = sum(counts)
     targets = {
-        "centre": torch.tensor(palm_targets, dtype=torch.float32),
-        "normal": torch.tensor(frames.palm_normals, dtype=torch.float32),
-        "fingers": torch.tensor(frames.fingers, dtype=torch.float32),
-        "thumb": torch.tensor(frames.thumbs, dtype=torch.float32),
+        "centre": torch.tensor(np.concatenate([p.palm_targets for p in problems]), dtype=torch.float32),
+        "normal": torch.tensor(np.concatenate([p.frames.palm_normals for p in problems]), dtype=torch.float32),
+        "fingers": torch.tensor(np.concatenate([p.frames.fingers for p in problems]), dtype=torch.float32),
+        "thumb": torch.tensor(np.concatenate([p.frames.thumbs for p in problems]), dtype=torch.float32),
     }
+    stand_xy = torch.tensor(np.concatenate([p.stand_xy for p in problems]), dtype=torch.float32)
+    stand_yaw = torch.tensor(np.concatenate([p.stand_yaw for p in problems]), dtype=torch.float32)
     posing = rig.posing
     body_count = rig.body_count
-    root_rest = torch.tensor(root_rest_xy, dtype=torch.float32)
+    root_rest = torch.tensor(problems[0].root_rest_xy, dtype=torch.float32)
     transl = torch.cat([stand_xy - root_rest, rig.standing.transl[2:].expand(count, 1)], dim=-1)
 
     # 2. reach, in closed form: lean the spine just enough, then two-bone IK for the arm and the
@@ -237,8 +363,6 @@ def target_pose(
         "root_xy": torch.zeros(count, 2, requires_grad=True),
         "free": torch.zeros(count, len(rig.free_joints), 3, requires_grad=True),
     }
-    object_rotation = torch.tensor(scene.object_pose[:3, :3], dtype=torch.float32)
-    object_translation = torch.tensor(scene.object_pose[:3, 3], dtype=torch.float32)
 
     def pose_matrices() -> tuple[torch.Tensor, torch.Tensor]:
         """(K, 3) translations and (K, slots, 3, 3) local rotations of the candidates' poses."""
@@ -250,34 +374,126 @@ def target_pose(
         moved_transl = torch.cat([transl[:, :2] + variables["root_xy"], transl[:, 2:]], dim=-1)
         return moved_transl, rotations
 
-    low, high = (torch.tensor(bound, dtype=torch.float32) for bound in scene.obj.mesh.bounds)
     pad_mask = torch.zeros(rig.standing_hand_vertices.shape[0], dtype=torch.bool)
     for name in CONTACT_FINGERS:
         pad_mask[torch.as_tensor(rig.pad_vertex_ids[name])] = True
+    # per request: object-to-world rotation (3, 3) and translation (1, 3), its box low and high
+    # (1, 3) in its own frame, stacked (R, ...) to be read per candidate row
+    objects = tuple(
+        torch.stack(values)
+        for values in zip(
+            *(
+                (
+                    torch.tensor(p.scene.object_pose[:3, :3], dtype=torch.float32),
+                    *(torch.tensor(v, dtype=torch.float32)[None] for v in (p.scene.object_pose[:3, 3], *p.scene.obj.mesh.bounds)),
+                )
+                for p in problems
+            )
+        )
+    )
+    tables = [_TableDistance(p.scene) if p.scene.table is not None else None for p in problems]
+    any_table = any(table is not None for table in tables)
 
-    def signed_distance_world(points: torch.Tensor) -> torch.Tensor:
-        """(K, Vh) signed distances of hand vertices to the object (negative inside). Vertices
-        more than 2 cm outside the object's bounding box skip the exact query and take their
-        distance to the box, a lower bound that is exact in sign and pulls pads the right way."""
+    def signed_distance_world(
+        points: torch.Tensor, rows_per_candidate: int = 1, query: torch.Tensor | None = None, fallback: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(K, Vh) signed distances of hand vertices (K, Vh, 3) to each candidate's object
+        (negative inside), and the (K, Vh) mask of those measured exactly. Vertices more than
+        2 cm outside the object's bounding box skip the exact query and take their distance to
+        the box, a lower bound that is exact in sign and pulls pads the right way; so do the
+        others outside ``query`` (K, Vh) (None: all), which take ``fallback`` (K, Vh) instead."""
         from pykin_grasp import geometry
 
-        local = (points - object_translation) @ object_rotation
+        # the box distances of the whole batch at once, each row with its request's object
+        # (bit for bit what one request's tensors give alone); then one exact query per object
+        owner = torch.repeat_interleave(torch.arange(len(problems)), torch.tensor(counts) * rows_per_candidate)
+        rotation, translation, low, high = (value[owner] for value in objects)
+        local = (points - translation) @ rotation
         outside = (torch.relu(low - local) + torch.relu(local - high)).norm(dim=-1)
         near = (outside < 0.02) | pad_mask
-        signed = outside.clone()
-        began = time.perf_counter()
-        if near.any():
-            signed = signed.masked_scatter(near, geometry.signed_distance_torch(scene.obj.core_mesh, local[near]))
-        geometry_time[0] += time.perf_counter() - began
-        return signed
+        signed = outside.clone() if fallback is None else torch.where(near, fallback, outside)
+        if query is not None:
+            near = near & query
+        queried = local[near]
+        # rows are in request order, so the queried points are too: split by request
+        per_request = near.reshape(len(owner), -1).sum(-1)
+        sizes = torch.zeros(len(problems), dtype=torch.int64).index_add_(0, owner, per_request).tolist()
+        exact = []
+        for problem, block in zip(problems, queried.split(sizes)):
+            if len(block) == 0:
+                continue
+            began = time.perf_counter()
+            exact.append(geometry.signed_distance_torch(problem.scene.obj.core_mesh, block))
+            problem.geometry_time += time.perf_counter() - began
+        if exact:
+            signed = signed.masked_scatter(near, torch.cat(exact) if len(exact) > 1 else exact[0])
+        return signed, near
+
+    # What the losses need of a signed distance s is exact only below a small band: the
+    # penetration terms are zero from 0.5 mm up, a finger's pad term is the smallest of its
+    # pad vertices'. A signed distance moves no faster than its point, so each vertex keeps its
+    # last exact distance and where it was then, and a vertex is measured again only where its
+    # bound s - (how far it moved) may be under the band or may be its finger pad's smallest:
+    # every loss value and gradient is what measuring all of them gives.
+    band = 0.001  # m: twice the penetration term's 0.5 mm, a margin far above float rounding
+    known = {"signed": None, "at": None}  # (K, Vh) last exact distances, (K, Vh, 3) positions
+    finger_pads = {name: torch.as_tensor(rig.pad_vertex_ids[name]) for name in FINGERS}
+
+    def bounded_query(hand: torch.Tensor, pads, below: float, repeat: int = 1) -> tuple[torch.Tensor, torch.Tensor] | tuple[None, None]:
+        """(query, fallback) for hand vertices (K * repeat, Vh, 3) near the last measured ones
+        (each measured row repeated ``repeat`` times): measure a vertex whose lower bound is
+        under ``below`` m or, for a vertex of ``pads``' fingers, not above the smallest upper
+        bound of its finger's pad; the others take their lower bound. (None, None) before any
+        measurement."""
+        if known["signed"] is None:
+            return None, None
+        last, at = known["signed"].repeat_interleave(repeat, 0), known["at"].repeat_interleave(repeat, 0)
+        moved = (hand.detach() - at).norm(dim=-1)
+        # a vertex never measured (-inf) has no upper bound: +inf, so it never lets another
+        # pad vertex be skipped
+        lower, upper = last - moved, torch.where(last > float("-inf"), last + moved, float("inf"))
+        query = lower < below
+        for name in pads:
+            ids = finger_pads[name]
+            smallest = upper[:, ids].amin(-1, keepdim=True)
+            query[:, ids] |= lower[:, ids] <= smallest
+        return query, lower
+
+    def remember(hand: torch.Tensor, signed: torch.Tensor, measured: torch.Tensor) -> None:
+        """Keep the exact distances of the vertices just measured (rows of ``hand`` (K, Vh, 3))."""
+        if known["signed"] is None:
+            known["signed"] = torch.full(signed.shape, float("-inf"))
+            known["at"] = hand.detach().clone()
+        known["signed"][measured] = signed.detach()[measured]
+        known["at"][measured] = hand.detach()[measured]
+
+    def table_distance(points: torch.Tensor, below: float | None = None) -> torch.Tensor:
+        """(K, n) signed distances of points (K, n, 3) to each candidate's table (inf: none).
+        With ``below`` (m), only those that may be under it are computed, the others are inf: a
+        point higher than that above the table's top is at least that far from it."""
+        parts = []
+        for block, table in zip(points.split(counts), tables):
+            if table is None:
+                parts.append(block.new_full(block.shape[:-1], float("inf")))
+            elif below is None:
+                parts.append(table(block))
+            else:
+                low = block.detach()[..., 2] < table.top + below
+                values = block.new_full(block.shape[:-1], float("inf"))
+                parts.append(values.masked_scatter(low, table(block[low])) if bool(low.any()) else values)
+        return torch.cat(parts) if len(parts) > 1 else parts[0]
 
     # 3. close each finger until its pad meets the surface: one batched look over curl angles
     hinge_slots = torch.tensor([rig.matrix_slot(j) for j in rig.hinge_joints])
 
+    finger_vertices = rig.finger_of_vertex >= 0
+
     def close_fingers(rotations: torch.Tensor, moved_transl: torch.Tensor, start: torch.Tensor, curls: torch.Tensor) -> torch.Tensor:
         """(K, H) hinge angles: per finger, ``start`` (K, H) plus the curl from ``curls`` (C,)
         whose pad is nearest the surface without the finger going in; the hinges' own rotations
-        in ``rotations`` are replaced."""
+        in ``rotations`` are replaced. Of the trial hands' distances only the fingers' going in
+        (below 0) and each pad's smallest count: the rest are bounded (the bound of
+        ``bounded_query``), and the palm's are not measured."""
         with torch.no_grad():
             trial = rotations.repeat_interleave(len(curls), 0)
             angles = start.repeat_interleave(len(curls), 0) + curls.repeat(count)[:, None]
@@ -285,7 +501,30 @@ def target_pose(
             trial = trial.index_copy(1, hinge_slots, bent)
             joints_trial, hand_trial = posing(moved_transl.repeat_interleave(len(curls), 0), trial)
             joints_trial = joints_trial.reshape(count, len(curls), *joints_trial.shape[1:])
-            signed_trial = signed_distance_world(hand_trial).reshape(count, len(curls), -1)
+            # the curls one after another, each bounding the next from its distances (exact where
+            # measured, lower bounds elsewhere) and the first from the last exact ones if any
+            hands = hand_trial.reshape(count, len(curls), *hand_trial.shape[1:])
+            in_use = finger_vertices.expand(count, -1).clone()
+            for ids in finger_pads.values():
+                in_use[:, ids] = True
+            last, at = known["signed"], known["at"]
+            upper_last = None if last is None else torch.where(last > float("-inf"), last, float("inf"))
+            rows = []
+            for c in range(len(curls)):
+                points = hands[:, c]
+                query, fallback = in_use, None
+                if last is not None:
+                    moved = (points - at).norm(dim=-1)
+                    fallback, upper = last - moved, upper_last + moved
+                    query = fallback < 0.0005
+                    for ids in finger_pads.values():
+                        query[:, ids] |= fallback[:, ids] <= upper[:, ids].amin(-1, keepdim=True)
+                    query &= in_use
+                signed, measured = signed_distance_world(points, 1, query, fallback)
+                rows.append(signed)
+                upper_last = torch.where(measured, signed, float("inf") if last is None else upper)
+                last, at = signed, points
+            signed_trial = torch.stack(rows, dim=1)
             chosen = torch.zeros(count, len(FINGERS))
             placed = []  # (K, n, 3) bone points of the fingers already closed
             # fingers are closed one after another, each kept a finger's width from those before
@@ -309,11 +548,13 @@ def target_pose(
     ).requires_grad_(True)
 
     table_radius = torch.tensor([rig.table_clearance.get(j, 0.1) for j in rig.body_joint_ids])
+    finger_chains = list(rig.finger_chains.values())
     with torch.no_grad():
         joints_initial, _ = posing(*pose_matrices(), hand=False)
     feet_centre0 = joints_initial[:, rig.foot_joint_ids, :2].mean(1)
 
     def losses() -> dict[str, torch.Tensor]:
+        """(K,) each loss term per candidate."""
         moved_transl, rotations = pose_matrices()
         joints, hand = posing(moved_transl, rotations)
         centre, normal, fingers, _ = palm_frame(joints, rig.wrist, rig.finger_bases)
@@ -328,13 +569,18 @@ def target_pose(
         feet_centre = feet_centre0 + variables["root_xy"]
         offset = body_points[..., :2].mean(-2) - feet_centre
         terms["balance"] = torch.relu(offset.norm(dim=-1) - 0.1) ** 2 / 0.01**2
-        if scene.table is not None:
-            table_sd = scene.table.signed_distance(body_points, scene.ground_z)
+        if any_table:
+            # no table: an infinite distance, whose terms are exactly 0
+            table_sd = table_distance(body_points)
             terms["table"] = (torch.relu(table_radius - table_sd) ** 2).sum(-1) / 0.01**2
-            hand_table = scene.table.signed_distance(hand, scene.ground_z)
+            # the hand's term is zero for vertices 2 mm or more from the table: only the ones
+            # low enough to be nearer are computed (with a 0.1 mm margin over float rounding)
+            hand_table = table_distance(hand, below=0.0021)
             terms["hand_table"] = (torch.relu(0.002 - hand_table) ** 2).sum(-1) / 0.002**2
-        terms["finger_overlap"] = _finger_overlap(joints, rig) / 0.002**2
-        signed = signed_distance_world(hand)
+        terms["finger_overlap"] = losses_module.finger_overlap(joints, finger_chains) / 0.002**2
+        query, fallback = bounded_query(hand, CONTACT_FINGERS, band)
+        signed, measured = signed_distance_world(hand, 1, query, fallback)
+        remember(hand, signed, measured)
         pads = torch.stack(
             [signed[:, rig.pad_vertex_ids[name]].min(-1).values for name in CONTACT_FINGERS], dim=-1
         )
@@ -342,15 +588,21 @@ def target_pose(
         terms["penetration"] = (torch.relu(0.0005 - signed) ** 2).sum(-1) / 0.001**2
         return terms
 
-    # only the most promising candidates after the closing are refined: the refinement is the
-    # expensive part, and it rarely reorders candidates that far apart
+    # only the most promising candidates of each request after the closing are refined: the
+    # refinement is the expensive part, and it rarely reorders candidates that far apart
     with torch.no_grad():
         early = losses()
         early_scores = early["contact"] + early["penetration"] + early.get("table", 0.0)
-    survivors = torch.argsort(early_scores)[: min(settings.refined_candidates, count)].sort().values
-    candidate_ids = survivors.tolist()
-    count = len(candidate_ids)
+    survivors, candidate_ids = [], []
+    for (_, rows), size in zip(blocks(), counts):
+        kept = torch.argsort(early_scores[rows])[: min(settings.refined_candidates, size)].sort().values
+        candidate_ids.append(kept.tolist())
+        survivors.append(kept + rows.start)
+    survivors = torch.cat(survivors)
+    counts = [len(ids) for ids in candidate_ids]
+    count = len(survivors)
     initial, transl, moved_rest, feet_centre0 = initial[survivors], transl[survivors], moved_rest[survivors], feet_centre0[survivors]
+    known.update(signed=known["signed"][survivors], at=known["at"][survivors])
     targets = {name: value[survivors] for name, value in targets.items()}
     variables = {name: value.detach()[survivors].clone().requires_grad_(True) for name, value in variables.items()}
 
@@ -362,14 +614,16 @@ def target_pose(
             {"params": [variables["hinge"]], "lr": settings.learning_rate * 0.5},
         ]
     )
-    history = []
+    histories = [[] for _ in problems]
     steps = 0
     for _ in range(settings.grasp_steps):
         optimizer.zero_grad()
-        total = sum(losses().values()).sum()
-        total.backward()
+        # the candidates' losses are independent: the gradient of their sum is each one's own
+        per_candidate = sum(losses().values())
+        per_candidate.sum().backward()
         optimizer.step()
-        history.append(float(total.detach()))
+        for history, (_, rows) in zip(histories, blocks()):
+            history.append(float(per_candidate[rows].detach().sum()))
         steps += 1
 
     # 5. a last fine closing of each finger from where the refinement left it
@@ -379,38 +633,41 @@ def target_pose(
             rotations, moved_transl, variables["hinge"].detach(), torch.linspace(-0.15, 0.25, settings.curl_samples)
         )
         terms = losses()
-    scores = (terms["contact"] + terms["penetration"] + terms["palm"] + terms.get("table", 0.0)).tolist()
-    # a thin wall (a mug's, a glass's) can pass between hand vertices unseen by the vertex term:
-    # the voxel volume of the whole hand mesh catches it
-    with torch.no_grad():
         final_transl, final_rotations = pose_matrices()
         _, final_hands = posing(final_transl, final_rotations)
-    began = time.perf_counter()
+    all_scores = (terms["contact"] + terms["penetration"] + terms["palm"] + terms.get("table", 0.0)).tolist()
     hand_faces = np.asarray(body_model.hand_faces)
-    for index, hand in enumerate(final_hands.numpy().astype(np.float64)):
-        volume = measure.penetration_volume_voxel_cm3(scene, hand, hand_faces)
-        scores[index] += 1000.0 * max(0.0, volume - 0.5)
-    geometry_time[0] += time.perf_counter() - began
-    if not np.all(np.isfinite(scores)):
-        raise FloatingPointError("the grasp optimisation produced NaN; please report the scene and seed")
-    best_refined = int(np.argmin(scores))
-    best = candidate_ids[best_refined]
-    all_scores = [float("inf")] * len(frames)
-    for candidate, score in zip(candidate_ids, scores):
-        all_scores[candidate] = score
-    with torch.no_grad():
-        transl, rotations = pose_matrices()
-        pose = Pose.from_matrices(transl[best_refined], rotations[best_refined], body_count)
-        # the final numbers come from the body model's forward of the returned 6D pose, its
-        # rest data rebuilt from the shape rather than read from the rig's cached ShapedBody
-        output = body_model.forward(pose, shape)
-    joints = output.joints.detach()
-    hand_vertices = output.hand_vertices.detach()
-    report = _measure(
-        scene, rig, body_model, joints, hand_vertices, targets["centre"][best_refined], frames, best, all_scores,
-        steps, history, started, geometry_time[0],
-    )
-    return GraspTarget(pose=pose, joints=joints, hand_vertices=hand_vertices, frames=frames, report=report)
+    results = []
+    for (problem, rows), ids in zip(blocks(), candidate_ids):
+        scores = all_scores[rows]
+        # a thin wall (a mug's, a glass's) can pass between hand vertices unseen by the vertex
+        # term: the voxel volume of the whole hand mesh catches it
+        began = time.perf_counter()
+        for index, hand in enumerate(final_hands[rows].numpy().astype(np.float64)):
+            volume = measure.penetration_volume_voxel_cm3(problem.scene, hand, hand_faces)
+            scores[index] += 1000.0 * max(0.0, volume - 0.5)
+        problem.geometry_time += time.perf_counter() - began
+        if not np.all(np.isfinite(scores)):
+            raise FloatingPointError("the grasp optimisation produced NaN; please report the scene and seed")
+        best_refined = int(np.argmin(scores))
+        best = ids[best_refined]
+        candidate_scores = [float("inf")] * len(problem.frames)
+        for candidate, score in zip(ids, scores):
+            candidate_scores[candidate] = score
+        chosen = rows.start + best_refined
+        with torch.no_grad():
+            pose = Pose.from_matrices(final_transl[chosen], final_rotations[chosen], body_count)
+            # the final numbers come from the body model's forward of the returned 6D pose (the
+            # rig's ShapedBody: exactly body_model.forward(pose, shape), without redoing the shape)
+            output = rig.posing.shaped.forward(pose)
+        joints = output.joints.detach()
+        hand_vertices = output.hand_vertices.detach()
+        report = _measure(
+            problem.scene, rig, body_model, joints, hand_vertices, targets["centre"][chosen], problem.frames, best,
+            candidate_scores, steps, histories[len(results)], problem.geometry_time,
+        )
+        results.append(GraspTarget(pose=pose, joints=joints, hand_vertices=hand_vertices, frames=problem.frames, report=report))
+    return results
 
 
 def _rotation_about(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
@@ -423,8 +680,6 @@ def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_le
     the spine leaned forward as little as lets the shoulder reach the wrist target, the arm solved
     by two-bone IK (elbow towards a pole below and behind it) and the wrist turned so the palm
     frame matches ``targets`` exactly when the wrist target is reachable."""
-    from pykin_grasp import geometry
-
     count = transl.shape[0]
     shoulder, elbow, wrist = (int(j) for j in body_model.arm_chain)
     standing = rig.standing.rotation_matrices()
@@ -473,43 +728,31 @@ def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_le
         goal_position, _ = wrist_goal(joints, world)
         down_back = torch.tensor([0.0, 0.0, -0.3]) - 0.15 * _turned(forward_rest, yaw)
         pole = joints[:, elbow] + down_back
-        solution = geometry.two_bone_ik(
-            joints[:, shoulder].double().numpy(), joints[:, elbow].double().numpy(),
-            joints[:, wrist].double().numpy(), goal_position.double().numpy(), pole=pole.double().numpy(),
+        # the shared limb solve (two-bone IK, elbow towards the pole); it reads the rotations by
+        # joint index, which the body's rotation slots are up to the wrist
+        if any(rig.matrix_slot(j) != j for j in range(1, wrist + 1)):
+            raise ValueError("the grasp reach needs a body whose rotation slots are its joint indices")
+        solution = solve_limb(
+            rotations.double().numpy(), (shoulder, elbow, wrist), goal_position.double().numpy(), pole.double().numpy(),
+            world=world.double().numpy(), joints=joints.double().numpy(), parents=body_model.parents,
         )
-        upper = torch.as_tensor(solution.root_rotation, dtype=torch.float32)
-        lower = torch.as_tensor(solution.mid_rotation, dtype=torch.float32)
-        parent = body_model.parents[shoulder]
+        # its world turns composed here in float32, as the rest of the optimisation runs
+        upper = torch.as_tensor(solution.root_delta, dtype=torch.float32)
+        lower = torch.as_tensor(solution.mid_delta, dtype=torch.float32)
         shoulder_world = upper @ world[:, shoulder]
         elbow_world = lower @ world[:, elbow]
-        rotations[:, rig.matrix_slot(shoulder)] = world[:, parent].transpose(-1, -2) @ shoulder_world
-        rotations[:, rig.matrix_slot(elbow)] = shoulder_world.transpose(-1, -2) @ elbow_world
+        rotations[:, shoulder] = world[:, body_model.parents[shoulder]].transpose(-1, -2) @ shoulder_world
+        rotations[:, elbow] = shoulder_world.transpose(-1, -2) @ elbow_world
         # the palm frame measured after the arm moved, so the wrist turn is exact
         joints, world = rig.posing(transl, rotations, world_rotations=True)
         _, goal_rotation = wrist_goal(joints, world)
-        rotations[:, rig.matrix_slot(wrist)] = world[:, elbow].transpose(-1, -2) @ goal_rotation
+        rotations[:, wrist] = world[:, elbow].transpose(-1, -2) @ goal_rotation
     return rotations
 
 
 def _turned(vector: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
     """(3,) vector turned about z by each of (K,) yaws -> (K, 3)."""
     return yaw_matrix(yaw) @ vector
-
-
-def _finger_overlap(joints: torch.Tensor, rig: GraspRig, radius: float = 0.008) -> torch.Tensor:
-    """(K,) sum of squared overlaps of spheres (radius m) along different fingers' bones."""
-    names = list(rig.finger_chains)
-    samples = []
-    for name in names:
-        chain = joints[:, rig.finger_chains[name][1:]]
-        midpoints = 0.5 * (joints[:, rig.finger_chains[name][:-1]] + chain)
-        samples.append(torch.cat([chain, midpoints], dim=1))
-    total = torch.zeros(joints.shape[0])
-    for a in range(len(names)):
-        for b in range(a + 1, len(names)):
-            distance = torch.cdist(samples[a], samples[b])
-            total = total + (torch.relu(2 * radius - distance) ** 2).sum((-1, -2))
-    return total
 
 
 def _in_heading_frame(vector_xy: np.ndarray, yaw: float) -> np.ndarray:
@@ -520,16 +763,21 @@ def _in_heading_frame(vector_xy: np.ndarray, yaw: float) -> np.ndarray:
 
 
 def _clear_of_table(scene: Scene, root_xy: np.ndarray, heading: np.ndarray, clearance: float = 0.22) -> np.ndarray:
-    """Step back along ``heading`` until the root is ``clearance`` m from the table box."""
+    """Step each of the roots (K, 2) back along ``heading`` (2,) until it is ``clearance`` m from
+    the table box."""
     if scene.table is None:
         return root_xy
+    root_xy = np.array(root_xy, dtype=np.float64)
     height = scene.ground_z + scene.table.height - 0.02
+    moving = np.ones(len(root_xy), dtype=bool)
     for _ in range(40):
-        probe = torch.tensor([[root_xy[0], root_xy[1], height]], dtype=torch.float64)
-        distance = float(scene.table.signed_distance(probe, scene.ground_z))
-        if distance >= clearance:
+        probe = torch.tensor(np.column_stack([root_xy, np.full(len(root_xy), height)]), dtype=torch.float64)
+        distance = scene.table.signed_distance(probe, scene.ground_z).numpy()
+        moving &= distance < clearance
+        if not moving.any():
             break
-        root_xy = root_xy - heading * max(clearance - distance, 0.01)
+        step = np.maximum(clearance - distance, 0.01)
+        root_xy[moving] -= heading * step[moving, None]
     return root_xy
 
 
@@ -558,7 +806,8 @@ def grasp_reached(fingers_in_contact: int, exact_cm3: float, table_clearance_m: 
     return bool(fingers_in_contact >= 3 and exact_cm3 < 1.5 and table_clearance_m > 0.0)
 
 
-def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames, best, scores, steps, history, started, geometry_time) -> GraspReport:
+def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames, best, scores, steps, history, geometry_time) -> GraspReport:
+    """The report of a chosen pose; its ``time_s`` is filled in by the caller."""
     hand_np = hand_vertices.numpy().astype(np.float64)
     began = time.perf_counter()
     contact = measure.contact_distances_mm(scene, hand_np, rig.pad_vertex_ids)
@@ -588,7 +837,7 @@ def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames,
         foot_height_error_m=foot_error,
         table_clearance_m=clearance,
         palm_error_m=palm_error,
-        time_s=time.perf_counter() - started,
+        time_s=0.0,
         geometry_time_s=geometry_time,
         iterations=steps,
         converged=bool(converged),
