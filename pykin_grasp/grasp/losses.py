@@ -135,8 +135,6 @@ def _incidence(faces: torch.Tensor, vertex_count: int) -> torch.Tensor:
     return _INCIDENCE[key]
 
 
-# frames are set this far apart (m) so that one nearest-neighbour call serves all of them
-_FRAME_SPACING = 10.0
 # no point inside a hand is farther than this from the hand's surface vertices (m)
 _HAND_THICKNESS = 0.025
 # hand vertices whose signed distance may be below this (m) are measured exactly at each call
@@ -185,6 +183,7 @@ class HandObjectQueries:
         self.obj, self.hand_faces, self.tolerance, self.near, self.always = obj, hand_faces, float(tolerance), float(near), always
         self.known: torch.Tensor | None = None  # (T, V) last measured signed distances
         self.known_at: torch.Tensor | None = None  # (T, V, 3) where the vertices were then
+        self._candidates: _Candidates | None = None  # object points that may be inside the hand, for a few steps
 
     def __call__(self, hand_vertices: torch.Tensor) -> HandObjectDistances:
         """Both terms for hand vertices (T, V, 3) float32 (differentiable)."""
@@ -223,67 +222,153 @@ class HandObjectQueries:
         at_surface = signed < _SURFACE_BAND
         if not bool(at_surface.any()):
             return totals
-        # the candidates: in the hand's box and in the box of its vertices at the surface, grown
-        # by the reach (frames with none of them have none)
-        inf = torch.tensor(float("inf"))
-        surface_low = torch.where(at_surface[..., None], vertices, inf).amin(1) - _HAND_THICKNESS
-        surface_high = torch.where(at_surface[..., None], vertices, -inf).amax(1) + _HAND_THICKNESS
-        low = torch.maximum(vertices.amin(1) - self.tolerance, surface_low)
-        high = torch.minimum(vertices.amax(1) + self.tolerance, surface_high)
-        frame, point = torch.nonzero(((obj.points >= low[:, None]) & (obj.points <= high[:, None])).all(-1), as_tuple=True)
+        if self._candidates is None or self._candidates.at.shape != vertices.shape:
+            self._candidates = _Candidates(obj, vertices, signed, self.tolerance)
+        else:
+            self._candidates.refresh(vertices, signed)
+        cache = self._candidates
+        # which points are inside is not differentiated: found in numpy (whose indexing of these
+        # small arrays is several times faster than torch's), frame by frame (one tree per frame:
+        # measured twice as fast as one call over frames set apart)
+        hands = vertices.numpy()
+        low = (vertices.amin(1) - self.tolerance).numpy()
+        high = (vertices.amax(1) + self.tolerance).numpy()
+        surface = at_surface.numpy()
+        faces = _FaceRing.of(self.hand_faces, V)
+        frames, points, nearest = [], [], []
+        for t in range(T):
+            if len(cache.points[t]) == 0:
+                continue
+            # this step's candidates: in the hand's box grown by δ
+            queries = cache.positions[t]
+            inside_box = np.logical_and(queries >= low[t], queries <= high[t]).all(-1)
+            point, queries = cache.points[t][inside_box], queries[inside_box]
+            if len(point) == 0:
+                continue
+            # each one's nearest vertex, where within the thickness (farther, its sign would be
+            # that vertex's guess: no hand vertex is at the object there)
+            reference = cache.references[t]
+            found = geometry.nearest_neighbors(queries, hands[t, reference])
+            close = found.distances <= _HAND_THICKNESS
+            point, queries, vertex = point[close], queries[close], reference[found.indices[close]]
+            # behind that vertex's outward normal
+            ids, which = np.unique(vertex, return_inverse=True)
+            normal = faces.normals(hands[t], ids)[which]
+            inside = np.einsum("ij,ij->i", queries - hands[t, vertex], normal) < 0
+            point, queries, vertex = point[inside], queries[inside], vertex[inside]
+            if len(point) == 0 or not surface[t].any():
+                continue
+            # and within the reach of a vertex at the surface (checked last, on the few inside)
+            keep = geometry.nearest_neighbors(queries, hands[t, surface[t]]).distances <= _HAND_THICKNESS
+            frames.append(np.full(int(keep.sum()), t))
+            points.append(point[keep])
+            nearest.append(vertex[keep] + t * V)
+        if not frames:
+            return totals
+        frame, point, nearest = (torch.from_numpy(np.concatenate(rows)) for rows in (frames, points, nearest))
         if len(frame) == 0:
             return totals
-        shift = torch.zeros(T, 3)
-        shift[:, 0] = _FRAME_SPACING * torch.arange(T, dtype=torch.float32)
-        shifted = vertices + shift[:, None]
-        queries = obj.points[point] + shift[frame]
-        # and within the reach of one of those vertices (the sign of a farther point would be its
-        # nearest vertex's guess: no hand vertex is at the object there)
-        reach = geometry.nearest_neighbors(queries.numpy(), shifted[at_surface].numpy()).distances
-        near = torch.from_numpy(reach) <= _HAND_THICKNESS
-        frame, point, queries = frame[near], point[near], queries[near]
-        if len(frame) == 0:
-            return totals
-        # a point within the thickness of its nearest vertex is on the object, so that vertex is
-        # within the thickness of the object's box: no farther vertex can be anyone's nearest
-        reference_ids = torch.nonzero((obj.box_distance(vertices) < _HAND_THICKNESS).reshape(-1)).flatten()
-        if len(reference_ids) == 0:
-            return totals
-        found = geometry.nearest_neighbors(queries.numpy(), shifted.reshape(-1, 3)[reference_ids].numpy())
-        nearest = reference_ids[torch.from_numpy(found.indices)]
-        close = torch.from_numpy(found.distances) <= _HAND_THICKNESS
-        frame, point, queries, nearest = frame[close], point[close], queries[close], nearest[close]
-        if len(frame) == 0:
-            return totals
-        points = obj.points[point]
-        offset = points - vertices.reshape(-1, 3)[nearest]
-        ids, which = torch.unique(nearest, return_inverse=True)
-        normals = vertex_normals_at(vertices, self.hand_faces, ids // V, ids % V)[which]
-        inside = (offset * normals).sum(-1) < 0
-        if not bool(inside.any()):
-            return totals
-        distance = (hand_vertices.reshape(-1, 3)[nearest[inside]] - points[inside]).norm(dim=-1)
-        return totals.index_add(0, frame[inside], tolerant_penetration(-distance, self.tolerance))
+        distance = (hand_vertices.reshape(-1, 3)[nearest] - obj.points[point]).norm(dim=-1)
+        return totals.index_add(0, frame, tolerant_penetration(-distance, self.tolerance))
 
 
-def object_in_hand(hand_vertices: torch.Tensor, hand_faces: torch.Tensor, obj: ObjectInWorld, tolerance: float = 0.004) -> torch.Tensor:
-    """Eq. 11's first term per frame: Σ_p d(S±(p, hand)) over the object's points P_o.
+# the candidates of `HandObjectQueries`' object-in-hand term are kept until a hand vertex may have
+# moved this far (m) from where they were found (a few optimiser steps)
+_CANDIDATE_MARGIN = 0.006
 
-    Each object point near the hand's contact with the object (:class:`HandObjectQueries`)
-    gets its nearest hand vertex from the compiled nearest-neighbour search (one call for all
-    frames, each frame set apart); it is inside the hand where that vertex is within the hand's
-    thickness (2.5 cm) and the point lies behind its outward normal (the signed chamfer of the
-    paper), and then its signed distance is minus its distance to the vertex, whose gradient
-    moves the vertex onto the point, i.e. the hand off the object.
 
-    Args:
-        hand_vertices: (T, V, 3) float32 world hand vertices (differentiable).
-        hand_faces: (F, 3) int64 watertight triangles over them (outward winding).
-        obj: the placed object (its ``points`` are P_o).
-    Returns:
-        (T,) metres.
+@dataclass(frozen=True)
+class _FaceRing:
+    """The faces around each vertex of a triangle mesh, flat (numpy): the faces around vertex v
+    are ``corners[ring[start[v]:start[v + 1]]]``."""
+
+    corners: np.ndarray  # (F, 3) int64
+    ring: np.ndarray  # (3F,) int64 face rows, by vertex
+    start: np.ndarray  # (V + 1,) int64
+
+    @classmethod
+    def of(cls, faces: torch.Tensor, vertex_count: int) -> "_FaceRing":
+        key = (faces.data_ptr(), len(faces), vertex_count)
+        if key not in _FACE_RINGS:
+            corners = faces.numpy().astype(np.int64)
+            flat = corners.reshape(-1)
+            ring = np.argsort(flat, kind="stable") // 3
+            start = np.concatenate([[0], np.cumsum(np.bincount(flat, minlength=vertex_count))])
+            _FACE_RINGS[key] = cls(corners=corners, ring=ring, start=start)
+        return _FACE_RINGS[key]
+
+    def normals(self, vertices: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """(n, 3) area-weighted outward normals (not unit: only their directions are used) of the
+        vertices ``ids`` (n,) (unique, ascending) of one mesh's ``vertices`` (V, 3)."""
+        counts = self.start[ids + 1] - self.start[ids]
+        firsts = np.cumsum(counts) - counts
+        rows = np.repeat(self.start[ids] - firsts, counts) + np.arange(int(counts.sum()))
+        a, b, c = (vertices[self.corners[self.ring[rows], k]] for k in range(3))
+        u, w = b - a, c - a
+        cross = np.stack([u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1], u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2], u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]], -1)
+        if len(ids) == 0:
+            return cross[:0]
+        # (every vertex of a closed mesh has faces: no empty run, which reduceat would misread)
+        return np.add.reduceat(cross, firsts, axis=0)
+
+
+_FACE_RINGS: dict[tuple[int, int, int], _FaceRing] = {}
+
+
+class _Candidates:
+    """Per frame, the object points that may be inside the hand (and the vertices that may be
+    their nearest) while none of the frame's hand vertices moves more than ``_CANDIDATE_MARGIN``
+    from where they were found; a frame whose hand moved farther is found again (`refresh`).
+
+    Each step's candidates are the object points in the hand's box grown by δ and within the
+    hand's thickness of a vertex whose signed distance is below 2 mm. A vertex moving at most
+    m = the margin changes its signed distance by at most m, and a lower bound of it at most
+    lowers it, so every later candidate is within thickness + m of a vertex whose bound was below
+    2 mm + m here, and in the box grown by δ + m: those are kept. Their nearest vertex, where it
+    is within the thickness, is within the thickness of the object's box, so within thickness + m
+    of it here: those vertices are the references.
+
+    at: (T, V, 3) float32 the vertices when each frame was found. points: per frame (n,) int64
+    object-point rows; positions: (n, 3) float32 their world points. references: per frame (r,)
+    int64 vertex rows. found: how many frames were found, over all calls.
     """
-    return HandObjectQueries(obj, hand_faces, tolerance)(hand_vertices).object_in_hand
+
+    def __init__(self, obj: "ObjectInWorld", vertices: torch.Tensor, signed: torch.Tensor, tolerance: float):
+        self.obj, self.tolerance = obj, tolerance
+        self.object_points = obj.points.numpy()
+        T = len(vertices)
+        self.at = vertices.numpy().copy()
+        self.points, self.positions, self.references = [None] * T, [None] * T, [None] * T
+        self.found = 0
+        self._find(vertices, signed, range(T))
+
+    def refresh(self, vertices: torch.Tensor, signed: torch.Tensor) -> None:
+        """Find again the frames whose hand moved farther than the margin."""
+        moved = (vertices - torch.from_numpy(self.at)).norm(dim=-1).amax(1) > _CANDIDATE_MARGIN
+        if bool(moved.any()):
+            self._find(vertices, signed, torch.nonzero(moved).flatten().tolist())
+
+    def _find(self, vertices: torch.Tensor, signed: torch.Tensor, frames) -> None:
+        from pykin_grasp import geometry
+
+        m, tolerance, object_points = _CANDIDATE_MARGIN, self.tolerance, self.object_points
+        hands = vertices.numpy()
+        surface = (signed < _SURFACE_BAND + m).numpy()
+        near_box = (self.obj.box_distance(vertices) < _HAND_THICKNESS + m).numpy()
+        for t in frames:
+            self.found += 1
+            self.at[t] = hands[t]
+            at_surface = hands[t, surface[t]]
+            reference = np.flatnonzero(near_box[t])
+            point = np.zeros(0, dtype=np.int64)
+            if len(at_surface) and len(reference):
+                low = np.maximum(hands[t].min(0) - tolerance, at_surface.min(0) - _HAND_THICKNESS) - m
+                high = np.minimum(hands[t].max(0) + tolerance, at_surface.max(0) + _HAND_THICKNESS) + m
+                point = np.flatnonzero(np.logical_and(object_points >= low, object_points <= high).all(-1))
+                if len(point):
+                    reach = geometry.nearest_neighbors(object_points[point], at_surface).distances
+                    point = point[reach <= _HAND_THICKNESS + m]
+            self.points[t], self.positions[t], self.references[t] = point, object_points[point], reference
 
 
 _VERTEX_FACES: dict[tuple[int, int, int], tuple[torch.Tensor, torch.Tensor]] = {}
