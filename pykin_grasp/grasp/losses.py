@@ -191,11 +191,14 @@ class HandObjectQueries:
         return HandObjectDistances(signed, self._object_in_hand(hand_vertices, signed.detach()))
 
     def _signed(self, hand_vertices: torch.Tensor) -> torch.Tensor:
-        from pykin_grasp import geometry
-
         obj, vertices = self.obj, hand_vertices.detach()
-        local = obj.to_local(hand_vertices)
-        outside = (torch.relu(obj.low - local) + torch.relu(local - obj.high)).norm(dim=-1)
+        # values and their gradients (outward directions) found without a graph, then joined to
+        # the vertices as value + (v - v₀)·direction: the same values and first derivatives as
+        # differentiating the box distance and the core's signed distance, for a backward pass of
+        # one product instead of the chain through the box distance and the scatter
+        local = obj.to_local(vertices)
+        excess = torch.relu(local - obj.high) - torch.relu(obj.low - local)  # (T, V, 3) beyond the box
+        outside = excess.norm(dim=-1)
         near = outside < self.near
         if self.known is None or self.known.shape != vertices.shape[:-1]:
             self.known = torch.full(vertices.shape[:-1], float("-inf"))
@@ -204,13 +207,18 @@ class HandObjectQueries:
         query = near & (bound < _SURFACE_BAND)
         if self.always is not None:
             query = query | (near & self.always)
-        values = torch.where(near, bound, outside)
-        if not bool(query.any()):
+        values = torch.where(near, bound, outside)  # the bound pulls nowhere (no gradient)
+        direction = torch.where(near[..., None], 0.0, excess / outside.clamp(min=1e-30)[..., None])
+        if bool(query.any()):
+            measured, gradient = obj.mesh.signed_distance_and_gradient(local[query].numpy())
+            measured = torch.from_numpy(measured)
+            values[query] = measured
+            direction[query] = torch.from_numpy(gradient)
+            self.known[query] = measured
+            self.known_at[query] = vertices[query]
+        if not hand_vertices.requires_grad:
             return values
-        measured = geometry.signed_distance_torch(obj.mesh, local[query])
-        self.known[query] = measured.detach()
-        self.known_at[query] = vertices[query]
-        return values.masked_scatter(query, measured)
+        return values + ((hand_vertices - vertices) * (direction @ obj.rotation.T)).sum(-1)
 
     def _object_in_hand(self, hand_vertices: torch.Tensor, signed: torch.Tensor) -> torch.Tensor:
         from pykin_grasp import geometry
@@ -241,7 +249,7 @@ class HandObjectQueries:
                 continue
             # this step's candidates: in the hand's box grown by δ
             queries = cache.positions[t]
-            inside_box = np.logical_and(queries >= low[t], queries <= high[t]).all(-1)
+            inside_box = _in_box(cache.columns[t], low[t], high[t])
             point, queries = cache.points[t][inside_box], queries[inside_box]
             if len(point) == 0:
                 continue
@@ -336,9 +344,10 @@ class _Candidates:
     def __init__(self, obj: "ObjectInWorld", vertices: torch.Tensor, signed: torch.Tensor, tolerance: float):
         self.obj, self.tolerance = obj, tolerance
         self.object_points = obj.points.numpy()
+        self.object_columns = np.ascontiguousarray(self.object_points.T)
         T = len(vertices)
         self.at = vertices.numpy().copy()
-        self.points, self.positions, self.references = [None] * T, [None] * T, [None] * T
+        self.points, self.positions, self.columns, self.references = [None] * T, [None] * T, [None] * T, [None] * T
         self.found = 0
         self._find(vertices, signed, range(T))
 
@@ -354,7 +363,9 @@ class _Candidates:
         m, tolerance, object_points = _CANDIDATE_MARGIN, self.tolerance, self.object_points
         hands = vertices.numpy()
         surface = (signed < _SURFACE_BAND + m).numpy()
-        near_box = (self.obj.box_distance(vertices) < _HAND_THICKNESS + m).numpy()
+        rows = torch.tensor(frames, dtype=torch.int64)
+        near_box = np.zeros(surface.shape, dtype=bool)
+        near_box[frames] = (self.obj.box_distance(vertices[rows]) < _HAND_THICKNESS + m).numpy()
         for t in frames:
             self.found += 1
             self.at[t] = hands[t]
@@ -364,11 +375,21 @@ class _Candidates:
             if len(at_surface) and len(reference):
                 low = np.maximum(hands[t].min(0) - tolerance, at_surface.min(0) - _HAND_THICKNESS) - m
                 high = np.minimum(hands[t].max(0) + tolerance, at_surface.max(0) + _HAND_THICKNESS) + m
-                point = np.flatnonzero(np.logical_and(object_points >= low, object_points <= high).all(-1))
+                point = np.flatnonzero(_in_box(self.object_columns, low, high))
                 if len(point):
                     reach = geometry.nearest_neighbors(object_points[point], at_surface).distances
                     point = point[reach <= _HAND_THICKNESS + m]
             self.points[t], self.positions[t], self.references[t] = point, object_points[point], reference
+            self.columns[t] = np.ascontiguousarray(self.positions[t].T)
+
+
+def _in_box(columns: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """(n,) bool: points given by their coordinates (3, n) within the box low..high (3,) (column by
+    column: numpy's reductions over a last axis of 3 are slow)."""
+    inside = (columns[0] >= low[0]) & (columns[0] <= high[0])
+    for k in (1, 2):
+        inside &= (columns[k] >= low[k]) & (columns[k] <= high[k])
+    return inside
 
 
 _VERTEX_FACES: dict[tuple[int, int, int], tuple[torch.Tensor, torch.Tensor]] = {}

@@ -162,11 +162,21 @@ def _window_basis(frames: int, controls: int) -> torch.Tensor:
 
 
 def _skew_exp(w: torch.Tensor) -> torch.Tensor:
-    """(..., 3) axis-angle -> (..., 3, 3) rotations by the matrix exponential (smooth at 0,
-    where the quaternion path's gradient is NaN)."""
+    """(..., 3) axis-angle -> (..., 3, 3) rotations by Rodrigues' formula
+    I + sin θ/θ K + (1 - cos θ)/θ² K², K the skew matrix of w, its two coefficients by their
+    series below θ = 1e-3 (where the quotients lose precision, and at 0, where the norm's
+    gradient is NaN): the matrix exponential of K, with a backward pass ~10x cheaper than
+    ``torch.linalg.matrix_exp``'s."""
     zero = torch.zeros_like(w[..., 0])
-    skew = torch.stack([zero, -w[..., 2], w[..., 1], w[..., 2], zero, -w[..., 0], -w[..., 1], w[..., 0], zero], dim=-1)
-    return torch.linalg.matrix_exp(skew.reshape(*w.shape[:-1], 3, 3))
+    K = torch.stack([zero, -w[..., 2], w[..., 1], w[..., 2], zero, -w[..., 0], -w[..., 1], w[..., 0], zero], dim=-1)
+    K = K.reshape(*w.shape[:-1], 3, 3)
+    squared = (w * w).sum(-1)
+    small = squared < 1e-6
+    theta = torch.where(small, 1.0, squared).sqrt()
+    a = torch.where(small, 1.0 - squared / 6.0, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - squared / 24.0, (1.0 - torch.cos(theta)) / torch.where(small, 1.0, squared))
+    identity = torch.eye(3, dtype=w.dtype, device=w.device)
+    return identity + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
 class _TorchObject:
