@@ -239,8 +239,8 @@ class HandObjectQueries:
         # small arrays is several times faster than torch's), frame by frame (one tree per frame:
         # measured twice as fast as one call over frames set apart)
         hands = vertices.numpy()
-        low = (vertices.amin(1) - self.tolerance).numpy()
-        high = (vertices.amax(1) + self.tolerance).numpy()
+        low, high = torch.aminmax(vertices, dim=1)
+        low, high = (low - self.tolerance).numpy(), (high + self.tolerance).numpy()
         surface = at_surface.numpy()
         faces = _FaceRing.of(self.hand_faces, V)
         frames, points, nearest = [], [], []
@@ -353,7 +353,8 @@ class _Candidates:
 
     def refresh(self, vertices: torch.Tensor, signed: torch.Tensor) -> None:
         """Find again the frames whose hand moved farther than the margin."""
-        moved = (vertices - torch.from_numpy(self.at)).norm(dim=-1).amax(1) > _CANDIDATE_MARGIN
+        # the largest coordinate change times √3 bounds the distance moved (two passes, not four)
+        moved = (vertices - torch.from_numpy(self.at)).abs().amax((1, 2)) * 3.0**0.5 > _CANDIDATE_MARGIN
         if bool(moved.any()):
             self._find(vertices, signed, torch.nonzero(moved).flatten().tolist())
 
