@@ -353,8 +353,7 @@ class _Candidates:
 
     def refresh(self, vertices: torch.Tensor, signed: torch.Tensor) -> None:
         """Find again the frames whose hand moved farther than the margin."""
-        # the largest coordinate change times √3 bounds the distance moved (two passes, not four)
-        moved = (vertices - torch.from_numpy(self.at)).abs().amax((1, 2)) * 3.0**0.5 > _CANDIDATE_MARGIN
+        moved = (vertices - torch.from_numpy(self.at)).norm(dim=-1).amax(1) > _CANDIDATE_MARGIN
         if bool(moved.any()):
             self._find(vertices, signed, torch.nonzero(moved).flatten().tolist())
 
