@@ -169,7 +169,9 @@ class HandObjectQueries:
       region where hand and object overlap, and hand vertices inside (or at) the object bound
       that region, so only the object points within the hand's thickness of a vertex at most
       2 mm from the surface are candidates. (An object part that pierces a face between
-      vertices, none of them at the surface, is left to eq. 11's other term.)
+      vertices, none of them at the surface, is left to eq. 11's other term.) A superset of those
+      points is found once per frame and kept until the frame's hand moves 6 mm (`_Candidates`);
+      each call tests only them.
 
     Args:
         obj: the placed object. hand_faces: (F, 3) int64 watertight triangles (outward).
