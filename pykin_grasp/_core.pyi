@@ -41,22 +41,47 @@ def nearest_neighbors(query: _np.ndarray, reference: _np.ndarray) -> tuple[_np.n
 def chamfer(a: _np.ndarray, b: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]:
     """-> (a_distances (N,), a_indices (N,) int64, b_distances (M,), b_indices (M,) int64)"""
 
-# Linear blend skinning of chosen (frame, vertex) pairs and their signed distance to a box
-# (negative inside), for the body-table collision metric (pykin_grasp.metrics.scene): weights as
-# compressed rows (vertex v: weight_bone/weight[weight_start[v]:weight_start[v + 1]]), transforms
-# (C, N, 3, 4) float64 from ShapedBody.bone_transforms, box_to_local (3, 4) world -> box frame.
-def skinned_box_distances(
+# The body-table collision metric's compiled part (pykin_grasp.metrics.scene): per frame, linear
+# blend skinning of the vertices within reach of a box (vertex v when joint_distance[c,
+# nearest_joint[v]] < vertex_reach[v]), their deepest signed distance to it (negative inside, +inf
+# where none is posed), and in frames with none inside but one within `close` m, the triangles
+# around those that meet the box (separating axes), as world corners, for fcl. Weights as
+# compressed rows (vertex v: weight_bone/weight[weight_start[v]:weight_start[v + 1]]), the faces
+# around a vertex likewise (vertex_faces[face_start[v]:face_start[v + 1]]), transforms (C, N, 3, 4)
+# float64 from ShapedBody.bone_transforms, box_to_local (3, 4) world -> box frame.
+def skinned_box_contacts(
     rest: _np.ndarray,
     weight_start: _np.ndarray,
     weight_bone: _np.ndarray,
     weight: _np.ndarray,
     transforms: _np.ndarray,
-    frame_of: _np.ndarray,
-    vertex_of: _np.ndarray,
+    joint_distance: _np.ndarray,
+    nearest_joint: _np.ndarray,
+    vertex_reach: _np.ndarray,
+    faces: _np.ndarray,
+    face_start: _np.ndarray,
+    vertex_faces: _np.ndarray,
+    edge_length: _np.ndarray,
     box_to_local: _np.ndarray,
     half: _np.ndarray,
-) -> tuple[_np.ndarray, _np.ndarray]:
-    """-> (posed (P, 3) float64, distance (P,) float64)"""
+    close: float,
+) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray]:
+    """-> (deepest (C,) float64, triangle_frame (K,) int64 ascending, triangles (K, 3, 3) float64)"""
+
+# One frame posed outside the core (models with pose correctives), as one frame of
+# skinned_box_contacts: vertex_ids (M,) int64 and their world vertices (M, 3) float64.
+def posed_box_contacts(
+    vertex_ids: _np.ndarray,
+    vertices: _np.ndarray,
+    faces: _np.ndarray,
+    face_start: _np.ndarray,
+    vertex_faces: _np.ndarray,
+    edge_length: _np.ndarray,
+    box_to_local: _np.ndarray,
+    half: _np.ndarray,
+    close: float,
+) -> tuple[float, _np.ndarray]:
+    """-> (deepest, triangles (K, 3, 3) float64)"""
 
 # Raises RuntimeError after a deliberate Rust panic (detach: inside the GIL-free part), for the
 # tests of the one panic guard every binding runs through.

@@ -94,10 +94,19 @@ def test_the_harness_reports_the_table_columns(approach):
     assert "table coll. frames / depth (cm)" in str(report)
 
 
+def box_sdf(points, transform, half):
+    local = (points - transform[:3, 3]) @ transform[:3, :3]
+    excess = np.abs(local) - half
+    return np.linalg.norm(np.maximum(excess, 0), axis=-1) + np.minimum(excess.max(-1), 0)
+
+
 def test_the_compiled_skinning_reproduces_the_body_models_own_vertices(approach):
-    """``_core.skinned_box_distances`` from ``ShapedBody.bone_transforms`` against the full-mesh
-    forward, on random (frame, vertex) pairs of a posed motion."""
+    """``_core.skinned_box_contacts`` from ``ShapedBody.bone_transforms`` against the full-mesh
+    forward of a posed motion: with every vertex within reach, each frame's deepest vertex is the
+    full mesh's, for boxes at the table, at the right hand and at a foot; the corners of the
+    triangles it hands to fcl are the body model's vertices of that frame."""
     from pykin_grasp import _core
+    from pykin_grasp.objects import Table
 
     bm, shape, X, table = approach
     shaped = bm.with_shape(shape)
@@ -107,32 +116,65 @@ def test_the_compiled_skinning_reproduces_the_body_models_own_vertices(approach)
     pose = Pose.from_vector(moved, bm)
     collider = TableCollider(shaped)
     with torch.no_grad():
-        reference = shaped.forward(pose, vertices=True).vertices.double().numpy()
+        output = shaped.forward(pose, vertices=True)
         transforms = np.ascontiguousarray(shaped.bone_transforms(pose).double().numpy())
-    rng = np.random.default_rng(0)
-    frame_of = np.sort(rng.integers(0, len(X), 5000))
-    vertex_of = rng.integers(0, reference.shape[1], 5000)
-    transform = table.transform()
-    to_local = np.c_[transform[:3, :3].T, -transform[:3, :3].T @ transform[:3, 3]]
-    posed, distance = _core.skinned_box_distances(
-        collider._rest, collider._weight_start, collider._weight_bone, collider._weight, transforms,
-        frame_of, vertex_of, to_local, table.half_extents().astype(np.float64),
-    )
-    np.testing.assert_allclose(posed, reference[frame_of, vertex_of], atol=1e-6)  # the body model runs in float32
-    local = (posed - transform[:3, 3]) @ transform[:3, :3]
-    excess = np.abs(local) - table.half_extents()
-    sdf = np.linalg.norm(np.maximum(excess, 0), axis=-1) + np.minimum(excess.max(-1), 0)
-    np.testing.assert_allclose(distance, sdf, atol=1e-12)
-    with pytest.raises(ValueError, match="vertex_of"):
-        _core.skinned_box_distances(
+    reference = output.vertices.double().numpy()
+    joints = output.joints.double().numpy()
+    everywhere = np.full(reference.shape[1], np.inf)
+    hand = joints[:, bm.hand_joints[0]].mean(axis=0)
+    foot = joints[:, bm.feet[0]].mean(axis=0)
+    boxes = [table, Table(height=float(hand[2]), size=(0.2, 0.2), center=(float(hand[0]), float(hand[1])), yaw=0.5),
+             Table(height=0.05, size=(0.3, 0.2), center=(float(foot[0]), float(foot[1])), yaw=-0.3)]  # fmt: skip
+    boxes = [(box.transform(), np.asarray(box.half_extents(), dtype=np.float64)) for box in boxes]
+    # and a 4 mm cube at the middle of the largest triangle in frame 5: no vertex inside, the
+    # triangle through it (the core must hand it to fcl)
+    face = int(np.argmax(collider.edge_length))
+    middle = np.eye(4)
+    middle[:3, 3] = reference[5][collider.faces[face]].mean(axis=0)
+    boxes.append((middle, np.full(3, 0.002)))
+    for transform, half in boxes:
+        to_local = np.c_[transform[:3, :3].T, -transform[:3, :3].T @ transform[:3, 3]]
+        deepest, triangle_frame, triangles = _core.skinned_box_contacts(
             collider._rest, collider._weight_start, collider._weight_bone, collider._weight, transforms,
-            frame_of[:1], np.array([reference.shape[1]]), to_local, table.half_extents().astype(np.float64),
+            np.zeros((len(X), joints.shape[1])), collider.nearest_joint, everywhere,
+            collider._faces, collider._face_start, collider._vertex_faces, collider.edge_length, to_local, half, collider._longest,
         )
+        sdf = box_sdf(reference, transform, half)
+        np.testing.assert_allclose(deepest, sdf.min(axis=1), atol=1e-6)  # the body model runs in float32
+        for frame, corners in zip(triangle_frame, triangles):
+            gap = np.linalg.norm(reference[frame][None] - corners[:, None], axis=-1).min(axis=1)
+            assert (gap < 1e-5).all(), gap
+            assert 0 <= deepest[frame] < collider._longest
+    assert 5 in triangle_frame  # (the last box's)
+    expected = reference[5][collider.faces[face]]
+    assert any(np.abs(corners - expected).max() < 1e-5 for corners in triangles[triangle_frame == 5])
+
+
+def test_the_compiled_core_refuses_bad_input(approach):
+    from pykin_grasp import _core
+
+    bm, shape, X, table = approach
+    collider = TableCollider(bm.with_shape(shape))
+    with torch.no_grad():
+        transforms = np.ascontiguousarray(collider.shaped_body.bone_transforms(Pose.from_vector(X[:2], bm)).double().numpy())
+    transform, half = table.transform(), np.asarray(table.half_extents(), dtype=np.float64)
+    to_local = np.c_[transform[:3, :3].T, -transform[:3, :3].T @ transform[:3, 3]]
+    joints = len(collider.joint_reach)
+    topology = (collider._faces, collider._face_start, collider._vertex_faces, collider.edge_length, to_local, half, 0.05)
+
+    def call(transforms=transforms, joint_distance=np.zeros((2, joints)), nearest=collider.nearest_joint):
+        return _core.skinned_box_contacts(collider._rest, collider._weight_start, collider._weight_bone, collider._weight,
+                                          transforms, joint_distance, nearest, collider.vertex_reach, *topology)  # fmt: skip
+
+    assert len(call()[0]) == 2
     with pytest.raises(ValueError, match="transforms"):
-        _core.skinned_box_distances(
-            collider._rest, collider._weight_start, collider._weight_bone, collider._weight, transforms[..., :3].copy(),
-            frame_of, vertex_of, to_local, table.half_extents().astype(np.float64),
-        )
+        call(transforms=transforms[..., :3].copy())
+    with pytest.raises(ValueError, match="joint_distance"):
+        call(joint_distance=np.zeros((3, joints)))
+    with pytest.raises(ValueError, match="nearest_joint"):
+        call(nearest=np.full_like(collider.nearest_joint, joints))
+    with pytest.raises(ValueError, match="vertex_ids"):
+        _core.posed_box_contacts(np.array([len(collider._rest)]), np.zeros((1, 3)), *topology)
 
 
 def test_the_compiled_and_the_dense_paths_agree(approach):
@@ -158,6 +200,7 @@ def test_a_box_edge_through_a_triangle_with_no_vertex_inside_is_caught(approach)
     corners outside the box, is in collision; moved 1 cm clear of the edge it is not."""
     import fcl
 
+    from pykin_grasp import _core
     from pykin_grasp.metrics.scene import _box_signed_distance
 
     bm, shape, X, table = approach
@@ -175,8 +218,13 @@ def test_a_box_edge_through_a_triangle_with_no_vertex_inside_is_caught(approach)
     for shift, expected in ((0.0, True), (0.01 + size, False)):
         local_corners = corners + [0.0, -shift, shift]
         vertices = local_corners @ rotation.T + centre
-        local = _box_signed_distance(local_corners, half)
-        assert (local > 0).all()  # no corner inside
+        assert (_box_signed_distance(local_corners, half) > 0).all()  # no corner inside
+        deepest, triangles = _core.posed_box_contacts(
+            ids, vertices, collider._faces, collider._face_start, collider._vertex_faces, collider.edge_length,
+            np.c_[rotation.T, -rotation.T @ centre], np.asarray(half, dtype=np.float64), collider._longest,
+        )
+        assert deepest > 0 and len(triangles) == expected  # the core hands fcl the crossing triangle only
         box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
-        depth = collider._fcl_depth(ids, vertices, local, box, (rotation, centre, half))
+        # fcl's own verdict on the triangle, whether or not the core passed it on
+        depth = collider._fcl_depth(vertices[None], box)
         assert (depth is not None) == expected, (shift, depth)

@@ -10,12 +10,14 @@ Posing the full mesh (13.7k vertices for Anny) every frame costs ten times the r
 metric suite, so only what can touch the table is posed: a frame is looked at only if some
 joint is within reach of the box (each joint's reach = the farthest rest vertex that has it as
 its nearest joint, plus a margin), and then only the vertices of the joints within reach: the
-bones are posed once for all those frames, and the compiled core skins each chosen (frame,
-vertex) pair from its few non-zero weights and measures it against the box. A posed vertex
-inside the box settles the frame (in collision, that deep); otherwise fcl decides on the
-triangles near the box (a box edge can cross a triangle whose corners are all outside).
-Models whose rest mesh changes with the pose (SMPL-X's correctives) are posed by the body
-model instead, frame group by frame group.
+bones are posed once for all those frames, and one call of the compiled core
+(``_core.skinned_box_contacts``) skins, frame by frame, the vertices within reach from their few
+non-zero weights and measures them against the box. A posed vertex inside the box settles the
+frame (in collision, that deep); otherwise fcl decides on the triangles near the box that a
+separating-axis test in the core finds meeting it (a box edge can cross a triangle whose corners
+are all outside). Models whose rest mesh changes with the pose (SMPL-X's correctives) are posed
+by the body model instead, frame group by frame group, and measured by
+``_core.posed_box_contacts``.
 """
 
 from __future__ import annotations
@@ -74,9 +76,12 @@ class TableCollider:
         import fcl  # python-fcl: imported where used
 
         self._fcl = fcl
+        # fcl's query settings: the same for every frame (the result object is per query)
+        self._request = fcl.CollisionRequest(num_max_contacts=8, enable_contact=True, gjk_solver_type=fcl.GJKSolverType.GST_INDEP)
         self.shaped_body = shaped_body
         model = shaped_body.model
         self.faces = model.faces.cpu().numpy().astype(np.int32)
+        self._faces = self.faces.astype(np.int64)  # (the compiled core's index type)
         with torch.no_grad():
             rest_vertices = shaped_body.rest_vertices()[0].double().cpu().numpy()
             rest_joints = shaped_body.forward(model.rest_pose()).joints.double().cpu().numpy().reshape(-1, 3)
@@ -85,7 +90,7 @@ class TableCollider:
         if nearest is None:
             nearest = torch.cdist(torch.from_numpy(rest_vertices), torch.from_numpy(rest_joints)).argmin(dim=1).numpy()
             _NEAREST_JOINT[model] = nearest
-        self.nearest_joint = nearest  # (V,)
+        self.nearest_joint = np.ascontiguousarray(nearest, dtype=np.int64)  # (V,)
         distance = np.linalg.norm(rest_vertices - rest_joints[nearest], axis=1)
         reach = np.zeros(len(rest_joints))
         np.maximum.at(reach, nearest, distance)
@@ -110,8 +115,9 @@ class TableCollider:
         # The faces around each vertex (compressed rows), to find the triangles near the box.
         corners = self.faces.reshape(-1)
         by_vertex = np.argsort(corners, kind="stable")
-        self._face_start = np.searchsorted(corners[by_vertex], np.arange(len(weights) + 1))
-        self._vertex_faces = by_vertex // 3
+        self._face_start = np.searchsorted(corners[by_vertex], np.arange(len(weights) + 1)).astype(np.int64)
+        self._vertex_faces = (by_vertex // 3).astype(np.int64)
+        self._longest = float(self.edge_length.max())
 
     def collide(self, pose, joints: np.ndarray, table) -> TableCollision:
         """Collision of the posed body with ``table`` in every frame.
@@ -126,93 +132,78 @@ class TableCollider:
         frames = len(joints)
         transform = table.transform()
         rotation, centre = transform[:3, :3], transform[:3, 3]
-        half = table.half_extents()
+        half = np.asarray(table.half_extents(), dtype=np.float64)
         joint_distance = _box_signed_distance((joints - centre) @ rotation, half)  # (T, J)
         near_joints = joint_distance < self.joint_reach[None]
         candidates = np.flatnonzero(near_joints.any(axis=1))
         in_collision = np.zeros(frames, dtype=bool)
         depth = np.zeros(frames)
+        if not len(candidates):
+            return self._result(in_collision, depth, 0)
         box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
-        longest = float(self.edge_length.max())
-
-        def settle(frame: int, vertex_ids: np.ndarray, vertices: np.ndarray, local: np.ndarray) -> None:
-            deepest = float(-local.min())
-            if deepest > 0:  # a vertex inside the box: in collision, as deep as that vertex
-                in_collision[frame], depth[frame] = True, deepest
-            elif -deepest < longest:
-                # No vertex inside: only a box edge through a triangle can still collide, and only
-                # a triangle with a vertex within its longest edge of the box. fcl decides those.
-                frame_depth = self._fcl_depth(vertex_ids, vertices, local, box, (rotation, centre, half))
-                if frame_depth is not None:
-                    in_collision[frame], depth[frame] = True, frame_depth
-
-        if self._compiled and len(candidates):
+        to_local = np.c_[rotation.T, -rotation.T @ centre]
+        topology = (self._faces, self._face_start, self._vertex_faces, self.edge_length, to_local, half, self._longest)
+        # Per candidate frame: the deepest posed vertex (negative inside: in collision, that
+        # deep), and in frames with none inside, the triangles near the box that meet it.
+        if self._compiled:
             with torch.no_grad():
                 transforms = self.shaped_body.bone_transforms(pose[torch.as_tensor(candidates)])
             transforms = np.ascontiguousarray(transforms.double().cpu().numpy())  # (C, N, 3, 4)
-            # (flat indices, then divmod: contiguous int64, and cheaper than a 2-D nonzero)
-            flat = np.flatnonzero(joint_distance[candidates][:, self.nearest_joint] < self.vertex_reach[None])
-            frame_of, vertex_of = np.divmod(flat, len(self.nearest_joint))
-            to_local = np.c_[rotation.T, -rotation.T @ centre]
-            posed, local = _core.skinned_box_distances(
+            deepest, triangle_frame, triangles = _core.skinned_box_contacts(
                 self._rest, self._weight_start, self._weight_bone, self._weight, transforms,
-                frame_of, vertex_of, to_local, np.asarray(half, dtype=np.float64),
+                np.ascontiguousarray(joint_distance[candidates]), self.nearest_joint, self.vertex_reach, *topology,
             )
-            bounds = np.searchsorted(frame_of, np.arange(len(candidates) + 1))
-            for position in np.flatnonzero(np.diff(bounds)):
-                rows = slice(bounds[position], bounds[position + 1])
-                settle(candidates[position], vertex_of[rows], posed[rows], local[rows])
-        elif len(candidates):
+            # (triangle_frame ascends: one slice of triangles per frame that fcl must judge)
+            frames_to_judge, first = np.unique(triangle_frame, return_index=True)
+            crossing = np.split(triangles, first[1:]) if len(first) else []
+        else:
+            deepest = np.full(len(candidates), np.inf)
+            frames_to_judge, crossing = [], []
             # Consecutive frames with the same joints near the table pose the same vertices together.
             breaks = np.flatnonzero((np.diff(candidates) != 1) | (near_joints[candidates[1:]] != near_joints[candidates[:-1]]).any(axis=1)) + 1
+            position = 0
             for group in np.split(candidates, breaks):
                 vertex_ids = np.flatnonzero(near_joints[group[0]][self.nearest_joint])
                 with torch.no_grad():
                     posed = self.shaped_body.mesh_vertices(pose[torch.as_tensor(group)], torch.as_tensor(vertex_ids)).vertices
                 posed = posed.double().cpu().numpy().reshape(len(group), len(vertex_ids), 3)
-                for vertices, frame in zip(posed, group):
-                    settle(frame, vertex_ids, vertices, _box_signed_distance((vertices - centre) @ rotation, half))
+                for vertices in posed:
+                    deepest[position], frame_triangles = _core.posed_box_contacts(vertex_ids, np.ascontiguousarray(vertices), *topology)
+                    if len(frame_triangles):
+                        frames_to_judge.append(position)
+                        crossing.append(frame_triangles)
+                    position += 1
+        inside = deepest < 0
+        in_collision[candidates[inside]] = True
+        depth[candidates[inside]] = -deepest[inside]
+        # No vertex inside: only a box edge through a triangle can still collide. fcl decides.
+        for position, frame_triangles in zip(frames_to_judge, crossing):
+            frame_depth = self._fcl_depth(frame_triangles, box)
+            if frame_depth is not None:
+                in_collision[candidates[position]], depth[candidates[position]] = True, frame_depth
+        return self._result(in_collision, depth, len(candidates))
+
+    @staticmethod
+    def _result(in_collision: np.ndarray, depth: np.ndarray, frames_posed: int) -> TableCollision:
+        frames = len(in_collision)
         return TableCollision(
             in_collision=in_collision,
             depth_m=depth,
             share=float(in_collision.mean()),
             max_depth_cm=float(depth.max() * 100.0) if frames else 0.0,
-            frames_posed=int(len(candidates)),
+            frames_posed=int(frames_posed),
         )
 
-    def _fcl_depth(self, vertex_ids: np.ndarray, vertices: np.ndarray, local: np.ndarray, box, frame) -> float | None:
-        """fcl's verdict on one frame whose posed vertices (``vertex_ids``, positions, signed box
-        distances) all lie outside the box: the contact depth (m) where a box edge crosses a
-        triangle near it, else None. ``frame``: the box's (rotation, centre, half extents)."""
+    def _fcl_depth(self, triangles: np.ndarray, box) -> float | None:
+        """fcl's verdict on the triangles (K, 3, 3) world corners, m, of one frame that the core
+        found meeting the box with no posed vertex inside: the contact depth (m) where a box
+        edge crosses one, else None. ``box``: the table's ``fcl.CollisionObject``."""
         fcl = self._fcl
-        slot = np.full(len(self.nearest_joint), -1)
-        slot[vertex_ids] = np.arange(len(vertex_ids))
-        # Only triangles around a vertex within the longest edge of the box can have one within
-        # their own edge: gather those, keep the ones with all three corners posed.
-        close = vertex_ids[local < self.edge_length.max()]
-        counts = self._face_start[close + 1] - self._face_start[close]
-        corners = np.repeat(self._face_start[close] - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
-        around = np.zeros(len(self.faces), dtype=bool)
-        around[self._vertex_faces[corners]] = True
-        face_ids = np.flatnonzero(around)
-        face_slots = slot[self.faces[face_ids]]
-        posed = (face_slots >= 0).all(axis=1)
-        face_ids, faces = face_ids[posed], face_slots[posed]
-        near = faces[local[faces].min(axis=1) < self.edge_length[face_ids]]
-        # A triangle can only meet the box where its bounding box in the box's frame does (a
-        # triangle lying flat in front of a face, the common case, does not): fcl judges the rest.
-        rotation, centre, half = frame
-        corners_local = (vertices[near] - centre) @ rotation  # (n, 3, 3)
-        near = near[((corners_local.min(axis=1) <= half) & (corners_local.max(axis=1) >= -half)).all(axis=-1)]
-        if not len(near):
-            return None
-        used, compact = np.unique(near, return_inverse=True)
         mesh = fcl.BVHModel()
-        mesh.beginModel(len(used), len(near))
-        mesh.addSubModel(vertices[used], compact.reshape(-1, 3).astype(np.int32))
+        mesh.beginModel(3 * len(triangles), len(triangles))
+        mesh.addSubModel(triangles.reshape(-1, 3), np.arange(3 * len(triangles), dtype=np.int32).reshape(-1, 3))
         mesh.endModel()
-        request = fcl.CollisionRequest(num_max_contacts=8, enable_contact=True, gjk_solver_type=fcl.GJKSolverType.GST_INDEP)
         result = fcl.CollisionResult()
-        if not fcl.collide(fcl.CollisionObject(mesh, fcl.Transform()), box, request, result):
+        if not fcl.collide(fcl.CollisionObject(mesh, fcl.Transform()), box, self._request, result):
             return None
         return max(min(abs(c.penetration_depth), REACH_MARGIN_M) for c in result.contacts)

@@ -536,26 +536,90 @@ fn contiguous_slice<'a, T: Element>(
         .map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous 1-D array")))
 }
 
-/// skinned_box_distances(rest (V, 3) f64, weight_start (V + 1,) i64, weight_bone (E,) i64,
-/// weight (E,) f64, transforms (C, N, 3, 4) f64, frame_of (P,) i64, vertex_of (P,) i64,
-/// box_to_local (3, 4) f64, half (3,) f64) -> (posed (P, 3) f64, distance (P,) f64):
-/// linear blend skinning of the chosen (frame, vertex) pairs with compressed-row weights, and
-/// each posed vertex's signed distance to the box (negative inside).
+fn box_frame(
+    box_to_local: &PyReadonlyArray2<'_, f64>,
+    half: &numpy::PyReadonlyArray1<'_, f64>,
+) -> PyResult<crate::skinning::BoxFrame> {
+    let box_shape = box_to_local.shape();
+    let half = contiguous_slice("half", half)?;
+    if box_shape != [3, 4] || half.len() != 3 {
+        return Err(PyValueError::new_err(format!(
+            "box_to_local must be (3, 4) and half (3,), got {box_shape:?} and ({},)",
+            half.len()
+        )));
+    }
+    let b = box_to_local.as_array();
+    if b.iter().chain(half).any(|x| !x.is_finite()) {
+        return Err(PyValueError::new_err(
+            "box_to_local and half must be finite",
+        ));
+    }
+    Ok(crate::skinning::BoxFrame {
+        to_local: [0, 1, 2].map(|r| [b[[r, 0]], b[[r, 1]], b[[r, 2]], b[[r, 3]]]),
+        half: [half[0], half[1], half[2]],
+    })
+}
+
+fn topology<'a>(
+    faces: &'a PyReadonlyArray2<'_, i64>,
+    face_start: &'a numpy::PyReadonlyArray1<'_, i64>,
+    vertex_faces: &'a numpy::PyReadonlyArray1<'_, i64>,
+    edge_length: &'a numpy::PyReadonlyArray1<'_, f64>,
+) -> PyResult<crate::skinning::Topology<'a>> {
+    let shape = faces.shape();
+    let flat = faces
+        .as_slice()
+        .ok()
+        .filter(|_| shape[1] == 3)
+        .ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "faces must be a C-contiguous (F, 3) int64 array, got shape {shape:?}"
+            ))
+        })?;
+    Ok(crate::skinning::Topology {
+        faces: flat.as_chunks::<3>().0,
+        face_start: contiguous_slice("face_start", face_start)?,
+        vertex_faces: contiguous_slice("vertex_faces", vertex_faces)?,
+        edge_length: contiguous_slice("edge_length", edge_length)?,
+    })
+}
+
+fn triangles_array<'py>(py: Python<'py>, triangles: Vec<[[f64; 3]; 3]>) -> Bound<'py, PyAny> {
+    let n = triangles.len();
+    numpy::ndarray::Array3::from_shape_vec((n, 3, 3), triangles.into_flattened().into_flattened())
+        .expect("n triangles of 3 corners fill an (n, 3, 3) array")
+        .into_pyarray(py)
+        .into_any()
+}
+
+/// skinned_box_contacts(rest (V, 3) f64, weight_start (V + 1,) i64, weight_bone (E,) i64,
+/// weight (E,) f64, transforms (C, N, 3, 4) f64, joint_distance (C, J) f64, nearest_joint (V,)
+/// i64, vertex_reach (V,) f64, faces (F, 3) i64, face_start (V + 1,) i64, vertex_faces (3F,)
+/// i64, edge_length (F,) f64, box_to_local (3, 4) f64, half (3,) f64, close float) ->
+/// (deepest (C,) f64, triangle_frame (K,) i64, triangles (K, 3, 3) f64): per frame, the
+/// deepest signed box distance of the vertices within reach, and where none is inside, the
+/// triangles near the box that meet it (see rust/src/skinning.rs).
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
-fn skinned_box_distances<'py>(
+fn skinned_box_contacts<'py>(
     py: Python<'py>,
     rest: PyReadonlyArray2<'py, f64>,
     weight_start: numpy::PyReadonlyArray1<'py, i64>,
     weight_bone: numpy::PyReadonlyArray1<'py, i64>,
     weight: numpy::PyReadonlyArray1<'py, f64>,
     transforms: numpy::PyReadonlyArray4<'py, f64>,
-    frame_of: numpy::PyReadonlyArray1<'py, i64>,
-    vertex_of: numpy::PyReadonlyArray1<'py, i64>,
+    joint_distance: PyReadonlyArray2<'py, f64>,
+    nearest_joint: numpy::PyReadonlyArray1<'py, i64>,
+    vertex_reach: numpy::PyReadonlyArray1<'py, f64>,
+    faces: PyReadonlyArray2<'py, i64>,
+    face_start: numpy::PyReadonlyArray1<'py, i64>,
+    vertex_faces: numpy::PyReadonlyArray1<'py, i64>,
+    edge_length: numpy::PyReadonlyArray1<'py, f64>,
     box_to_local: PyReadonlyArray2<'py, f64>,
     half: numpy::PyReadonlyArray1<'py, f64>,
+    close: f64,
 ) -> PyResult<Bound<'py, PyTuple>> {
-    use crate::skinning::{BoxFrame, SparseWeights};
+    use crate::skinning::{Reach, SparseWeights};
     guarded(|| {
         let rest = triples("rest", &rest)?;
         let shape = transforms.shape();
@@ -569,44 +633,77 @@ fn skinned_box_distances<'py>(
             .as_slice()
             .map_err(|_| PyValueError::new_err("transforms must be C-contiguous"))?;
         let transforms = flat.as_chunks::<12>().0;
-        let box_shape = box_to_local.shape();
-        let half = contiguous_slice("half", &half)?;
-        if box_shape != [3, 4] || half.len() != 3 {
-            return Err(PyValueError::new_err(format!(
-                "box_to_local must be (3, 4) and half (3,), got {box_shape:?} and ({},)",
-                half.len()
-            )));
+        let joints = joint_distance.shape()[1];
+        let joint_distance = joint_distance.as_slice().map_err(|_| {
+            PyValueError::new_err("joint_distance must be a C-contiguous (C, J) array")
+        })?;
+        if close.is_nan() {
+            return Err(PyValueError::new_err("close must be a number (m), got nan"));
         }
-        let b = box_to_local.as_array();
-        let box_frame = BoxFrame {
-            to_local: [0, 1, 2].map(|r| [b[[r, 0]], b[[r, 1]], b[[r, 2]], b[[r, 3]]]),
-            half: [half[0], half[1], half[2]],
-        };
+        let box_frame = box_frame(&box_to_local, &half)?;
+        let topology = topology(&faces, &face_start, &vertex_faces, &edge_length)?;
         let weights = SparseWeights {
             start: contiguous_slice("weight_start", &weight_start)?,
             bones: contiguous_slice("weight_bone", &weight_bone)?,
             weights: contiguous_slice("weight", &weight)?,
         };
-        let frame_of = contiguous_slice("frame_of", &frame_of)?;
-        let vertex_of = contiguous_slice("vertex_of", &vertex_of)?;
-        let mut posed = vec![[0.0f64; 3]; frame_of.len()];
-        let mut distance = vec![0.0f64; frame_of.len()];
-        detached(py, || {
-            crate::skinning::skinned_box_distances(
-                rest,
-                &weights,
-                transforms,
-                bones,
-                frame_of,
-                vertex_of,
-                &box_frame,
-                &mut posed,
-                &mut distance,
+        let reach = Reach {
+            joint_distance,
+            joints,
+            nearest_joint: contiguous_slice("nearest_joint", &nearest_joint)?,
+            vertex_reach: contiguous_slice("vertex_reach", &vertex_reach)?,
+        };
+        let contacts = detached(py, || {
+            crate::skinning::skinned_box_contacts(
+                rest, &weights, transforms, bones, &reach, &topology, &box_frame, close,
             )
         })?;
         PyTuple::new(
             py,
-            [xyz_array(py, posed), distance.into_pyarray(py).into_any()],
+            [
+                contacts.deepest.into_pyarray(py).into_any(),
+                contacts.triangle_frame.into_pyarray(py).into_any(),
+                triangles_array(py, contacts.triangles),
+            ],
+        )
+    })
+}
+
+/// posed_box_contacts(vertex_ids (M,) i64, vertices (M, 3) f64, faces (F, 3) i64, face_start
+/// (V + 1,) i64, vertex_faces (3F,) i64, edge_length (F,) f64, box_to_local (3, 4) f64, half
+/// (3,) f64, close float) -> (deepest float, triangles (K, 3, 3) f64): one frame posed outside
+/// the core (models with pose correctives), as one frame of skinned_box_contacts.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+fn posed_box_contacts<'py>(
+    py: Python<'py>,
+    vertex_ids: numpy::PyReadonlyArray1<'py, i64>,
+    vertices: PyReadonlyArray2<'py, f64>,
+    faces: PyReadonlyArray2<'py, i64>,
+    face_start: numpy::PyReadonlyArray1<'py, i64>,
+    vertex_faces: numpy::PyReadonlyArray1<'py, i64>,
+    edge_length: numpy::PyReadonlyArray1<'py, f64>,
+    box_to_local: PyReadonlyArray2<'py, f64>,
+    half: numpy::PyReadonlyArray1<'py, f64>,
+    close: f64,
+) -> PyResult<Bound<'py, PyTuple>> {
+    guarded(|| {
+        let vertex_ids = contiguous_slice("vertex_ids", &vertex_ids)?;
+        let vertices = triples("vertices", &vertices)?;
+        if close.is_nan() {
+            return Err(PyValueError::new_err("close must be a number (m), got nan"));
+        }
+        let box_frame = box_frame(&box_to_local, &half)?;
+        let topology = topology(&faces, &face_start, &vertex_faces, &edge_length)?;
+        let (deepest, triangles) = detached(py, || {
+            crate::skinning::posed_box_contacts(vertex_ids, vertices, &topology, &box_frame, close)
+        })?;
+        PyTuple::new(
+            py,
+            [
+                deepest.into_pyobject(py)?.into_any(),
+                triangles_array(py, triangles),
+            ],
         )
     })
 }
@@ -617,7 +714,8 @@ fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(intersection_volumes, m)?)?;
     m.add_function(wrap_pyfunction!(nearest_neighbors, m)?)?;
     m.add_function(wrap_pyfunction!(chamfer, m)?)?;
-    m.add_function(wrap_pyfunction!(skinned_box_distances, m)?)?;
+    m.add_function(wrap_pyfunction!(skinned_box_contacts, m)?)?;
+    m.add_function(wrap_pyfunction!(posed_box_contacts, m)?)?;
     Ok(())
 }
 // --------------------------------------------------------------------- end of geometry core --

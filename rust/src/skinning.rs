@@ -1,16 +1,23 @@
-//! Linear blend skinning of chosen (frame, vertex) pairs, and their signed distance to a box.
+//! The body–table collision metric's compiled part: per frame, linear blend skinning of the
+//! vertices that can reach the box, their deepest signed distance to it, and the triangles near
+//! it that a box edge may cross with no vertex inside (those go to python-fcl).
 //!
-//! The body–table collision metric poses only the vertices that can reach the table, in the
-//! frames where they can: a few thousand of a 13.7k-vertex mesh per frame, each carried by two
-//! or three bones. Gathering those pairs in array code costs more than the arithmetic; here each
-//! pair is one short loop over its vertex's non-zero weights.
+//! Only the vertices that can reach the table are posed, in the frames where they can: a few
+//! thousand of a 13.7k-vertex mesh per frame, each carried by two or three bones. Choosing them,
+//! skinning them and taking the per-frame minimum is one pass over the vertices per frame here;
+//! done in array code around a pair kernel it cost more than the arithmetic (the (frame, vertex)
+//! pair lists and the posed copies alone were ~10 MB per sequence).
 
 use rayon::prelude::*;
 
 use crate::error::{GeometryError, GeometryResult};
 
-/// Pairs per rayon task (each ~20 ns of work).
-const PAIR_RUN: usize = 4096;
+/// How far (m) a triangle may seem to miss the box and still count as meeting it: the
+/// separating-axis test below only filters what fcl is asked about, so it errs towards asking.
+const MEET_SLACK_M: f64 = 1e-6;
+
+/// Frames per rayon task (each ~50 us of work: 13.7k reach tests, a few thousand skinned).
+const FRAME_RUN: usize = 4;
 
 /// Sparse skinning weights as compressed rows: vertex `v` is carried by bones
 /// `bones[start[v]..start[v + 1]]` with weights `weights[start[v]..start[v + 1]]`.
@@ -28,12 +35,17 @@ pub struct BoxFrame {
 }
 
 impl BoxFrame {
+    /// A world point in the box's frame.
+    pub fn local(&self, point: [f64; 3]) -> [f64; 3] {
+        self.to_local
+            .map(|row| row[0] * point[0] + row[1] * point[1] + row[2] * point[2] + row[3])
+    }
+
     /// Signed distance (m, negative inside) of a world point to the box.
     pub fn signed_distance(&self, point: [f64; 3]) -> f64 {
         let mut outside = 0.0;
         let mut largest = f64::NEG_INFINITY;
-        for (row, half) in self.to_local.iter().zip(self.half) {
-            let local = row[0] * point[0] + row[1] * point[1] + row[2] * point[2] + row[3];
+        for (local, half) in self.local(point).into_iter().zip(self.half) {
             let excess = local.abs() - half;
             if excess > 0.0 {
                 outside += excess * excess;
@@ -105,65 +117,274 @@ fn check_weights(weights: &SparseWeights, vertices: usize, bones: usize) -> Geom
     Ok(())
 }
 
-/// Skin the vertices `vertex_of[p]` in the frames `frame_of[p]` and measure them against a box.
+/// The mesh's triangles and, per vertex, the triangles around it (compressed rows: vertex `v`
+/// is a corner of `vertex_faces[face_start[v]..face_start[v + 1]]`), with each triangle's
+/// length bound (m): a triangle whose corners are all farther than that from the box cannot
+/// meet it.
+pub struct Topology<'a> {
+    pub faces: &'a [[i64; 3]],
+    pub face_start: &'a [i64],
+    pub vertex_faces: &'a [i64],
+    pub edge_length: &'a [f64],
+}
+
+/// Which vertices are posed in a frame: vertex `v` when the signed box distance of its nearest
+/// joint in that frame, `joint_distance[frame * joints + nearest_joint[v]]`, is below
+/// `vertex_reach[v]` (m).
+pub struct Reach<'a> {
+    pub joint_distance: &'a [f64],
+    pub joints: usize,
+    pub nearest_joint: &'a [i64],
+    pub vertex_reach: &'a [f64],
+}
+
+/// Per frame, what the box sees of the posed body.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoxContacts {
+    /// (C,) the smallest signed distance (m, negative inside) of a posed vertex to the box;
+    /// +inf where no vertex was posed.
+    pub deepest: Vec<f64>,
+    /// (K,) the frame of each triangle below, ascending.
+    pub triangle_frame: Vec<i64>,
+    /// (K,) world corners of the triangles that meet the box in frames with no vertex inside
+    /// (deepest >= 0) but one within `close` of it: the ones a box edge may cross.
+    pub triangles: Vec<[[f64; 3]; 3]>,
+}
+
+fn shape_error<T>(what: &'static str, expected: &'static str, got: String) -> GeometryResult<T> {
+    Err(GeometryError::Shape {
+        what,
+        expected,
+        got,
+    })
+}
+
+fn check_topology(topology: &Topology, vertices: usize) -> GeometryResult<()> {
+    let faces = topology.faces.len();
+    if let Some((face, corners)) = topology
+        .faces
+        .iter()
+        .enumerate()
+        .find(|(_, c)| c.iter().any(|&v| v < 0 || v as usize >= vertices))
+    {
+        let index = *corners
+            .iter()
+            .find(|&&v| v < 0 || v as usize >= vertices)
+            .expect("found above");
+        return Err(GeometryError::FaceIndexOutOfRange {
+            face,
+            indices: *corners,
+            index,
+            num_vertices: vertices,
+        });
+    }
+    if topology.edge_length.len() != faces {
+        return shape_error(
+            "edge_length",
+            "(F,), one per face",
+            format!("({},) for F = {faces}", topology.edge_length.len()),
+        );
+    }
+    if let Some(index) = topology.edge_length.iter().position(|x| x.is_nan()) {
+        return Err(GeometryError::NonFinite {
+            what: "edge_length",
+            index,
+            value: f64::NAN,
+        });
+    }
+    let start = topology.face_start;
+    let entries = topology.vertex_faces.len() as i64;
+    if start.len() != vertices + 1
+        || start[0] != 0
+        || start[vertices] != entries
+        || start.windows(2).any(|w| w[1] < w[0])
+    {
+        return shape_error(
+            "face_start",
+            "(V + 1,) non-decreasing offsets from 0 to len(vertex_faces)",
+            format!(
+                "({},) for V = {vertices}, len(vertex_faces) = {entries}",
+                start.len()
+            ),
+        );
+    }
+    if let Some(bad) = topology
+        .vertex_faces
+        .iter()
+        .find(|&&f| f < 0 || f as usize >= faces)
+    {
+        return shape_error(
+            "vertex_faces",
+            "face indices in [0, F)",
+            format!("{bad} for F = {faces}"),
+        );
+    }
+    Ok(())
+}
+
+/// Does the triangle (corners in the box's frame) meet the box [-half, half]? The separating
+/// axis test (the box's three axes, the triangle's normal, the nine edge cross products), with
+/// `slack` metres of tolerance towards "meets".
+pub fn triangle_meets_box(corners: [[f64; 3]; 3], half: [f64; 3], slack: f64) -> bool {
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let separates = |axis: [f64; 3]| {
+        let radius = half[0] * axis[0].abs() + half[1] * axis[1].abs() + half[2] * axis[2].abs();
+        let reach = radius + slack * dot(axis, axis).sqrt();
+        let p = corners.map(|c| dot(axis, c));
+        p.iter().copied().fold(f64::INFINITY, f64::min) > reach
+            || p.iter().copied().fold(f64::NEG_INFINITY, f64::max) < -reach
+    };
+    let edges = [
+        sub(corners[1], corners[0]),
+        sub(corners[2], corners[1]),
+        sub(corners[0], corners[2]),
+    ];
+    let unit = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    if unit.iter().any(|&axis| separates(axis)) || separates(cross(edges[0], edges[1])) {
+        return false;
+    }
+    !unit
+        .iter()
+        .any(|&axis| edges.iter().any(|&edge| separates(cross(axis, edge))))
+}
+
+/// The triangles around the `close` vertices that meet the box, as world corners, into `out`.
+/// `corner(v)` gives a vertex's world position and signed box distance, or None where it is
+/// not posed (its triangles are then skipped). `faces` is scratch.
+fn crossing_triangles(
+    topology: &Topology,
+    box_frame: &BoxFrame,
+    close: &[usize],
+    faces: &mut Vec<usize>,
+    mut corner: impl FnMut(usize) -> Option<([f64; 3], f64)>,
+    out: &mut Vec<[[f64; 3]; 3]>,
+) {
+    faces.clear();
+    for &vertex in close {
+        let around = topology.face_start[vertex] as usize..topology.face_start[vertex + 1] as usize;
+        faces.extend(topology.vertex_faces[around].iter().map(|&f| f as usize));
+    }
+    faces.sort_unstable();
+    faces.dedup();
+    for &face in faces.iter() {
+        let ids = topology.faces[face];
+        let (Some(a), Some(b), Some(c)) = (
+            corner(ids[0] as usize),
+            corner(ids[1] as usize),
+            corner(ids[2] as usize),
+        ) else {
+            continue;
+        };
+        // A triangle whose nearest corner is farther than its own size from the box misses it.
+        if a.1.min(b.1).min(c.1) >= topology.edge_length[face] {
+            continue;
+        }
+        let world = [a.0, b.0, c.0];
+        if triangle_meets_box(
+            world.map(|p| box_frame.local(p)),
+            box_frame.half,
+            MEET_SLACK_M,
+        ) {
+            out.push(world);
+        }
+    }
+}
+
+fn skin(
+    rest: &[[f64; 3]],
+    weights: &SparseWeights,
+    transforms: &[[f64; 12]],
+    vertex: usize,
+) -> [f64; 3] {
+    let v = rest[vertex];
+    let mut point = [0.0; 3];
+    let entries = weights.start[vertex] as usize..weights.start[vertex + 1] as usize;
+    for (&bone, &weight) in weights.bones[entries.clone()]
+        .iter()
+        .zip(&weights.weights[entries])
+    {
+        let m = &transforms[bone as usize];
+        for (axis, value) in point.iter_mut().enumerate() {
+            let row = &m[axis * 4..axis * 4 + 4];
+            *value += weight * (row[0] * v[0] + row[1] * v[1] + row[2] * v[2] + row[3]);
+        }
+    }
+    point
+}
+
+/// The body against a box in every frame of a sequence: skin the vertices within reach of the
+/// box (see [`Reach`]), take each frame's deepest signed distance, and in frames with no vertex
+/// inside but one within `close` (m) of the box, return the triangles around those that meet
+/// it. Their corners are skinned again there (a few hundred vertices at most), so no frame keeps
+/// a copy of its posed mesh; a corner that was not within reach is posed too.
 ///
 /// Args:
 ///     rest: (V,) rest vertices, m. weights: their sparse skinning weights.
 ///     transforms: (C * N,) bone transforms [R | t] as 12 row-major numbers, frame-major: the
 ///         posed vertex is sum_b w_b (R_b v + t_b).
-///     bones: N. frame_of, vertex_of: (P,) the pairs.
-///     posed: (P,) out, the posed vertices; distance: (P,) out, their signed distance to `box_frame`.
+///     bones: N. reach: (C * J,) joint distances and the per-vertex rule.
 #[allow(clippy::too_many_arguments)]
-pub fn skinned_box_distances(
+pub fn skinned_box_contacts(
     rest: &[[f64; 3]],
     weights: &SparseWeights,
     transforms: &[[f64; 12]],
     bones: usize,
-    frame_of: &[i64],
-    vertex_of: &[i64],
+    reach: &Reach,
+    topology: &Topology,
     box_frame: &BoxFrame,
-    posed: &mut [[f64; 3]],
-    distance: &mut [f64],
-) -> GeometryResult<()> {
-    check_weights(weights, rest.len(), bones)?;
+    close: f64,
+) -> GeometryResult<BoxContacts> {
+    let vertices = rest.len();
+    check_weights(weights, vertices, bones)?;
+    check_topology(topology, vertices)?;
     if bones == 0 || !transforms.len().is_multiple_of(bones) {
-        return Err(GeometryError::Shape {
-            what: "transforms",
-            expected: "(C, N, 3, 4) with N >= 1",
-            got: format!("{} transforms for N = {bones}", transforms.len()),
-        });
+        return shape_error(
+            "transforms",
+            "(C, N, 3, 4) with N >= 1",
+            format!("{} transforms for N = {bones}", transforms.len()),
+        );
     }
-    let frames = (transforms.len() / bones) as i64;
-    let pairs = frame_of.len();
-    if vertex_of.len() != pairs || posed.len() != pairs || distance.len() != pairs {
-        return Err(GeometryError::Shape {
-            what: "frame_of, vertex_of and the outputs",
-            expected: "the same length (P,)",
-            got: format!(
-                "{}, {}, {}, {}",
-                pairs,
-                vertex_of.len(),
-                posed.len(),
-                distance.len()
+    let frames = transforms.len() / bones;
+    if reach.joints == 0 || reach.joint_distance.len() != frames * reach.joints {
+        return shape_error(
+            "joint_distance",
+            "(C, J) with J >= 1, C as in transforms",
+            format!(
+                "{} entries for C = {frames}, J = {}",
+                reach.joint_distance.len(),
+                reach.joints
             ),
-        });
+        );
     }
-    if let Some(bad) = frame_of.iter().find(|&&f| f < 0 || f >= frames) {
-        return Err(GeometryError::Shape {
-            what: "frame_of",
-            expected: "frame indices in [0, C)",
-            got: format!("{bad} for C = {frames}"),
-        });
+    if reach.nearest_joint.len() != vertices || reach.vertex_reach.len() != vertices {
+        return shape_error(
+            "nearest_joint and vertex_reach",
+            "(V,) each",
+            format!(
+                "({},) and ({},) for V = {vertices}",
+                reach.nearest_joint.len(),
+                reach.vertex_reach.len()
+            ),
+        );
     }
-    if let Some(bad) = vertex_of
+    if let Some(bad) = reach
+        .nearest_joint
         .iter()
-        .find(|&&v| v < 0 || v as usize >= rest.len())
+        .find(|&&j| j < 0 || j as usize >= reach.joints)
     {
-        return Err(GeometryError::Shape {
-            what: "vertex_of",
-            expected: "vertex indices in [0, V)",
-            got: format!("{bad} for V = {}", rest.len()),
-        });
+        return shape_error(
+            "nearest_joint",
+            "joint indices in [0, J)",
+            format!("{bad} for J = {}", reach.joints),
+        );
     }
     crate::coords::check_finite(rest, "rest vertices")?;
     if let Some(index) = transforms.iter().flatten().position(|x| !x.is_finite()) {
@@ -173,37 +394,121 @@ pub fn skinned_box_distances(
             value: transforms[index / 12][index % 12],
         });
     }
-    posed
-        .par_chunks_mut(PAIR_RUN)
-        .zip(distance.par_chunks_mut(PAIR_RUN))
-        .enumerate()
-        .for_each(|(run, (posed, distance))| {
-            let first = run * PAIR_RUN;
-            for (offset, (out, out_distance)) in
-                posed.iter_mut().zip(distance.iter_mut()).enumerate()
-            {
-                let (frame, vertex) = (
-                    frame_of[first + offset] as usize,
-                    vertex_of[first + offset] as usize,
-                );
-                let v = rest[vertex];
-                let mut point = [0.0; 3];
-                let entries = weights.start[vertex] as usize..weights.start[vertex + 1] as usize;
-                for (&bone, &weight) in weights.bones[entries.clone()]
-                    .iter()
-                    .zip(&weights.weights[entries])
+    let per_frame: Vec<(f64, Vec<[[f64; 3]; 3]>)> = (0..frames)
+        .into_par_iter()
+        .with_min_len(FRAME_RUN)
+        .map(|frame| {
+            let frame_transforms = &transforms[frame * bones..(frame + 1) * bones];
+            let joint_distance =
+                &reach.joint_distance[frame * reach.joints..(frame + 1) * reach.joints];
+            let mut deepest = f64::INFINITY;
+            let mut close_vertices = Vec::new();
+            for vertex in 0..vertices {
+                if joint_distance[reach.nearest_joint[vertex] as usize]
+                    >= reach.vertex_reach[vertex]
                 {
-                    let m = &transforms[frame * bones + bone as usize];
-                    for (axis, value) in point.iter_mut().enumerate() {
-                        let row = &m[axis * 4..axis * 4 + 4];
-                        *value += weight * (row[0] * v[0] + row[1] * v[1] + row[2] * v[2] + row[3]);
-                    }
+                    continue;
                 }
-                *out = point;
-                *out_distance = box_frame.signed_distance(point);
+                let distance =
+                    box_frame.signed_distance(skin(rest, weights, frame_transforms, vertex));
+                deepest = deepest.min(distance);
+                if distance < close {
+                    close_vertices.push(vertex);
+                }
             }
-        });
-    Ok(())
+            let mut triangles = Vec::new();
+            // A vertex inside settles the frame; otherwise only a box edge through a triangle
+            // near the box can still collide.
+            if deepest >= 0.0 && !close_vertices.is_empty() {
+                crossing_triangles(
+                    topology,
+                    box_frame,
+                    &close_vertices,
+                    &mut Vec::new(),
+                    |v| {
+                        let point = skin(rest, weights, frame_transforms, v);
+                        Some((point, box_frame.signed_distance(point)))
+                    },
+                    &mut triangles,
+                );
+            }
+            (deepest, triangles)
+        })
+        .collect();
+    let mut contacts = BoxContacts {
+        deepest: Vec::with_capacity(frames),
+        triangle_frame: Vec::new(),
+        triangles: Vec::new(),
+    };
+    for (frame, (deepest, triangles)) in per_frame.into_iter().enumerate() {
+        contacts.deepest.push(deepest);
+        contacts
+            .triangle_frame
+            .extend(std::iter::repeat_n(frame as i64, triangles.len()));
+        contacts.triangles.extend(triangles);
+    }
+    Ok(contacts)
+}
+
+/// One frame's already posed vertices (`vertex_ids`, world `positions`) against a box: the
+/// deepest signed distance (+inf for no vertex) and, if no vertex is inside but one is within
+/// `close` (m), the triangles of posed corners that meet the box (as in
+/// [`skinned_box_contacts`], without posing on demand). For bodies posed outside the core.
+pub fn posed_box_contacts(
+    vertex_ids: &[i64],
+    positions: &[[f64; 3]],
+    topology: &Topology,
+    box_frame: &BoxFrame,
+    close: f64,
+) -> GeometryResult<(f64, Vec<[[f64; 3]; 3]>)> {
+    let vertices = topology.face_start.len().saturating_sub(1);
+    check_topology(topology, vertices)?;
+    if vertex_ids.len() != positions.len() {
+        return shape_error(
+            "vertex_ids and vertices",
+            "the same length (M,)",
+            format!("{} and {}", vertex_ids.len(), positions.len()),
+        );
+    }
+    if let Some(bad) = vertex_ids
+        .iter()
+        .find(|&&v| v < 0 || v as usize >= vertices)
+    {
+        return shape_error(
+            "vertex_ids",
+            "vertex indices in [0, V)",
+            format!("{bad} for V = {vertices}"),
+        );
+    }
+    crate::coords::check_finite(positions, "vertices")?;
+    let distance: Vec<f64> = positions
+        .iter()
+        .map(|&p| box_frame.signed_distance(p))
+        .collect();
+    let deepest = distance.iter().copied().fold(f64::INFINITY, f64::min);
+    let mut slot = vec![u32::MAX; vertices];
+    let mut close_vertices = Vec::new();
+    for (index, &vertex) in vertex_ids.iter().enumerate() {
+        slot[vertex as usize] = index as u32;
+        if distance[index] < close {
+            close_vertices.push(vertex as usize);
+        }
+    }
+    let mut triangles = Vec::new();
+    if deepest >= 0.0 && !close_vertices.is_empty() {
+        crossing_triangles(
+            topology,
+            box_frame,
+            &close_vertices,
+            &mut Vec::new(),
+            |v| {
+                let index = slot[v] as usize;
+                (index < positions.len()).then(|| (positions[index], distance[index]))
+            },
+            &mut triangles,
+        );
+    }
+    Ok((deepest, triangles))
 }
 
 #[cfg(test)]
@@ -213,6 +518,36 @@ mod tests {
     fn rotation_z(angle: f64, t: [f64; 3]) -> [f64; 12] {
         let (s, c) = angle.sin_cos();
         [c, -s, 0.0, t[0], s, c, 0.0, t[1], 0.0, 0.0, 1.0, t[2]]
+    }
+
+    fn rotation_y(angle: f64, t: [f64; 3]) -> [f64; 12] {
+        let (s, c) = angle.sin_cos();
+        [c, 0.0, s, t[0], 0.0, 1.0, 0.0, t[1], -s, 0.0, c, t[2]]
+    }
+
+    fn axis_box(centre: [f64; 3], half: [f64; 3]) -> BoxFrame {
+        BoxFrame {
+            to_local: [
+                [1.0, 0.0, 0.0, -centre[0]],
+                [0.0, 1.0, 0.0, -centre[1]],
+                [0.0, 0.0, 1.0, -centre[2]],
+            ],
+            half,
+        }
+    }
+
+    /// A small random stream (xorshift), for the brute-force comparisons.
+    struct Stream(u64);
+    impl Stream {
+        fn uniform(&mut self) -> f64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+        fn point(&mut self, scale: f64) -> [f64; 3] {
+            [0; 3].map(|_| scale * (2.0 * self.uniform() - 1.0))
+        }
     }
 
     #[test]
@@ -232,111 +567,378 @@ mod tests {
             rotation_z(0.0, [0.0, 0.0, 3.0]),
             rotation_z(0.0, [1.0, 0.0, 0.0]),
         ];
-        let transforms: Vec<[f64; 12]> = frame0.into_iter().chain(frame1).collect();
-        let unit = BoxFrame {
-            to_local: [
-                [1.0, 0.0, 0.0, 0.0],
-                [0.0, 1.0, 0.0, 0.0],
-                [0.0, 0.0, 1.0, 0.0],
-            ],
-            half: [0.5; 3],
-        };
-        let (mut posed, mut distance) = (vec![[0.0; 3]; 3], vec![0.0; 3]);
-        skinned_box_distances(
-            &rest,
-            &weights,
-            &transforms,
-            2,
-            &[0, 0, 1],
-            &[0, 1, 1],
-            &unit,
-            &mut posed,
-            &mut distance,
-        )
-        .unwrap();
-        assert_eq!(posed[0], [1.0, 0.0, 0.0]);
+        assert_eq!(skin(&rest, &weights, &frame0, 0), [1.0, 0.0, 0.0]);
         // half of (0, 2, 0) and half of the quarter turn of it lifted by 1: (-2, 0, 1)
-        let expected = [-1.0, 1.0, 0.5];
-        assert!(
-            posed[1]
-                .iter()
-                .zip(expected)
-                .all(|(a, b)| (a - b).abs() < 1e-12),
-            "{:?}",
-            posed[1]
-        );
-        assert!(
-            posed[2]
-                .iter()
-                .zip([0.5, 2.0, 1.5])
-                .all(|(a, b)| (a - b).abs() < 1e-12),
-            "{:?}",
-            posed[2]
-        );
-        assert!((distance[0] - 0.5).abs() < 1e-12);
-        let outside = ((0.5f64).powi(2) + 0.5f64.powi(2)).sqrt();
-        assert!((distance[1] - outside).abs() < 1e-12, "{}", distance[1]);
+        let close = |a: [f64; 3], b: [f64; 3]| a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-12);
+        assert!(close(skin(&rest, &weights, &frame0, 1), [-1.0, 1.0, 0.5]));
+        assert!(close(skin(&rest, &weights, &frame1, 1), [0.5, 2.0, 1.5]));
     }
 
     #[test]
     fn box_distance_is_negative_inside() {
-        let moved = BoxFrame {
-            to_local: [
-                [1.0, 0.0, 0.0, -1.0],
-                [0.0, 1.0, 0.0, 0.0],
-                [0.0, 0.0, 1.0, 0.0],
-            ],
-            half: [0.5, 1.0, 2.0],
-        };
+        let moved = axis_box([1.0, 0.0, 0.0], [0.5, 1.0, 2.0]);
         assert!((moved.signed_distance([1.1, 0.0, 0.0]) + 0.4).abs() < 1e-12);
         assert!((moved.signed_distance([2.0, 0.0, 0.0]) - 0.5).abs() < 1e-12);
+        let outside = (0.5f64.powi(2) * 2.0).sqrt();
+        assert!((moved.signed_distance([2.0, 1.5, 0.0]) - outside).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_box_edge_through_a_triangle_with_no_corner_inside_meets_it() {
+        let half = [0.4, 0.3, 0.2];
+        // the top front edge runs along x at (y, z) = (-0.3, 0.2); the corners sit in front of
+        // the front face and above the top face
+        let s = 0.05;
+        let corners = [
+            [-s, -0.3 - s, 0.2 - s],
+            [s, -0.3 - s, 0.2 - s],
+            [0.0, -0.3 + 2.0 * s, 0.2 + 0.5 * s],
+        ];
+        let unit = axis_box([0.0; 3], half);
+        assert!(corners.iter().all(|&c| unit.signed_distance(c) > 0.0));
+        assert!(triangle_meets_box(corners, half, 0.0));
+        let clear = corners.map(|c| [c[0], c[1] - 0.01 - s, c[2] + 0.01 + s]);
+        assert!(!triangle_meets_box(clear, half, 0.0));
+        // its bounding box overlaps the box's corner region, its plane passes outside
+        // (all three corners on the plane x + y + z = 0.95, beyond the box's corner at 0.9)
+        let diagonal = [[0.6, 0.25, 0.1], [0.35, 0.5, 0.1], [0.35, 0.25, 0.35]];
+        assert!(!triangle_meets_box(diagonal, half, 0.0));
+    }
+
+    #[test]
+    fn the_separating_axis_test_agrees_with_sampling() {
+        let half = [0.3, 0.2, 0.1];
+        let unit = axis_box([0.0; 3], half);
+        let mut stream = Stream(7);
+        let (mut meets, mut misses) = (0, 0);
+        for _ in 0..3000 {
+            let centre = stream.point(0.45);
+            let corners = [0; 3].map(|_| {
+                let offset = stream.point(0.15);
+                [0, 1, 2].map(|k| centre[k] + offset[k])
+            });
+            // the triangle's closest sample to the box, on a fine barycentric grid
+            let steps = 60;
+            let mut closest = f64::INFINITY;
+            for i in 0..=steps {
+                for j in 0..=steps - i {
+                    let (a, b) = (i as f64 / steps as f64, j as f64 / steps as f64);
+                    let p = [0, 1, 2].map(|k| {
+                        corners[0][k]
+                            + a * (corners[1][k] - corners[0][k])
+                            + b * (corners[2][k] - corners[0][k])
+                    });
+                    closest = closest.min(unit.signed_distance(p));
+                }
+            }
+            let size = corners
+                .iter()
+                .map(|c| {
+                    let d = [0, 1, 2].map(|k| c[k] - corners[0][k]);
+                    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+                })
+                .fold(0.0, f64::max);
+            let resolution = 2.0 * size / steps as f64;
+            let verdict = triangle_meets_box(corners, half, 0.0);
+            if closest < 0.0 {
+                assert!(verdict, "{corners:?} has a point inside");
+            }
+            if closest > resolution {
+                assert!(!verdict, "{corners:?} is {closest} m away");
+            }
+            if verdict {
+                meets += 1
+            } else {
+                misses += 1
+            }
+        }
+        assert!(meets > 300 && misses > 300, "{meets} {misses}");
+    }
+
+    /// A 6 x 6 vertex sheet in z = 0 over [0, 0.5]^2, two triangles a cell, each vertex blended
+    /// between a fixed bone 0 and a moving bone 1 by its x.
+    struct Sheet {
+        rest: Vec<[f64; 3]>,
+        faces: Vec<[i64; 3]>,
+        start: Vec<i64>,
+        bones: Vec<i64>,
+        weights: Vec<f64>,
+        face_start: Vec<i64>,
+        vertex_faces: Vec<i64>,
+        edge_length: Vec<f64>,
+    }
+
+    fn sheet() -> Sheet {
+        let n = 6;
+        let rest: Vec<[f64; 3]> = (0..n * n)
+            .map(|i| [0.1 * (i % n) as f64, 0.1 * (i / n) as f64, 0.0])
+            .collect();
+        let mut faces = Vec::new();
+        for row in 0..n - 1 {
+            for col in 0..n - 1 {
+                let v = (row * n + col) as i64;
+                let n = n as i64;
+                faces.push([v, v + 1, v + n + 1]);
+                faces.push([v, v + n + 1, v + n]);
+            }
+        }
+        let (mut start, mut bones, mut weights) = (vec![0i64], Vec::new(), Vec::new());
+        for v in &rest {
+            let a = v[0] / 0.5;
+            bones.extend([0, 1]);
+            weights.extend([1.0 - a, a]);
+            start.push(bones.len() as i64);
+        }
+        let mut face_start = vec![0i64];
+        let mut vertex_faces = Vec::new();
+        for v in 0..rest.len() as i64 {
+            for (f, corners) in faces.iter().enumerate() {
+                if corners.contains(&v) {
+                    vertex_faces.push(f as i64);
+                }
+            }
+            face_start.push(vertex_faces.len() as i64);
+        }
+        let edge_length = vec![0.15; faces.len()];
+        Sheet {
+            rest,
+            faces,
+            start,
+            bones,
+            weights,
+            face_start,
+            vertex_faces,
+            edge_length,
+        }
+    }
+
+    impl Sheet {
+        fn weights(&self) -> SparseWeights<'_> {
+            SparseWeights {
+                start: &self.start,
+                bones: &self.bones,
+                weights: &self.weights,
+            }
+        }
+        fn topology(&self) -> Topology<'_> {
+            Topology {
+                faces: &self.faces,
+                face_start: &self.face_start,
+                vertex_faces: &self.vertex_faces,
+                edge_length: &self.edge_length,
+            }
+        }
+    }
+
+    #[test]
+    fn contacts_match_brute_force_over_the_whole_sheet() {
+        let sheet = sheet();
+        let weights = sheet.weights();
+        let topology = sheet.topology();
+        // a slab from x = 0.25 to 0.45 with its top face at z = -0.02; every frame tilts the
+        // sheet about y so that it rises with x, and lifts it around the height where its first
+        // column inside the slab (rest x = 0.3) passes the top: below it a vertex is inside,
+        // just above it only triangles cross the slab's top edge at x = 0.25
+        let slab = axis_box([0.35, 0.25, -0.52], [0.1, 0.4, 0.5]);
+        let mut stream = Stream(3);
+        let frames = 200;
+        let transforms: Vec<[f64; 12]> = (0..frames)
+            .flat_map(|_| {
+                let angle = -0.3 - 0.2 * stream.uniform();
+                let lift = -0.02 + 0.3 * angle.sin() + 0.02 * (2.0 * stream.uniform() - 1.0);
+                [
+                    rotation_y(angle, [0.0, 0.0, lift]),
+                    rotation_y(angle + 0.02, [0.0, 0.0, lift + 0.002]),
+                ]
+            })
+            .collect();
+        let joints = 1;
+        let joint_distance = vec![0.0; frames];
+        let nearest = vec![0i64; sheet.rest.len()];
+        let everywhere = vec![f64::INFINITY; sheet.rest.len()];
+        let reach = Reach {
+            joint_distance: &joint_distance,
+            joints,
+            nearest_joint: &nearest,
+            vertex_reach: &everywhere,
+        };
+        let close = 0.15;
+        let contacts = skinned_box_contacts(
+            &sheet.rest,
+            &weights,
+            &transforms,
+            2,
+            &reach,
+            &topology,
+            &slab,
+            close,
+        )
+        .unwrap();
+        let (mut inside, mut edge_frames) = (0, 0);
+        for frame in 0..frames {
+            let frame_transforms = &transforms[frame * 2..frame * 2 + 2];
+            let posed: Vec<[f64; 3]> = (0..sheet.rest.len())
+                .map(|v| skin(&sheet.rest, &weights, frame_transforms, v))
+                .collect();
+            let distance: Vec<f64> = posed.iter().map(|&p| slab.signed_distance(p)).collect();
+            let deepest = distance.iter().copied().fold(f64::INFINITY, f64::min);
+            assert!((contacts.deepest[frame] - deepest).abs() < 1e-12);
+            let mut expected: Vec<[[f64; 3]; 3]> = Vec::new();
+            if deepest >= 0.0 && deepest < close {
+                for (f, corners) in sheet.faces.iter().enumerate() {
+                    let world = corners.map(|v| posed[v as usize]);
+                    let nearest = corners
+                        .iter()
+                        .map(|&v| distance[v as usize])
+                        .fold(f64::INFINITY, f64::min);
+                    let near_close = corners.iter().any(|&v| distance[v as usize] < close);
+                    if near_close
+                        && nearest < sheet.edge_length[f]
+                        && triangle_meets_box(world.map(|p| slab.local(p)), slab.half, MEET_SLACK_M)
+                    {
+                        expected.push(world);
+                    }
+                }
+            }
+            let got: Vec<[[f64; 3]; 3]> = contacts
+                .triangle_frame
+                .iter()
+                .zip(&contacts.triangles)
+                .filter(|(&f, _)| f == frame as i64)
+                .map(|(_, t)| *t)
+                .collect();
+            assert_eq!(got, expected, "frame {frame}");
+            inside += (deepest < 0.0) as usize;
+            edge_frames += (!got.is_empty()) as usize;
+            // the same frame posed outside the core gives the same answer
+            let ids: Vec<i64> = (0..sheet.rest.len() as i64).collect();
+            let (alone, triangles) =
+                posed_box_contacts(&ids, &posed, &topology, &slab, close).unwrap();
+            assert_eq!((alone, triangles), (deepest, expected));
+        }
+        // the motion has frames settled by a vertex and frames left to the triangles
+        assert!(inside >= 5 && edge_frames >= 3, "{inside} {edge_frames}");
+    }
+
+    #[test]
+    fn only_the_vertices_within_reach_are_posed() {
+        let sheet = sheet();
+        let slab = axis_box([0.35, 0.25, -0.5], [0.1, 0.4, 0.52]);
+        let transforms = [
+            rotation_z(0.0, [0.0; 3]),
+            rotation_z(0.0, [0.0, 0.0, -0.05]),
+        ];
+        // two joints; vertices of the sheet's right half (x > 0.25) belong to joint 1, which is
+        // out of reach in frame 0 and within it in frame 1
+        let nearest: Vec<i64> = sheet.rest.iter().map(|v| (v[0] > 0.25) as i64).collect();
+        let joint_distance = [0.0, 1.0, 0.0, -1.0];
+        let reach_all = vec![0.5; sheet.rest.len()];
+        let reach = Reach {
+            joint_distance: &joint_distance,
+            joints: 2,
+            nearest_joint: &nearest,
+            vertex_reach: &reach_all,
+        };
+        let both: Vec<[f64; 12]> = transforms.iter().chain(&transforms).copied().collect();
+        let contacts = skinned_box_contacts(
+            &sheet.rest,
+            &sheet.weights(),
+            &both,
+            2,
+            &reach,
+            &sheet.topology(),
+            &slab,
+            0.0,
+        )
+        .unwrap();
+        let deepest_of = |pick: &dyn Fn(usize) -> bool| {
+            (0..sheet.rest.len())
+                .filter(|&v| pick(v))
+                .map(|v| slab.signed_distance(skin(&sheet.rest, &sheet.weights(), &transforms, v)))
+                .fold(f64::INFINITY, f64::min)
+        };
+        assert_eq!(contacts.deepest[0], deepest_of(&|v| nearest[v] == 0));
+        assert_eq!(contacts.deepest[1], deepest_of(&|_| true));
+        assert!(contacts.deepest[1] < 0.0 && contacts.deepest[0] > contacts.deepest[1]);
     }
 
     #[test]
     fn refuses_bad_indices_and_weights() {
-        let rest = [[0.0; 3]];
-        let transforms = [rotation_z(0.0, [0.0; 3])];
-        let unit = BoxFrame {
-            to_local: [
-                [1.0, 0.0, 0.0, 0.0],
-                [0.0, 1.0, 0.0, 0.0],
-                [0.0, 0.0, 1.0, 0.0],
-            ],
-            half: [0.5; 3],
+        let sheet = sheet();
+        let slab = axis_box([0.35, 0.25, -0.5], [0.1, 0.4, 0.52]);
+        let transforms = [rotation_z(0.0, [0.0; 3]), rotation_z(0.0, [0.0; 3])];
+        let nearest = vec![0i64; sheet.rest.len()];
+        let reach_all = vec![0.5; sheet.rest.len()];
+        let joint_distance = [0.0];
+        let good_reach = Reach {
+            joint_distance: &joint_distance,
+            joints: 1,
+            nearest_joint: &nearest,
+            vertex_reach: &reach_all,
         };
-        let run = |weights: &SparseWeights, frame: i64, vertex: i64| {
-            let (mut posed, mut distance) = (vec![[0.0; 3]; 1], vec![0.0; 1]);
-            skinned_box_distances(
-                &rest,
+        let run = |weights: &SparseWeights,
+                   topology: &Topology,
+                   reach: &Reach,
+                   transforms: &[[f64; 12]]| {
+            skinned_box_contacts(
+                &sheet.rest,
                 weights,
-                &transforms,
-                1,
-                &[frame],
-                &[vertex],
-                &unit,
-                &mut posed,
-                &mut distance,
+                transforms,
+                2,
+                reach,
+                topology,
+                &slab,
+                0.1,
             )
         };
-        let good = SparseWeights {
-            start: &[0, 1],
-            bones: &[0],
-            weights: &[1.0],
-        };
+        let (weights, topology) = (sheet.weights(), sheet.topology());
+        assert!(run(&weights, &topology, &good_reach, &transforms).is_ok());
+        let mut bad_bones = sheet.bones.clone();
+        bad_bones[3] = 2;
         let bad_bone = SparseWeights {
-            start: &[0, 1],
-            bones: &[3],
-            weights: &[1.0],
+            bones: &bad_bones,
+            ..sheet.weights()
         };
+        assert!(run(&bad_bone, &topology, &good_reach, &transforms).is_err());
+        let mut nan_weights = sheet.weights.clone();
+        nan_weights[0] = f64::NAN;
         let nan = SparseWeights {
-            start: &[0, 1],
-            bones: &[0],
-            weights: &[f64::NAN],
+            weights: &nan_weights,
+            ..sheet.weights()
         };
-        assert!(run(&bad_bone, 0, 0).is_err());
-        assert!(run(&nan, 0, 0).is_err());
-        assert!(run(&good, 1, 0).is_err()); // no frame 1
-        assert!(run(&good, 0, -1).is_err());
-        assert!(run(&good, 0, 0).is_ok());
+        assert!(run(&nan, &topology, &good_reach, &transforms).is_err());
+        let mut far = sheet.faces.clone();
+        far[2][1] = sheet.rest.len() as i64;
+        let bad_face = Topology {
+            faces: &far,
+            ..sheet.topology()
+        };
+        assert!(run(&weights, &bad_face, &good_reach, &transforms).is_err());
+        let mut around = sheet.vertex_faces.clone();
+        around[0] = -1;
+        let bad_around = Topology {
+            vertex_faces: &around,
+            ..sheet.topology()
+        };
+        assert!(run(&weights, &bad_around, &good_reach, &transforms).is_err());
+        let bad_joint: Vec<i64> = vec![1; sheet.rest.len()];
+        let reach = Reach {
+            nearest_joint: &bad_joint,
+            ..good_reach
+        };
+        assert!(run(&weights, &topology, &reach, &transforms).is_err());
+        let two_frames = [0.0, 0.0];
+        let reach = Reach {
+            joint_distance: &two_frames,
+            ..good_reach
+        };
+        assert!(run(&weights, &topology, &reach, &transforms).is_err()); // one frame of transforms
+        assert!(run(&weights, &topology, &good_reach, &transforms[..1]).is_err()); // half a frame
+        let mut inf = transforms;
+        inf[1][3] = f64::INFINITY;
+        assert!(run(&weights, &topology, &good_reach, &inf).is_err());
+        assert!(posed_box_contacts(&[0, 36], &[[0.0; 3]; 2], &topology, &slab, 0.1).is_err());
+        assert!(posed_box_contacts(&[0], &[[0.0; 3]; 2], &topology, &slab, 0.1).is_err());
+        assert!(posed_box_contacts(&[0], &[[f64::NAN; 3]], &topology, &slab, 0.1).is_err());
     }
 }
