@@ -54,15 +54,16 @@ def naive_pskl(generated, reference, fps):
     return kl(p, q), kl(q, p)
 
 
-def test_pskl_matches_the_definition_spelled_out():
+@pytest.mark.parametrize("frames", [16, 17])  # an even and an odd number of accelerations
+def test_pskl_matches_the_definition_spelled_out(frames):
     rng = np.random.default_rng(2)
-    generated = np.cumsum(rng.normal(size=(3, 16, 4, 3)) * 0.01, axis=1)
-    reference = np.cumsum(rng.normal(size=(5, 16, 4, 3)) * 0.02, axis=1) + np.sin(np.arange(16) / 3.0)[:, None, None]
+    generated = np.cumsum(rng.normal(size=(3, frames, 4, 3)) * 0.01, axis=1)
+    reference = np.cumsum(rng.normal(size=(5, frames, 4, 3)) * 0.02, axis=1) + np.sin(np.arange(frames) / 3.0)[:, None, None]
     result = metrics.pskl_j(generated, reference, fps=FPS)
     expected = naive_pskl(generated, reference, FPS)
     assert result.generated_to_reference == pytest.approx(expected[0], rel=1e-9)
     assert result.reference_to_generated == pytest.approx(expected[1], rel=1e-9)
-    assert result.frames == 16
+    assert result.frames == frames
 
 
 def test_pskl_of_a_set_with_itself_is_zero_and_asymmetric_between_sets():

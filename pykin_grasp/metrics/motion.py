@@ -101,7 +101,13 @@ def _acceleration_spectra(motions: list[np.ndarray], frames: int, fps: float) ->
     x = np.stack([m[len(m) - frames :] for m in motions])  # (N, T, J, 3), end-aligned
     acceleration = (x[:, 2:] - 2.0 * x[:, 1:-1] + x[:, :-2]) * fps**2
     features = acceleration.reshape(acceleration.shape[0], acceleration.shape[1], -1)  # (N, T-2, J*3)
-    power = (np.abs(np.fft.fft(features, axis=1)) ** 2).sum(axis=0) + PSKL_EPSILON
+    # The two-sided |FFT|^2 of a real signal is its one-sided (rfft) power mirrored: bin n - k
+    # equals bin k. rfft computes half the bins, and numpy's complex fft of these short real
+    # series costs several times more.
+    spectrum = np.fft.rfft(features, axis=1)
+    one_sided = (spectrum.real**2 + spectrum.imag**2).sum(axis=0)
+    n = features.shape[1]
+    power = np.concatenate([one_sided, one_sided[1 : (n + 1) // 2][::-1]], axis=0) + PSKL_EPSILON
     return power / power.sum(axis=0, keepdims=True)
 
 
