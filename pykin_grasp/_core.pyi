@@ -43,12 +43,16 @@ def chamfer(a: _np.ndarray, b: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray, _
 
 # The body-table collision metric's compiled part (pykin_grasp.metrics.scene): per frame, linear
 # blend skinning of the vertices within reach of a box (vertex v when joint_distance[c,
-# nearest_joint[v]] < vertex_reach[v]), their deepest signed distance to it (negative inside, +inf
-# where none is posed), and in frames with none inside but one within `close` m, the triangles
-# around those that meet the box (separating axes), as world corners, for fcl. Weights as
-# compressed rows (vertex v: weight_bone/weight[weight_start[v]:weight_start[v + 1]]), the faces
-# around a vertex likewise (vertex_faces[face_start[v]:face_start[v + 1]]), transforms (C, N, 3, 4)
-# float64 from ShapedBody.bone_transforms, box_to_local (3, 4) world -> box frame.
+# nearest_joint[v]] < vertex_reach[v]) in the patches whose bound lets them come within their
+# triangles' size (edge_length) of it, their deepest signed distance to it (exact where negative:
+# inside; else >= 0, +inf where none is posed), and in frames with none inside, the triangles near
+# the box that meet it (separating axes), as world corners, for fcl. Weights as compressed rows
+# (vertex v: weight_bone/weight[weight_start[v]:weight_start[v + 1]]), the faces around a vertex
+# likewise (vertex_faces[face_start[v]:face_start[v + 1]]), patch p: vertices
+# patch_vertex[patch_start[p]:patch_start[p + 1]] within the rest ball patch_sphere[p] (x, y, z,
+# r), carried only by patch_bone[patch_bone_start[p]:patch_bone_start[p + 1]] with convex weights;
+# transforms (C, N, 3, 4) float64 from ShapedBody.bone_transforms, box_to_local (3, 4) world -> box
+# frame.
 def skinned_box_contacts(
     rest: _np.ndarray,
     weight_start: _np.ndarray,
@@ -58,13 +62,17 @@ def skinned_box_contacts(
     joint_distance: _np.ndarray,
     nearest_joint: _np.ndarray,
     vertex_reach: _np.ndarray,
+    patch_start: _np.ndarray,
+    patch_vertex: _np.ndarray,
+    patch_sphere: _np.ndarray,
+    patch_bone_start: _np.ndarray,
+    patch_bone: _np.ndarray,
     faces: _np.ndarray,
     face_start: _np.ndarray,
     vertex_faces: _np.ndarray,
     edge_length: _np.ndarray,
     box_to_local: _np.ndarray,
     half: _np.ndarray,
-    close: float,
 ) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray]:
     """-> (deepest (C,) float64, triangle_frame (K,) int64 ascending, triangles (K, 3, 3) float64)"""
 
@@ -79,7 +87,6 @@ def posed_box_contacts(
     edge_length: _np.ndarray,
     box_to_local: _np.ndarray,
     half: _np.ndarray,
-    close: float,
 ) -> tuple[float, _np.ndarray]:
     """-> (deepest, triangles (K, 3, 3) float64)"""
 

@@ -102,9 +102,9 @@ def box_sdf(points, transform, half):
 
 def test_the_compiled_skinning_reproduces_the_body_models_own_vertices(approach):
     """``_core.skinned_box_contacts`` from ``ShapedBody.bone_transforms`` against the full-mesh
-    forward of a posed motion: with every vertex within reach, each frame's deepest vertex is the
-    full mesh's, for boxes at the table, at the right hand and at a foot; the corners of the
-    triangles it hands to fcl are the body model's vertices of that frame."""
+    forward of a posed motion: with every vertex within reach, each frame with a vertex inside has
+    the full mesh's deepest vertex, for boxes at the table, at the right hand and at a foot; the
+    corners of the triangles it hands to fcl are the body model's vertices of that frame."""
     from pykin_grasp import _core
     from pykin_grasp.objects import Table
 
@@ -132,19 +132,26 @@ def test_the_compiled_skinning_reproduces_the_body_models_own_vertices(approach)
     middle = np.eye(4)
     middle[:3, 3] = reference[5][collider.faces[face]].mean(axis=0)
     boxes.append((middle, np.full(3, 0.002)))
+    frames_inside = 0
     for transform, half in boxes:
         to_local = np.c_[transform[:3, :3].T, -transform[:3, :3].T @ transform[:3, 3]]
         deepest, triangle_frame, triangles = _core.skinned_box_contacts(
             collider._rest, collider._weight_start, collider._weight_bone, collider._weight, transforms,
-            np.zeros((len(X), joints.shape[1])), collider.nearest_joint, everywhere,
-            collider._faces, collider._face_start, collider._vertex_faces, collider.edge_length, to_local, half, collider._longest,
+            np.zeros((len(X), joints.shape[1])), collider.nearest_joint, everywhere, *collider._patches,
+            collider._faces, collider._face_start, collider._vertex_faces, collider.edge_length, to_local, half,
         )
-        sdf = box_sdf(reference, transform, half)
-        np.testing.assert_allclose(deepest, sdf.min(axis=1), atol=1e-6)  # the body model runs in float32
+        nearest = box_sdf(reference, transform, half).min(axis=1)
+        inside = nearest < 0
+        frames_inside += inside.sum()
+        # exact where a vertex is inside (the body model runs in float32); elsewhere a bound
+        # from the patches that could come near
+        np.testing.assert_allclose(deepest[inside], nearest[inside], atol=1e-6)
+        assert (deepest[~inside] >= np.maximum(nearest[~inside] - 1e-6, 0)).all()
         for frame, corners in zip(triangle_frame, triangles):
             gap = np.linalg.norm(reference[frame][None] - corners[:, None], axis=-1).min(axis=1)
             assert (gap < 1e-5).all(), gap
-            assert 0 <= deepest[frame] < collider._longest
+            assert not inside[frame]
+    assert frames_inside >= 10
     assert 5 in triangle_frame  # (the last box's)
     expected = reference[5][collider.faces[face]]
     assert any(np.abs(corners - expected).max() < 1e-5 for corners in triangles[triangle_frame == 5])
@@ -160,11 +167,11 @@ def test_the_compiled_core_refuses_bad_input(approach):
     transform, half = table.transform(), np.asarray(table.half_extents(), dtype=np.float64)
     to_local = np.c_[transform[:3, :3].T, -transform[:3, :3].T @ transform[:3, 3]]
     joints = len(collider.joint_reach)
-    topology = (collider._faces, collider._face_start, collider._vertex_faces, collider.edge_length, to_local, half, 0.05)
+    topology = (collider._faces, collider._face_start, collider._vertex_faces, collider.edge_length, to_local, half)
 
-    def call(transforms=transforms, joint_distance=np.zeros((2, joints)), nearest=collider.nearest_joint):
+    def call(transforms=transforms, joint_distance=np.zeros((2, joints)), nearest=collider.nearest_joint, patches=collider._patches):
         return _core.skinned_box_contacts(collider._rest, collider._weight_start, collider._weight_bone, collider._weight,
-                                          transforms, joint_distance, nearest, collider.vertex_reach, *topology)  # fmt: skip
+                                          transforms, joint_distance, nearest, collider.vertex_reach, *patches, *topology)  # fmt: skip
 
     assert len(call()[0]) == 2
     with pytest.raises(ValueError, match="transforms"):
@@ -173,6 +180,11 @@ def test_the_compiled_core_refuses_bad_input(approach):
         call(joint_distance=np.zeros((3, joints)))
     with pytest.raises(ValueError, match="nearest_joint"):
         call(nearest=np.full_like(collider.nearest_joint, joints))
+    start, vertex, sphere, bone_start, bone = collider._patches
+    with pytest.raises(ValueError, match="patch_bone"):
+        call(patches=(start, vertex, sphere, bone_start, np.full_like(bone, transforms.shape[1])))
+    with pytest.raises(ValueError, match="patch_sphere"):
+        call(patches=(start, vertex, sphere[:, :3].copy(), bone_start, bone))
     with pytest.raises(ValueError, match="vertex_ids"):
         _core.posed_box_contacts(np.array([len(collider._rest)]), np.zeros((1, 3)), *topology)
 
@@ -221,7 +233,7 @@ def test_a_box_edge_through_a_triangle_with_no_vertex_inside_is_caught(approach)
         assert (_box_signed_distance(local_corners, half) > 0).all()  # no corner inside
         deepest, triangles = _core.posed_box_contacts(
             ids, vertices, collider._faces, collider._face_start, collider._vertex_faces, collider.edge_length,
-            np.c_[rotation.T, -rotation.T @ centre], np.asarray(half, dtype=np.float64), collider._longest,
+            np.c_[rotation.T, -rotation.T @ centre], np.asarray(half, dtype=np.float64),
         )
         assert deepest > 0 and len(triangles) == expected  # the core hands fcl the crossing triangle only
         box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))

@@ -12,7 +12,9 @@ joint is within reach of the box (each joint's reach = the farthest rest vertex 
 its nearest joint, plus a margin), and then only the vertices of the joints within reach: the
 bones are posed once for all those frames, and one call of the compiled core
 (``_core.skinned_box_contacts``) skins, frame by frame, the vertices within reach from their few
-non-zero weights and measures them against the box. A posed vertex inside the box settles the
+non-zero weights and measures them against the box, skipping the patches of 32 vertices whose
+bound (a rest ball carried by each of the patch's bones) rules out coming within a triangle's
+size of the box. A posed vertex inside the box settles the
 frame (in collision, that deep); otherwise fcl decides on the triangles near the box that a
 separating-axis test in the core finds meeting it (a box edge can cross a triangle whose corners
 are all outside). Models whose rest mesh changes with the pose (SMPL-X's correctives) are posed
@@ -35,6 +37,10 @@ __all__ = ["TableCollision", "TableCollider"]
 # Skinning moves a vertex a little relative to its nearest joint; this margin (m) covers that and
 # the triangles' edge length, so that a triangle crossing the box always has all its vertices posed.
 REACH_MARGIN_M = 0.06
+# Vertices per patch of the compiled core's bound (the vertices of one joint, split in halves
+# along their widest axis until this size): small enough for a tight ball, large enough that the
+# bound costs less than skinning the patch.
+PATCH_VERTICES = 32
 _NEAREST_JOINT: "weakref.WeakKeyDictionary[object, np.ndarray]" = weakref.WeakKeyDictionary()
 
 
@@ -56,6 +62,39 @@ class TableCollision:
     share: float
     max_depth_cm: float
     frames_posed: int
+
+
+def _patches(rest: np.ndarray, nearest: np.ndarray, weights: np.ndarray, size: int = PATCH_VERTICES):
+    """The vertices in patches for ``_core.skinned_box_contacts``: each joint's vertices (by
+    ``nearest``) halved along their widest rest axis until at most ``size`` remain.
+
+    Args:
+        rest: (V, 3) rest vertices, m. nearest: (V,) their joints. weights: (V, N) skinning weights.
+    Returns:
+        (start (P + 1,), vertex (V,), sphere (P, 4): rest ball centre and radius, bone_start
+        (P + 1,), bone (Q,): the bones that carry each patch's vertices), int64 / float64.
+    """
+    patches = []
+    for joint in np.unique(nearest):
+        pending = [np.flatnonzero(nearest == joint)]
+        while pending:
+            ids = pending.pop()
+            if len(ids) <= size:
+                patches.append(ids)
+                continue
+            points = rest[ids]
+            ids = ids[np.argsort(points[:, np.argmax(np.ptp(points, axis=0))], kind="stable")]
+            pending += [ids[len(ids) // 2 :], ids[: len(ids) // 2]]
+    sphere = np.empty((len(patches), 4))
+    bones = []
+    for row, ids in enumerate(patches):
+        points = rest[ids]
+        centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+        sphere[row] = *centre, np.linalg.norm(points - centre, axis=1).max()
+        bones.append(np.flatnonzero((weights[ids] != 0).any(axis=0)))
+    start = np.cumsum([0] + [len(ids) for ids in patches]).astype(np.int64)
+    bone_start = np.cumsum([0] + [len(b) for b in bones]).astype(np.int64)
+    return start, np.concatenate(patches).astype(np.int64), sphere, bone_start, np.concatenate(bones).astype(np.int64)
 
 
 def _box_signed_distance(points: np.ndarray, half: np.ndarray) -> np.ndarray:
@@ -112,12 +151,15 @@ class TableCollider:
         self._weight_start = np.searchsorted(vertex, np.arange(len(weights) + 1)).astype(np.int64)
         self._weight_bone = bone.astype(np.int64)
         self._weight = np.ascontiguousarray(weights[vertex, bone])
+        # The patches' bound rests on convex weights (non-negative, summing to 1 per vertex); a
+        # model without them is posed by the body model instead.
+        self._compiled &= bool((weights >= 0).all() and np.abs(weights.sum(axis=1) - 1.0).max() <= 1e-5)
+        self._patches = _patches(rest_vertices, self.nearest_joint, weights) if self._compiled else None
         # The faces around each vertex (compressed rows), to find the triangles near the box.
         corners = self.faces.reshape(-1)
         by_vertex = np.argsort(corners, kind="stable")
         self._face_start = np.searchsorted(corners[by_vertex], np.arange(len(weights) + 1)).astype(np.int64)
         self._vertex_faces = (by_vertex // 3).astype(np.int64)
-        self._longest = float(self.edge_length.max())
 
     def collide(self, pose, joints: np.ndarray, table) -> TableCollision:
         """Collision of the posed body with ``table`` in every frame.
@@ -142,7 +184,7 @@ class TableCollider:
             return self._result(in_collision, depth, 0)
         box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
         to_local = np.c_[rotation.T, -rotation.T @ centre]
-        topology = (self._faces, self._face_start, self._vertex_faces, self.edge_length, to_local, half, self._longest)
+        topology = (self._faces, self._face_start, self._vertex_faces, self.edge_length, to_local, half)
         # Per candidate frame: the deepest posed vertex (negative inside: in collision, that
         # deep), and in frames with none inside, the triangles near the box that meet it.
         if self._compiled:
@@ -151,7 +193,7 @@ class TableCollider:
             transforms = np.ascontiguousarray(transforms.double().cpu().numpy())  # (C, N, 3, 4)
             deepest, triangle_frame, triangles = _core.skinned_box_contacts(
                 self._rest, self._weight_start, self._weight_bone, self._weight, transforms,
-                np.ascontiguousarray(joint_distance[candidates]), self.nearest_joint, self.vertex_reach, *topology,
+                np.ascontiguousarray(joint_distance[candidates]), self.nearest_joint, self.vertex_reach, *self._patches, *topology,
             )
             # (triangle_frame ascends: one slice of triangles per frame that fcl must judge)
             frames_to_judge, first = np.unique(triangle_frame, return_index=True)

@@ -594,8 +594,10 @@ fn triangles_array<'py>(py: Python<'py>, triangles: Vec<[[f64; 3]; 3]>) -> Bound
 
 /// skinned_box_contacts(rest (V, 3) f64, weight_start (V + 1,) i64, weight_bone (E,) i64,
 /// weight (E,) f64, transforms (C, N, 3, 4) f64, joint_distance (C, J) f64, nearest_joint (V,)
-/// i64, vertex_reach (V,) f64, faces (F, 3) i64, face_start (V + 1,) i64, vertex_faces (3F,)
-/// i64, edge_length (F,) f64, box_to_local (3, 4) f64, half (3,) f64, close float) ->
+/// i64, vertex_reach (V,) f64, patch_start (P + 1,) i64, patch_vertex (V,) i64, patch_sphere
+/// (P, 4) f64, patch_bone_start (P + 1,) i64, patch_bone (Q,) i64, faces (F, 3) i64, face_start
+/// (V + 1,) i64, vertex_faces (3F,) i64, edge_length (F,) f64, box_to_local (3, 4) f64, half
+/// (3,) f64) ->
 /// (deepest (C,) f64, triangle_frame (K,) i64, triangles (K, 3, 3) f64): per frame, the
 /// deepest signed box distance of the vertices within reach, and where none is inside, the
 /// triangles near the box that meet it (see rust/src/skinning.rs).
@@ -611,15 +613,19 @@ fn skinned_box_contacts<'py>(
     joint_distance: PyReadonlyArray2<'py, f64>,
     nearest_joint: numpy::PyReadonlyArray1<'py, i64>,
     vertex_reach: numpy::PyReadonlyArray1<'py, f64>,
+    patch_start: numpy::PyReadonlyArray1<'py, i64>,
+    patch_vertex: numpy::PyReadonlyArray1<'py, i64>,
+    patch_sphere: PyReadonlyArray2<'py, f64>,
+    patch_bone_start: numpy::PyReadonlyArray1<'py, i64>,
+    patch_bone: numpy::PyReadonlyArray1<'py, i64>,
     faces: PyReadonlyArray2<'py, i64>,
     face_start: numpy::PyReadonlyArray1<'py, i64>,
     vertex_faces: numpy::PyReadonlyArray1<'py, i64>,
     edge_length: numpy::PyReadonlyArray1<'py, f64>,
     box_to_local: PyReadonlyArray2<'py, f64>,
     half: numpy::PyReadonlyArray1<'py, f64>,
-    close: f64,
 ) -> PyResult<Bound<'py, PyTuple>> {
-    use crate::skinning::{Reach, SparseWeights};
+    use crate::skinning::{Patches, Reach, SparseWeights};
     guarded(|| {
         let rest = triples("rest", &rest)?;
         let shape = transforms.shape();
@@ -637,9 +643,6 @@ fn skinned_box_contacts<'py>(
         let joint_distance = joint_distance.as_slice().map_err(|_| {
             PyValueError::new_err("joint_distance must be a C-contiguous (C, J) array")
         })?;
-        if close.is_nan() {
-            return Err(PyValueError::new_err("close must be a number (m), got nan"));
-        }
         let box_frame = box_frame(&box_to_local, &half)?;
         let topology = topology(&faces, &face_start, &vertex_faces, &edge_length)?;
         let weights = SparseWeights {
@@ -653,9 +656,26 @@ fn skinned_box_contacts<'py>(
             nearest_joint: contiguous_slice("nearest_joint", &nearest_joint)?,
             vertex_reach: contiguous_slice("vertex_reach", &vertex_reach)?,
         };
+        let sphere_shape = patch_sphere.shape();
+        let spheres = patch_sphere
+            .as_slice()
+            .ok()
+            .filter(|_| sphere_shape[1] == 4)
+            .ok_or_else(|| {
+                PyValueError::new_err(format!(
+                    "patch_sphere must be a C-contiguous (P, 4) float64 array, got shape {sphere_shape:?}"
+                ))
+            })?;
+        let patches = Patches {
+            start: contiguous_slice("patch_start", &patch_start)?,
+            vertex: contiguous_slice("patch_vertex", &patch_vertex)?,
+            sphere: spheres.as_chunks::<4>().0,
+            bone_start: contiguous_slice("patch_bone_start", &patch_bone_start)?,
+            bone: contiguous_slice("patch_bone", &patch_bone)?,
+        };
         let contacts = detached(py, || {
             crate::skinning::skinned_box_contacts(
-                rest, &weights, transforms, bones, &reach, &topology, &box_frame, close,
+                rest, &weights, transforms, bones, &reach, &patches, &topology, &box_frame,
             )
         })?;
         PyTuple::new(
@@ -671,7 +691,7 @@ fn skinned_box_contacts<'py>(
 
 /// posed_box_contacts(vertex_ids (M,) i64, vertices (M, 3) f64, faces (F, 3) i64, face_start
 /// (V + 1,) i64, vertex_faces (3F,) i64, edge_length (F,) f64, box_to_local (3, 4) f64, half
-/// (3,) f64, close float) -> (deepest float, triangles (K, 3, 3) f64): one frame posed outside
+/// (3,) f64) -> (deepest float, triangles (K, 3, 3) f64): one frame posed outside
 /// the core (models with pose correctives), as one frame of skinned_box_contacts.
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
@@ -685,18 +705,14 @@ fn posed_box_contacts<'py>(
     edge_length: numpy::PyReadonlyArray1<'py, f64>,
     box_to_local: PyReadonlyArray2<'py, f64>,
     half: numpy::PyReadonlyArray1<'py, f64>,
-    close: f64,
 ) -> PyResult<Bound<'py, PyTuple>> {
     guarded(|| {
         let vertex_ids = contiguous_slice("vertex_ids", &vertex_ids)?;
         let vertices = triples("vertices", &vertices)?;
-        if close.is_nan() {
-            return Err(PyValueError::new_err("close must be a number (m), got nan"));
-        }
         let box_frame = box_frame(&box_to_local, &half)?;
         let topology = topology(&faces, &face_start, &vertex_faces, &edge_length)?;
         let (deepest, triangles) = detached(py, || {
-            crate::skinning::posed_box_contacts(vertex_ids, vertices, &topology, &box_frame, close)
+            crate::skinning::posed_box_contacts(vertex_ids, vertices, &topology, &box_frame)
         })?;
         PyTuple::new(
             py,

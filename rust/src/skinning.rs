@@ -16,6 +16,10 @@ use crate::error::{GeometryError, GeometryResult};
 /// separating-axis test below only filters what fcl is asked about, so it errs towards asking.
 const MEET_SLACK_M: f64 = 1e-6;
 
+/// Slack (m) on the patch bound: the weights' sums are 1 only to float32 rounding (~1e-7 of a
+/// position within 2 m of the origin).
+const PATCH_SLACK_M: f64 = 1e-6;
+
 /// Frames per rayon task (each ~50 us of work: 13.7k reach tests, a few thousand skinned).
 const FRAME_RUN: usize = 4;
 
@@ -138,11 +142,30 @@ pub struct Reach<'a> {
     pub vertex_reach: &'a [f64],
 }
 
+/// The vertices in patches, for a bound per frame that skips the patches far from the box:
+/// patch `p` holds the vertices `vertex[start[p]..start[p + 1]]`, which lie at rest within the
+/// ball `sphere[p]` = (centre x, y, z, radius), m, and are carried only by the bones
+/// `bone[bone_start[p]..bone_start[p + 1]]`, with non-negative weights that sum to 1 (the
+/// caller's contract: the bound rests on it).
+///
+/// Why it bounds: bone b maps the ball rigidly to a ball of the same radius around M_b c (s_b
+/// times it where the transform is not quite a rotation); a posed vertex, a convex combination
+/// of its bones' images, lies in the convex hull of those balls, and so within the ball around
+/// their centres' mean that holds them all.
+pub struct Patches<'a> {
+    pub start: &'a [i64],
+    pub vertex: &'a [i64],
+    pub sphere: &'a [[f64; 4]],
+    pub bone_start: &'a [i64],
+    pub bone: &'a [i64],
+}
+
 /// Per frame, what the box sees of the posed body.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BoxContacts {
-    /// (C,) the smallest signed distance (m, negative inside) of a posed vertex to the box;
-    /// +inf where no vertex was posed.
+    /// (C,) the smallest signed distance (m, negative inside) of a posed vertex to the box:
+    /// exact where negative (a vertex inside); otherwise >= 0, a bound from the vertices that
+    /// had to be posed (+inf where none had).
     pub deepest: Vec<f64>,
     /// (K,) the frame of each triangle below, ascending.
     pub triangle_frame: Vec<i64>,
@@ -298,6 +321,123 @@ fn crossing_triangles(
     }
 }
 
+fn check_offsets(
+    what: &'static str,
+    start: &[i64],
+    groups: usize,
+    entries: usize,
+) -> GeometryResult<()> {
+    if start.len() != groups + 1
+        || start[0] != 0
+        || start[groups] != entries as i64
+        || start.windows(2).any(|w| w[1] < w[0])
+    {
+        return shape_error(
+            what,
+            "(P + 1,) non-decreasing offsets from 0 to the entries' count",
+            format!("({},) for P = {groups} and {entries} entries", start.len()),
+        );
+    }
+    Ok(())
+}
+
+fn check_patches(patches: &Patches, vertices: usize, bones: usize) -> GeometryResult<()> {
+    let count = patches.sphere.len();
+    check_offsets("patch_start", patches.start, count, patches.vertex.len())?;
+    check_offsets(
+        "patch_bone_start",
+        patches.bone_start,
+        count,
+        patches.bone.len(),
+    )?;
+    if let Some(bad) = patches
+        .vertex
+        .iter()
+        .find(|&&v| v < 0 || v as usize >= vertices)
+    {
+        return shape_error(
+            "patch_vertex",
+            "vertex indices in [0, V)",
+            format!("{bad} for V = {vertices}"),
+        );
+    }
+    if let Some(bad) = patches.bone.iter().find(|&&b| b < 0 || b as usize >= bones) {
+        return shape_error(
+            "patch_bone",
+            "bone indices in [0, N)",
+            format!("{bad} for N = {bones}"),
+        );
+    }
+    if let Some(index) = patches
+        .sphere
+        .iter()
+        .position(|s| !s.iter().all(|x| x.is_finite()) || s[3] < 0.0)
+    {
+        return Err(GeometryError::NonFinite {
+            what: "patch_sphere (finite, radius >= 0)",
+            index,
+            value: patches.sphere[index][3],
+        });
+    }
+    Ok(())
+}
+
+/// How much a bone's [R | t] can stretch a distance: sqrt of the largest row sum of |R^T R|
+/// (a bound on its largest singular value; 1 for a rotation).
+fn stretch(m: &[f64; 12]) -> f64 {
+    let column = |j: usize| [m[j], m[4 + j], m[8 + j]];
+    let gram = |i: usize, j: usize| {
+        let (a, b) = (column(i), column(j));
+        (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).abs()
+    };
+    (0..3)
+        .map(|i| gram(i, 0) + gram(i, 1) + gram(i, 2))
+        .fold(0.0, f64::max)
+        .sqrt()
+}
+
+fn apply(m: &[f64; 12], v: [f64; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|axis| {
+        let row = &m[axis * 4..axis * 4 + 4];
+        row[0] * v[0] + row[1] * v[1] + row[2] * v[2] + row[3]
+    })
+}
+
+/// A lower bound on the signed box distance of every posed vertex of patch `p` (see [`Patches`]).
+fn patch_bound(
+    patches: &Patches,
+    p: usize,
+    transforms: &[[f64; 12]],
+    stretches: &[f64],
+    box_frame: &BoxFrame,
+    centres: &mut Vec<[f64; 3]>,
+) -> f64 {
+    let bones = &patches.bone[patches.bone_start[p] as usize..patches.bone_start[p + 1] as usize];
+    if bones.is_empty() {
+        return f64::NEG_INFINITY;
+    }
+    let [x, y, z, radius] = patches.sphere[p];
+    centres.clear();
+    let mut mean = [0.0; 3];
+    let mut widest: f64 = 0.0;
+    for &bone in bones {
+        let centre = apply(&transforms[bone as usize], [x, y, z]);
+        for k in 0..3 {
+            mean[k] += centre[k];
+        }
+        widest = widest.max(stretches[bone as usize]);
+        centres.push(centre);
+    }
+    let mean = mean.map(|m| m / bones.len() as f64);
+    let spread = centres
+        .iter()
+        .map(|c| {
+            ((c[0] - mean[0]).powi(2) + (c[1] - mean[1]).powi(2) + (c[2] - mean[2]).powi(2)).sqrt()
+        })
+        .fold(0.0, f64::max);
+    box_frame.signed_distance(mean) - spread - widest * radius - PATCH_SLACK_M
+}
+
 fn skin(
     rest: &[[f64; 3]],
     weights: &SparseWeights,
@@ -320,17 +460,20 @@ fn skin(
     point
 }
 
-/// The body against a box in every frame of a sequence: skin the vertices within reach of the
-/// box (see [`Reach`]), take each frame's deepest signed distance, and in frames with no vertex
-/// inside but one within `close` (m) of the box, return the triangles around those that meet
-/// it. Their corners are skinned again there (a few hundred vertices at most), so no frame keeps
-/// a copy of its posed mesh; a corner that was not within reach is posed too.
+/// The body against a box in every frame of a sequence: skin the vertices that can be within
+/// their triangles' size of the box (within reach of it by their joint, see [`Reach`], in a
+/// patch whose bound does not rule it out, see [`Patches`]), take each frame's deepest signed
+/// distance, and in frames with no vertex inside, return the triangles that meet the box around
+/// the vertices within their triangles' size (`topology.edge_length`) of it. Those triangles'
+/// corners are skinned again there (a few hundred vertices at most), so no frame keeps a copy of
+/// its posed mesh; a corner that was not posed in the first pass is posed too.
 ///
 /// Args:
 ///     rest: (V,) rest vertices, m. weights: their sparse skinning weights.
 ///     transforms: (C * N,) bone transforms [R | t] as 12 row-major numbers, frame-major: the
 ///         posed vertex is sum_b w_b (R_b v + t_b).
-///     bones: N. reach: (C * J,) joint distances and the per-vertex rule.
+///     bones: N. reach: (C * J,) joint distances and the per-vertex rule. patches: their
+///         vertices, rest balls and bones.
 #[allow(clippy::too_many_arguments)]
 pub fn skinned_box_contacts(
     rest: &[[f64; 3]],
@@ -338,13 +481,14 @@ pub fn skinned_box_contacts(
     transforms: &[[f64; 12]],
     bones: usize,
     reach: &Reach,
+    patches: &Patches,
     topology: &Topology,
     box_frame: &BoxFrame,
-    close: f64,
 ) -> GeometryResult<BoxContacts> {
     let vertices = rest.len();
     check_weights(weights, vertices, bones)?;
     check_topology(topology, vertices)?;
+    check_patches(patches, vertices, bones)?;
     if bones == 0 || !transforms.len().is_multiple_of(bones) {
         return shape_error(
             "transforms",
@@ -394,6 +538,36 @@ pub fn skinned_box_contacts(
             value: transforms[index / 12][index % 12],
         });
     }
+    // A vertex matters while it is within the size of a triangle around it (a triangle that
+    // meets the box has every corner within its own size of it); a patch while any vertex does.
+    let vertex_close: Vec<f64> = (0..vertices).map(|v| vertex_close(topology, v)).collect();
+    let patch_close: Vec<f64> = (0..patches.sphere.len())
+        .map(|p| {
+            patches.vertex[patches.start[p] as usize..patches.start[p + 1] as usize]
+                .iter()
+                .map(|&v| vertex_close[v as usize])
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    // Each patch's joints with the farthest reach of its vertices on them (one joint for the
+    // patches metrics.scene builds): a patch none of whose joints is within that reach is
+    // skipped before its bound is computed.
+    let mut joint_start = vec![0usize];
+    let mut joint_reach: Vec<(usize, f64)> = Vec::new();
+    for p in 0..patches.sphere.len() {
+        let first = joint_reach.len();
+        for &v in &patches.vertex[patches.start[p] as usize..patches.start[p + 1] as usize] {
+            let (joint, far) = (
+                reach.nearest_joint[v as usize] as usize,
+                reach.vertex_reach[v as usize],
+            );
+            match joint_reach[first..].iter_mut().find(|(j, _)| *j == joint) {
+                Some(entry) => entry.1 = entry.1.max(far),
+                None => joint_reach.push((joint, far)),
+            }
+        }
+        joint_start.push(joint_reach.len());
+    }
     let per_frame: Vec<(f64, Vec<[[f64; 3]; 3]>)> = (0..frames)
         .into_par_iter()
         .with_min_len(FRAME_RUN)
@@ -401,19 +575,41 @@ pub fn skinned_box_contacts(
             let frame_transforms = &transforms[frame * bones..(frame + 1) * bones];
             let joint_distance =
                 &reach.joint_distance[frame * reach.joints..(frame + 1) * reach.joints];
+            let stretches: Vec<f64> = frame_transforms.iter().map(stretch).collect();
+            let mut centres = Vec::new();
             let mut deepest = f64::INFINITY;
             let mut close_vertices = Vec::new();
-            for vertex in 0..vertices {
-                if joint_distance[reach.nearest_joint[vertex] as usize]
-                    >= reach.vertex_reach[vertex]
+            for (patch, &close) in patch_close.iter().enumerate() {
+                let members = &patches.vertex
+                    [patches.start[patch] as usize..patches.start[patch + 1] as usize];
+                let within = joint_reach[joint_start[patch]..joint_start[patch + 1]]
+                    .iter()
+                    .any(|&(joint, far)| joint_distance[joint] < far);
+                if !within
+                    || patch_bound(
+                        patches,
+                        patch,
+                        frame_transforms,
+                        &stretches,
+                        box_frame,
+                        &mut centres,
+                    ) >= close
                 {
                     continue;
                 }
-                let distance =
-                    box_frame.signed_distance(skin(rest, weights, frame_transforms, vertex));
-                deepest = deepest.min(distance);
-                if distance < close {
-                    close_vertices.push(vertex);
+                for &vertex in members {
+                    let vertex = vertex as usize;
+                    if joint_distance[reach.nearest_joint[vertex] as usize]
+                        >= reach.vertex_reach[vertex]
+                    {
+                        continue;
+                    }
+                    let distance =
+                        box_frame.signed_distance(skin(rest, weights, frame_transforms, vertex));
+                    deepest = deepest.min(distance);
+                    if distance < vertex_close[vertex] {
+                        close_vertices.push(vertex);
+                    }
                 }
             }
             let mut triangles = Vec::new();
@@ -450,16 +646,24 @@ pub fn skinned_box_contacts(
     Ok(contacts)
 }
 
+/// The largest `edge_length` of the triangles around a vertex.
+fn vertex_close(topology: &Topology, vertex: usize) -> f64 {
+    let around = topology.face_start[vertex] as usize..topology.face_start[vertex + 1] as usize;
+    topology.vertex_faces[around]
+        .iter()
+        .map(|&face| topology.edge_length[face as usize])
+        .fold(0.0, f64::max)
+}
+
 /// One frame's already posed vertices (`vertex_ids`, world `positions`) against a box: the
-/// deepest signed distance (+inf for no vertex) and, if no vertex is inside but one is within
-/// `close` (m), the triangles of posed corners that meet the box (as in
-/// [`skinned_box_contacts`], without posing on demand). For bodies posed outside the core.
+/// deepest signed distance (+inf for no vertex) and, if no vertex is inside, the triangles of
+/// posed corners that meet the box around the vertices within their triangles' size of it (as
+/// in [`skinned_box_contacts`], without posing on demand). For bodies posed outside the core.
 pub fn posed_box_contacts(
     vertex_ids: &[i64],
     positions: &[[f64; 3]],
     topology: &Topology,
     box_frame: &BoxFrame,
-    close: f64,
 ) -> GeometryResult<(f64, Vec<[[f64; 3]; 3]>)> {
     let vertices = topology.face_start.len().saturating_sub(1);
     check_topology(topology, vertices)?;
@@ -490,7 +694,7 @@ pub fn posed_box_contacts(
     let mut close_vertices = Vec::new();
     for (index, &vertex) in vertex_ids.iter().enumerate() {
         slot[vertex as usize] = index as u32;
-        if distance[index] < close {
+        if distance[index] < vertex_close(topology, vertex as usize) {
             close_vertices.push(vertex as usize);
         }
     }
@@ -712,7 +916,72 @@ mod tests {
         }
     }
 
+    /// Consecutive vertex runs of `size` as patches: their bounding balls and bones.
+    struct SheetPatches {
+        start: Vec<i64>,
+        vertex: Vec<i64>,
+        sphere: Vec<[f64; 4]>,
+        bone_start: Vec<i64>,
+        bone: Vec<i64>,
+    }
+
+    impl SheetPatches {
+        fn patches(&self) -> Patches<'_> {
+            Patches {
+                start: &self.start,
+                vertex: &self.vertex,
+                sphere: &self.sphere,
+                bone_start: &self.bone_start,
+                bone: &self.bone,
+            }
+        }
+    }
+
     impl Sheet {
+        fn patches(&self, size: usize) -> SheetPatches {
+            let mut out = SheetPatches {
+                start: vec![0],
+                vertex: (0..self.rest.len() as i64).collect(),
+                sphere: Vec::new(),
+                bone_start: vec![0],
+                bone: Vec::new(),
+            };
+            for first in (0..self.rest.len()).step_by(size) {
+                let ids = first..(first + size).min(self.rest.len());
+                let points = &self.rest[ids.clone()];
+                let centre = [0, 1, 2].map(|k| {
+                    let (lo, hi) = points
+                        .iter()
+                        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                            (lo.min(p[k]), hi.max(p[k]))
+                        });
+                    0.5 * (lo + hi)
+                });
+                let radius = points
+                    .iter()
+                    .map(|p| {
+                        ((p[0] - centre[0]).powi(2)
+                            + (p[1] - centre[1]).powi(2)
+                            + (p[2] - centre[2]).powi(2))
+                        .sqrt()
+                    })
+                    .fold(0.0, f64::max);
+                out.sphere.push([centre[0], centre[1], centre[2], radius]);
+                let mut bones: Vec<i64> = ids
+                    .clone()
+                    .flat_map(|v| {
+                        self.bones[self.start[v] as usize..self.start[v + 1] as usize].to_vec()
+                    })
+                    .collect();
+                bones.sort_unstable();
+                bones.dedup();
+                out.bone.extend(bones);
+                out.start.push(ids.end as i64);
+                out.bone_start.push(out.bone.len() as i64);
+            }
+            out
+        }
+
         fn weights(&self) -> SparseWeights<'_> {
             SparseWeights {
                 start: &self.start,
@@ -762,16 +1031,17 @@ mod tests {
             nearest_joint: &nearest,
             vertex_reach: &everywhere,
         };
-        let close = 0.15;
+        let close = 0.15; // every triangle's edge_length
+        let patches = sheet.patches(4);
         let contacts = skinned_box_contacts(
             &sheet.rest,
             &weights,
             &transforms,
             2,
             &reach,
+            &patches.patches(),
             &topology,
             &slab,
-            close,
         )
         .unwrap();
         let (mut inside, mut edge_frames) = (0, 0);
@@ -782,7 +1052,12 @@ mod tests {
                 .collect();
             let distance: Vec<f64> = posed.iter().map(|&p| slab.signed_distance(p)).collect();
             let deepest = distance.iter().copied().fold(f64::INFINITY, f64::min);
-            assert!((contacts.deepest[frame] - deepest).abs() < 1e-12);
+            if deepest < 0.0 {
+                assert!((contacts.deepest[frame] - deepest).abs() < 1e-12);
+            } else {
+                // the patches far from the box were skipped: a bound from the rest
+                assert!(contacts.deepest[frame] >= deepest - 1e-12, "frame {frame}");
+            }
             let mut expected: Vec<[[f64; 3]; 3]> = Vec::new();
             if deepest >= 0.0 && deepest < close {
                 for (f, corners) in sheet.faces.iter().enumerate() {
@@ -812,12 +1087,25 @@ mod tests {
             edge_frames += (!got.is_empty()) as usize;
             // the same frame posed outside the core gives the same answer
             let ids: Vec<i64> = (0..sheet.rest.len() as i64).collect();
-            let (alone, triangles) =
-                posed_box_contacts(&ids, &posed, &topology, &slab, close).unwrap();
+            let (alone, triangles) = posed_box_contacts(&ids, &posed, &topology, &slab).unwrap();
             assert_eq!((alone, triangles), (deepest, expected));
         }
         // the motion has frames settled by a vertex and frames left to the triangles
         assert!(inside >= 5 && edge_frames >= 3, "{inside} {edge_frames}");
+        // a slab 1 m away: every patch bound rules its vertices out, none is posed
+        let away = axis_box([1.35, 0.25, -0.52], [0.1, 0.4, 0.5]);
+        let far = skinned_box_contacts(
+            &sheet.rest,
+            &weights,
+            &transforms,
+            2,
+            &reach,
+            &patches.patches(),
+            &topology,
+            &away,
+        )
+        .unwrap();
+        assert!(far.deepest.iter().all(|d| d.is_infinite()) && far.triangles.is_empty());
     }
 
     #[test]
@@ -840,15 +1128,16 @@ mod tests {
             vertex_reach: &reach_all,
         };
         let both: Vec<[f64; 12]> = transforms.iter().chain(&transforms).copied().collect();
+        let patches = sheet.patches(6);
         let contacts = skinned_box_contacts(
             &sheet.rest,
             &sheet.weights(),
             &both,
             2,
             &reach,
+            &patches.patches(),
             &sheet.topology(),
             &slab,
-            0.0,
         )
         .unwrap();
         let deepest_of = |pick: &dyn Fn(usize) -> bool| {
@@ -857,9 +1146,59 @@ mod tests {
                 .map(|v| slab.signed_distance(skin(&sheet.rest, &sheet.weights(), &transforms, v)))
                 .fold(f64::INFINITY, f64::min)
         };
-        assert_eq!(contacts.deepest[0], deepest_of(&|v| nearest[v] == 0));
+        // the same pose in both frames: inside where the right half is posed, clear where not
         assert_eq!(contacts.deepest[1], deepest_of(&|_| true));
-        assert!(contacts.deepest[1] < 0.0 && contacts.deepest[0] > contacts.deepest[1]);
+        assert!(contacts.deepest[1] < 0.0);
+        assert!(
+            contacts.deepest[0] >= deepest_of(&|v| nearest[v] == 0) && contacts.deepest[0] >= 0.0
+        );
+    }
+
+    #[test]
+    fn the_patch_bound_never_exceeds_a_patch_vertex_distance() {
+        let sheet = sheet();
+        let weights = sheet.weights();
+        let built = sheet.patches(5);
+        let patches = built.patches();
+        let mut stream = Stream(11);
+        let (mut tight, mut trials) = (0, 0);
+        for _ in 0..300 {
+            // bone 0 anywhere (with a stretch of up to 2 % along its x); bone 1 bent from it
+            // by up to 0.5 rad about its y axis, as a joint would
+            let mut base = rotation_z(3.0 * stream.uniform(), stream.point(0.5));
+            let scale = 1.0 + 0.02 * stream.uniform();
+            for row in 0..3 {
+                base[row * 4] *= scale;
+            }
+            let bend = rotation_y(stream.uniform() - 0.5, [0.0; 3]);
+            let compose = |a: &[f64; 12], b: &[f64; 12]| {
+                let mut m = [0.0; 12];
+                for i in 0..3 {
+                    for j in 0..4 {
+                        m[i * 4 + j] = (0..3).map(|k| a[i * 4 + k] * b[k * 4 + j]).sum::<f64>()
+                            + if j == 3 { a[i * 4 + 3] } else { 0.0 };
+                    }
+                }
+                m
+            };
+            let frame = [base, compose(&base, &bend)];
+            let stretches: Vec<f64> = frame.iter().map(stretch).collect();
+            let target = axis_box(stream.point(0.6), [0.05 + 0.2 * stream.uniform(); 3]);
+            for p in 0..built.sphere.len() {
+                let bound = patch_bound(&patches, p, &frame, &stretches, &target, &mut Vec::new());
+                let nearest = built.vertex[built.start[p] as usize..built.start[p + 1] as usize]
+                    .iter()
+                    .map(|&v| {
+                        target.signed_distance(skin(&sheet.rest, &weights, &frame, v as usize))
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                assert!(bound <= nearest, "patch {p}: bound {bound} above {nearest}");
+                trials += 1;
+                // within the patch's diameter plus a bend's spread of its centre
+                tight += (nearest - bound < 2.0 * built.sphere[p][3] + 0.2) as usize;
+            }
+        }
+        assert!(tight > trials / 2, "{tight} of {trials}"); // and it is not vacuous
     }
 
     #[test]
@@ -876,21 +1215,53 @@ mod tests {
             nearest_joint: &nearest,
             vertex_reach: &reach_all,
         };
-        let run = |weights: &SparseWeights,
-                   topology: &Topology,
-                   reach: &Reach,
-                   transforms: &[[f64; 12]]| {
+        let built = sheet.patches(5);
+        let good_patches = built.patches();
+        let run_with = |weights: &SparseWeights,
+                        topology: &Topology,
+                        reach: &Reach,
+                        patches: &Patches,
+                        transforms: &[[f64; 12]]| {
             skinned_box_contacts(
                 &sheet.rest,
                 weights,
                 transforms,
                 2,
                 reach,
+                patches,
                 topology,
                 &slab,
-                0.1,
             )
         };
+        let run = |weights: &SparseWeights,
+                   topology: &Topology,
+                   reach: &Reach,
+                   transforms: &[[f64; 12]]| {
+            run_with(weights, topology, reach, &good_patches, transforms)
+        };
+        let mut far_vertex = built.vertex.clone();
+        far_vertex[4] = sheet.rest.len() as i64;
+        let mut far_bone = built.bone.clone();
+        far_bone[0] = 2;
+        let mut short = built.start.clone();
+        short.pop();
+        for bad in [
+            Patches {
+                vertex: &far_vertex,
+                ..built.patches()
+            },
+            Patches {
+                bone: &far_bone,
+                ..built.patches()
+            },
+            Patches {
+                start: &short,
+                ..built.patches()
+            },
+        ] {
+            let (weights, topology) = (sheet.weights(), sheet.topology());
+            assert!(run_with(&weights, &topology, &good_reach, &bad, &transforms).is_err());
+        }
         let (weights, topology) = (sheet.weights(), sheet.topology());
         assert!(run(&weights, &topology, &good_reach, &transforms).is_ok());
         let mut bad_bones = sheet.bones.clone();
@@ -937,8 +1308,8 @@ mod tests {
         let mut inf = transforms;
         inf[1][3] = f64::INFINITY;
         assert!(run(&weights, &topology, &good_reach, &inf).is_err());
-        assert!(posed_box_contacts(&[0, 36], &[[0.0; 3]; 2], &topology, &slab, 0.1).is_err());
-        assert!(posed_box_contacts(&[0], &[[0.0; 3]; 2], &topology, &slab, 0.1).is_err());
-        assert!(posed_box_contacts(&[0], &[[f64::NAN; 3]], &topology, &slab, 0.1).is_err());
+        assert!(posed_box_contacts(&[0, 36], &[[0.0; 3]; 2], &topology, &slab).is_err());
+        assert!(posed_box_contacts(&[0], &[[0.0; 3]; 2], &topology, &slab).is_err());
+        assert!(posed_box_contacts(&[0], &[[f64::NAN; 3]], &topology, &slab).is_err());
     }
 }
