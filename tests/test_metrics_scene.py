@@ -157,6 +157,30 @@ def test_the_compiled_skinning_reproduces_the_body_models_own_vertices(approach)
     assert any(np.abs(corners - expected).max() < 1e-5 for corners in triangles[triangle_frame == 5])
 
 
+def test_the_compiled_forward_kinematics_reproduces_the_body_models_bone_transforms(approach):
+    """``_core.bone_transforms`` (what the collider poses with) against ``ShapedBody.bone_transforms``
+    on a motion that bends every joint."""
+    from pykin_grasp import _core
+
+    bm, shape, X, table = approach
+    shaped = bm.with_shape(shape)
+    generator = torch.Generator().manual_seed(1)
+    moved = X.clone()
+    moved[:, 3:] += 0.4 * torch.randn(moved[:, 3:].shape, generator=generator, dtype=moved.dtype)  # root and every joint
+    pose = Pose.from_vector(moved, bm)
+    collider = TableCollider(shaped)
+    with torch.no_grad():
+        expected = shaped.bone_transforms(pose).double().numpy()
+        rotations = np.ascontiguousarray(pose.rotation_matrices().double().numpy())
+    root = np.ascontiguousarray(pose.transl.double().numpy() + collider._root_head)
+    np.testing.assert_allclose(_core.bone_transforms(rotations, *collider._tree, root), expected, atol=2e-6)  # float32 model
+    slot, order, parent, offsets, heads, rotation_offsets = collider._tree
+    with pytest.raises(ValueError, match="order and parent"):
+        _core.bone_transforms(rotations, slot, order[::-1].copy(), parent, offsets, heads, rotation_offsets, root)
+    with pytest.raises(ValueError, match="rotations"):
+        _core.bone_transforms(rotations, *collider._tree, root[:-1].copy())
+
+
 def test_the_compiled_core_refuses_bad_input(approach):
     from pykin_grasp import _core
 

@@ -155,6 +155,21 @@ class TableCollider:
         # model without them is posed by the body model instead.
         self._compiled &= bool((weights >= 0).all() and np.abs(weights.sum(axis=1) - 1.0).max() <= 1e-5)
         self._patches = _patches(rest_vertices, self.nearest_joint, weights) if self._compiled else None
+        # The bone tree for the compiled forward kinematics (``_core.bone_transforms``, the same
+        # transforms as ``ShapedBody.bone_transforms`` without torch's per-level overhead).
+        skeleton = shaped_body.rest
+        bones = len(model.bone_parents)
+        offsets = skeleton.rotation_offsets
+        self._slots = model.slot_count  # the pose's rotations (slot_of_bone = slot_count: none)
+        self._root_head = skeleton.heads[0, 0].double().cpu().numpy()
+        self._tree = (
+            np.ascontiguousarray(model.slot_of_bone.cpu().numpy(), dtype=np.int64),
+            np.ascontiguousarray(model.levels.order.cpu().numpy(), dtype=np.int64),
+            np.asarray(model.bone_parents, dtype=np.int64),
+            np.ascontiguousarray(skeleton.offsets[0].double().cpu().numpy()),
+            np.ascontiguousarray(skeleton.heads[0].double().cpu().numpy()),
+            np.ascontiguousarray(np.broadcast_to(np.eye(3), (bones, 3, 3)) if offsets is None else offsets[0].double().cpu().numpy()),
+        )
         # The faces around each vertex (compressed rows), to find the triangles near the box.
         corners = self.faces.reshape(-1)
         by_vertex = np.argsort(corners, kind="stable")
@@ -189,8 +204,12 @@ class TableCollider:
         # deep), and in frames with none inside, the triangles near the box that meet it.
         if self._compiled:
             with torch.no_grad():
-                transforms = self.shaped_body.bone_transforms(pose[torch.as_tensor(candidates)])
-            transforms = np.ascontiguousarray(transforms.double().cpu().numpy())  # (C, N, 3, 4)
+                chosen = pose[torch.as_tensor(candidates)]
+                rotations = chosen.rotation_matrices().double().cpu().numpy()  # (C, S, 3, 3)
+            if rotations.shape[1] != self._slots:
+                raise ValueError(f"pose has {rotations.shape[1]} rotations per frame, the collider's body model {self._slots}")
+            root = chosen.transl.double().cpu().numpy() + self._root_head
+            transforms = _core.bone_transforms(np.ascontiguousarray(rotations), *self._tree, np.ascontiguousarray(root))  # (C, N, 3, 4)
             deepest, triangle_frame, triangles = _core.skinned_box_contacts(
                 self._rest, self._weight_start, self._weight_bone, self._weight, transforms,
                 np.ascontiguousarray(joint_distance[candidates]), self.nearest_joint, self.vertex_reach, *self._patches, *topology,

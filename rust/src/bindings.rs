@@ -724,6 +724,68 @@ fn posed_box_contacts<'py>(
     })
 }
 
+/// bone_transforms(rotations (C, S, 3, 3) f64, slot_of_bone (N,) i64, order (N,) i64, parent
+/// (N,) i64, offsets (N, 3) f64, heads (N, 3) f64, rotation_offsets (N, 3, 3) f64, root (C, 3)
+/// f64) -> (C, N, 3, 4) f64: every bone's skinning transform [R | t] per frame, down the tree
+/// in `order` (see rust/src/skinning.rs), as ShapedBody.bone_transforms.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+fn bone_transforms<'py>(
+    py: Python<'py>,
+    rotations: numpy::PyReadonlyArray4<'py, f64>,
+    slot_of_bone: numpy::PyReadonlyArray1<'py, i64>,
+    order: numpy::PyReadonlyArray1<'py, i64>,
+    parent: numpy::PyReadonlyArray1<'py, i64>,
+    offsets: PyReadonlyArray2<'py, f64>,
+    heads: PyReadonlyArray2<'py, f64>,
+    rotation_offsets: PyReadonlyArray3<'py, f64>,
+    root: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    guarded(|| {
+        let shape = rotations.shape();
+        let flat = rotations
+            .as_slice()
+            .ok()
+            .filter(|_| shape[2] == 3 && shape[3] == 3)
+            .ok_or_else(|| {
+                PyValueError::new_err(format!(
+                    "rotations must be a C-contiguous (C, S, 3, 3) array, got shape {shape:?}"
+                ))
+            })?;
+        let offsets_shape = rotation_offsets.shape();
+        let rotation_flat = rotation_offsets
+            .as_slice()
+            .ok()
+            .filter(|_| offsets_shape[1] == 3 && offsets_shape[2] == 3)
+            .ok_or_else(|| {
+                PyValueError::new_err(format!(
+                    "rotation_offsets must be a C-contiguous (N, 3, 3) array, got shape {offsets_shape:?}"
+                ))
+            })?;
+        let tree = crate::skinning::BoneTree {
+            order: contiguous_slice("order", &order)?,
+            parent: contiguous_slice("parent", &parent)?,
+            slot: contiguous_slice("slot_of_bone", &slot_of_bone)?,
+            offset: triples("offsets", &offsets)?,
+            head: triples("heads", &heads)?,
+            rotation_offset: rotation_flat.as_chunks::<9>().0,
+        };
+        let root = triples("root", &root)?;
+        // (the frames of root: the core refuses rotations of any other count)
+        let (frames, slots, bones) = (root.len(), shape[1], tree.order.len());
+        let transforms = detached(py, || {
+            crate::skinning::bone_transforms(flat.as_chunks::<9>().0, slots, &tree, root)
+        })?;
+        let values: Vec<f64> = transforms.into_flattened();
+        Ok(
+            numpy::ndarray::Array4::from_shape_vec((frames, bones, 3, 4), values)
+                .expect("C frames of N transforms fill a (C, N, 3, 4) array")
+                .into_pyarray(py)
+                .into_any(),
+        )
+    })
+}
+
 fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyMesh>()?;
     m.add_function(wrap_pyfunction!(intersection_volume, m)?)?;
@@ -732,6 +794,7 @@ fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(chamfer, m)?)?;
     m.add_function(wrap_pyfunction!(skinned_box_contacts, m)?)?;
     m.add_function(wrap_pyfunction!(posed_box_contacts, m)?)?;
+    m.add_function(wrap_pyfunction!(bone_transforms, m)?)?;
     Ok(())
 }
 // --------------------------------------------------------------------- end of geometry core --

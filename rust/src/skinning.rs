@@ -715,6 +715,169 @@ pub fn posed_box_contacts(
     Ok((deepest, triangles))
 }
 
+/// A bone tree for [`bone_transforms`]: `order` lists every bone once, each after its parent
+/// (`parent[root] = -1`, the root first); bone `b` turns by pose rotation `slot[b]` (a slot
+/// `S`, one past the pose's rotations, turns it by the identity), its head sits at `offset[b]`
+/// in its parent's world-aligned frame at the identity pose, at `head[b]` on the rest mesh, and
+/// its skinning frame is its world rotation times `rotation_offset[b]` (row-major 3 x 3).
+pub struct BoneTree<'a> {
+    pub order: &'a [i64],
+    pub parent: &'a [i64],
+    pub slot: &'a [i64],
+    pub offset: &'a [[f64; 3]],
+    pub head: &'a [[f64; 3]],
+    pub rotation_offset: &'a [[f64; 9]],
+}
+
+fn check_tree(tree: &BoneTree, slots: usize) -> GeometryResult<()> {
+    let bones = tree.order.len();
+    if [
+        tree.parent.len(),
+        tree.slot.len(),
+        tree.offset.len(),
+        tree.head.len(),
+        tree.rotation_offset.len(),
+    ]
+    .iter()
+    .any(|&n| n != bones)
+        || bones == 0
+    {
+        return shape_error(
+            "order, parent, slot_of_bone, offsets, heads and rotation_offsets",
+            "the same length N >= 1",
+            format!("{} bones in order", bones),
+        );
+    }
+    let mut seen = vec![false; bones];
+    for (position, &bone) in tree.order.iter().enumerate() {
+        let valid_bone = bone >= 0 && (bone as usize) < bones && !seen[bone as usize];
+        let parent = if valid_bone {
+            tree.parent[bone as usize]
+        } else {
+            -2
+        };
+        let valid_parent = if position == 0 {
+            parent == -1
+        } else {
+            parent >= 0 && (parent as usize) < bones && seen[parent as usize]
+        };
+        if !valid_bone || !valid_parent {
+            return shape_error(
+                "order and parent",
+                "every bone once, the root (parent -1) first, each after its parent",
+                format!("bone {bone} at position {position} with parent {parent}"),
+            );
+        }
+        seen[bone as usize] = true;
+    }
+    if let Some(bad) = tree.slot.iter().find(|&&s| s < 0 || s as usize > slots) {
+        return shape_error(
+            "slot_of_bone",
+            "pose rotation indices in [0, S] (S: the identity)",
+            format!("{bad} for S = {slots}"),
+        );
+    }
+    crate::coords::check_finite(tree.offset, "offsets")?;
+    crate::coords::check_finite(tree.head, "heads")?;
+    if let Some(index) = tree
+        .rotation_offset
+        .iter()
+        .flatten()
+        .position(|x| !x.is_finite())
+    {
+        return Err(GeometryError::NonFinite {
+            what: "rotation_offsets",
+            index,
+            value: tree.rotation_offset[index / 9][index % 9],
+        });
+    }
+    Ok(())
+}
+
+fn matmul(a: &[f64; 9], b: &[f64; 9]) -> [f64; 9] {
+    let mut m = [0.0; 9];
+    for i in 0..3 {
+        for j in 0..3 {
+            m[i * 3 + j] = (0..3).map(|k| a[i * 3 + k] * b[k * 3 + j]).sum();
+        }
+    }
+    m
+}
+
+fn rotate(a: &[f64; 9], v: [f64; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|i| a[i * 3] * v[0] + a[i * 3 + 1] * v[1] + a[i * 3 + 2] * v[2])
+}
+
+/// The skinning transform [R | t] (12 row-major numbers) of every bone in every frame, as
+/// `ShapedBody.bone_transforms` computes it: world rotations G_c = G_parent D_c down the tree
+/// (the root's G = D_root), heads p_c = p_parent + G_parent o_c (the root's = `root[frame]`),
+/// R_c = G_c S_c and t_c = p_c - R_c h_c.
+///
+/// Args:
+///     rotations: (C * S,) the frames' pose rotations D (row-major 3 x 3), frame-major.
+///     slots: S. tree: the bones. root: (C,) the root's head per frame, m.
+/// Returns:
+///     (C * N,) transforms, frame-major.
+pub fn bone_transforms(
+    rotations: &[[f64; 9]],
+    slots: usize,
+    tree: &BoneTree,
+    root: &[[f64; 3]],
+) -> GeometryResult<Vec<[f64; 12]>> {
+    check_tree(tree, slots)?;
+    let frames = root.len();
+    if rotations.len() != frames * slots {
+        return shape_error(
+            "rotations",
+            "(C, S, 3, 3), C as in root",
+            format!(
+                "{} rotations for C = {frames}, S = {slots}",
+                rotations.len()
+            ),
+        );
+    }
+    if let Some(index) = rotations.iter().flatten().position(|x| !x.is_finite()) {
+        return Err(GeometryError::NonFinite {
+            what: "rotations",
+            index,
+            value: rotations[index / 9][index % 9],
+        });
+    }
+    crate::coords::check_finite(root, "root")?;
+    const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    let bones = tree.order.len();
+    let mut out = vec![[0.0; 12]; frames * bones];
+    let mut world = vec![(IDENTITY, [0.0; 3]); bones];
+    for (frame, transforms) in out.chunks_mut(bones).enumerate() {
+        let pose = &rotations[frame * slots..(frame + 1) * slots];
+        for &bone in tree.order {
+            let bone = bone as usize;
+            let slot = tree.slot[bone] as usize;
+            let local = if slot < slots { &pose[slot] } else { &IDENTITY };
+            let (rotation, head) = match tree.parent[bone] {
+                -1 => (*local, root[frame]),
+                parent => {
+                    let (parent_rotation, parent_head) = &world[parent as usize];
+                    let step = rotate(parent_rotation, tree.offset[bone]);
+                    (
+                        matmul(parent_rotation, local),
+                        [0, 1, 2].map(|k| parent_head[k] + step[k]),
+                    )
+                }
+            };
+            world[bone] = (rotation, head);
+            let skin = matmul(&rotation, &tree.rotation_offset[bone]);
+            let moved = rotate(&skin, tree.head[bone]);
+            let m = &mut transforms[bone];
+            for i in 0..3 {
+                m[i * 4..i * 4 + 3].copy_from_slice(&skin[i * 3..i * 3 + 3]);
+                m[i * 4 + 3] = head[i] - moved[i];
+            }
+        }
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -776,6 +939,53 @@ mod tests {
         let close = |a: [f64; 3], b: [f64; 3]| a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-12);
         assert!(close(skin(&rest, &weights, &frame0, 1), [-1.0, 1.0, 0.5]));
         assert!(close(skin(&rest, &weights, &frame1, 1), [0.5, 2.0, 1.5]));
+    }
+
+    #[test]
+    fn bone_transforms_follow_the_tree() {
+        // a root and a child 1 m up along z; the child turns a quarter about z, the root moves
+        let quarter = [0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        let tree = BoneTree {
+            order: &[0, 1],
+            parent: &[-1, 0],
+            slot: &[1, 0], // the root: the identity slot; the child: rotation 0
+            offset: &[[0.0; 3], [0.0, 0.0, 1.0]],
+            head: &[[0.0; 3], [0.0, 0.0, 1.0]],
+            rotation_offset: &[identity, identity],
+        };
+        let out = bone_transforms(&[quarter], 1, &tree, &[[2.0, 0.0, 0.0]]).unwrap();
+        // root: a translation by (2, 0, 0)
+        assert_eq!(
+            out[0],
+            [1.0, 0.0, 0.0, 2.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        );
+        // child: a rest point (1, 0, 1) turns about the child's head (0, 0, 1) to (0, 1, 1),
+        // then moves with the root to (2, 1, 1)
+        let point = [1.0, 0.0, 1.0];
+        let posed = [0, 1, 2].map(|i| {
+            let row = &out[1][i * 4..i * 4 + 4];
+            row[0] * point[0] + row[1] * point[1] + row[2] * point[2] + row[3]
+        });
+        assert!(
+            posed
+                .iter()
+                .zip([2.0, 1.0, 1.0])
+                .all(|(a, b)| (a - b).abs() < 1e-12),
+            "{posed:?}"
+        );
+        let child_first = BoneTree {
+            order: &[1, 0],
+            ..tree
+        };
+        assert!(bone_transforms(&[quarter], 1, &child_first, &[[0.0; 3]]).is_err());
+        let far_slot = BoneTree {
+            slot: &[2, 0],
+            ..tree
+        };
+        assert!(bone_transforms(&[quarter], 1, &far_slot, &[[0.0; 3]]).is_err());
+        assert!(bone_transforms(&[quarter, quarter], 1, &tree, &[[0.0; 3]]).is_err());
+        assert!(bone_transforms(&[[f64::NAN; 9]], 1, &tree, &[[0.0; 3]]).is_err());
     }
 
     #[test]
