@@ -105,3 +105,18 @@ def two_bone_ik(
     pole: _np.ndarray | None = None,
     out: tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray] | None = None,
 ) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]: ...
+
+# Forward kinematics for the collision metric: every bone's skinning transform [R | t] per frame,
+# as ShapedBody.bone_transforms (world rotations down the tree in `order`, each bone after its
+# parent; slot_of_bone = S turns a bone by the identity; R = G S_c, t = p - R h_c), in float64.
+def bone_transforms(
+    rotations: _np.ndarray,
+    slot_of_bone: _np.ndarray,
+    order: _np.ndarray,
+    parent: _np.ndarray,
+    offsets: _np.ndarray,
+    heads: _np.ndarray,
+    rotation_offsets: _np.ndarray,
+    root: _np.ndarray,
+) -> _np.ndarray:
+    """rotations (C, S, 3, 3), root (C, 3) -> (C, N, 3, 4) float64"""
