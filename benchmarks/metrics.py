@@ -8,9 +8,11 @@ SKATING + ratio, foot-ground, bone-length drift, jerk, INTER-VOLUME V1/V5/V10 ov
 frames, fingertip distances, and the body-table collision column (python-fcl on the body
 triangles near the table; the peer: fcl on the whole posed mesh of every frame). The body
 model's forward pass (joints and hand vertices) is done once beforehand: it is not a metric.
-The exact manifold3d volume is timed apart.
+The exact manifold3d volume is timed apart. One torch thread, as the pykin-grasp command runs
+the metrics (``--threads`` to change it): on a shared 2-core machine two OpenMP threads spinning
+at every barrier made the collision column 3-5x slower (measured, load 7).
 
-    python benchmarks/metrics.py [--repeats 15]
+    python benchmarks/metrics.py [--repeats 15] [--threads 1]
 """
 
 from __future__ import annotations
@@ -118,7 +120,9 @@ def peer_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, target
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (the pykin-grasp command's default: 1)")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
 
     bm = body.load("anny")
     joints, hand, mug, bone_lengths, scene = make_sequence(bm)
@@ -132,7 +136,7 @@ def main() -> None:
     theirs = peer_suite(*arguments)
     exact = metrics.inter_volume(hand, faces, mug, pitch=PITCH, exact=True).exact_frames_cm3
     print(f"metric suite, one {FRAMES}-frame sequence (Anny hand: {hand.shape[1]} vertices, {len(faces)} faces; mug: {len(mug.mesh.faces)} faces)")
-    print(f"{platform.machine()}, {os.cpu_count()} cores; pitch {PITCH * 1e3:.0f} mm")
+    print(f"{platform.machine()}, {os.cpu_count()} cores, {args.threads} torch thread(s), load average {os.getloadavg()[0]:.1f}; pitch {PITCH * 1e3:.0f} mm")
     print("last-10-frame volumes, cm^3 (oldest first):")
     print("  project voxel :", np.round(ours.frames_cm3, 2))
     print("  trimesh peer  :", np.round(theirs, 2))
@@ -156,7 +160,7 @@ def main() -> None:
     print(f"{'peer: fcl on the whole posed mesh, every frame':<52}{peer_table_ms:>10.1f}{peer_table_ms / table_ms:>8.1f}")
     print(f"{'peers: same suite, trimesh voxelise + contains':<52}{peer_ms:>10.1f}{peer_ms / project_ms:>8.1f}")
     print(f"{'project: volume with the exact manifold3d value too':<52}{exact_ms:>10.1f}")
-    print(f"target <= 20 ms per sequence: {'met' if project_ms <= 20 else 'NOT met'}")
+    print(f"target <= 20 ms per sequence: {'met' if project_ms <= 20 else 'NOT met'} (load average now {os.getloadavg()[0]:.1f})")
 
 
 if __name__ == "__main__":
