@@ -9,17 +9,16 @@ decides the frames that no vertex settles).
 Posing the full mesh (13.7k vertices for Anny) every frame costs ten times the rest of the
 metric suite, so only what can touch the table is posed: a frame is looked at only if some
 joint is within reach of the box (each joint's reach = the farthest rest vertex that has it as
-its nearest joint, plus a margin), and then only the vertices of the joints within reach: the
-bones are posed once for all those frames, and one call of the compiled core
-(``_core.skinned_box_contacts``) skins, frame by frame, the vertices within reach from their few
-non-zero weights and measures them against the box, skipping the patches of 32 vertices whose
-bound (a rest ball carried by each of the patch's bones) rules out coming within a triangle's
-size of the box. A posed vertex inside the box settles the
-frame (in collision, that deep); otherwise fcl decides on the triangles near the box that a
-separating-axis test in the core finds meeting it (a box edge can cross a triangle whose corners
-are all outside). Models whose rest mesh changes with the pose (SMPL-X's correctives) are posed
-by the body model instead, frame group by frame group, and measured by
-``_core.posed_box_contacts``.
+its nearest joint, plus a margin), and then only the vertices of the joints within reach. The
+bones of those frames are posed once (``_core.bone_transforms``), and one call of the compiled
+core (``_core.skinned_box_contacts``) skins, frame by frame, the vertices within reach from
+their few non-zero weights and measures them against the box, skipping the patches of 32
+vertices whose bound (a rest ball carried by each of the patch's bones) rules out coming within
+a triangle's size of the box. A posed vertex inside the box settles the frame (in collision,
+that deep); otherwise fcl decides on the triangles near the box that a separating-axis test in
+the core finds meeting it (a box edge can cross a triangle whose corners are all outside).
+Models whose rest mesh changes with the pose (SMPL-X's correctives) are posed by the body model
+instead, frame group by frame group, and measured by ``_core.posed_box_contacts``.
 """
 
 from __future__ import annotations
