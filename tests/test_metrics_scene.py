@@ -264,3 +264,19 @@ def test_a_box_edge_through_a_triangle_with_no_vertex_inside_is_caught(approach)
         # fcl's own verdict on the triangle, whether or not the core passed it on
         depth = collider._fcl_depth(vertices[None], box)
         assert (depth is not None) == expected, (shift, depth)
+
+
+def test_a_second_character_shares_the_patch_grouping_with_balls_of_its_own_rest_mesh(anny_body):
+    """The patches (the compiled core's bound) are grouped once per model; each character's balls
+    must hold its own rest vertices, which move with the shape."""
+    bm = anny_body
+    first = TableCollider(bm.with_shape(bm.default_shape().reshape(-1)))
+    second = TableCollider(bm.with_shape(bm.random_shapes(1, seed=3).reshape(-1)))
+    assert first._patches[1] is second._patches[1]  # the same grouping
+    assert not np.allclose(first._rest, second._rest)
+    for collider in (first, second):
+        start, vertex, sphere, _, _ = collider._patches
+        owner = np.repeat(np.arange(len(sphere)), np.diff(start))
+        gap = np.linalg.norm(collider._rest[vertex] - sphere[owner, :3], axis=1)
+        assert (gap <= sphere[owner, 3] + 1e-12).all()
+    assert np.sort(first._patches[1]).tolist() == list(range(len(first._rest)))  # every vertex once

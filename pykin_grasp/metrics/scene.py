@@ -41,6 +41,7 @@ REACH_MARGIN_M = 0.06
 # bound costs less than skinning the patch.
 PATCH_VERTICES = 32
 _NEAREST_JOINT: "weakref.WeakKeyDictionary[object, np.ndarray]" = weakref.WeakKeyDictionary()
+_PATCH_GROUPS: "weakref.WeakKeyDictionary[object, tuple]" = weakref.WeakKeyDictionary()
 
 
 @dataclass(frozen=True)
@@ -63,15 +64,15 @@ class TableCollision:
     frames_posed: int
 
 
-def _patches(rest: np.ndarray, nearest: np.ndarray, weights: np.ndarray, size: int = PATCH_VERTICES):
+def _patch_groups(rest: np.ndarray, nearest: np.ndarray, weights: np.ndarray, size: int = PATCH_VERTICES):
     """The vertices in patches for ``_core.skinned_box_contacts``: each joint's vertices (by
-    ``nearest``) halved along their widest rest axis until at most ``size`` remain.
+    ``nearest``) halved along their widest rest axis until at most ``size`` remain (none empty).
 
     Args:
         rest: (V, 3) rest vertices, m. nearest: (V,) their joints. weights: (V, N) skinning weights.
     Returns:
-        (start (P + 1,), vertex (V,), sphere (P, 4): rest ball centre and radius, bone_start
-        (P + 1,), bone (Q,): the bones that carry each patch's vertices), int64 / float64.
+        (start (P + 1,), vertex (V,), bone_start (P + 1,), bone (Q,): the bones that carry each
+        patch's vertices), int64.
     """
     patches = []
     for joint in np.unique(nearest):
@@ -84,16 +85,20 @@ def _patches(rest: np.ndarray, nearest: np.ndarray, weights: np.ndarray, size: i
             points = rest[ids]
             ids = ids[np.argsort(points[:, np.argmax(np.ptp(points, axis=0))], kind="stable")]
             pending += [ids[len(ids) // 2 :], ids[: len(ids) // 2]]
-    sphere = np.empty((len(patches), 4))
-    bones = []
-    for row, ids in enumerate(patches):
-        points = rest[ids]
-        centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
-        sphere[row] = *centre, np.linalg.norm(points - centre, axis=1).max()
-        bones.append(np.flatnonzero((weights[ids] != 0).any(axis=0)))
+    bones = [np.flatnonzero((weights[ids] != 0).any(axis=0)) for ids in patches]
     start = np.cumsum([0] + [len(ids) for ids in patches]).astype(np.int64)
     bone_start = np.cumsum([0] + [len(b) for b in bones]).astype(np.int64)
-    return start, np.concatenate(patches).astype(np.int64), sphere, bone_start, np.concatenate(bones).astype(np.int64)
+    return start, np.concatenate(patches).astype(np.int64), bone_start, np.concatenate(bones).astype(np.int64)
+
+
+def _patch_spheres(rest: np.ndarray, start: np.ndarray, vertex: np.ndarray) -> np.ndarray:
+    """(P, 4) each patch's rest ball (centre of its bounding box, radius to its farthest vertex), m."""
+    points = rest[vertex]
+    lo = np.minimum.reduceat(points, start[:-1], axis=0)
+    hi = np.maximum.reduceat(points, start[:-1], axis=0)
+    centre = 0.5 * (lo + hi)
+    reach = np.linalg.norm(points - np.repeat(centre, np.diff(start), axis=0), axis=1)
+    return np.ascontiguousarray(np.c_[centre, np.maximum.reduceat(reach, start[:-1])])
 
 
 def _box_signed_distance(points: np.ndarray, half: np.ndarray) -> np.ndarray:
@@ -153,7 +158,16 @@ class TableCollider:
         # The patches' bound rests on convex weights (non-negative, summing to 1 per vertex); a
         # model without them is posed by the body model instead.
         self._compiled &= bool((weights >= 0).all() and np.abs(weights.sum(axis=1) - 1.0).max() <= 1e-5)
-        self._patches = _patches(rest_vertices, self.nearest_joint, weights) if self._compiled else None
+        self._patches = None
+        if self._compiled:
+            # The grouping is found once per model (any grouping is valid: only the balls must
+            # hold this shape's rest vertices, and they are measured per shape).
+            groups = _PATCH_GROUPS.get(model)
+            if groups is None:
+                groups = _patch_groups(rest_vertices, self.nearest_joint, weights)
+                _PATCH_GROUPS[model] = groups
+            start, vertex, bone_start, bone = groups
+            self._patches = (start, vertex, _patch_spheres(rest_vertices, start, vertex), bone_start, bone)
         # The bone tree for the compiled forward kinematics (``_core.bone_transforms``, the same
         # transforms as ``ShapedBody.bone_transforms`` without torch's per-level overhead).
         skeleton = shaped_body.rest
