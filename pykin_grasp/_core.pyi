@@ -41,22 +41,54 @@ def nearest_neighbors(query: _np.ndarray, reference: _np.ndarray) -> tuple[_np.n
 def chamfer(a: _np.ndarray, b: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]:
     """-> (a_distances (N,), a_indices (N,) int64, b_distances (M,), b_indices (M,) int64)"""
 
-# Linear blend skinning of chosen (frame, vertex) pairs and their signed distance to a box
-# (negative inside), for the body-table collision metric (pykin_grasp.metrics.scene): weights as
-# compressed rows (vertex v: weight_bone/weight[weight_start[v]:weight_start[v + 1]]), transforms
-# (C, N, 3, 4) float64 from ShapedBody.bone_transforms, box_to_local (3, 4) world -> box frame.
-def skinned_box_distances(
+# The body-table collision metric's compiled part (pykin_grasp.metrics.scene): per frame, linear
+# blend skinning of the vertices within reach of a box (vertex v when joint_distance[c,
+# nearest_joint[v]] < vertex_reach[v]) in the patches whose bound lets them come within their
+# triangles' size (edge_length) of it, their deepest signed distance to it (exact where negative:
+# inside; else >= 0, +inf where none is posed), and in frames with none inside, the triangles near
+# the box that meet it (separating axes), as world corners, for fcl. Weights as compressed rows
+# (vertex v: weight_bone/weight[weight_start[v]:weight_start[v + 1]]), the faces around a vertex
+# likewise (vertex_faces[face_start[v]:face_start[v + 1]]), patch p: vertices
+# patch_vertex[patch_start[p]:patch_start[p + 1]] within the rest ball patch_sphere[p] (x, y, z,
+# r), carried only by patch_bone[patch_bone_start[p]:patch_bone_start[p + 1]] with convex weights;
+# transforms (C, N, 3, 4) float64 from ShapedBody.bone_transforms, box_to_local (3, 4) world -> box
+# frame.
+def skinned_box_contacts(
     rest: _np.ndarray,
     weight_start: _np.ndarray,
     weight_bone: _np.ndarray,
     weight: _np.ndarray,
     transforms: _np.ndarray,
-    frame_of: _np.ndarray,
-    vertex_of: _np.ndarray,
+    joint_distance: _np.ndarray,
+    nearest_joint: _np.ndarray,
+    vertex_reach: _np.ndarray,
+    patch_start: _np.ndarray,
+    patch_vertex: _np.ndarray,
+    patch_sphere: _np.ndarray,
+    patch_bone_start: _np.ndarray,
+    patch_bone: _np.ndarray,
+    faces: _np.ndarray,
+    face_start: _np.ndarray,
+    vertex_faces: _np.ndarray,
+    edge_length: _np.ndarray,
     box_to_local: _np.ndarray,
     half: _np.ndarray,
-) -> tuple[_np.ndarray, _np.ndarray]:
-    """-> (posed (P, 3) float64, distance (P,) float64)"""
+) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray]:
+    """-> (deepest (C,) float64, triangle_frame (K,) int64 ascending, triangles (K, 3, 3) float64)"""
+
+# One frame posed outside the core (models with pose correctives), as one frame of
+# skinned_box_contacts: vertex_ids (M,) int64 and their world vertices (M, 3) float64.
+def posed_box_contacts(
+    vertex_ids: _np.ndarray,
+    vertices: _np.ndarray,
+    faces: _np.ndarray,
+    face_start: _np.ndarray,
+    vertex_faces: _np.ndarray,
+    edge_length: _np.ndarray,
+    box_to_local: _np.ndarray,
+    half: _np.ndarray,
+) -> tuple[float, _np.ndarray]:
+    """-> (deepest, triangles (K, 3, 3) float64)"""
 
 # Raises RuntimeError after a deliberate Rust panic (detach: inside the GIL-free part), for the
 # tests of the one panic guard every binding runs through.
@@ -73,3 +105,18 @@ def two_bone_ik(
     pole: _np.ndarray | None = None,
     out: tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray] | None = None,
 ) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]: ...
+
+# Forward kinematics for the collision metric: every bone's skinning transform [R | t] per frame,
+# as ShapedBody.bone_transforms (world rotations down the tree in `order`, each bone after its
+# parent; slot_of_bone = S turns a bone by the identity; R = G S_c, t = p - R h_c), in float64.
+def bone_transforms(
+    rotations: _np.ndarray,
+    slot_of_bone: _np.ndarray,
+    order: _np.ndarray,
+    parent: _np.ndarray,
+    offsets: _np.ndarray,
+    heads: _np.ndarray,
+    rotation_offsets: _np.ndarray,
+    root: _np.ndarray,
+) -> _np.ndarray:
+    """rotations (C, S, 3, 3), root (C, 3) -> (C, N, 3, 4) float64"""
