@@ -289,6 +289,10 @@ def fix_foot_skating_with_report(motion: Motion, threshold: float = 0.5) -> tupl
         flat = np.swapaxes(leg_local, 0, 1).reshape(-1, 3, 3).copy()
         flat[np.concatenate([np.arange(a, b + 1) for a, b in spans])] = blended
         leg_local = np.swapaxes(flat.reshape(4, T, 3, 3), 0, 1)
+    # the motion's first and last frames are the given poses: a swing span reaching one ends on
+    # its own rotation (eq. 9 with nothing left to spread) up to rounding, a run holding one is
+    # pinned where its foot is: kept bit for bit
+    leg_local[[0, T - 1]] = local[[0, T - 1]][:, leg_joints]
     new_joints = joints.copy()
     new_X = X.clone()
     for side, chain in enumerate(LEG_CHAINS):
@@ -307,6 +311,8 @@ def fix_foot_skating_with_report(motion: Motion, threshold: float = 0.5) -> tupl
         six_d = rotations.matrix_to_rotation_6d(np.stack([hip_local, knee_local], axis=1))
         new_X[:, slot_columns(hip)] = torch.from_numpy(six_d[:, 0]).float()
         new_X[:, slot_columns(knee)] = torch.from_numpy(six_d[:, 1]).float()
+    new_X[[0, T - 1]] = X[[0, T - 1]]  # (and exactly: not through the 6D round trip)
+    new_joints[[0, T - 1]] = joints[[0, T - 1]]
     seconds = time.perf_counter() - started
     report = FootSkatingReport(
         groups=tuple(pinned),
