@@ -520,6 +520,89 @@ class FrozenPose:
     base_transforms: torch.Tensor
     fixed_rotations: torch.Tensor
     carried_rotations: torch.Tensor
+    # per-pose rest data of several shapes (`FrozenPose.stack`); None: the ShapedBody's one shape
+    samples: "_FrozenSamples | None" = None
+
+    @staticmethod
+    def stack(parts) -> "FrozenPose":
+        """The frozen poses of several shapes as one, for one `ShapedBody.forward_frozen` over all.
+
+        Args:
+            parts: a sequence of (`ShapedBody`, `FrozenPose` it froze), all of one body model, the
+                same slots and the same number of poses M (e.g. the last L frames of several
+                motions of different characters).
+        Returns:
+            a `FrozenPose` of G * M poses (part after part), its per-pose shape data in
+            ``samples``; pass it to ``forward_frozen`` of any of the parts' ShapedBodies.
+        Raises:
+            ValueError: no parts, different body models, slots or pose counts.
+        """
+        parts = list(parts)
+        if not parts:
+            raise ValueError("FrozenPose.stack needs at least one (ShapedBody, FrozenPose)")
+        first_body, first = parts[0]
+        count = first.fixed_rotations.shape[0]
+        for body, frozen in parts:
+            if not isinstance(body, ShapedBody) or not isinstance(frozen, FrozenPose):
+                raise TypeError(f"parts must be (ShapedBody, FrozenPose) pairs, got ({type(body).__name__}, {type(frozen).__name__})")
+            if body.model is not first_body.model:
+                raise ValueError("FrozenPose.stack needs poses of one body model")
+            if not torch.equal(frozen.slots, first.slots) or frozen.fixed_rotations.shape[0] != count:
+                raise ValueError(f"FrozenPose.stack needs the same slots and pose count, got {frozen.slots.tolist()} x {frozen.fixed_rotations.shape[0]} and {first.slots.tolist()} x {count}")
+            if frozen.samples is not None:
+                raise ValueError("FrozenPose.stack takes frozen poses of one shape each (from ShapedBody.freeze)")
+        # the subtree (levels, rows, vertices) depends on the rig and the slots only: equal in all
+        frozens = [f for _, f in parts]
+
+        def per_pose(tensor_of):  # (Bs = 1, n, ...) per body -> (n, G * M, ...)
+            return torch.cat([tensor_of(body)[0][:, None].expand(-1, count, *tensor_of(body).shape[2:]) for body, _ in parts], dim=1)
+
+        rotation_offsets = None if first_body.rest.rotation_offsets is None else per_pose(lambda b: b.rest.rotation_offsets)
+        samples = _FrozenSamples(
+            chain_offsets=per_pose(lambda b: b.chain_offsets),
+            output_offsets=per_pose(lambda b: b.output_offsets),
+            rest_heads=per_pose(lambda b: b.rest.heads),
+            rotation_offsets=rotation_offsets,
+            tip_rest=per_pose(lambda b: b.tip_rest),
+            features=torch.stack([f.features for f in frozens]),
+        )
+        return FrozenPose(
+            slots=first.slots,
+            base=BodyOutput(
+                joints=torch.cat([f.base.joints for f in frozens]),
+                hand_vertices=torch.cat([f.base.hand_vertices for f in frozens]),
+                vertices=None,
+                joint_rotations=torch.cat([f.base.joint_rotations for f in frozens]),
+            ),
+            levels=first.levels,
+            sources_fixed=tuple(torch.cat([f.sources_fixed[k] for f in frozens], dim=1) for k in range(2)),
+            joint_rows=first.joint_rows,
+            joint_anchors=first.joint_anchors,
+            skin_rows=first.skin_rows,
+            skin_anchors=first.skin_anchors,
+            tip_rows=first.tip_rows,
+            vertex_ids=first.vertex_ids,
+            features=first.features,
+            base_transforms=torch.cat([f.base_transforms for f in frozens], dim=1),
+            fixed_rotations=torch.cat([f.fixed_rotations for f in frozens]),
+            carried_rotations=torch.cat([f.carried_rotations for f in frozens], dim=1),
+            samples=samples,
+        )
+
+
+@dataclass(frozen=True)
+class _FrozenSamples:
+    """Rest data of the shapes of a stacked `FrozenPose` (G groups of M poses), per pose:
+    chain_offsets (Nd, G M, 3), output_offsets (No, G M, 3), rest_heads (N, G M, 3),
+    rotation_offsets (N, G M, 3, 3) or None, tip_rest (5, G M, 3); features (G, Vc, 4 Ks) the
+    skinning features of each group's shape."""
+
+    chain_offsets: torch.Tensor
+    output_offsets: torch.Tensor
+    rest_heads: torch.Tensor
+    rotation_offsets: torch.Tensor | None
+    tip_rest: torch.Tensor
+    features: torch.Tensor
 
 
 @dataclass(eq=False)
@@ -782,7 +865,14 @@ class ShapedBody:
         if tuple(slot_rotations.shape) != tuple(frozen.fixed_rotations.shape):
             raise ValueError(f"slot_rotations must have shape {tuple(frozen.fixed_rotations.shape)}, got {tuple(slot_rotations.shape)}")
         local = torch.cat([slot_rotations.movedim(-3, 0), frozen.carried_rotations])  # (k + c, M, 3, 3), bone-major like the core
-        offsets = self.chain_offsets[0]
+        samples = frozen.samples
+        if samples is None:  # one shape: its rest data broadcast over the poses
+            offsets, output_offsets = self.chain_offsets[0][:, None], self.output_offsets[0][:, None]
+            rest_heads, tip_rest = self.rest.heads[0][:, None], self.tip_rest[0][:, None]
+            rotation_offsets = None if self.rest.rotation_offsets is None else self.rest.rotation_offsets[0][:, None]
+        else:
+            offsets, output_offsets, rest_heads, tip_rest = samples.chain_offsets, samples.output_offsets, samples.rest_heads, samples.tip_rest
+            rotation_offsets = samples.rotation_offsets
         # G_c = G_p D_c, p_c = p_p + G_p o_c (kinematics.forward_kinematics), level by level of
         # the changing subtree, the parents read from the fixed sources or an earlier level
         rotations_so_far, heads_so_far = [frozen.sources_fixed[0]], [frozen.sources_fixed[1]]
@@ -791,16 +881,15 @@ class ShapedBody:
             parent_rotations = all_rotations.index_select(0, parent_sources)
             parent_heads = all_heads.index_select(0, parent_sources)
             rotations_so_far.append(kinematics._matmul3(parent_rotations, local.index_select(0, slot_rows)))
-            heads_so_far.append(parent_heads + kinematics.apply_rotations(parent_rotations, offsets[bones][:, None]))
+            heads_so_far.append(parent_heads + kinematics.apply_rotations(parent_rotations, offsets[bones]))
         fixed_count = len(frozen.sources_fixed[0])
         world = torch.cat(rotations_so_far[1:])
         heads = torch.cat(heads_so_far[1:])
-        output_offsets = self.output_offsets[0]
         joint_count = model.joint_bone_count
 
         def outputs(rows, anchors):
             rotation = world.index_select(0, anchors - fixed_count)
-            return rotation, heads.index_select(0, anchors - fixed_count) + kinematics.apply_rotations(rotation, output_offsets[rows][:, None])
+            return rotation, heads.index_select(0, anchors - fixed_count) + kinematics.apply_rotations(rotation, output_offsets[rows])
 
         joint_rotation, joint_heads = outputs(frozen.joint_rows, frozen.joint_anchors)
         skin_rotation, skin_heads = outputs(frozen.skin_rows + joint_count, frozen.skin_anchors)
@@ -808,20 +897,25 @@ class ShapedBody:
         transforms = kinematics.skinning_transforms(
             skin_rotation,
             skin_heads,
-            self.rest.heads[0, skin_bones][:, None],
-            None if self.rest.rotation_offsets is None else self.rest.rotation_offsets[0, skin_bones][:, None],
+            rest_heads[skin_bones],
+            None if rotation_offsets is None else rotation_offsets[skin_bones],
         )
         joints = frozen.base.joints.index_copy(-2, frozen.joint_rows, joint_heads.movedim(0, -2))
         if frozen.tip_rows:
             tip_ids = torch.tensor([t for t, _ in frozen.tip_rows])
             tip_transforms = transforms.index_select(0, torch.tensor([r for _, r in frozen.tip_rows]))
-            tip_rest = self.tip_rest[0, tip_ids][:, None]
-            tips = (tip_transforms[..., :3] * tip_rest[..., None, :]).sum(-1) + tip_transforms[..., 3]
+            tips = (tip_transforms[..., :3] * tip_rest[tip_ids][..., None, :]).sum(-1) + tip_transforms[..., 3]
             joints = joints.index_copy(-2, joint_count + tip_ids, tips.movedim(0, -2))
         skinned = len(frozen.base_transforms)
         change = (transforms[:skinned] - frozen.base_transforms).permute(0, 3, 1, 2)  # (Ks, 4, M, 3)
-        delta = frozen.features @ change.reshape(4 * skinned, -1)  # (Vc, M * 3)
-        moved = delta.reshape(len(frozen.vertex_ids), -1, 3).transpose(0, 1)
+        if samples is None:
+            delta = frozen.features @ change.reshape(4 * skinned, -1)  # (Vc, M * 3)
+            moved = delta.reshape(len(frozen.vertex_ids), -1, 3).transpose(0, 1)
+        else:  # each group's poses by its shape's features: (G, Vc, 4 Ks) @ (G, 4 Ks, M * 3)
+            groups = len(samples.features)
+            change = change.reshape(4 * skinned, groups, -1, 3).movedim(1, 0).reshape(groups, 4 * skinned, -1)
+            delta = torch.bmm(samples.features, change)  # (G, Vc, M * 3)
+            moved = delta.reshape(groups, len(frozen.vertex_ids), -1, 3).transpose(1, 2).reshape(-1, len(frozen.vertex_ids), 3)
         hand = frozen.base.hand_vertices.index_add(-2, frozen.vertex_ids, moved)
         return BodyOutput(joints=joints, hand_vertices=hand)
 
