@@ -31,12 +31,12 @@ import torch
 
 from pykin_grasp import rotations
 from pykin_grasp.body.limb import bend_poles, solve_limb, world_rotations
-from pykin_grasp.body.model import ROLES
+from pykin_grasp.body.model import ROLES, FrozenPose
 from pykin_grasp.grasp import losses
 from pykin_grasp.motion import Motion
 from pykin_grasp.post._common import PARENTS, check_motion, filter_rows, joints_of, local_rotations, shaped_body, slot_columns
 
-__all__ = ["PAPER_SETTINGS", "HandRefinementSettings", "HandRefinementReport", "refine_hand", "refine_hand_with_report", "cone_wrist_path"]
+__all__ = ["PAPER_SETTINGS", "HandRefinementSettings", "HandRefinementReport", "refine_hand", "refine_hand_with_report", "refine_hands", "refine_hands_with_report", "cone_wrist_path"]
 
 ARM_CHAIN = tuple(ROLES.index(f"right_{part}") for part in ("shoulder", "elbow", "wrist"))
 FINGER_CHAINS = tuple(
@@ -288,21 +288,42 @@ class _TorchObject:
         return torch.stack(totals)
 
 
-def refine_hand_with_report(
-    motion: Motion,
-    grasp_object=None,
-    settings: HandRefinementSettings = HandRefinementSettings(),
-    *,
-    body=None,
-    backend: str = "core",
-) -> tuple[Motion, HandRefinementReport]:
-    """:func:`refine_hand` and its :class:`HandRefinementReport`."""
-    started = time.perf_counter()
-    check_motion(motion, "refine_hand")
+@dataclass
+class _MotionState:
+    """One motion inside p3: what steps 1 and 1b left and what step 2 and 3 need."""
+
+    motion: Motion
+    shaped: object
+    obj: object
+    peer: object
+    local: np.ndarray  # (T, R, 3, 3) local rotations, changed in place by the steps
+    generated: np.ndarray  # (T, R, 3, 3) the motion's own
+    joints: np.ndarray  # (T, J, 3)
+    changed: set
+    wrist_frames: int
+    cone_angle: float
+    corrected: bool
+    refused: bool
+    depths: tuple
+    cleared: bool
+    palm_depths: tuple
+    seconds: float  # wall time of this motion's own steps (1, 1b, 3)
+    geometry_seconds: float = 0.0
+    first_terms: dict | None = None
+    last_terms: dict | None = None
+
+
+def _check_settings(settings, backend):
     if not isinstance(settings, HandRefinementSettings):
         raise TypeError(f"settings must be a HandRefinementSettings, got {type(settings).__name__}")
     if backend not in ("core", "torch"):
         raise ValueError(f"backend must be 'core' (compiled queries) or 'torch' (the paper's brute force), got {backend!r}")
+
+
+def _wrist_and_palm(motion: Motion, grasp_object, settings: HandRefinementSettings, body, backend: str) -> _MotionState:
+    """The checks and steps 1 and 1b of one motion (numpy and two-bone IK, per motion)."""
+    started = time.perf_counter()
+    check_motion(motion, "refine_hand")
     L = settings.frames
     if motion.length < L + 1:
         raise ValueError(f"refine_hand optimises the last L = {L} frames and needs a motion of at least {L + 1}, got {motion.length}")
@@ -315,9 +336,7 @@ def refine_hand_with_report(
     obj = losses.ObjectInWorld.of(grasp_object, motion.object.pose)  # refuses a non-watertight mesh
     peer = _TorchObject(grasp_object, motion.object.pose) if backend == "torch" else None
     shaped = shaped_body(motion, body)
-    model = shaped.model
     T = motion.length
-    geometry_seconds = [0.0]
 
     # 1. the wrist path into the cone (eq. 10), the arm following by two-bone IK
     local = local_rotations(motion.X)
@@ -376,71 +395,117 @@ def refine_hand_with_report(
             changed |= set(ARM_CHAIN)
             cleared, palm_depths = True, (palm_depths[0], depth)
             wrist_frames = max(wrist_frames, len(frames) + 1)
+    return _MotionState(
+        motion=motion, shaped=shaped, obj=obj, peer=peer, local=local, generated=generated, joints=joints, changed=changed,
+        wrist_frames=wrist_frames, cone_angle=cone_angle, corrected=corrected, refused=refused, depths=depths,
+        cleared=cleared, palm_depths=palm_depths, seconds=time.perf_counter() - started,
+    )
 
-    # 2. gradient descent on the fingers over the last L frames
-    window = slice(T - L, T)
+
+def _refine_fingers(states: list[_MotionState], settings: HandRefinementSettings) -> None:
+    """Step 2 of several motions as one optimisation: their finger controls stacked in one tensor
+    under one Adam, the loss the sum of the motions' energies (Adam is element-wise, so each
+    motion takes the steps it takes alone, up to float summation order); the finger subtrees of
+    all motions posed by one ``forward_frozen`` (``FrozenPose.stack``), the distance queries per
+    motion's object. Writes each state's refined rotations, energies and geometry time."""
+    L, B = settings.frames, len(states)
+    wrist = ARM_CHAIN[2]
+    model = states[0].shaped.model
     dtype = model.dtype
-    base = torch.as_tensor(local[window], dtype=dtype)
-    transl = motion.X[window, :3].to(dtype)
     slots = torch.tensor(REFINED_JOINTS)
-    # only the refined fingers' subtree is re-posed at each step (the rest of the body is fixed)
-    frozen = shaped.freeze(transl, base, REFINED_JOINTS) if not model.has_pose_correctives else None
-    with torch.no_grad():
-        start = frozen.base if frozen is not None else shaped.forward_matrices(transl, base)
-    finger_ids = losses.finger_vertex_groups(start.hand_vertices[-1].float(), start.joints[-1].float(), FINGER_CHAINS, wrist)
-    contact_ids = [torch.nonzero(finger_ids == g).flatten() for g in range(CONTACT_FINGERS)]
-    before_window = torch.as_tensor(joints[T - L - 1, list(HAND_JOINTS)], dtype=torch.float32)
-    reference = torch.cat([before_window[None], start.joints[:, list(HAND_JOINTS)].float()])
     a1, a2, a3, a4, a5 = settings.weights
     basis = _window_basis(L, settings.controls).to(dtype)
-    controls = torch.zeros(settings.controls, len(REFINED_JOINTS), 3, dtype=dtype, requires_grad=True)
+    torch_faces = model.hand_faces
+    hand_joints = list(HAND_JOINTS)
+    frozen_pose = not model.has_pose_correctives
+    bases, transls, parts, contact_ids, before_window, references, queries = [], [], [], [], [], [], []
+    for state in states:
+        T = state.motion.length
+        base = torch.as_tensor(state.local[T - L :], dtype=dtype)
+        transl = state.motion.X[T - L :, :3].to(dtype)
+        # only the refined fingers' subtree is re-posed at each step (the rest of the body is fixed)
+        frozen = state.shaped.freeze(transl, base, REFINED_JOINTS) if frozen_pose else None
+        with torch.no_grad():
+            start = frozen.base if frozen is not None else state.shaped.forward_matrices(transl, base)
+        finger_ids = losses.finger_vertex_groups(start.hand_vertices[-1].float(), start.joints[-1].float(), FINGER_CHAINS, wrist)
+        ids = [torch.nonzero(finger_ids == g).flatten() for g in range(CONTACT_FINGERS)]
+        before = torch.as_tensor(state.joints[T - L - 1, hand_joints], dtype=torch.float32)
+        pads = torch.zeros(L, start.hand_vertices.shape[1], dtype=torch.bool)
+        pads[-1, torch.cat(ids)] = True  # eq. 12 pulls these from afar: always measured
+        bases.append(base)
+        transls.append(transl)
+        parts.append((state.shaped, frozen))
+        contact_ids.append(ids)
+        before_window.append(before)
+        references.append(torch.cat([before[None], start.joints[:, hand_joints].float()]))
+        queries.append(None if state.peer is not None else losses.HandObjectQueries(state.obj, torch_faces, settings.tolerance_m, always=pads))
+    base = torch.cat(bases)  # (B L, R, 3, 3)
+    frozen = None
+    if frozen_pose:
+        frozen = parts[0][1] if B == 1 else FrozenPose.stack(parts)
+    controls = torch.zeros(B, settings.controls, len(REFINED_JOINTS), 3, dtype=dtype, requires_grad=True)
     optimizer = torch.optim.Adam([controls], lr=settings.learning_rate)
 
-    def turns() -> torch.Tensor:
-        return torch.einsum("lk,kjd->ljd", basis, controls)
-    torch_faces = model.hand_faces
-    pads = torch.zeros(L, start.hand_vertices.shape[1], dtype=torch.bool)
-    pads[-1, torch.cat(contact_ids)] = True  # eq. 12 pulls these from afar: always measured
-    queries = losses.HandObjectQueries(obj, torch_faces, settings.tolerance_m, always=pads)
+    def turns() -> torch.Tensor:  # (B L, k, 3) the window's finger turns of every motion
+        return torch.einsum("lk,bkjd->bljd", basis, controls).reshape(B * L, len(REFINED_JOINTS), 3)
 
-    def energies() -> dict[str, torch.Tensor]:
+    def energies() -> list[dict[str, torch.Tensor]]:
         turned = base[:, slots] @ _skew_exp(turns())
         if frozen is not None:
-            out = shaped.forward_frozen(frozen, turned)
+            out = states[0].shaped.forward_frozen(frozen, turned)
+            joints_all, hand_all = out.joints, out.hand_vertices
         else:  # a backend whose hand changes with every rotation (SMPL-X's pose correctives)
-            out = shaped.forward_matrices(transl, base.index_copy(1, slots, turned))
-        hand = out.hand_vertices.float()
-        began = time.perf_counter()
-        if peer is None:
-            distances = queries(hand)
-            signed, into_hand = distances.signed, distances.object_in_hand
-        else:
-            signed = peer.signed_distance(hand)
-            into_hand = peer.object_in_hand(hand, torch_faces, settings.tolerance_m)
-        geometry_seconds[0] += time.perf_counter() - began
-        hand_joints = torch.cat([before_window[None], out.joints[:, list(HAND_JOINTS)].float()])
-        return {
-            "E1": a1 * into_hand.sum() + a2 * losses.tolerant_penetration(signed, settings.tolerance_m).sum(),
-            "E2": a3 * losses.finger_contact(signed[-1], contact_ids, settings.contact_vertices).sum(),
-            "E3": a4 * losses.finger_separation(out.joints.float(), FINGER_CHAINS, settings.finger_gap_m).sum(),
-            "E4": a5 * losses.joint_speed_floor(hand_joints, reference),
-        }
+            outs = [
+                state.shaped.forward_matrices(transls[b], bases[b].index_copy(1, slots, turned[b * L : (b + 1) * L]))
+                for b, state in enumerate(states)
+            ]
+            joints_all, hand_all = torch.cat([o.joints for o in outs]), torch.cat([o.hand_vertices for o in outs])
+        hand_all, joints_all = hand_all.float(), joints_all.float()
+        separation = losses.finger_separation(joints_all, FINGER_CHAINS, settings.finger_gap_m).reshape(B, L)
+        terms = []
+        for b, state in enumerate(states):
+            hand, joints = hand_all[b * L : (b + 1) * L], joints_all[b * L : (b + 1) * L]
+            began = time.perf_counter()
+            if state.peer is None:
+                distances = queries[b](hand)
+                signed, into_hand = distances.signed, distances.object_in_hand
+            else:
+                signed = state.peer.signed_distance(hand)
+                into_hand = state.peer.object_in_hand(hand, torch_faces, settings.tolerance_m)
+            state.geometry_seconds += time.perf_counter() - began
+            moving = torch.cat([before_window[b][None], joints[:, hand_joints]])
+            terms.append({
+                "E1": a1 * into_hand.sum() + a2 * losses.tolerant_penetration(signed, settings.tolerance_m).sum(),
+                "E2": a3 * losses.finger_contact(signed[-1], contact_ids[b], settings.contact_vertices).sum(),
+                "E3": a4 * separation[b].sum(),
+                "E4": a5 * losses.joint_speed_floor(moving, references[b]),
+            })
+        return terms
 
-    first_terms = last_terms = None
     with torch.enable_grad():  # also when called under no_grad (e.g. by the evaluation harness)
-        for _ in range(settings.steps):
+        for step in range(settings.steps):
             optimizer.zero_grad()
             terms = energies()
-            if first_terms is None:
-                first_terms = {k: float(v.detach()) for k, v in terms.items()}
-            sum(terms.values()).backward()
+            if step == 0:
+                for state, own in zip(states, terms):
+                    state.first_terms = {k: float(v.detach()) for k, v in own.items()}
+            sum(sum(own.values()) for own in terms).backward()
             optimizer.step()
     with torch.no_grad():
-        last_terms = {k: float(v) for k, v in energies().items()}
-        refined = base[:, slots] @ _skew_exp(turns())
-    local[window, list(REFINED_JOINTS)] = refined.double().numpy()
-    changed |= set(REFINED_JOINTS)
+        for state, own in zip(states, energies()):
+            state.last_terms = {k: float(v) for k, v in own.items()}
+        refined = (base[:, slots] @ _skew_exp(turns())).double().numpy()
+    for b, state in enumerate(states):
+        T = state.motion.length
+        state.local[T - L :, list(REFINED_JOINTS)] = refined[b * L : (b + 1) * L]
+        state.changed |= set(REFINED_JOINTS)
 
+
+def _finish(state: _MotionState, settings: HandRefinementSettings, backend: str, shared_seconds: float) -> tuple[Motion, HandRefinementReport]:
+    """Step 3 and the report of one motion; ``shared_seconds`` its share of step 2's time."""
+    started = time.perf_counter()
+    motion, shaped, local, generated = state.motion, state.shaped, state.local, state.generated
+    T, L = motion.length, settings.frames
     # 3. a mean filter of size 3 over the fingers' changes, from the window's first frame on:
     # filtering the rotations themselves would also pull the generated motion's own finger
     # closing a frame early (onto a hand not yet at the grasp, into the object). The arm is left
@@ -451,30 +516,111 @@ def refine_hand_with_report(
     fingers = sorted(REFINED_JOINTS)
     change = local[span, fingers] @ np.swapaxes(generated[span, fingers], -1, -2)
     local[span, fingers] = filter_rows(change, 3, rotation=True) @ generated[span, fingers]
-    columns = sorted(changed)
-    span = slice(min(T - L - 1, T - wrist_frames) if corrected or cleared else T - L - 1, T)
+    columns = sorted(state.changed)
+    span = slice(min(T - L - 1, T - state.wrist_frames) if state.corrected or state.cleared else T - L - 1, T)
     new_X = motion.X.clone()
     six_d = torch.from_numpy(rotations.matrix_to_rotation_6d(local[:, columns])).float()
     for k, joint in enumerate(columns):
         new_X[span, slot_columns(joint)] = six_d[span, k]
     new_joints = joints_of(shaped, new_X)
-    seconds = time.perf_counter() - started
+    seconds = state.seconds + shared_seconds + time.perf_counter() - started
     report = HandRefinementReport(
-        wrist_frames=wrist_frames,
-        cone_angle_rad=cone_angle,
-        wrist_corrected=corrected,
-        wrist_refused=refused,
-        wrist_depth_mm=depths,
-        palm_cleared=cleared,
-        palm_depth_mm=palm_depths,
-        energies_before=first_terms or {},
-        energies_after=last_terms,
+        wrist_frames=state.wrist_frames,
+        cone_angle_rad=state.cone_angle,
+        wrist_corrected=state.corrected,
+        wrist_refused=state.refused,
+        wrist_depth_mm=state.depths,
+        palm_cleared=state.cleared,
+        palm_depth_mm=state.palm_depths,
+        energies_before=state.first_terms or {},
+        energies_after=state.last_terms,
         steps=settings.steps,
         seconds=seconds,
-        geometry_seconds=geometry_seconds[0],
+        geometry_seconds=state.geometry_seconds,
     )
     stage = "p3" if backend == "core" else "p3-torch"
     return motion.replace(X=new_X, joints=new_joints).with_timing(stage, seconds), report
+
+def refine_hand_with_report(
+    motion: Motion,
+    grasp_object=None,
+    settings: HandRefinementSettings = HandRefinementSettings(),
+    *,
+    body=None,
+    backend: str = "core",
+) -> tuple[Motion, HandRefinementReport]:
+    """:func:`refine_hand` and its :class:`HandRefinementReport`."""
+    return refine_hands_with_report([motion], [grasp_object], settings, bodies=[body], backend=backend)[0]
+
+
+def refine_hands_with_report(
+    motions,
+    grasp_objects=None,
+    settings: HandRefinementSettings = HandRefinementSettings(),
+    *,
+    bodies=None,
+    backend: str = "core",
+) -> list[tuple[Motion, HandRefinementReport]]:
+    """:func:`refine_hands` and each motion's :class:`HandRefinementReport` (its ``seconds`` its
+    own steps 1, 1b and 3 plus its share of the batched step 2, ``geometry_seconds`` its own
+    queries)."""
+    if isinstance(motions, Motion) or not isinstance(motions, (list, tuple)):
+        raise TypeError(f"motions must be a list of Motions, got {type(motions).__name__}")
+    if len(motions) == 0:
+        raise ValueError("motions must hold at least one Motion")
+    _check_settings(settings, backend)
+    B = len(motions)
+
+    def per_motion(value, name):
+        if value is None:
+            return [None] * B
+        if isinstance(value, (list, tuple)):
+            if len(value) != B:
+                raise ValueError(f"{name} must hold one entry per motion ({B}), got {len(value)}")
+            return list(value)
+        return [value] * B
+
+    grasp_objects = per_motion(grasp_objects, "grasp_objects")
+    bodies = per_motion(bodies, "bodies")
+    states = [_wrist_and_palm(m, o, settings, b, backend) for m, o, b in zip(motions, grasp_objects, bodies)]
+    models = {id(state.shaped.model) for state in states}
+    started = time.perf_counter()
+    if len(models) == 1:
+        _refine_fingers(states, settings)
+    else:  # different body models cannot share one forward
+        for state in states:
+            _refine_fingers([state], settings)
+    shared = (time.perf_counter() - started) / B
+    return [_finish(state, settings, backend, shared) for state in states]
+
+
+def refine_hands(
+    motions,
+    grasp_objects=None,
+    settings: HandRefinementSettings = HandRefinementSettings(),
+    *,
+    bodies=None,
+    backend: str = "core",
+) -> list[Motion]:
+    """p3 of several motions at once: :func:`refine_hand` of each, the 40 finger steps of all of
+    them run as one batched optimisation (one forward, one backward, one Adam per step; the
+    distance queries per motion's object). Each result equals ``refine_hand`` of its motion
+    within float tolerance.
+
+    Args:
+        motions: a list of Motions (as :func:`refine_hand`'s), any characters and objects.
+        grasp_objects: None (each ``motion.object.load()``), one GraspObject for all, or a list
+            of one per motion (None entries loaded).
+        settings: as refine_hand's, shared by all.
+        bodies: None, one ``BodyModel`` / ``ShapedBody`` for all (a ShapedBody only if all share
+            its shape), or a list of one per motion.
+        backend: "core" or "torch", as refine_hand's.
+    Returns:
+        the refined Motions, in order, each with its "p3" timing (its share of the batch).
+    Raises:
+        as refine_hand, for the first motion at fault; ValueError: lists of the wrong length.
+    """
+    return [m for m, _ in refine_hands_with_report(motions, grasp_objects, settings, bodies=bodies, backend=backend)]
 
 
 def refine_hand(
