@@ -241,3 +241,35 @@ def test_a_palm_sunk_in_on_the_way_in_is_carried_out(anny_body, camera_grasp):
     fingers = [c for joint in hand.REFINED_JOINTS for c in range(3 + 6 * joint, 9 + 6 * joint)]
     kept = np.setdiff1d(np.arange(X.shape[1]), fingers)
     torch.testing.assert_close(refined.X[-1, kept], sunk.X[-1, kept], rtol=0, atol=1e-6)
+
+
+def test_refine_hands_equals_refine_hand_per_motion(anny_body, grasp, camera_grasp):
+    """p3 batched (``refine_hands``: one optimisation for all) gives each motion what
+    ``refine_hand`` gives it alone: three characters of different shapes, three objects."""
+    # a third character: the mug grasp's motion on another body shape (its joints by the body
+    # model's own forward), reaching for an apple where the mug stood
+    motion = grasp[0]
+    shape = anny_body.random_shapes(1, seed=99)[0]
+    with torch.no_grad():
+        joints = anny_body.forward(Pose.from_vector(motion.X.to(anny_body.dtype), anny_body), shape).joints.float()
+    other = motion.replace(joints=joints, body=BodyRef("anny", shape.numpy().astype(np.float32)))
+    other = other.replace(object=ObjectRef("apple", pose=motion.object.pose))
+    motions = [pushed_in(anny_body, grasp[0]), camera_grasp[0], pushed_in(anny_body, other, 0.008)]
+    objects = [grasp[1], camera_grasp[1], motions[2].object.load()]
+    shapes = [m.body.shape for m in motions]
+    assert all(np.abs(shapes[a] - shapes[b]).max() > 1e-3 for a in range(3) for b in range(a + 1, 3))
+    assert len({m.object.name for m in motions}) == 3
+    alone = [post.refine_hand_with_report(m, o, body=anny_body) for m, o in zip(motions, objects)]
+    together = post.refine_hands_with_report(motions, objects, bodies=anny_body)
+    for motion, (one, one_report), (many, many_report) in zip(motions, alone, together):
+        assert float((one.X - motion.X).abs().max()) > 1e-3  # the refinement did change the hand
+        torch.testing.assert_close(many.X, one.X, atol=1e-5, rtol=0)
+        torch.testing.assert_close(many.joints, one.joints, atol=1e-5, rtol=0)
+        assert many_report.energies_before == pytest.approx(one_report.energies_before, rel=1e-5, abs=1e-7)
+        assert many_report.energies_after == pytest.approx(one_report.energies_after, rel=1e-4, abs=1e-6)
+        assert (many_report.wrist_corrected, many_report.palm_cleared) == (one_report.wrist_corrected, one_report.palm_cleared)
+        assert "p3" in many.timings
+    with pytest.raises(ValueError, match="one entry per motion"):
+        post.refine_hands(motions, objects[:2], bodies=anny_body)
+    with pytest.raises(TypeError, match="list of Motions"):
+        post.refine_hands(motions[0], objects[0], bodies=anny_body)

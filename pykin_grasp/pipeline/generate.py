@@ -13,8 +13,9 @@ The stages, each the library's own function (``DESIGN.md``, the flow of data):
 4. the in-between: the shipped model (``model.load_default``), all requests in one batched
    forward, in the canonical start frame it was trained in (the start root above the origin at
    heading 0) and moved back to the world;
-5. post-processing: ``post.methods.post_process`` stage by stage (p1 mean filter, p2 foot
-   skating, p3 hand refinement), per motion: the stages take one motion at a time.
+5. post-processing, stage by stage in the order asked: p1 (mean filter) and p2 (foot skating)
+   per motion (``post.methods.post_process``), p3 (hand refinement) over all motions of the call
+   at once (``post.refine_hands``: their finger optimisations as one).
 
 Every request is checked before any stage runs, so bad input costs nothing and no half-made
 motion is ever returned.
@@ -428,6 +429,7 @@ class _Progress:
 def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, length_rule: LengthRule, single: bool, model=None) -> list:
     from pykin_grasp import grasp
     from pykin_grasp.motion import BodyRef, MethodContext
+    from pykin_grasp.post.hand import refine_hands
     from pykin_grasp.post.methods import post_process
 
     if not isinstance(length_rule, LengthRule):
@@ -485,8 +487,9 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
         model_share = (time.perf_counter() - started) / B
         bar.done()
 
-        # 3. back to the world, into each request's scene, and the post-processing stages
-        motions = []
+        # 3. back to the world, into each request's scene, and the post-processing stages: p1 and
+        # p2 per motion, p3 batched over all of them (``post.refine_hands``: one optimisation)
+        motions, contexts, timings = [], [], []
         for b, (p, target, motion) in enumerate(zip(prepared, targets, generated)):
             frame = starts[b]
             target_X = target.pose.to_vector().detach().float()
@@ -494,25 +497,41 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
                 motion = motion.replace(X=frame.to_world_X(motion.X).float(), joints=frame.to_world_points(motion.joints).float(), target_X=target_X)
             body_ref = BodyRef(backend=body_model.backend, shape=p.shape.float().cpu().numpy(), gender=str(getattr(body_model, "gender", None) or "neutral"))
             with torch.no_grad():
-                context = MethodContext(
-                    body_model=body_model,
-                    body=body_ref,
-                    shaped_body=_character(body_model, p.shape).shaped,
-                    object=p.object_ref,
-                    grasp_object=p.grasp_object,
-                    table=p.scene.table,
-                    device=device,
+                contexts.append(
+                    MethodContext(
+                        body_model=body_model,
+                        body=body_ref,
+                        shaped_body=_character(body_model, p.shape).shaped,
+                        object=p.object_ref,
+                        grasp_object=p.grasp_object,
+                        table=p.scene.table,
+                        device=device,
+                    )
                 )
-            motion = motion.replace(body=body_ref, object=p.object_ref, table=p.scene.table, target_X=target_X)
-            timings = {"target": target_seconds[b], "model": model_share}
-            for stage in steps:
-                bar.stage(stage)
+            motions.append(motion.replace(body=body_ref, object=p.object_ref, table=p.scene.table, target_X=target_X))
+            timings.append({"target": target_seconds[b], "model": model_share})
+        for stage in steps:
+            bar.stage(stage)
+            if stage == "p3":
                 started = time.perf_counter()
                 with torch.no_grad():
-                    motion = post_process(motion, (stage,), context)
-                timings[stage] = time.perf_counter() - started
+                    motions = refine_hands(
+                        motions, [c.grasp_object for c in contexts], bodies=[c.shaped_body for c in contexts]
+                    )
+                share = (time.perf_counter() - started) / B
+                for timing in timings:
+                    timing[stage] = share
+                bar.done(B)
+                continue
+            for b, context in enumerate(contexts):
+                started = time.perf_counter()
+                with torch.no_grad():
+                    motions[b] = post_process(motions[b], (stage,), context)
+                timings[b][stage] = time.perf_counter() - started
                 bar.done()
-            timings["total"] = sum(timings.values())
+        for b, (p, target) in enumerate(zip(prepared, targets)):
+            timing = timings[b]
+            timing["total"] = sum(timing.values())
             report = target.report
             info = _motion_info(p, report, steps, length_info[b], device)
             if not report.reached:
@@ -523,7 +542,7 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
                     UnreachedGraspWarning,
                     stacklevel=3,
                 )
-            motions.append(motion.replace(timings=timings, info=info))
+            motions[b] = motions[b].replace(timings=timing, info=info)
     finally:
         bar.close()
     if single:
@@ -605,10 +624,10 @@ def generate_many(
     forward of the model (motions of different lengths are padded and masked inside it).
     ``body``, ``steps``, ``device``, ``progress``, ``length_rule`` and ``model`` as in ``generate``.
 
-    The target poses are optimised as one batch (``grasp.target_poses``); the post-processing
-    stages run per request. Each Motion is what ``generate`` gives for its request, within float
-    tolerance; its ``timings["target"]`` and ``timings["model"]`` are its shares of the batched
-    target poses and forward, and ``"total"`` the sum of its stages.
+    The target poses are optimised as one batch (``grasp.target_poses``), p3 too
+    (``post.refine_hands``); p1 and p2 run per request. Each Motion is what ``generate`` gives for its request, within float
+    tolerance; its ``timings["target"]``, ``timings["model"]`` and ``timings["p3"]`` are its
+    shares of the batched target poses, forward and p3, and ``"total"`` the sum of its stages.
 
     Raises:
         ValueError / TypeError: as ``generate``, the message naming the request; every request is

@@ -28,6 +28,8 @@ from pykin_grasp.post.hand import (
     cone_wrist_path,
     refine_hand,
     refine_hand_with_report,
+    refine_hands,
+    refine_hands_with_report,
 )
 
 __all__ = [
@@ -37,6 +39,8 @@ __all__ = [
     "cone_wrist_path",
     "refine_hand",
     "refine_hand_with_report",
+    "refine_hands",
+    "refine_hands_with_report",
     "FootSkatingReport",
     "MeanFilterReport",
     "fix_foot_skating",
