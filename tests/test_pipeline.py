@@ -14,7 +14,7 @@ import pytest
 import torch
 import trimesh
 
-from pykin_grasp import grasp, objects
+from pykin_grasp import grasp, objects, post
 from pykin_grasp.body import Pose
 from pykin_grasp.motion import Motion
 from pykin_grasp.pipeline import (
@@ -23,6 +23,7 @@ from pykin_grasp.pipeline import (
     LengthFeatures,
     LengthRule,
     Placement,
+    STEPS,
     UnreachedGraspWarning,
     generate,
     generate_many,
@@ -231,6 +232,17 @@ def test_generate_many_equals_generate(body_model):
         alone = [
             generate(r.object, placement=r.placement, body=body_model, length=r.length, seed=r.seed, steps=QUICK) for r in requests
         ]
+        # p3, which generate_many runs batched over its motions (post.refine_hands), gives each
+        # what refine_hand gives it alone. (Not compared with generate's: p3's discrete choices,
+        # the queries' bands and the palm clearance's rounds, take the ~1e-5 differences of the
+        # batched target poses and forward up to 6e-3-9e-3 in X, measured so on main before p3 was
+        # batched.)
+        finished = generate_many(requests, body=body_model, steps=STEPS)
+    for done, many in zip(finished, batched):
+        one = post.refine_hand(many, body=body_model)
+        torch.testing.assert_close(done.X, one.X, atol=1e-5, rtol=0)
+        torch.testing.assert_close(done.joints, one.joints, atol=1e-5, rtol=0)
+        assert set(done.timings) == {"target", "model", "p1", "p2", "p3", "total"}
     assert batched[0].length == 40 and batched[1].length != 40
     for many, one in zip(batched, alone):
         assert many.length == one.length
