@@ -62,6 +62,38 @@ def test_freeze_refuses_what_it_cannot_do(anny_body, shaped):
         shaped.forward_frozen(frozen, rotations[:, :3])
 
 
+def test_stacked_frozen_poses_of_several_shapes_equal_each_full_forward(anny_body):
+    """``FrozenPose.stack``: the frozen poses of three body shapes as one; one ``forward_frozen``
+    gives each shape's full forward (values and gradients)."""
+    from pykin_grasp.body.model import FrozenPose
+
+    slots = [j for finger in anny_body.fingers if finger.name in REFINED for j in finger.joints]
+    shapes = anny_body.random_shapes(3, seed=5)
+    bodies = [anny_body.with_shape(shapes[b]) for b in range(3)]
+    poses = [random_poses(anny_body, 4, seed=10 + b) for b in range(3)]
+    parts = [(body, body.freeze(transl, rotations, slots)) for body, (transl, rotations) in zip(bodies, poses)]
+    stacked = FrozenPose.stack(parts)
+    g = torch.Generator().manual_seed(3)
+    new = axis_angle_to_matrix(torch.randn(12, len(slots), 3, generator=g).double() * 0.6).float().requires_grad_(True)
+    out = bodies[1].forward_frozen(stacked, new)
+    weights = torch.randn(out.hand_vertices.shape, generator=g)
+    (grad,) = torch.autograd.grad((out.hand_vertices * weights).sum() + out.joints[..., 30:, :].sum(), new)
+    for b, (body, (transl, rotations)) in enumerate(zip(bodies, poses)):
+        rows = slice(4 * b, 4 * b + 4)
+        own = new[rows].detach().requires_grad_(True)
+        reference = body.forward_matrices(transl, rotations.index_copy(1, torch.tensor(slots), own))
+        np.testing.assert_allclose(out.joints[rows].detach(), reference.joints.detach(), atol=2e-6)
+        np.testing.assert_allclose(out.hand_vertices[rows].detach(), reference.hand_vertices.detach(), atol=2e-6)
+        (grad_reference,) = torch.autograd.grad((reference.hand_vertices * weights[rows]).sum() + reference.joints[..., 30:, :].sum(), own)
+        np.testing.assert_allclose(grad[rows], grad_reference, rtol=1e-4, atol=1e-4)
+    # the shapes differ where it shows: the same rotations on another shape move the hand
+    assert float((bodies[0].forward_matrices(*poses[1]).hand_vertices - bodies[1].forward_matrices(*poses[1]).hand_vertices).abs().max()) > 1e-3
+    with pytest.raises(ValueError, match="same slots"):
+        FrozenPose.stack([parts[0], (bodies[1], bodies[1].freeze(*poses[1], slots[:3]))])
+    with pytest.raises(ValueError, match="at least one"):
+        FrozenPose.stack([])
+
+
 @pytest.fixture(scope="module")
 def hand_and_object(anny_body, shaped):
     """Hands of a few poses and the mug placed where it cuts through their fingers."""
