@@ -15,6 +15,11 @@
 3. A mean filter of size 3 over the changes of the joints that changed (ends kept): the
    changes, so that the generated motion's own finger timing is kept.
 
+``refine_hands`` runs p3 of several motions at once: steps 1, 1b and 3 per motion, step 2 of all
+of them as one optimisation (one forward of every motion's finger subtree, one backward, one
+Adam over the stacked controls; the distance queries per motion's object), each motion getting
+what ``refine_hand`` gives it alone up to float summation order (``generate_many`` uses it).
+
 ``backend="torch"`` runs the same refinement "as in the paper": brute-force chamfer terms with
 ``torch.cdist`` against the object's 4096 points, signs from the nearest point's normal (the
 peer of the speed ratio in ``benchmarks/post.py``).
