@@ -527,6 +527,28 @@ fn chamfer<'py>(
     })
 }
 
+/// The rows of an array whose dims after the first are `trailing` (their product `N` numbers a
+/// row), C-contiguous, or a ValueError naming `name` and the `layout` it must have.
+fn rows<'a, const N: usize, T: Element, D: numpy::ndarray::Dimension>(
+    name: &str,
+    array: &'a numpy::PyReadonlyArray<'_, T, D>,
+    trailing: &[usize],
+    layout: &str,
+) -> PyResult<&'a [[T; N]]> {
+    debug_assert_eq!(trailing.iter().product::<usize>(), N);
+    let shape = array.shape();
+    array
+        .as_slice()
+        .ok()
+        .filter(|_| shape.len() == trailing.len() + 1 && shape[1..] == *trailing)
+        .map(|flat| flat.as_chunks::<N>().0)
+        .ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "{name} must be a C-contiguous {layout} array, got shape {shape:?}"
+            ))
+        })
+}
+
 fn contiguous_slice<'a, T: Element>(
     name: &str,
     array: &'a numpy::PyReadonlyArray1<'_, T>,
@@ -566,18 +588,8 @@ fn topology<'a>(
     vertex_faces: &'a numpy::PyReadonlyArray1<'_, i64>,
     edge_length: &'a numpy::PyReadonlyArray1<'_, f64>,
 ) -> PyResult<crate::skinning::Topology<'a>> {
-    let shape = faces.shape();
-    let flat = faces
-        .as_slice()
-        .ok()
-        .filter(|_| shape[1] == 3)
-        .ok_or_else(|| {
-            PyValueError::new_err(format!(
-                "faces must be a C-contiguous (F, 3) int64 array, got shape {shape:?}"
-            ))
-        })?;
     Ok(crate::skinning::Topology {
-        faces: flat.as_chunks::<3>().0,
+        faces: rows::<3, _, _>("faces", faces, &[3], "(F, 3) int64")?,
         face_start: contiguous_slice("face_start", face_start)?,
         vertex_faces: contiguous_slice("vertex_faces", vertex_faces)?,
         edge_length: contiguous_slice("edge_length", edge_length)?,
@@ -628,17 +640,9 @@ fn skinned_box_contacts<'py>(
     use crate::skinning::{Patches, Reach, SparseWeights};
     guarded(|| {
         let rest = triples("rest", &rest)?;
-        let shape = transforms.shape();
-        if shape[2] != 3 || shape[3] != 4 || !transforms.is_c_contiguous() {
-            return Err(PyValueError::new_err(format!(
-                "transforms must be a C-contiguous (C, N, 3, 4) array, got shape {shape:?}"
-            )));
-        }
-        let bones = shape[1];
-        let flat = transforms
-            .as_slice()
-            .map_err(|_| PyValueError::new_err("transforms must be C-contiguous"))?;
-        let transforms = flat.as_chunks::<12>().0;
+        let bones = transforms.shape()[1];
+        let transforms =
+            rows::<12, _, _>("transforms", &transforms, &[bones, 3, 4], "(C, N, 3, 4)")?;
         let joints = joint_distance.shape()[1];
         let joint_distance = joint_distance.as_slice().map_err(|_| {
             PyValueError::new_err("joint_distance must be a C-contiguous (C, J) array")
@@ -656,20 +660,10 @@ fn skinned_box_contacts<'py>(
             nearest_joint: contiguous_slice("nearest_joint", &nearest_joint)?,
             vertex_reach: contiguous_slice("vertex_reach", &vertex_reach)?,
         };
-        let sphere_shape = patch_sphere.shape();
-        let spheres = patch_sphere
-            .as_slice()
-            .ok()
-            .filter(|_| sphere_shape[1] == 4)
-            .ok_or_else(|| {
-                PyValueError::new_err(format!(
-                    "patch_sphere must be a C-contiguous (P, 4) float64 array, got shape {sphere_shape:?}"
-                ))
-            })?;
         let patches = Patches {
             start: contiguous_slice("patch_start", &patch_start)?,
             vertex: contiguous_slice("patch_vertex", &patch_vertex)?,
-            sphere: spheres.as_chunks::<4>().0,
+            sphere: rows::<4, _, _>("patch_sphere", &patch_sphere, &[4], "(P, 4) float64")?,
             bone_start: contiguous_slice("patch_bone_start", &patch_bone_start)?,
             bone: contiguous_slice("patch_bone", &patch_bone)?,
         };
@@ -742,39 +736,27 @@ fn bone_transforms<'py>(
     root: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Bound<'py, PyAny>> {
     guarded(|| {
-        let shape = rotations.shape();
-        let flat = rotations
-            .as_slice()
-            .ok()
-            .filter(|_| shape[2] == 3 && shape[3] == 3)
-            .ok_or_else(|| {
-                PyValueError::new_err(format!(
-                    "rotations must be a C-contiguous (C, S, 3, 3) array, got shape {shape:?}"
-                ))
-            })?;
-        let offsets_shape = rotation_offsets.shape();
-        let rotation_flat = rotation_offsets
-            .as_slice()
-            .ok()
-            .filter(|_| offsets_shape[1] == 3 && offsets_shape[2] == 3)
-            .ok_or_else(|| {
-                PyValueError::new_err(format!(
-                    "rotation_offsets must be a C-contiguous (N, 3, 3) array, got shape {offsets_shape:?}"
-                ))
-            })?;
+        let slots = rotations.shape()[1];
+        let rotation_rows =
+            rows::<9, _, _>("rotations", &rotations, &[slots, 3, 3], "(C, S, 3, 3)")?;
         let tree = crate::skinning::BoneTree {
             order: contiguous_slice("order", &order)?,
             parent: contiguous_slice("parent", &parent)?,
             slot: contiguous_slice("slot_of_bone", &slot_of_bone)?,
             offset: triples("offsets", &offsets)?,
             head: triples("heads", &heads)?,
-            rotation_offset: rotation_flat.as_chunks::<9>().0,
+            rotation_offset: rows::<9, _, _>(
+                "rotation_offsets",
+                &rotation_offsets,
+                &[3, 3],
+                "(N, 3, 3)",
+            )?,
         };
         let root = triples("root", &root)?;
         // (the frames of root: the core refuses rotations of any other count)
-        let (frames, slots, bones) = (root.len(), shape[1], tree.order.len());
+        let (frames, bones) = (root.len(), tree.order.len());
         let transforms = detached(py, || {
-            crate::skinning::bone_transforms(flat.as_chunks::<9>().0, slots, &tree, root)
+            crate::skinning::bone_transforms(rotation_rows, slots, &tree, root)
         })?;
         let values: Vec<f64> = transforms.into_flattened();
         Ok(
