@@ -20,11 +20,11 @@ from pykin_grasp.motion import BodyRef, Motion, ObjectRef
 FINGERS = ("thumb", "index", "middle", "ring", "pinky")
 
 
-@pytest.fixture(scope="module")
-def grasp(anny_body):
-    settings = procedural.ProceduralSettings(objects=("mug",), grasp=())
-    group = procedural.make_target_group(anny_body, 4, settings)
-    sequence = procedural.make_sequence(anny_body, group, 5, settings)
+def procedural_grasp(anny_body, object_name, group_seed, sequence_seed):
+    """(Motion, GraspObject) of one procedural grasp of ``object_name``."""
+    settings = procedural.ProceduralSettings(objects=(object_name,), grasp=())
+    group = procedural.make_target_group(anny_body, group_seed, settings)
+    sequence = procedural.make_sequence(anny_body, group, sequence_seed, settings)
     motion = Motion(
         X=sequence["X"],
         joints=sequence["joints"],
@@ -35,6 +35,11 @@ def grasp(anny_body):
     return motion, motion.object.load()
 
 
+@pytest.fixture(scope="module")
+def grasp(anny_body):
+    return procedural_grasp(anny_body, "mug", 4, 5)
+
+
 def hand_vertices(bm, motion, X=None):
     X = motion.X if X is None else X
     with torch.no_grad():
@@ -42,17 +47,21 @@ def hand_vertices(bm, motion, X=None):
     return out.hand_vertices.double().numpy(), out.joints.double().numpy()
 
 
-def exact_volumes_cm3(bm, motion, obj, X=None):
-    """V1, V5, V10 by manifold3d booleans of the posed hand and the placed object."""
+def per_frame_volumes_cm3(bm, motion, obj, frames, X=None):
+    """manifold3d volume of the posed hand inside the placed object at each of ``frames``."""
     vertices, _ = hand_vertices(bm, motion, X)
-    pose = motion.object.pose
     placed = obj.mesh.copy()
-    placed.apply_transform(pose)
+    placed.apply_transform(motion.object.pose)
     solid = manifold3d.Manifold(manifold3d.Mesh(vert_properties=placed.vertices.astype(np.float32), tri_verts=placed.faces.astype(np.uint32)))
     faces = bm.hand_faces.numpy().astype(np.uint32)
-    per_frame = np.array(
-        [(manifold3d.Manifold(manifold3d.Mesh(vert_properties=v.astype(np.float32), tri_verts=faces)) ^ solid).volume() * 1e6 for v in vertices[-10:]]
+    return np.array(
+        [(manifold3d.Manifold(manifold3d.Mesh(vert_properties=vertices[t].astype(np.float32), tri_verts=faces)) ^ solid).volume() * 1e6 for t in frames]
     )
+
+
+def exact_volumes_cm3(bm, motion, obj, X=None):
+    """V1, V5, V10 by manifold3d booleans of the posed hand and the placed object."""
+    per_frame = per_frame_volumes_cm3(bm, motion, obj, np.arange(motion.length - 10, motion.length), X)
     return per_frame[-1:].max(), per_frame[-5:].max(), per_frame.max()
 
 
@@ -172,32 +181,10 @@ def test_the_wrist_turn_never_takes_the_hand_deeper_into_the_object(anny_body, g
         assert report.wrist_depth_mm[1] <= report.wrist_depth_mm[0] + 1000 * settings.tolerance_m
 
 
-def per_frame_volumes_cm3(bm, motion, obj, frames, X=None):
-    """manifold3d volume of the posed hand inside the placed object at each of ``frames``."""
-    vertices, _ = hand_vertices(bm, motion, X)
-    placed = obj.mesh.copy()
-    placed.apply_transform(motion.object.pose)
-    solid = manifold3d.Manifold(manifold3d.Mesh(vert_properties=placed.vertices.astype(np.float32), tri_verts=placed.faces.astype(np.uint32)))
-    faces = bm.hand_faces.numpy().astype(np.uint32)
-    return np.array(
-        [(manifold3d.Manifold(manifold3d.Mesh(vert_properties=vertices[t].astype(np.float32), tri_verts=faces)) ^ solid).volume() * 1e6 for t in frames]
-    )
-
-
 @pytest.fixture(scope="module")
 def camera_grasp(anny_body):
     """A procedural grasp of a solid object (the camera: a palm that sinks in stays in)."""
-    settings = procedural.ProceduralSettings(objects=("camera",), grasp=())
-    group = procedural.make_target_group(anny_body, 2, settings)
-    sequence = procedural.make_sequence(anny_body, group, 3, settings)
-    motion = Motion(
-        X=sequence["X"],
-        joints=sequence["joints"],
-        contacts=sequence["contacts"],
-        body=BodyRef("anny", sequence["shape"]),
-        object=ObjectRef(group.object_name, seed=group.object_seed, pose=sequence["object_pose"].astype(np.float64)),
-    )
-    return motion, motion.object.load()
+    return procedural_grasp(anny_body, "camera", 2, 3)
 
 
 def test_a_palm_sunk_in_on_the_way_in_is_carried_out(anny_body, camera_grasp):
