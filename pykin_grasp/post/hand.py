@@ -212,18 +212,23 @@ def _spread_pushes(push: np.ndarray, reach: int) -> np.ndarray:
     return smooth
 
 
-def _frame_depths_mm(shaped, transl: torch.Tensor, local: np.ndarray, obj) -> np.ndarray:
-    """(N,) per frame (local rotations (N, R, 3, 3)) the deepest right-hand vertex inside the object, mm."""
+def _posed_hand(shaped, transl: torch.Tensor, local: np.ndarray):
+    """The BodyOutput (joints, right-hand vertices) of frames given by local rotations (N, R, 3, 3)."""
     dtype = shaped.model.dtype
     with torch.no_grad():
-        hand = shaped.forward_matrices(transl.to(dtype), torch.as_tensor(local, dtype=dtype)).hand_vertices.float()
+        return shaped.forward_matrices(transl.to(dtype), torch.as_tensor(local, dtype=dtype))
+
+
+def _frame_depths_mm(hand: torch.Tensor, obj) -> np.ndarray:
+    """(N,) per frame of hand vertices (N, Vh, 3) the deepest one inside the object, mm."""
+    with torch.no_grad():
         # only vertices inside the bounding box can be inside: the others skip the query
-        return (1000.0 * (-obj.signed_distance(hand, near=1e-9)).clamp(min=0.0)).amax(-1).double().numpy()
+        return (1000.0 * (-obj.signed_distance(hand.float(), near=1e-9)).clamp(min=0.0)).amax(-1).double().numpy()
 
 
 def _hand_depth_mm(shaped, transl: torch.Tensor, local: np.ndarray, obj) -> float:
     """The deepest right-hand vertex inside the object over frames (local rotations (N, R, 3, 3)), mm."""
-    return float(_frame_depths_mm(shaped, transl, local, obj).max())
+    return float(_frame_depths_mm(_posed_hand(shaped, transl, local).hand_vertices, obj).max())
 
 
 def _window_basis(frames: int, controls: int) -> torch.Tensor:
@@ -378,27 +383,25 @@ def _wrist_and_palm(motion: Motion, grasp_object, settings: HandRefinementSettin
         first = min(T - L, T - int(np.argmin(near[::-1])) if not near.all() else 0)
         frames = np.arange(first, T - 1)
         transl = motion.X[frames, :3].to(shaped.model.dtype)
-        palm = None
+        posed = _posed_hand(shaped, transl, local[frames])
+        groups = losses.finger_vertex_groups(posed.hand_vertices[-1].float(), posed.joints[-1].float(), FINGER_CHAINS, wrist)
+        palm = torch.nonzero(groups < 0).flatten()
+        depth = float(_frame_depths_mm(posed.hand_vertices, obj).mean())
+        palm_depths = (depth, depth)
         for _ in range(settings.palm_rounds):
-            with torch.no_grad():
-                posed = shaped.forward_matrices(transl, torch.as_tensor(local[frames], dtype=shaped.model.dtype))
-            if palm is None:
-                groups = losses.finger_vertex_groups(posed.hand_vertices[-1].float(), posed.joints[-1].float(), FINGER_CHAINS, wrist)
-                palm = torch.nonzero(groups < 0).flatten()
-                depth = float(_frame_depths_mm(shaped, transl, local[frames], obj).mean())
-                palm_depths = (depth, depth)
             pushes = _palm_pushes(posed.hand_vertices, palm, obj, settings.palm_margin_m)
             if np.abs(pushes).max() == 0.0:
                 break
             pushes = _spread_pushes(np.concatenate([pushes, np.zeros((1, 3))]), settings.palm_ease_frames)[:-1]
             solution = _arm_to(local[frames], joints[frames], joints[frames, wrist] + pushes)
-            depth = float(_frame_depths_mm(shaped, transl, solution.local, obj).mean())
+            moved = _posed_hand(shaped, transl, solution.local)
+            depth = float(_frame_depths_mm(moved.hand_vertices, obj).mean())
             if depth >= palm_depths[1]:
                 break
             local[frames] = solution.local
             joints[frames] = solution.moved_joints(joints[frames], PARENTS)
             changed |= set(ARM_CHAIN)
-            cleared, palm_depths = True, (palm_depths[0], depth)
+            cleared, palm_depths, posed = True, (palm_depths[0], depth), moved
             wrist_frames = max(wrist_frames, len(frames) + 1)
     return _MotionState(
         motion=motion, shaped=shaped, obj=obj, peer=peer, local=local, generated=generated, joints=joints, changed=changed,
