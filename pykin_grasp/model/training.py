@@ -31,7 +31,7 @@ from typing import Any
 
 import torch
 
-from pykin_grasp.model.checkpoint import CheckpointError, index_hash, load_checkpoint, read_tensors, save_tensors
+from pykin_grasp.model.checkpoint import CheckpointError, index_hash, read_tensors, save_tensors
 from pykin_grasp.model.config import ModelConfig
 from pykin_grasp.model.inbetweener import BodyKinematics, InBetweener
 from pykin_grasp.model.losses import LossCounts, LossTerms, loss_counts, loss_terms
@@ -301,28 +301,23 @@ def _plot_losses(log_path: Path, png_path: Path) -> None:
 _ARCHITECTURE_FREE = (*_SCHEDULE_FIELDS, "lr", "batch", "seed")
 
 
-def _load_init(network: InBetweenTransformer, path: Path, config: ModelConfig, signature) -> dict[str, Any]:
+def _load_init(network: InBetweenTransformer, path: Path, config: ModelConfig, body_model) -> dict[str, Any]:
     """Loads a checkpoint's weights (and input statistics) into ``network`` for a new run; returns
-    its lineage (path, sha256, step, the commands that made it). Refuses another body model or
-    architecture with a clear message."""
-    checkpoint = load_checkpoint(path)
-    problem = checkpoint.body.mismatch(signature)
-    if problem is not None:
-        raise CheckpointError(f"--init {path} does not fit this dataset's body model: {problem}")
-    stored = {key: value for key, value in (checkpoint.metadata.get("config") or {}).items() if key not in _ARCHITECTURE_FREE}
+    its lineage (path, sha256, step, the commands that made it). The checkpoint is validated as
+    ``InBetweener.from_checkpoint`` validates any (body model, dims, tensors); another
+    architecture is refused with the fields that differ."""
+    start = InBetweener.from_checkpoint(path, body_model)
+    stored = {key: value for key, value in start.config.to_json().items() if key not in _ARCHITECTURE_FREE}
     current = {key: value for key, value in config.to_json().items() if key not in _ARCHITECTURE_FREE}
     if stored != current:
         changed = sorted(key for key in set(stored) | set(current) if stored.get(key) != current.get(key))
         raise CheckpointError(f"--init {path} has another architecture (differs in {changed}); pass its --config (only --steps/--batch/--lr/--seed may change)")
     expected = network.state_dict()
-    if set(expected) != set(checkpoint.tensors) or any(tuple(checkpoint.tensors[k].shape) != tuple(v.shape) for k, v in expected.items()):
-        raise CheckpointError(f"--init {path}: its tensors do not fit its config")
-    network.load_state_dict({key: value.to(expected[key].dtype) for key, value in checkpoint.tensors.items()})
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    training = checkpoint.metadata.get("training") or {}
+    network.load_state_dict({key: value.to(expected[key].dtype) for key, value in start.network.state_dict().items()})
+    training = start.metadata.get("training") or {}
     return {
         "path": str(path),
-        "sha256": digest,
+        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
         "step": training.get("step"),
         "commands": list(training.get("commands") or []),
         "data_index_hash": training.get("data_index_hash"),
@@ -372,7 +367,7 @@ def train(settings: TrainSettings) -> TrainResult:
     optimizer_step = 0
     lineage = None
     if settings.init is not None:
-        lineage = _load_init(network, Path(settings.init), config, signature)
+        lineage = _load_init(network, Path(settings.init), config, body_model)
     if settings.resume:
         saved = read_tensors(state_path, magic=_STATE_MAGIC)
         stored = {key: value for key, value in (saved.metadata.get("config") or {}).items() if key not in _SCHEDULE_FIELDS}
