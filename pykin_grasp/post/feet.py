@@ -346,14 +346,13 @@ def fix_foot_skating(motion: Motion, threshold: float = 0.5) -> Motion:
     return fix_foot_skating_with_report(motion, threshold)[0]
 
 
-def _plant_other_foot(labels: np.ndarray, feet: np.ndarray, travel_m: float, swing: int) -> None:
+def _cut_glides(labels: np.ndarray, feet: np.ndarray, travel_m: float, swing: int, plant_other: bool) -> None:
     """In place: a plant whose foot has glided farther than ``travel_m`` (horizontally, from where
     it began) is cut into two, the foot free for ``swing`` frames between (it steps to its new
-    pin there), and the other foot planted over the free frames and one frame each side, so that
-    the step is taken while the other foot stands."""
+    pin there); with ``plant_other`` the other foot is planted over the free frames and one frame
+    each side, so that the step is taken while the other foot stands."""
     T = len(labels)
     for foot in range(2):
-        other = 1 - foot
         for start, stop in _runs(labels[:, foot]):
             anchor = start
             frame = start + 1
@@ -361,7 +360,8 @@ def _plant_other_foot(labels: np.ndarray, feet: np.ndarray, travel_m: float, swi
                 if np.linalg.norm(feet[frame, foot, :2] - feet[anchor, foot, :2]) > travel_m:
                     free = slice(frame, min(frame + swing, stop))
                     labels[free, foot] = False
-                    labels[max(frame - 1, 0) : min(free.stop + 1, T), other] = True
+                    if plant_other:
+                        labels[max(frame - 1, 0) : min(free.stop + 1, T), 1 - foot] = True
                     anchor = free.stop
                     frame = free.stop
                 frame += 1
@@ -451,16 +451,10 @@ def label_foot_contacts(
                     flags[start:stop] = not value
     if travel_m is None and slower_foot:
         travel_m = 0.2
+    if travel_m is not None:
+        # with slower_foot a cut glide is a step taken while the other foot stands; without,
+        # one free frame between the two plants
+        _cut_glides(labels, feet, travel_m, swing if slower_foot else 1, plant_other=slower_foot)
     if slower_foot:
-        if travel_m is not None:
-            _plant_other_foot(labels, feet, travel_m, swing)
         _cover_steps(labels, speed)
-    elif travel_m is not None:
-        for foot in range(2):
-            for start, stop in _runs(labels[:, foot]):
-                anchor = start
-                for frame in range(start + 1, stop):
-                    if np.linalg.norm(feet[frame, foot, :2] - feet[anchor, foot, :2]) > travel_m:
-                        labels[frame, foot] = False
-                        anchor = frame + 1
     return torch.from_numpy(labels.astype(np.float32))
