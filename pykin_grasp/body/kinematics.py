@@ -85,15 +85,24 @@ def depth_levels(parents: list[int]) -> DepthLevels:
     )
 
 
+# below this many 3x3 products, one batched matmul is faster than the outer products' dozen
+# small ops (forward and backward: an optimiser re-posing a few bones of a few frames)
+_FEW_MATRICES = 4096
+
+
 def _matmul3(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """a @ b for stacks of 3x3 matrices as three outer products (column k of a times row k
     of b): on the CPU, torch's batched matmul of millions of tiny matrices is several times
-    slower, and this form stores no (..., 3, 3, 3) temporary."""
+    slower, and this form stores no (..., 3, 3, 3) temporary. A few matrices: one matmul."""
+    if max(a.numel(), b.numel()) < 9 * _FEW_MATRICES:
+        return torch.matmul(a, b)
     return a[..., :, 0:1] * b[..., 0:1, :] + a[..., :, 1:2] * b[..., 1:2, :] + a[..., :, 2:3] * b[..., 2:3, :]
 
 
 def _apply3(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """a @ v for stacks of 3x3 matrices and 3-vectors, column by column."""
+    """a @ v for stacks of 3x3 matrices and 3-vectors, column by column (a few: one matmul)."""
+    if max(a.numel(), 3 * v.numel()) < 9 * _FEW_MATRICES:
+        return torch.matmul(a, v[..., None])[..., 0]
     return a[..., :, 0] * v[..., 0:1] + a[..., :, 1] * v[..., 1:2] + a[..., :, 2] * v[..., 2:3]
 
 
