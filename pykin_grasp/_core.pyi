@@ -30,6 +30,23 @@ class Mesh:
         """-> signed (N,), negative inside [, gradient (N, 3) outward unit direction]"""
     def contains(self, points: _np.ndarray) -> _np.ndarray: ...
     def voxel_volume(self, pitch: float) -> float: ...
+    # p3's stepped signed distances (grasp.losses.HandObjectQueries, rust/src/hand.rs): box
+    # distance beyond `near`, the bound known - |p - known_at| where it is >= band (not `always`),
+    # measured elsewhere (known, known_at written in place); all float32, world points
+    def bounded_signed_distances(
+        self,
+        points: _np.ndarray,
+        rotation: _np.ndarray,
+        translation: _np.ndarray,
+        low: _np.ndarray,
+        high: _np.ndarray,
+        near: float,
+        band: float,
+        always: _np.ndarray | None,
+        known: _np.ndarray,
+        known_at: _np.ndarray,
+    ) -> tuple[_np.ndarray, _np.ndarray, int]:
+        """-> (values (N,), directions (N, 3) world, how many were measured)"""
 
 def intersection_volume(solid: Mesh, object: Mesh, pitch: float) -> float: ...
 def intersection_volumes(
@@ -40,6 +57,25 @@ def nearest_neighbors(query: _np.ndarray, reference: _np.ndarray) -> tuple[_np.n
 
 def chamfer(a: _np.ndarray, b: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]:
     """-> (a_distances (N,), a_indices (N,) int64, b_distances (M,), b_indices (M,) int64)"""
+
+# p3's object points inside the hand (grasp.losses.HandObjectQueries, rust/src/hand.rs): per
+# frame t, of the candidate object points points[point_start[t]:point_start[t + 1]], those in the
+# hand's box grown by `tolerance`, within `thickness` of their nearest vertex among
+# references[reference_start[t]:reference_start[t + 1]], behind its outward normal, and within
+# `thickness` of a vertex marked at_surface.
+def object_points_in_hand(
+    vertices: _np.ndarray,
+    at_surface: _np.ndarray,
+    faces: _np.ndarray,
+    point_start: _np.ndarray,
+    points: _np.ndarray,
+    reference_start: _np.ndarray,
+    references: _np.ndarray,
+    object_points: _np.ndarray,
+    tolerance: float,
+    thickness: float,
+) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray]:
+    """vertices (T, V, 3) float32, at_surface (T, V) bool -> (frame, point, vertex) (K,) int64"""
 
 # The body-table collision metric's compiled part (pykin_grasp.metrics.scene): per frame, linear
 # blend skinning of the vertices within reach of a box (vertex v when joint_distance[c,

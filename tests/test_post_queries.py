@@ -162,3 +162,45 @@ def test_a_partial_finger_carries_its_distal_bone(anny_body, shaped):
     reference = shaped.forward_matrices(transl, rotations.index_copy(1, torch.tensor(slots), new))
     np.testing.assert_allclose(out.joints, reference.joints, atol=2e-6)
     np.testing.assert_allclose(out.hand_vertices, reference.hand_vertices, atol=2e-6)
+
+
+def test_the_compiled_hand_queries_refuse_bad_input(hand_and_object, anny_body):
+    hand, grasp_object, pose = hand_and_object
+    obj = losses.ObjectInWorld.of(grasp_object, pose)
+    mesh = obj.mesh
+    points = np.ascontiguousarray(hand[0].numpy(), dtype=np.float32)
+    known, known_at = np.full(len(points), -np.inf, dtype=np.float32), points.copy()
+    args = (points, obj.rotation, obj.translation, obj.low, obj.high, 0.02, 0.002)
+    values, directions, measured = mesh.bounded_signed_distances(*args, known, known_at)
+    # what it measured equals the mesh's own signed distance there, and became the known bound
+    there = np.isfinite(known)
+    assert measured == int(there.sum()) > 0
+    local = ((points - obj.translation.numpy()) @ obj.rotation.numpy())[there]
+    np.testing.assert_allclose(values[there], mesh.signed_distance(local), atol=1e-6)
+    np.testing.assert_allclose(known[there], values[there])
+    with pytest.raises(TypeError, match="known must be a C-contiguous float32"):
+        mesh.bounded_signed_distances(*args, known.astype(np.float64), known_at)
+    with pytest.raises(ValueError, match="known"):
+        mesh.bounded_signed_distances(*args, known[:-1].copy(), known_at)
+    with pytest.raises(ValueError, match="finite"):
+        bad = points.copy()
+        bad[3, 1] = np.nan
+        mesh.bounded_signed_distances(bad, *args[1:], known, known_at)
+    from pykin_grasp import _core
+
+    vertices = np.ascontiguousarray(hand[:2].numpy(), dtype=np.float32)
+    faces = anny_body.hand_faces.numpy().astype(np.int64)
+    surface = np.ones(vertices.shape[:2], dtype=bool)
+    object_points = obj.points.numpy()
+    rows = np.array([0, 2, 4], dtype=np.int64), np.array([0, 1, 2, 3], dtype=np.int64)
+    refs = np.array([0, 1, 2], dtype=np.int64), np.array([0, 1], dtype=np.int64)
+    frame, point, vertex = _core.object_points_in_hand(vertices, surface, faces, *rows, *refs, object_points, 0.001, 0.025)
+    assert frame.dtype == point.dtype == vertex.dtype == np.int64 and len(frame) == len(point) == len(vertex)
+    with pytest.raises(ValueError, match="point_start/points"):  # an object point that is not there
+        _core.object_points_in_hand(vertices, surface, faces, rows[0], np.array([0, 1, 2, 5000]), *refs, object_points, 0.001, 0.025)
+    with pytest.raises(ValueError, match="reference_start/references"):  # offsets for three frames
+        _core.object_points_in_hand(vertices, surface, faces, *rows, np.array([0, 1, 1, 2]), refs[1], object_points, 0.001, 0.025)
+    with pytest.raises(ValueError, match="at_surface"):
+        _core.object_points_in_hand(vertices, surface[:1], faces, *rows, *refs, object_points, 0.001, 0.025)
+    with pytest.raises(ValueError, match="faces"):
+        _core.object_points_in_hand(vertices, surface, faces + 10000, *rows, *refs, object_points, 0.001, 0.025)

@@ -139,6 +139,37 @@ class Mesh:
         """
         return self._core.signed_distance(as_points("points", points), with_gradient=True)
 
+    def bounded_signed_distances(self, points, rotation, translation, low, high, near: float, band: float, known, known_at,
+                                 always=None) -> tuple[np.ndarray, np.ndarray, int]:
+        """Signed distances of world points to this mesh placed in the world, measured only where
+        they may be below ``band``: for an optimiser that moves the same points a little at each
+        step (``grasp.losses.HandObjectQueries``).
+
+        A point farther than ``near`` outside the bounding box ``low``..``high`` (this mesh's
+        frame) takes its box distance, directed away from the box; a nearer one keeps the bound
+        ``known - |point - known_at|`` (a signed distance moves no faster than its point),
+        direction zero, unless that bound is below ``band`` or ``always`` marks it: then it is
+        measured (value and outward gradient) and ``known``, ``known_at`` are updated in place.
+
+        Args:
+            points: (N, 3) float32 world points. rotation (3, 3), translation (3,): this mesh's
+                frame to the world (column vectors). low, high: (3,) its bounding box.
+            known: (N,) float32, -inf where never measured; known_at: (N, 3) float32 (both
+                C-contiguous, written in place). always: optional (N,) bool.
+        Returns:
+            (values (N,), directions (N, 3) world, how many were measured), float32.
+        """
+        def f32(values):
+            return np.ascontiguousarray(values, dtype=np.float32)
+
+        for name, array in (("known", known), ("known_at", known_at)):
+            if not (isinstance(array, np.ndarray) and array.dtype == np.float32 and array.flags.c_contiguous):
+                raise TypeError(f"{name} must be a C-contiguous float32 numpy array (it is written in place)")
+        return self._core.bounded_signed_distances(
+            f32(as_points("points", points)), f32(rotation), f32(translation), f32(low), f32(high), float(near), float(band),
+            None if always is None else np.ascontiguousarray(always, dtype=bool), known, known_at,
+        )
+
     def contains(self, points) -> np.ndarray:
         """(N,) bool: whether each of ``points`` (N, 3) lies strictly inside the solid.
 

@@ -183,8 +183,10 @@ class HandObjectQueries:
     def __init__(self, obj: ObjectInWorld, hand_faces: torch.Tensor, tolerance: float = 0.004, *, near: float = 0.02,
                  always: torch.Tensor | None = None):
         self.obj, self.hand_faces, self.tolerance, self.near, self.always = obj, hand_faces, float(tolerance), float(near), always
-        self.known: torch.Tensor | None = None  # (T, V) last measured signed distances
-        self.known_at: torch.Tensor | None = None  # (T, V, 3) where the vertices were then
+        self._faces = np.ascontiguousarray(hand_faces.numpy().astype(np.int64))
+        self.known: np.ndarray | None = None  # (T V,) float32 last measured signed distances
+        self.known_at: np.ndarray | None = None  # (T V, 3) float32 where the vertices were then
+        self._always: np.ndarray | None = None  # (T V,) bool, `always` flat
         self._candidates: _Candidates | None = None  # object points that may be inside the hand, for a few steps
 
     def __call__(self, hand_vertices: torch.Tensor) -> HandObjectDistances:
@@ -194,135 +196,55 @@ class HandObjectQueries:
 
     def _signed(self, hand_vertices: torch.Tensor) -> torch.Tensor:
         obj, vertices = self.obj, hand_vertices.detach()
-        # values and their gradients (outward directions) found without a graph, then joined to
-        # the vertices as value + (v - v₀)·direction: the same values and first derivatives as
-        # differentiating the box distance and the core's signed distance, for a backward pass of
-        # one product instead of the chain through the box distance and the scatter
-        local = obj.to_local(vertices)
-        excess = torch.relu(local - obj.high) - torch.relu(obj.low - local)  # (T, V, 3) beyond the box
-        outside = excess.norm(dim=-1)
-        near = outside < self.near
-        if self.known is None or self.known.shape != vertices.shape[:-1]:
-            self.known = torch.full(vertices.shape[:-1], float("-inf"))
-            self.known_at = vertices.clone()
-        bound = self.known - (vertices - self.known_at).norm(dim=-1)
-        query = near & (bound < _SURFACE_BAND)
-        if self.always is not None:
-            query = query | (near & self.always)
-        values = torch.where(near, bound, outside)  # the bound pulls nowhere (no gradient)
-        direction = torch.where(near[..., None], 0.0, excess / outside.clamp(min=1e-30)[..., None])
-        if bool(query.any()):
-            measured, gradient = obj.mesh.signed_distance_and_gradient(local[query].numpy())
-            measured = torch.from_numpy(measured)
-            values[query] = measured
-            direction[query] = torch.from_numpy(gradient)
-            self.known[query] = measured
-            self.known_at[query] = vertices[query]
+        points = np.ascontiguousarray(vertices.reshape(-1, 3).numpy())
+        if self.known is None or self.known.shape != points.shape[:1]:
+            self.known = np.full(len(points), -np.inf, dtype=np.float32)
+            self.known_at = points.copy()
+            self._always = None if self.always is None else np.ascontiguousarray(self.always.reshape(-1).numpy())
+        # values and their gradients (outward directions) found without a graph by the compiled
+        # core (the box distance far out, the bound where it cannot matter, the mesh elsewhere),
+        # then joined to the vertices as value + (v - v₀)·direction: the same values and first
+        # derivatives as differentiating the box distance and the signed distance, for a
+        # backward pass of one product
+        values, direction, _ = obj.mesh.bounded_signed_distances(
+            points, obj.rotation, obj.translation, obj.low, obj.high, self.near, _SURFACE_BAND, self.known, self.known_at,
+            always=self._always,
+        )
+        values = torch.from_numpy(values).reshape(vertices.shape[:-1])
         if not hand_vertices.requires_grad:
             return values
-        return values + ((hand_vertices - vertices) * (direction @ obj.rotation.T)).sum(-1)
+        return values + ((hand_vertices - vertices) * torch.from_numpy(direction).reshape(vertices.shape)).sum(-1)
 
     def _object_in_hand(self, hand_vertices: torch.Tensor, signed: torch.Tensor) -> torch.Tensor:
-        from pykin_grasp import geometry
+        from pykin_grasp import _core
 
-        obj = self.obj
         vertices = hand_vertices.detach()
-        T, V = vertices.shape[:2]
-        totals = hand_vertices.new_zeros(T)
+        totals = hand_vertices.new_zeros(len(vertices))
         at_surface = signed < _SURFACE_BAND
         if not bool(at_surface.any()):
             return totals
         if self._candidates is None or self._candidates.at.shape != vertices.shape:
-            self._candidates = _Candidates(obj, vertices, signed, self.tolerance)
+            self._candidates = _Candidates(self.obj, vertices, signed, self.tolerance)
         else:
             self._candidates.refresh(vertices, signed)
-        cache = self._candidates
-        # which points are inside is not differentiated: found in numpy (whose indexing of these
-        # small arrays is several times faster than torch's), frame by frame (one tree per frame:
-        # measured twice as fast as one call over frames set apart)
-        hands = vertices.numpy()
-        low, high = torch.aminmax(vertices, dim=1)
-        low, high = (low - self.tolerance).numpy(), (high + self.tolerance).numpy()
-        surface = at_surface.numpy()
-        faces = _FaceRing.of(self.hand_faces, V)
-        frames, points, nearest = [], [], []
-        for t in range(T):
-            if len(cache.points[t]) == 0:
-                continue
-            # this step's candidates: in the hand's box grown by δ
-            queries = cache.positions[t]
-            inside_box = _in_box(cache.columns[t], low[t], high[t])
-            point, queries = cache.points[t][inside_box], queries[inside_box]
-            if len(point) == 0:
-                continue
-            # each one's nearest vertex, where within the thickness (farther, its sign would be
-            # that vertex's guess: no hand vertex is at the object there)
-            reference = cache.references[t]
-            found = geometry.nearest_neighbors(queries, hands[t, reference])
-            close = found.distances <= _HAND_THICKNESS
-            point, queries, vertex = point[close], queries[close], reference[found.indices[close]]
-            # behind that vertex's outward normal
-            ids, which = np.unique(vertex, return_inverse=True)
-            normal = faces.normals(hands[t], ids)[which]
-            inside = np.einsum("ij,ij->i", queries - hands[t, vertex], normal) < 0
-            point, queries, vertex = point[inside], queries[inside], vertex[inside]
-            if len(point) == 0 or not surface[t].any():
-                continue
-            # and within the reach of a vertex at the surface (checked last, on the few inside)
-            keep = geometry.nearest_neighbors(queries, hands[t, surface[t]]).distances <= _HAND_THICKNESS
-            frames.append(np.full(int(keep.sum()), t))
-            points.append(point[keep])
-            nearest.append(vertex[keep] + t * V)
-        if not frames:
-            return totals
-        frame, point, nearest = (torch.from_numpy(np.concatenate(rows)) for rows in (frames, points, nearest))
+        # which candidates are inside is not differentiated: found by the compiled core, frame
+        # by frame (rust/src/hand.rs), each with its nearest vertex
+        frame, point, vertex = (
+            torch.from_numpy(rows)
+            for rows in _core.object_points_in_hand(
+                np.ascontiguousarray(vertices.numpy()), np.ascontiguousarray(at_surface.numpy()), self._faces,
+                *self._candidates.rows(), self._candidates.object_points, self.tolerance, _HAND_THICKNESS,
+            )
+        )
         if len(frame) == 0:
             return totals
-        distance = (hand_vertices.reshape(-1, 3)[nearest] - obj.points[point]).norm(dim=-1)
+        distance = (hand_vertices[frame, vertex] - self.obj.points[point]).norm(dim=-1)
         return totals.index_add(0, frame, tolerant_penetration(-distance, self.tolerance))
 
 
 # the candidates of `HandObjectQueries`' object-in-hand term are kept until a hand vertex may have
 # moved this far (m) from where they were found (a few optimiser steps)
 _CANDIDATE_MARGIN = 0.006
-
-
-@dataclass(frozen=True)
-class _FaceRing:
-    """The faces around each vertex of a triangle mesh, flat (numpy): the faces around vertex v
-    are ``corners[ring[start[v]:start[v + 1]]]``."""
-
-    corners: np.ndarray  # (F, 3) int64
-    ring: np.ndarray  # (3F,) int64 face rows, by vertex
-    start: np.ndarray  # (V + 1,) int64
-
-    @classmethod
-    def of(cls, faces: torch.Tensor, vertex_count: int) -> "_FaceRing":
-        key = (faces.data_ptr(), len(faces), vertex_count)
-        if key not in _FACE_RINGS:
-            corners = faces.numpy().astype(np.int64)
-            flat = corners.reshape(-1)
-            ring = np.argsort(flat, kind="stable") // 3
-            start = np.concatenate([[0], np.cumsum(np.bincount(flat, minlength=vertex_count))])
-            _FACE_RINGS[key] = cls(corners=corners, ring=ring, start=start)
-        return _FACE_RINGS[key]
-
-    def normals(self, vertices: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        """(n, 3) area-weighted outward normals (not unit: only their directions are used) of the
-        vertices ``ids`` (n,) (unique, ascending) of one mesh's ``vertices`` (V, 3)."""
-        counts = self.start[ids + 1] - self.start[ids]
-        firsts = np.cumsum(counts) - counts
-        rows = np.repeat(self.start[ids] - firsts, counts) + np.arange(int(counts.sum()))
-        a, b, c = (vertices[self.corners[self.ring[rows], k]] for k in range(3))
-        u, w = b - a, c - a
-        cross = np.stack([u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1], u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2], u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]], -1)
-        if len(ids) == 0:
-            return cross[:0]
-        # (every vertex of a closed mesh has faces: no empty run, which reduceat would misread)
-        return np.add.reduceat(cross, firsts, axis=0)
-
-
-_FACE_RINGS: dict[tuple[int, int, int], _FaceRing] = {}
 
 
 class _Candidates:
@@ -339,18 +261,19 @@ class _Candidates:
     of it here: those vertices are the references.
 
     at: (T, V, 3) float32 the vertices when each frame was found. points: per frame (n,) int64
-    object-point rows; positions: (n, 3) float32 their world points. references: per frame (r,)
-    int64 vertex rows. found: how many frames were found, over all calls.
+    object-point rows. references: per frame (r,) int64 vertex rows. found: how many frames
+    were found, over all calls.
     """
 
     def __init__(self, obj: "ObjectInWorld", vertices: torch.Tensor, signed: torch.Tensor, tolerance: float):
         self.obj, self.tolerance = obj, tolerance
-        self.object_points = obj.points.numpy()
+        self.object_points = np.ascontiguousarray(obj.points.numpy())
         self.object_columns = np.ascontiguousarray(self.object_points.T)
         T = len(vertices)
         self.at = vertices.numpy().copy()
-        self.points, self.positions, self.columns, self.references = [None] * T, [None] * T, [None] * T, [None] * T
+        self.points, self.references = [None] * T, [None] * T
         self.found = 0
+        self._rows = None
         self._find(vertices, signed, range(T))
 
     def refresh(self, vertices: torch.Tensor, signed: torch.Tensor) -> None:
@@ -358,6 +281,17 @@ class _Candidates:
         moved = (vertices - torch.from_numpy(self.at)).norm(dim=-1).amax(1) > _CANDIDATE_MARGIN
         if bool(moved.any()):
             self._find(vertices, signed, torch.nonzero(moved).flatten().tolist())
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The candidates of all frames as compressed rows, for ``_core.object_points_in_hand``:
+        (point_start (T + 1,), points, reference_start (T + 1,), references), int64."""
+        if self._rows is None:
+            def compressed(per_frame):
+                start = np.concatenate([[0], np.cumsum([len(rows) for rows in per_frame])]).astype(np.int64)
+                return start, np.concatenate(per_frame).astype(np.int64)
+
+            self._rows = (*compressed(self.points), *compressed(self.references))
+        return self._rows
 
     def _find(self, vertices: torch.Tensor, signed: torch.Tensor, frames) -> None:
         from pykin_grasp import geometry
@@ -381,8 +315,8 @@ class _Candidates:
                 if len(point):
                     reach = geometry.nearest_neighbors(object_points[point], at_surface).distances
                     point = point[reach <= _HAND_THICKNESS + m]
-            self.points[t], self.positions[t], self.references[t] = point, object_points[point], reference
-            self.columns[t] = np.ascontiguousarray(self.positions[t].T)
+            self.points[t], self.references[t] = point, reference
+        self._rows = None
 
 
 def _in_box(columns: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -439,44 +373,45 @@ def finger_contact(signed: torch.Tensor, finger_vertex_ids, nearest: int = 4) ->
     return torch.stack(terms, dim=-1)
 
 
-def finger_bone_points(joints: torch.Tensor, finger_chains) -> list[torch.Tensor]:
-    """Per finger, (..., 6, 3) points along it: its second and third joints and tip and the
+def finger_bone_points(joints: torch.Tensor, finger_chains) -> torch.Tensor:
+    """(..., G, 6, 3) per finger, points along it: its second and third joints and tip and the
     middle of each bone from the first joint on (paper Fig. 3's red points; the first joint,
     which sits in the palm next to its neighbours', is left out).
 
     Args:
         joints: (..., J, 3). finger_chains: per finger, joint indices base..tip (4 of them).
     """
-    points = []
-    for chain in finger_chains:
-        along = joints[..., list(chain[1:]), :]
-        middles = 0.5 * (joints[..., list(chain[:-1]), :] + along)
-        points.append(torch.cat([along, middles], dim=-2))
-    return points
+    chains = torch.tensor([list(chain) for chain in finger_chains], dtype=torch.int64)  # (G, 4)
+    along = joints[..., chains[:, 1:], :]  # (..., G, 3, 3)
+    middles = 0.5 * (joints[..., chains[:, :-1], :] + along)
+    return torch.cat([along, middles], dim=-2)
+
+
+def _between_fingers(joints: torch.Tensor, finger_chains) -> torch.Tensor:
+    """(..., G P, G P) distances between the fingers' points (:func:`finger_bone_points`, P per
+    finger, finger by finger), +inf between two points of one finger: one ``cdist`` for all
+    pairs of fingers."""
+    points = finger_bone_points(joints, finger_chains)
+    G, P = points.shape[-3:-1]
+    flat = points.flatten(-3, -2)
+    finger = torch.arange(G).repeat_interleave(P)
+    # (a point's distance to itself is 0; masked, its NaN-free zero gradient is dropped)
+    return torch.cdist(flat, flat, compute_mode="donot_use_mm_for_euclid_dist").masked_fill(finger[:, None] == finger[None, :], float("inf"))
 
 
 def finger_separation(joints: torch.Tensor, finger_chains, minimum: float = 0.012) -> torch.Tensor:
     """Eq. 13 per frame: Σ_g |min(S(H_g, H_others) - δ2, 0)|, S the smallest distance between
     finger g's points (:func:`finger_bone_points`) and the other fingers'. Returns (...) metres."""
-    points = finger_bone_points(joints, finger_chains)
-    total = joints.new_zeros(joints.shape[:-2])
-    for g, own in enumerate(points):
-        others = torch.cat([p for h, p in enumerate(points) if h != g], dim=-2)
-        closest = torch.cdist(own, others).amin((-1, -2))
-        total = total + torch.relu(minimum - closest)
-    return total
+    G = len(finger_chains)
+    closest = _between_fingers(joints, finger_chains).amin(-1).unflatten(-1, (G, -1)).amin(-1)  # (..., G)
+    return torch.relu(minimum - closest).sum(-1)
 
 
 def finger_overlap(joints: torch.Tensor, finger_chains, radius: float = 0.008) -> torch.Tensor:
     """(...) Σ of squared overlaps of spheres of ``radius`` (m) at the points of different
     fingers (:func:`finger_bone_points`): the target pose's finger-finger term."""
-    points = finger_bone_points(joints, finger_chains)
-    total = joints.new_zeros(joints.shape[:-2])
-    for a in range(len(points)):
-        for b in range(a + 1, len(points)):
-            distance = torch.cdist(points[a], points[b])
-            total = total + (torch.relu(2 * radius - distance) ** 2).sum((-1, -2))
-    return total
+    # each pair of fingers appears twice in the symmetric matrix
+    return 0.5 * (torch.relu(2 * radius - _between_fingers(joints, finger_chains)) ** 2).sum((-1, -2))
 
 
 def joint_speed_floor(joints: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:

@@ -357,6 +357,74 @@ impl PyMesh {
         })
     }
 
+    /// bounded_signed_distances(points (N, 3) f32 world, rotation (3, 3) f32, translation (3,)
+    /// f32, low (3,) f32, high (3,) f32, near, band, always (N,) bool | None, known (N,) f32,
+    /// known_at (N, 3) f32) -> (values (N,) f32, directions (N, 3) f32 world, measured int):
+    /// signed distances of points to this mesh placed in the world, measured only where they
+    /// may be below `band` (rust/src/hand.rs); `known` and `known_at` are updated in place.
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (points, rotation, translation, low, high, near, band, always, known, known_at))]
+    fn bounded_signed_distances<'py>(
+        &self,
+        py: Python<'py>,
+        points: PyReadonlyArray2<'py, f32>,
+        rotation: PyReadonlyArray2<'py, f32>,
+        translation: numpy::PyReadonlyArray1<'py, f32>,
+        low: numpy::PyReadonlyArray1<'py, f32>,
+        high: numpy::PyReadonlyArray1<'py, f32>,
+        near: f32,
+        band: f32,
+        always: Option<numpy::PyReadonlyArray1<'py, bool>>,
+        mut known: numpy::PyReadwriteArray1<'py, f32>,
+        mut known_at: numpy::PyReadwriteArray2<'py, f32>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
+        use crate::hand::{DistanceBounds, PlacedMesh};
+        guarded(|| {
+            let points = rows::<3, _, _>("points", &points, &[3], "(N, 3) float32")?;
+            let rotation = rows::<3, _, _>("rotation", &rotation, &[3], "(3, 3) float32")?;
+            let vector = |name: &str, array: &numpy::PyReadonlyArray1<'py, f32>| -> PyResult<[f32; 3]> {
+                contiguous_slice(name, array)?
+                    .try_into()
+                    .map_err(|_| PyValueError::new_err(format!("{name} must have shape (3,)")))
+            };
+            let object = PlacedMesh {
+                mesh: &self.mesh,
+                rotation: rotation
+                    .try_into()
+                    .map_err(|_| PyValueError::new_err("rotation must have shape (3, 3)"))?,
+                translation: vector("translation", &translation)?,
+                low: vector("low", &low)?,
+                high: vector("high", &high)?,
+            };
+            let always = always.as_ref().map(|a| contiguous_slice("always", a)).transpose()?;
+            let known = known
+                .as_slice_mut()
+                .map_err(|_| PyValueError::new_err("known must be a C-contiguous (N,) float32 array"))?;
+            let known_at = known_at
+                .as_slice_mut()
+                .ok()
+                .filter(|flat| flat.len() % 3 == 0)
+                .map(|flat| flat.as_chunks_mut::<3>().0)
+                .ok_or_else(|| PyValueError::new_err("known_at must be a C-contiguous (N, 3) float32 array"))?;
+            let n = points.len();
+            let (mut values, mut directions) = (vec![0.0f32; n], vec![[0.0f32; 3]; n]);
+            let measured = detached(py, || {
+                let mut bounds = DistanceBounds { known, known_at };
+                crate::hand::bounded_signed_distances(
+                    &object, points, near, band, always, &mut bounds, &mut values, &mut directions,
+                )
+            })?;
+            PyTuple::new(
+                py,
+                [
+                    values.into_pyarray(py).into_any(),
+                    xyz_array(py, directions),
+                    measured.into_pyobject(py)?.into_any(),
+                ],
+            )
+        })
+    }
+
     /// Volume (m³) of this mesh's filled voxelisation at `pitch` (m).
     fn voxel_volume(&self, py: Python<'_>, pitch: f64) -> PyResult<f64> {
         guarded(|| detached(py, || Ok(self.mesh.solid_voxels(pitch)?.volume())))
@@ -768,6 +836,65 @@ fn bone_transforms<'py>(
     })
 }
 
+/// object_points_in_hand(vertices (T, V, 3) f32, at_surface (T, V) bool, faces (F, 3) i64,
+/// point_start (T + 1,) i64, points (n,) i64, reference_start (T + 1,) i64, references (r,)
+/// i64, object_points (P, 3) f32, tolerance, thickness) -> (frame, point, vertex) (K,) i64 each:
+/// the candidate object points inside each frame's hand and their nearest vertex
+/// (rust/src/hand.rs).
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+fn object_points_in_hand<'py>(
+    py: Python<'py>,
+    vertices: PyReadonlyArray3<'py, f32>,
+    at_surface: PyReadonlyArray2<'py, bool>,
+    faces: PyReadonlyArray2<'py, i64>,
+    point_start: numpy::PyReadonlyArray1<'py, i64>,
+    points: numpy::PyReadonlyArray1<'py, i64>,
+    reference_start: numpy::PyReadonlyArray1<'py, i64>,
+    references: numpy::PyReadonlyArray1<'py, i64>,
+    object_points: PyReadonlyArray2<'py, f32>,
+    tolerance: f32,
+    thickness: f32,
+) -> PyResult<Bound<'py, PyTuple>> {
+    use crate::hand::{FrameCandidates, PosedHands};
+    guarded(|| {
+        let vertex_count = vertices.shape()[1];
+        let hands = PosedHands {
+            vertices: vertices
+                .as_slice()
+                .ok()
+                .filter(|_| vertices.shape()[2] == 3)
+                .map(|flat| flat.as_chunks::<3>().0)
+                .ok_or_else(|| PyValueError::new_err("vertices must be a C-contiguous (T, V, 3) float32 array"))?,
+            vertex_count,
+            at_surface: at_surface
+                .as_slice()
+                .ok()
+                .filter(|_| at_surface.shape() == [vertices.shape()[0], vertex_count])
+                .ok_or_else(|| PyValueError::new_err("at_surface must be a C-contiguous (T, V) bool array"))?,
+            faces: rows::<3, _, _>("faces", &faces, &[3], "(F, 3) int64")?,
+        };
+        let candidates = FrameCandidates {
+            point_start: contiguous_slice("point_start", &point_start)?,
+            points: contiguous_slice("points", &points)?,
+            reference_start: contiguous_slice("reference_start", &reference_start)?,
+            references: contiguous_slice("references", &references)?,
+        };
+        let object_points = rows::<3, _, _>("object_points", &object_points, &[3], "(P, 3) float32")?;
+        let found = detached(py, || {
+            crate::hand::object_points_in_hand(&hands, &candidates, object_points, tolerance, thickness)
+        })?;
+        PyTuple::new(
+            py,
+            [
+                found.frame.into_pyarray(py).into_any(),
+                found.point.into_pyarray(py).into_any(),
+                found.vertex.into_pyarray(py).into_any(),
+            ],
+        )
+    })
+}
+
 fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyMesh>()?;
     m.add_function(wrap_pyfunction!(intersection_volume, m)?)?;
@@ -777,6 +904,7 @@ fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(skinned_box_contacts, m)?)?;
     m.add_function(wrap_pyfunction!(posed_box_contacts, m)?)?;
     m.add_function(wrap_pyfunction!(bone_transforms, m)?)?;
+    m.add_function(wrap_pyfunction!(object_points_in_hand, m)?)?;
     Ok(())
 }
 // --------------------------------------------------------------------- end of geometry core --

@@ -7,6 +7,7 @@
 pub mod bvh;
 pub mod coords;
 pub mod error;
+pub mod hand;
 pub mod ik;
 pub mod knn;
 pub mod mesh;
