@@ -489,7 +489,10 @@ class FrozenPose:
 
     Attributes:
         slots: (k,) int64 pose-rotation slots that change (indices into the 1 + Jb + Jh rotations).
-        base: the `BodyOutput` of the frozen poses (joints (..., J, 3), hand_vertices (..., Vh, 3)).
+        base: the `BodyOutput` of the frozen poses (joints (M, J, 3), hand_vertices (M, Vh, 3)).
+        base_hand_by_vertex: (Vh, M, 3) its hand vertices vertex-major (contiguous), which the
+            changed vertices are added to row by row (an index_add along the poses' axis is
+            about twice as slow).
         levels: per depth of the changing subtree, (its parents' positions among the sources:
             the fixed ones, then the earlier levels' bones; the positions of its rotations in
             ``slots`` then the carried ones; its driven bones' positions).
@@ -508,6 +511,7 @@ class FrozenPose:
 
     slots: torch.Tensor
     base: BodyOutput
+    base_hand_by_vertex: torch.Tensor
     levels: list
     sources_fixed: tuple
     joint_rows: torch.Tensor
@@ -574,6 +578,7 @@ class FrozenPose:
                 vertices=None,
                 joint_rotations=torch.cat([f.base.joint_rotations for f in frozens]),
             ),
+            base_hand_by_vertex=torch.cat([f.base_hand_by_vertex for f in frozens], dim=1),
             levels=first.levels,
             sources_fixed=tuple(torch.cat([f.sources_fixed[k] for f in frozens], dim=1) for k in range(2)),
             joint_rows=first.joint_rows,
@@ -837,6 +842,7 @@ class ShapedBody:
         return FrozenPose(
             slots=slots,
             base=base,
+            base_hand_by_vertex=base.hand_vertices.movedim(-2, 0).contiguous(),
             levels=levels,
             sources_fixed=(world.index_select(0, fixed), heads.index_select(0, fixed)),
             joint_rows=torch.tensor(joint_rows, dtype=torch.int64),
@@ -908,15 +914,16 @@ class ShapedBody:
             joints = joints.index_copy(-2, joint_count + tip_ids, tips.movedim(0, -2))
         skinned = len(frozen.base_transforms)
         change = (transforms[:skinned] - frozen.base_transforms).permute(0, 3, 1, 2)  # (Ks, 4, M, 3)
+        Vc = len(frozen.vertex_ids)
         if samples is None:
-            delta = frozen.features @ change.reshape(4 * skinned, -1)  # (Vc, M * 3)
-            moved = delta.reshape(len(frozen.vertex_ids), -1, 3).transpose(0, 1)
+            moved = (frozen.features @ change.reshape(4 * skinned, -1)).reshape(Vc, -1, 3)  # (Vc, M, 3)
         else:  # each group's poses by its shape's features: (G, Vc, 4 Ks) @ (G, 4 Ks, M * 3)
             groups = len(samples.features)
             change = change.reshape(4 * skinned, groups, -1, 3).movedim(1, 0).reshape(groups, 4 * skinned, -1)
             delta = torch.bmm(samples.features, change)  # (G, Vc, M * 3)
-            moved = delta.reshape(groups, len(frozen.vertex_ids), -1, 3).transpose(1, 2).reshape(-1, len(frozen.vertex_ids), 3)
-        hand = frozen.base.hand_vertices.index_add(-2, frozen.vertex_ids, moved)
+            moved = delta.reshape(groups, Vc, -1, 3).movedim(0, 1).reshape(Vc, -1, 3)
+        # vertex-major, then viewed pose-major (M, Vh, 3)
+        hand = frozen.base_hand_by_vertex.index_add(0, frozen.vertex_ids, moved).transpose(0, 1)
         return BodyOutput(joints=joints, hand_vertices=hand)
 
     def _spreaders(self, batch_shape):
