@@ -204,3 +204,36 @@ def test_the_compiled_hand_queries_refuse_bad_input(hand_and_object, anny_body):
         _core.object_points_in_hand(vertices, surface[:1], faces, *rows, *refs, object_points, 0.001, 0.025)
     with pytest.raises(ValueError, match="faces"):
         _core.object_points_in_hand(vertices, surface, faces + 10000, *rows, *refs, object_points, 0.001, 0.025)
+
+
+def test_the_summed_energies_equal_their_autograd_composition(anny_body, hand_and_object):
+    """HandObjectQueries.energies (numpy terms, one graph node) against the same terms composed
+    from the differentiable distances of __call__, values and gradients, over moving hands."""
+    hand, grasp_object, pose = hand_and_object
+    obj = losses.ObjectInWorld.of(grasp_object, pose)
+    faces = anny_body.hand_faces
+    groups = [torch.arange(100 * g, 100 * g + 60) for g in range(4)]  # four "fingers" of 60 vertices
+    always = torch.zeros(hand.shape[:2], dtype=torch.bool)
+    always[-1, torch.cat(groups)] = True
+    composed = losses.HandObjectQueries(obj, faces, tolerance=0.001, always=always)
+    fused = losses.HandObjectQueries(obj, faces, tolerance=0.001, always=always)
+    g = torch.Generator().manual_seed(7)
+    vertices = hand.clone()
+    for step in range(4):
+        vertices = vertices + 0.003 * torch.randn(vertices.shape[:-1] + (1,), generator=g) * torch.randn(3, generator=g)
+        weights = torch.tensor([1.0, 2.0, 50.0])
+        a = vertices.clone().requires_grad_(True)
+        distances = composed(a)
+        expected = torch.stack([
+            distances.object_in_hand.sum(),
+            losses.tolerant_penetration(distances.signed, 0.001).sum(),
+            losses.finger_contact(distances.signed[-1], groups, 4).sum(),
+        ])
+        (expected * weights).sum().backward()
+        b = vertices.clone().requires_grad_(True)
+        got = fused.energies(b, groups, 4)
+        got = torch.stack([got.into_hand, got.penetration, got.contact])
+        (got * weights).sum().backward()
+        assert float(expected[0].detach()) > 0 and float(expected[1].detach()) > 0
+        np.testing.assert_allclose(got.detach(), expected.detach(), rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(b.grad, a.grad, rtol=1e-5, atol=1e-6)

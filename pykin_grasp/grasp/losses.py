@@ -20,6 +20,7 @@ __all__ = [
     "object_in_hand",
     "HandObjectQueries",
     "HandObjectDistances",
+    "HandObjectEnergies",
     "vertex_normals",
     "vertex_normals_at",
     "finger_contact",
@@ -156,6 +157,40 @@ class HandObjectDistances:
     object_in_hand: torch.Tensor
 
 
+@dataclass(frozen=True)
+class HandObjectEnergies:
+    """One call's summed hand-object terms (:meth:`HandObjectQueries.energies`), each a ()
+    tensor differentiable in the hand vertices.
+
+    into_hand: Σ over frames of eq. 11's first term (:func:`object_in_hand`). penetration:
+    Σ over frames and vertices of eq. 11's second, :func:`tolerant_penetration` of the signed
+    distances. contact: Σ over the contact fingers of :func:`finger_contact` at the last frame.
+    """
+
+    into_hand: torch.Tensor
+    penetration: torch.Tensor
+    contact: torch.Tensor
+
+
+class _SparseGradients(torch.autograd.Function):
+    """Scalars computed outside torch, joined to the graph of ``vertices`` (N, 3) by their
+    gradients given as sparse rows: output k's gradient is ``vectors[k]`` at rows ``rows[k]``
+    (repeats summed). One node instead of the dozens of small ops that would compute them."""
+
+    @staticmethod
+    def forward(ctx, vertices, values, rows, vectors):
+        ctx.rows, ctx.vectors, ctx.count = rows, vectors, len(vertices)
+        return values.clone()
+
+    @staticmethod
+    def backward(ctx, grad_values):
+        grad = grad_values.new_zeros(ctx.count, 3)
+        for k, (rows, vectors) in enumerate(zip(ctx.rows, ctx.vectors)):
+            if len(rows):
+                grad.index_add_(0, rows, vectors * grad_values[k])
+        return grad, None, None, None
+
+
 class HandObjectQueries:
     """The hand-object distances of eqs. 11-12 for an optimiser that moves the same T hands at
     each of many steps, querying only what can matter.
@@ -194,52 +229,109 @@ class HandObjectQueries:
         signed = self._signed(hand_vertices)
         return HandObjectDistances(signed, self._object_in_hand(hand_vertices, signed.detach()))
 
+    def energies(self, hand_vertices: torch.Tensor, finger_vertex_ids, nearest: int = 4) -> HandObjectEnergies:
+        """Eq. 11's two terms and eq. 12's (:func:`finger_contact` of ``finger_vertex_ids``,
+        ``nearest``) for hand vertices (T, V, 3) float32, summed, with the same values and
+        gradients as composing them from :meth:`__call__`, but each term and its gradient found
+        in numpy and joined to the graph as one node (``_SparseGradients``)."""
+        T, V = hand_vertices.shape[:2]
+        values, direction = self._values_and_directions(hand_vertices.detach())
+        signed = values.reshape(T, V)
+        rows, vectors = [], []  # per term, its gradient's rows (into T V) and vectors
+        # eq. 11, first term: Σ max(|v - p| - δ, 0) over the object points p inside the hand, v
+        # the nearest vertex of each; d/dv = (v - p) / |v - p| where beyond δ
+        into_hand, vertex, offset = 0.0, np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.float32)
+        frame, point, nearest_vertex = self._inside(hand_vertices.detach(), torch.from_numpy(signed))
+        if len(frame):
+            vertex = frame * V + nearest_vertex
+            offset = hand_vertices.detach().reshape(-1, 3).numpy()[vertex] - self.obj.points.numpy()[point]
+            distance = np.linalg.norm(offset, axis=1)
+            far = distance > self.tolerance
+            into_hand = float((distance[far] - self.tolerance).sum())
+            vertex, offset = vertex[far], offset[far] / distance[far, None]
+        rows.append(vertex)
+        vectors.append(offset)
+        # eq. 11, second term: |min(s + δ, 0)|, d/dv = -direction where s < -δ
+        deep = np.flatnonzero(values < -self.tolerance)
+        penetration = float(-(values[deep] + self.tolerance).sum())
+        rows.append(deep)
+        vectors.append(-direction[deep])
+        # eq. 12: per finger the mean positive part of its `nearest` smallest distances at the last frame
+        contact, picked, weights = 0.0, [], []
+        for ids in finger_vertex_ids:
+            ids = np.asarray(ids)
+            k = min(nearest, len(ids))
+            last = signed[-1, ids]
+            chosen = np.argpartition(last, k - 1)[:k] if k < len(ids) else np.arange(len(ids))
+            positive = chosen[last[chosen] > 0]
+            contact += float(last[positive].sum()) / k
+            picked.append((T - 1) * V + ids[positive])
+            weights.append(np.full(len(positive), 1.0 / k, dtype=np.float32))
+        picked = np.concatenate(picked) if picked else np.zeros(0, dtype=np.int64)
+        rows.append(picked)
+        vectors.append(direction[picked] * np.concatenate(weights)[:, None] if len(picked) else direction[:0])
+        totals = torch.tensor([into_hand, penetration, contact], dtype=hand_vertices.dtype)
+        if hand_vertices.requires_grad:
+            totals = _SparseGradients.apply(
+                hand_vertices.reshape(-1, 3), totals,
+                [torch.from_numpy(np.asarray(r, dtype=np.int64)) for r in rows],
+                [torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)).to(hand_vertices.dtype) for v in vectors],
+            )
+        return HandObjectEnergies(into_hand=totals[0], penetration=totals[1], contact=totals[2])
+
     def _signed(self, hand_vertices: torch.Tensor) -> torch.Tensor:
-        obj, vertices = self.obj, hand_vertices.detach()
+        vertices = hand_vertices.detach()
+        values, direction = self._values_and_directions(vertices)
+        values = torch.from_numpy(values).reshape(vertices.shape[:-1])
+        if not hand_vertices.requires_grad:
+            return values
+        # joined to the vertices as value + (v - v₀)·direction: the same values and first
+        # derivatives as differentiating the box distance and the signed distance, for a
+        # backward pass of one product
+        return values + ((hand_vertices - vertices) * torch.from_numpy(direction).reshape(vertices.shape)).sum(-1)
+
+    def _values_and_directions(self, vertices: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """(T V,) signed distances and (T V, 3) their outward directions (world), found by the
+        compiled core without a graph: the box distance far out, the bound where it cannot
+        matter, the mesh elsewhere (updating the bounds)."""
+        obj = self.obj
         points = np.ascontiguousarray(vertices.reshape(-1, 3).numpy())
         if self.known is None or self.known.shape != points.shape[:1]:
             self.known = np.full(len(points), -np.inf, dtype=np.float32)
             self.known_at = points.copy()
             self._always = None if self.always is None else np.ascontiguousarray(self.always.reshape(-1).numpy())
-        # values and their gradients (outward directions) found without a graph by the compiled
-        # core (the box distance far out, the bound where it cannot matter, the mesh elsewhere),
-        # then joined to the vertices as value + (v - v₀)·direction: the same values and first
-        # derivatives as differentiating the box distance and the signed distance, for a
-        # backward pass of one product
         values, direction, _ = obj.mesh.bounded_signed_distances(
             points, obj.rotation, obj.translation, obj.low, obj.high, self.near, _SURFACE_BAND, self.known, self.known_at,
             always=self._always,
         )
-        values = torch.from_numpy(values).reshape(vertices.shape[:-1])
-        if not hand_vertices.requires_grad:
-            return values
-        return values + ((hand_vertices - vertices) * torch.from_numpy(direction).reshape(vertices.shape)).sum(-1)
+        return values, direction
 
     def _object_in_hand(self, hand_vertices: torch.Tensor, signed: torch.Tensor) -> torch.Tensor:
+        totals = hand_vertices.new_zeros(len(hand_vertices))
+        frame, point, vertex = (torch.from_numpy(rows) for rows in self._inside(hand_vertices.detach(), signed))
+        if len(frame) == 0:
+            return totals
+        distance = (hand_vertices[frame, vertex] - self.obj.points[point]).norm(dim=-1)
+        return totals.index_add(0, frame, tolerant_penetration(-distance, self.tolerance))
+
+    def _inside(self, vertices: torch.Tensor, signed: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(frame, object point, nearest vertex) (K,) int64 of the object points inside the hand
+        (vertices (T, V, 3), detached; signed (T, V))."""
         from pykin_grasp import _core
 
-        vertices = hand_vertices.detach()
-        totals = hand_vertices.new_zeros(len(vertices))
         at_surface = signed < _SURFACE_BAND
         if not bool(at_surface.any()):
-            return totals
+            return (np.zeros(0, dtype=np.int64),) * 3
         if self._candidates is None or self._candidates.at.shape != vertices.shape:
             self._candidates = _Candidates(self.obj, vertices, signed, self.tolerance)
         else:
             self._candidates.refresh(vertices, signed)
         # which candidates are inside is not differentiated: found by the compiled core, frame
         # by frame (rust/src/hand.rs), each with its nearest vertex
-        frame, point, vertex = (
-            torch.from_numpy(rows)
-            for rows in _core.object_points_in_hand(
-                np.ascontiguousarray(vertices.numpy()), np.ascontiguousarray(at_surface.numpy()), self._faces,
-                *self._candidates.rows(), self._candidates.object_points, self.tolerance, _HAND_THICKNESS,
-            )
+        return _core.object_points_in_hand(
+            np.ascontiguousarray(vertices.numpy()), np.ascontiguousarray(at_surface.numpy()), self._faces,
+            *self._candidates.rows(), self._candidates.object_points, self.tolerance, _HAND_THICKNESS,
         )
-        if len(frame) == 0:
-            return totals
-        distance = (hand_vertices[frame, vertex] - self.obj.points[point]).norm(dim=-1)
-        return totals.index_add(0, frame, tolerant_penetration(-distance, self.tolerance))
 
 
 # the candidates of `HandObjectQueries`' object-in-hand term are kept until a hand vertex may have

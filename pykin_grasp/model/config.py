@@ -17,6 +17,7 @@ from typing import Any, Mapping
 __all__ = ["ModelConfig", "CONFIG_NAMES"]
 
 SKELETON_CONDITIONING = ("add", "token")
+NAIVE_TIMINGS = ("linear", "smoothstep")
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,10 @@ class ModelConfig:
             because time enters only as the distances to the two given frames.
         skeleton: how the bone lengths k condition the frames: "add" (an embedding added to
             every frame) or "token" (one extra token every frame attends to).
+        naive_timing: the timing of the naive in-between Z~ the network refines: "linear"
+            (frame i at i / (T - 1) of the way, the paper's lerp/slerp) or "smoothstep" (the same
+            lerp/slerp eased, s = 3u² - 2u³: it leaves and reaches the given poses at rest, as
+            ``interp+smooth`` does).
     Loss weights (eqs. 1 and 7):
         w_translation, w_root, w_body, w_hand, w_contact: the L1 terms' weights.
         w_smooth, w_joints, w_fingers: omega_2, omega_3, omega_4 of eq. 7 (0 drops a term).
@@ -46,6 +51,7 @@ class ModelConfig:
     dropout: float = 0.0
     max_length: int = 240
     skeleton: str = "add"
+    naive_timing: str = "linear"
     w_translation: float = 1.0
     w_root: float = 1.0
     w_body: float = 1.0
@@ -73,6 +79,8 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.max_length must be >= 2, got {self.max_length}")
         if self.skeleton not in SKELETON_CONDITIONING:
             raise ValueError(f"ModelConfig.skeleton must be one of {SKELETON_CONDITIONING}, got {self.skeleton!r}")
+        if self.naive_timing not in NAIVE_TIMINGS:
+            raise ValueError(f"ModelConfig.naive_timing must be one of {NAIVE_TIMINGS}, got {self.naive_timing!r}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"ModelConfig.dropout must lie in [0, 1), got {self.dropout}")
         for field in fields(self):

@@ -65,13 +65,19 @@ def padding_mask(lengths: torch.Tensor, frames: int | None = None) -> torch.Tens
     return torch.arange(frames, device=lengths.device)[None, :] < lengths[:, None]
 
 
-def frame_weights(lengths: torch.Tensor, frames: int, dtype=torch.float32) -> torch.Tensor:
-    """(B, T) interpolation weights i / (L - 1), clamped to 1 on padding. ``lengths``: (B,) >= 2."""
+def frame_weights(lengths: torch.Tensor, frames: int, dtype=torch.float32, timing: str = "linear") -> torch.Tensor:
+    """(B, T) interpolation weights u = i / (L - 1), clamped to 1 on padding (``timing``
+    "linear"), or eased, 3u² - 2u³ ("smoothstep"). ``lengths``: (B,) >= 2."""
     i = torch.arange(frames, device=lengths.device, dtype=dtype)[None, :]
-    return (i / (lengths[:, None].to(dtype) - 1)).clamp(max=1.0)
+    u = (i / (lengths[:, None].to(dtype) - 1)).clamp(max=1.0)
+    if timing == "linear":
+        return u
+    if timing == "smoothstep":
+        return u * u * (3.0 - 2.0 * u)
+    raise ValueError(f"timing must be 'linear' or 'smoothstep', got {timing!r}")
 
 
-def naive_inbetween(initial_X, target_X, initial_joints, target_joints, lengths, body_counts: tuple[int, int]) -> NaiveInBetween:
+def naive_inbetween(initial_X, target_X, initial_joints, target_joints, lengths, body_counts: tuple[int, int], timing: str = "linear") -> NaiveInBetween:
     """The naive in-between Z~ of paper III.A for a batch of (possibly different) lengths.
 
     Args:
@@ -79,6 +85,7 @@ def naive_inbetween(initial_X, target_X, initial_joints, target_joints, lengths,
         initial_joints, target_joints: (B, J, 3) their joint positions.
         lengths: (B,) int64 frames of each sequence, each >= 2.
         body_counts: (Jb, Jh) body and right-hand joint counts (D = 9 + 6 (Jb + Jh)).
+        timing: :func:`frame_weights`' "linear" or "smoothstep" (``ModelConfig.naive_timing``).
     Returns:
         NaiveInBetween padded to T = max(lengths).
     """
@@ -88,7 +95,7 @@ def naive_inbetween(initial_X, target_X, initial_joints, target_joints, lengths,
     if (lengths < 2).any():
         raise ValueError(f"every length must be >= 2, got {lengths.tolist()}")
     frames = int(lengths.max())
-    weights = frame_weights(lengths, frames, initial_X.dtype)  # (B, T)
+    weights = frame_weights(lengths, frames, initial_X.dtype, timing)  # (B, T)
     transl = initial_X[:, None, :3] + weights[..., None] * (target_X - initial_X)[:, None, :3]
     rotation_count = 1 + sum(body_counts)
     start = rotations.rotation_6d_to_matrix(initial_X[:, 3:].reshape(B, rotation_count, 6))

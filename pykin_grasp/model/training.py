@@ -114,7 +114,7 @@ def training_loss(network, kinematics: BodyKinematics, batch: dict[str, Any], co
     pose vectors, posed with each sequence's own shape.
     """
     initial_X, target_X, initial_joints, target_joints = _ends(batch)
-    naive = naive_inbetween(initial_X, target_X, initial_joints, target_joints, batch["length"], kinematics.body_counts)
+    naive = naive_inbetween(initial_X, target_X, initial_joints, target_joints, batch["length"], kinematics.body_counts, config.naive_timing)
     out = network(naive, batch["bone_lengths"])
     need_body = config.w_joints > 0 or config.w_fingers > 0
     pred_joints = pred_fingers = true_fingers = None
@@ -141,7 +141,9 @@ def compute_statistics(network: InBetweenTransformer, kinematics: BodyKinematics
     for start in range(0, len(items), 64):
         batch = collate_sequences(items[start : start + 64])
         initial_X, target_X, initial_joints, target_joints = _ends(batch)
-        naive = naive_inbetween(initial_X, target_X, initial_joints, target_joints, batch["length"], kinematics.body_counts)
+        naive = naive_inbetween(
+            initial_X, target_X, initial_joints, target_joints, batch["length"], kinematics.body_counts, network.config.naive_timing
+        )
         mask = naive.mask
         features.append(torch.cat([naive.X, naive.joints.flatten(-2)], dim=-1)[mask])
         deltas.append((batch["X"] - naive.X)[mask & ~naive.given])

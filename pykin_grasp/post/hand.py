@@ -112,7 +112,7 @@ class HandRefinementReport:
     palm_depth_mm: (before, after) per frame the deepest hand vertex inside, mean over those frames, mm.
     energies_before / energies_after: E1..E4 (weighted) at the first and the last step.
     steps: gradient steps taken. seconds: wall time of the stage.
-    geometry_seconds: of which in the distance / sign queries.
+    geometry_seconds: of which in the hand-object queries and their terms (E1, E2).
     """
 
     wrist_frames: int
@@ -474,17 +474,19 @@ def _refine_fingers(states: list[_MotionState], settings: HandRefinementSettings
         for b, state in enumerate(states):
             hand, joints = hand_all[b * L : (b + 1) * L], joints_all[b * L : (b + 1) * L]
             began = time.perf_counter()
-            if state.peer is None:
-                distances = queries[b](hand)
-                signed, into_hand = distances.signed, distances.object_in_hand
+            if state.peer is None:  # the terms and their gradients in numpy, one graph node
+                summed = queries[b].energies(hand, contact_ids[b], settings.contact_vertices)
+                into_hand, penetration, contact = summed.into_hand, summed.penetration, summed.contact
             else:
                 signed = state.peer.signed_distance(hand)
-                into_hand = state.peer.object_in_hand(hand, torch_faces, settings.tolerance_m)
+                into_hand = state.peer.object_in_hand(hand, torch_faces, settings.tolerance_m).sum()
+                penetration = losses.tolerant_penetration(signed, settings.tolerance_m).sum()
+                contact = losses.finger_contact(signed[-1], contact_ids[b], settings.contact_vertices).sum()
             state.geometry_seconds += time.perf_counter() - began
             moving = torch.cat([before_window[b][None], joints[:, hand_joints]])
             terms.append({
-                "E1": a1 * into_hand.sum() + a2 * losses.tolerant_penetration(signed, settings.tolerance_m).sum(),
-                "E2": a3 * losses.finger_contact(signed[-1], contact_ids[b], settings.contact_vertices).sum(),
+                "E1": a1 * into_hand + a2 * penetration,
+                "E2": a3 * contact,
                 "E3": a4 * separation[b].sum(),
                 "E4": a5 * losses.joint_speed_floor(moving, references[b]),
             })
