@@ -260,3 +260,35 @@ def test_refine_hands_equals_refine_hand_per_motion(anny_body, grasp, camera_gra
         post.refine_hands(motions, objects[:2], bodies=anny_body)
     with pytest.raises(TypeError, match="list of Motions"):
         post.refine_hands(motions[0], objects[0], bodies=anny_body)
+
+
+
+def test_refine_hands_on_a_body_with_pose_correctives(synthetic_smplx_dir):
+    """SMPL-X (pose correctives: no frozen forward, each step poses every motion's hand in full)
+    through p3 batched gives each motion what refine_hand gives it alone (two characters and
+    objects; the synthetic SMPL-X file of conftest, a sphere whose cap is the hand)."""
+    from pykin_grasp import body
+    from pykin_grasp.motion import MethodContext, get_method
+
+    smplx = body.load("smplx", model_path=synthetic_smplx_dir)
+    assert smplx.has_pose_correctives
+    motions, objects = [], []
+    for seed, name in ((0, "mug"), (1, "apple")):
+        shape = smplx.random_shapes(1, seed=seed)
+        ref = BodyRef("smplx", shape[0].numpy().astype(np.float32), model_path=str(synthetic_smplx_dir))
+        start = smplx.standing_pose(shape)
+        turns = rotations.axis_angle_to_matrix(0.3 * torch.randn(smplx.slot_count, 3, generator=torch.Generator().manual_seed(seed), dtype=torch.float64))
+        target = Pose.from_matrices(start.transl + 0.1, start.rotation_matrices() @ turns.to(smplx.dtype), len(smplx.body_joints) - 1)
+        motion = get_method("interp")(start.to_vector(), target.to_vector(), MethodContext.of(smplx, ref), 20)
+        with torch.no_grad():  # the object where the last frame's hand is: the hand ends inside it
+            hand = smplx.forward(Pose.from_vector(motion.X[-1:].to(smplx.dtype), smplx), shape).hand_vertices[0].double().numpy()
+        placement = np.eye(4)
+        placement[:3, 3] = hand.mean(0)
+        motions.append(motion.replace(object=ObjectRef(name, pose=placement)))
+        objects.append(motions[-1].object.load())
+    alone = [post.refine_hand(m, o, body=smplx) for m, o in zip(motions, objects)]
+    together = post.refine_hands(motions, objects, bodies=smplx)
+    for motion, one, many in zip(motions, alone, together):
+        assert float((one.X - motion.X).abs().max()) > 1e-4  # the refinement did change the hand
+        torch.testing.assert_close(many.X, one.X, atol=1e-5, rtol=0)
+        torch.testing.assert_close(many.joints, one.joints, atol=1e-5, rtol=0)

@@ -260,6 +260,8 @@ class HandObjectQueries:
         contact, picked, weights = 0.0, [], []
         for ids in finger_vertex_ids:
             ids = np.asarray(ids)
+            if len(ids) == 0:  # a finger without vertices (a hand mesh that lacks it) pulls nothing
+                continue
             k = min(nearest, len(ids))
             last = signed[-1, ids]
             chosen = np.argpartition(last, k - 1)[:k] if k < len(ids) else np.arange(len(ids))
@@ -461,6 +463,9 @@ def finger_contact(signed: torch.Tensor, finger_vertex_ids, nearest: int = 4) ->
     for ids in finger_vertex_ids:
         values = signed[..., ids]
         k = min(nearest, values.shape[-1])
+        if k == 0:  # a finger without vertices pulls nothing
+            terms.append(signed.new_zeros(signed.shape[:-1]))
+            continue
         terms.append(torch.relu(torch.topk(values, k, dim=-1, largest=False).values).mean(-1))
     return torch.stack(terms, dim=-1)
 
