@@ -77,6 +77,22 @@ def object_points_in_hand(
 ) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray]:
     """vertices (T, V, 3) float32, at_surface (T, V) bool -> (frame, point, vertex) (K,) int64"""
 
+# The candidates of object_points_in_hand for the frames `frames` (grasp.losses._Candidates):
+# valid while no vertex moves farther than `margin`; at_surface here marks the vertices whose
+# signed distance may be below the band + margin, near_box those within thickness + margin of
+# the object's box.
+def hand_candidates(
+    vertices: _np.ndarray,
+    at_surface: _np.ndarray,
+    near_box: _np.ndarray,
+    frames: _np.ndarray,
+    object_points: _np.ndarray,
+    tolerance: float,
+    thickness: float,
+    margin: float,
+) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]:
+    """-> (point_start (k + 1,), points, reference_start (k + 1,), references), int64"""
+
 # The body-table collision metric's compiled part (pykin_grasp.metrics.scene): per frame, linear
 # blend skinning of the vertices within reach of a box (vertex v when joint_distance[c,
 # nearest_joint[v]] < vertex_reach[v]) in the patches whose bound lets them come within their

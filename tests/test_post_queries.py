@@ -204,6 +204,12 @@ def test_the_compiled_hand_queries_refuse_bad_input(hand_and_object, anny_body):
         _core.object_points_in_hand(vertices, surface[:1], faces, *rows, *refs, object_points, 0.001, 0.025)
     with pytest.raises(ValueError, match="faces"):
         _core.object_points_in_hand(vertices, surface, faces + 10000, *rows, *refs, object_points, 0.001, 0.025)
+    found = _core.hand_candidates(vertices, surface, surface, np.array([1, 0]), object_points, 0.001, 0.025, 0.006)
+    assert [len(a) for a in (found[0], found[2])] == [3, 3] and len(found[3]) == 2 * vertices.shape[1]
+    with pytest.raises(ValueError, match="frames"):
+        _core.hand_candidates(vertices, surface, surface, np.array([2]), object_points, 0.001, 0.025, 0.006)
+    with pytest.raises(ValueError, match="near_box"):
+        _core.hand_candidates(vertices, surface, surface[:1], np.array([0]), object_points, 0.001, 0.025, 0.006)
 
 
 def test_the_summed_energies_equal_their_autograd_composition(anny_body, hand_and_object):

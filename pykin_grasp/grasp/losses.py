@@ -362,7 +362,6 @@ class _Candidates:
     def __init__(self, obj: "ObjectInWorld", vertices: torch.Tensor, signed: torch.Tensor, tolerance: float):
         self.obj, self.tolerance = obj, tolerance
         self.object_points = np.ascontiguousarray(obj.points.numpy())
-        self.object_columns = np.ascontiguousarray(self.object_points.T)
         T = len(vertices)
         self.at = vertices.numpy().copy()
         self.points, self.references = [None] * T, [None] * T
@@ -388,38 +387,24 @@ class _Candidates:
         return self._rows
 
     def _find(self, vertices: torch.Tensor, signed: torch.Tensor, frames) -> None:
-        from pykin_grasp import geometry
+        from pykin_grasp import _core
 
-        m, tolerance, object_points = _CANDIDATE_MARGIN, self.tolerance, self.object_points
-        hands = vertices.numpy()
-        surface = (signed < _SURFACE_BAND + m).numpy()
+        frames = list(frames)
         rows = torch.tensor(frames, dtype=torch.int64)
-        near_box = np.zeros(surface.shape, dtype=bool)
-        near_box[frames] = (self.obj.box_distance(vertices[rows]) < _HAND_THICKNESS + m).numpy()
-        for t in frames:
+        near_box = np.zeros(signed.shape, dtype=bool)
+        near_box[frames] = (self.obj.box_distance(vertices[rows]) < _HAND_THICKNESS + _CANDIDATE_MARGIN).numpy()
+        hands = np.ascontiguousarray(vertices.numpy())
+        # the compiled core, frame by frame in parallel (rust/src/hand.rs)
+        point_start, points, reference_start, references = _core.hand_candidates(
+            hands, np.ascontiguousarray((signed < _SURFACE_BAND + _CANDIDATE_MARGIN).numpy()), near_box,
+            np.asarray(frames, dtype=np.int64), self.object_points, self.tolerance, _HAND_THICKNESS, _CANDIDATE_MARGIN,
+        )
+        for i, t in enumerate(frames):
             self.found += 1
             self.at[t] = hands[t]
-            at_surface = hands[t, surface[t]]
-            reference = np.flatnonzero(near_box[t])
-            point = np.zeros(0, dtype=np.int64)
-            if len(at_surface) and len(reference):
-                low = np.maximum(hands[t].min(0) - tolerance, at_surface.min(0) - _HAND_THICKNESS) - m
-                high = np.minimum(hands[t].max(0) + tolerance, at_surface.max(0) + _HAND_THICKNESS) + m
-                point = np.flatnonzero(_in_box(self.object_columns, low, high))
-                if len(point):
-                    reach = geometry.nearest_neighbors(object_points[point], at_surface).distances
-                    point = point[reach <= _HAND_THICKNESS + m]
-            self.points[t], self.references[t] = point, reference
+            self.points[t] = points[point_start[i] : point_start[i + 1]]
+            self.references[t] = references[reference_start[i] : reference_start[i + 1]]
         self._rows = None
-
-
-def _in_box(columns: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """(n,) bool: points given by their coordinates (3, n) within the box low..high (3,) (column by
-    column: numpy's reductions over a last axis of 3 are slow)."""
-    inside = (columns[0] >= low[0]) & (columns[0] <= high[0])
-    for k in (1, 2):
-        inside &= (columns[k] >= low[k]) & (columns[k] <= high[k])
-    return inside
 
 
 _VERTEX_FACES: dict[tuple[int, int, int], tuple[torch.Tensor, torch.Tensor]] = {}

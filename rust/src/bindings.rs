@@ -860,18 +860,9 @@ fn object_points_in_hand<'py>(
     guarded(|| {
         let vertex_count = vertices.shape()[1];
         let hands = PosedHands {
-            vertices: vertices
-                .as_slice()
-                .ok()
-                .filter(|_| vertices.shape()[2] == 3)
-                .map(|flat| flat.as_chunks::<3>().0)
-                .ok_or_else(|| PyValueError::new_err("vertices must be a C-contiguous (T, V, 3) float32 array"))?,
+            vertices: hand_vertex_rows(&vertices)?,
             vertex_count,
-            at_surface: at_surface
-                .as_slice()
-                .ok()
-                .filter(|_| at_surface.shape() == [vertices.shape()[0], vertex_count])
-                .ok_or_else(|| PyValueError::new_err("at_surface must be a C-contiguous (T, V) bool array"))?,
+            at_surface: frame_flags("at_surface", &at_surface, &vertices)?,
             faces: rows::<3, _, _>("faces", &faces, &[3], "(F, 3) int64")?,
         };
         let candidates = FrameCandidates {
@@ -895,6 +886,73 @@ fn object_points_in_hand<'py>(
     })
 }
 
+/// hand_candidates(vertices (T, V, 3) f32, at_surface (T, V) bool, near_box (T, V) bool, frames
+/// (k,) i64, object_points (P, 3) f32, tolerance, thickness, margin) -> (point_start (k + 1,),
+/// points, reference_start (k + 1,), references) i64: per requested frame, the candidates of
+/// object_points_in_hand that stay valid while no vertex moves farther than `margin`
+/// (rust/src/hand.rs).
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+fn hand_candidates<'py>(
+    py: Python<'py>,
+    vertices: PyReadonlyArray3<'py, f32>,
+    at_surface: PyReadonlyArray2<'py, bool>,
+    near_box: PyReadonlyArray2<'py, bool>,
+    frames: numpy::PyReadonlyArray1<'py, i64>,
+    object_points: PyReadonlyArray2<'py, f32>,
+    tolerance: f32,
+    thickness: f32,
+    margin: f32,
+) -> PyResult<Bound<'py, PyTuple>> {
+    use crate::hand::PosedHands;
+    guarded(|| {
+        let hands = PosedHands {
+            vertices: hand_vertex_rows(&vertices)?,
+            vertex_count: vertices.shape()[1],
+            at_surface: frame_flags("at_surface", &at_surface, &vertices)?,
+            faces: &[],
+        };
+        let near_box = frame_flags("near_box", &near_box, &vertices)?;
+        let frames = contiguous_slice("frames", &frames)?;
+        let object_points = rows::<3, _, _>("object_points", &object_points, &[3], "(P, 3) float32")?;
+        let (point_start, points, reference_start, references) = detached(py, || {
+            crate::hand::hand_candidates(&hands, near_box, frames, object_points, tolerance, thickness, margin)
+        })?;
+        PyTuple::new(
+            py,
+            [
+                point_start.into_pyarray(py).into_any(),
+                points.into_pyarray(py).into_any(),
+                reference_start.into_pyarray(py).into_any(),
+                references.into_pyarray(py).into_any(),
+            ],
+        )
+    })
+}
+
+/// The (T, V, 3) float32 hand vertices as xyz rows.
+fn hand_vertex_rows<'a>(vertices: &'a PyReadonlyArray3<'_, f32>) -> PyResult<&'a [[f32; 3]]> {
+    vertices
+        .as_slice()
+        .ok()
+        .filter(|_| vertices.shape()[2] == 3)
+        .map(|flat| flat.as_chunks::<3>().0)
+        .ok_or_else(|| PyValueError::new_err("vertices must be a C-contiguous (T, V, 3) float32 array"))
+}
+
+/// (T, V) bool flags of the frames of (T, V, 3) `vertices`.
+fn frame_flags<'a>(
+    name: &str,
+    flags: &'a PyReadonlyArray2<'_, bool>,
+    vertices: &PyReadonlyArray3<'_, f32>,
+) -> PyResult<&'a [bool]> {
+    flags
+        .as_slice()
+        .ok()
+        .filter(|_| flags.shape() == &vertices.shape()[..2])
+        .ok_or_else(|| PyValueError::new_err(format!("{name} must be a C-contiguous (T, V) bool array")))
+}
+
 fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyMesh>()?;
     m.add_function(wrap_pyfunction!(intersection_volume, m)?)?;
@@ -905,6 +963,7 @@ fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(posed_box_contacts, m)?)?;
     m.add_function(wrap_pyfunction!(bone_transforms, m)?)?;
     m.add_function(wrap_pyfunction!(object_points_in_hand, m)?)?;
+    m.add_function(wrap_pyfunction!(hand_candidates, m)?)?;
     Ok(())
 }
 // --------------------------------------------------------------------- end of geometry core --

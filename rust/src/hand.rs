@@ -194,13 +194,7 @@ fn inside_one_frame(
     if surface.is_empty() || references.is_empty() || points.is_empty() {
         return Ok(Vec::new());
     }
-    let (mut low, mut high) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-    for v in hand {
-        for k in 0..3 {
-            low[k] = low[k].min(v[k]);
-            high[k] = high[k].max(v[k]);
-        }
-    }
+    let (low, high) = bounds(hand);
     let (in_box, queries): (Vec<i64>, Vec<[f32; 3]>) = points
         .iter()
         .map(|&p| (p, object_points[p as usize]))
@@ -238,6 +232,98 @@ fn inside_one_frame(
         .filter(|(_, &r)| r <= thickness)
         .map(|(&(i, vertex), _)| (in_box[i], vertex as i64))
         .collect())
+}
+
+/// For the frames `frames` of posed hands (`hands.vertices`, `hands.at_surface` here marking the
+/// vertices whose signed distance may be below the band plus `margin`; `near_box[t * V + v]` the
+/// vertices within `thickness + margin` of the object's bounding box), the candidates that stay
+/// valid while no vertex moves farther than `margin` (`grasp.losses._Candidates`): the object
+/// points in the box of the hand grown by the tolerance and of its surface vertices grown by the
+/// thickness (each grown by the margin) and within `thickness + margin` of a surface vertex, and
+/// as references the vertices near the box. Returns, per requested frame in order, compressed
+/// rows (point_start, points, reference_start, references).
+#[allow(clippy::too_many_arguments)]
+pub fn hand_candidates(
+    hands: &PosedHands,
+    near_box: &[bool],
+    frames: &[i64],
+    object_points: &[[f32; 3]],
+    tolerance: f32,
+    thickness: f32,
+    margin: f32,
+) -> GeometryResult<(Vec<i64>, Vec<i64>, Vec<i64>, Vec<i64>)> {
+    let v_count = hands.vertex_count;
+    if v_count == 0
+        || hands.vertices.len() % v_count != 0
+        || hands.at_surface.len() != hands.vertices.len()
+        || near_box.len() != hands.vertices.len()
+    {
+        return Err(GeometryError::Shape {
+            what: "hand vertices, at_surface and near_box",
+            expected: "(T, V, 3), (T, V) and (T, V) with V >= 1",
+            got: format!("{} vertices, {} and {} flags, V = {v_count}", hands.vertices.len(), hands.at_surface.len(), near_box.len()),
+        });
+    }
+    let total = hands.vertices.len() / v_count;
+    if let Some(&bad) = frames.iter().find(|&&t| t < 0 || t as usize >= total) {
+        return Err(GeometryError::Shape {
+            what: "frames",
+            expected: "frame indices within [0, T)",
+            got: format!("frame {bad} of T = {total}"),
+        });
+    }
+    check_finite(hands.vertices, "hand vertices")?;
+    check_finite(object_points, "object points")?;
+    let per_frame: Vec<GeometryResult<(Vec<i64>, Vec<i64>)>> = frames
+        .par_iter()
+        .map(|&t| {
+            let rows = t as usize * v_count..(t as usize + 1) * v_count;
+            let (hand, surface_flags, box_flags) = (&hands.vertices[rows.clone()], &hands.at_surface[rows.clone()], &near_box[rows]);
+            let references: Vec<i64> = (0..v_count as i64).filter(|&v| box_flags[v as usize]).collect();
+            let surface: Vec<[f32; 3]> = hand.iter().zip(surface_flags).filter(|(_, &s)| s).map(|(v, _)| *v).collect();
+            if surface.is_empty() || references.is_empty() {
+                return Ok((Vec::new(), references));
+            }
+            let (hand_low, hand_high) = bounds(hand);
+            let (surface_low, surface_high) = bounds(&surface);
+            let low: [f32; 3] = std::array::from_fn(|k| (hand_low[k] - tolerance).max(surface_low[k] - thickness) - margin);
+            let high: [f32; 3] = std::array::from_fn(|k| (hand_high[k] + tolerance).min(surface_high[k] + thickness) + margin);
+            let (mut points, queries): (Vec<i64>, Vec<[f32; 3]>) = object_points
+                .iter()
+                .enumerate()
+                .filter(|(_, q)| (0..3).all(|k| q[k] >= low[k] && q[k] <= high[k]))
+                .map(|(p, q)| (p as i64, *q))
+                .unzip();
+            if !points.is_empty() {
+                let (mut reach, mut unused) = (vec![0.0f32; queries.len()], vec![0i64; queries.len()]);
+                PointTree::build(&surface)?.query(&queries, &mut reach, &mut unused)?;
+                let mut kept = reach.iter().map(|&r| r <= thickness + margin);
+                points.retain(|_| kept.next().unwrap_or(false));
+            }
+            Ok((points, references))
+        })
+        .collect();
+    let (mut point_start, mut points, mut reference_start, mut references) = (vec![0i64], Vec::new(), vec![0i64], Vec::new());
+    for found in per_frame {
+        let (p, r) = found?;
+        points.extend(p);
+        references.extend(r);
+        point_start.push(points.len() as i64);
+        reference_start.push(references.len() as i64);
+    }
+    Ok((point_start, points, reference_start, references))
+}
+
+/// The bounding box (low, high) of points.
+fn bounds(points: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
+    let (mut low, mut high) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for p in points {
+        for k in 0..3 {
+            low[k] = low[k].min(p[k]);
+            high[k] = high[k].max(p[k]);
+        }
+    }
+    (low, high)
 }
 
 /// The faces around each vertex, in ascending order: vertex v's are
