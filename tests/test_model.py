@@ -78,6 +78,41 @@ def test_naive_inbetween_lerps_translation_and_joints_and_slerps_rotations(batch
         assert torch.equal(naive.X[b, L:], XT[b].expand(T - L, -1))  # padding repeats the target
 
 
+def test_smoothstep_timing_eases_the_same_lerp(batch, kinematics):
+    X0, XT, J0, JT = ends(batch)
+    linear = naive_inbetween(X0, XT, J0, JT, batch["length"], kinematics.body_counts)
+    eased = naive_inbetween(X0, XT, J0, JT, batch["length"], kinematics.body_counts, "smoothstep")
+    for b in range(len(X0)):
+        L = int(batch["length"][b])
+        i = L // 3
+        u = i / (L - 1)
+        s = 3 * u * u - 2 * u**3
+        assert torch.allclose(eased.joints[b, i], J0[b] + s * (JT[b] - J0[b]), atol=1e-6)
+        assert torch.allclose(eased.X[b, i, :3], X0[b, :3] + s * (XT[b, :3] - X0[b, :3]), atol=1e-6)
+        assert torch.equal(eased.X[b, [0, L - 1]], linear.X[b, [0, L - 1]])
+        # at rest at both ends: its first and last steps are shorter than the linear ones
+        first, last = (eased.joints[b, 1] - J0[b]).norm(), (JT[b] - eased.joints[b, L - 2]).norm()
+        assert first < 0.5 * (linear.joints[b, 1] - J0[b]).norm() and last < 0.5 * (JT[b] - linear.joints[b, L - 2]).norm()
+    with pytest.raises(ValueError, match="naive_timing"):
+        ModelConfig(naive_timing="cubic")
+
+
+def test_the_change_is_faded_next_to_the_given_frames(batch, kinematics):
+    X0, XT, J0, JT = ends(batch)
+    naive = naive_inbetween(X0, XT, J0, JT, batch["length"], kinematics.body_counts)
+    plain = random_network(kinematics, TINY)
+    faded = random_network(kinematics, replace(TINY, fade_frames=6))
+    with torch.no_grad():
+        a, b = plain(naive, batch["bone_lengths"]).delta, faded(naive, batch["bone_lengths"]).delta
+    for row in range(len(X0)):
+        L = int(batch["length"][row])
+        for i in range(1, L - 1):
+            u = min(i, L - 1 - i, 6) / 6
+            torch.testing.assert_close(b[row, i], a[row, i] * (3 * u * u - 2 * u**3), atol=1e-6, rtol=1e-5)
+    with pytest.raises(ValueError, match="fade_frames"):
+        ModelConfig(fade_frames=-1)
+
+
 def test_naive_inbetween_refuses_bad_lengths(batch, kinematics):
     X0, XT, J0, JT = ends(batch)
     with pytest.raises(ValueError, match=">= 2"):

@@ -371,9 +371,10 @@ class _Candidates:
 
     def refresh(self, vertices: torch.Tensor, signed: torch.Tensor) -> None:
         """Find again the frames whose hand moved farther than the margin."""
-        moved = (vertices - torch.from_numpy(self.at)).norm(dim=-1).amax(1) > _CANDIDATE_MARGIN
-        if bool(moved.any()):
-            self._find(vertices, signed, torch.nonzero(moved).flatten().tolist())
+        step = vertices.numpy() - self.at
+        moved = np.flatnonzero(np.einsum("tvd,tvd->tv", step, step).max(1) > _CANDIDATE_MARGIN**2)
+        if len(moved):
+            self._find(vertices, signed, moved.tolist())
 
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The candidates of all frames as compressed rows, for ``_core.object_points_in_hand``:

@@ -35,6 +35,10 @@ class ModelConfig:
             (frame i at i / (T - 1) of the way, the paper's lerp/slerp) or "smoothstep" (the same
             lerp/slerp eased, s = 3u² - 2u³: it leaves and reaches the given poses at rest, as
             ``interp+smooth`` does).
+        fade_frames: the network's change dX is eased in over this many frames after the first
+            given frame and out over as many before the last (smoothstep of the distance to the
+            nearer one; 0: not eased): the frames next to a given pose stay near the naive
+            in-between, which with "smoothstep" timing is at rest at that pose.
     Loss weights (eqs. 1 and 7):
         w_translation, w_root, w_body, w_hand, w_contact: the L1 terms' weights.
         w_smooth, w_joints, w_fingers: omega_2, omega_3, omega_4 of eq. 7 (0 drops a term).
@@ -52,6 +56,7 @@ class ModelConfig:
     max_length: int = 240
     skeleton: str = "add"
     naive_timing: str = "linear"
+    fade_frames: int = 0
     w_translation: float = 1.0
     w_root: float = 1.0
     w_body: float = 1.0
@@ -79,6 +84,8 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.max_length must be >= 2, got {self.max_length}")
         if self.skeleton not in SKELETON_CONDITIONING:
             raise ValueError(f"ModelConfig.skeleton must be one of {SKELETON_CONDITIONING}, got {self.skeleton!r}")
+        if isinstance(self.fade_frames, bool) or not isinstance(self.fade_frames, int) or self.fade_frames < 0:
+            raise ValueError(f"ModelConfig.fade_frames must be an int >= 0, got {self.fade_frames!r}")
         if self.naive_timing not in NAIVE_TIMINGS:
             raise ValueError(f"ModelConfig.naive_timing must be one of {NAIVE_TIMINGS}, got {self.naive_timing!r}")
         if not 0.0 <= self.dropout < 1.0:
@@ -135,8 +142,9 @@ class ModelConfig:
 
 
 _NAMED = {
-    # Chosen from step-time measurements on the 2-core CPU (README "Motion model").
-    "default": ModelConfig(),
+    # Chosen from step-time measurements on the 2-core CPU (README "Motion model"); the naive
+    # in-between eased and the change faded next to the given poses (chosen on the val split)
+    "default": ModelConfig(naive_timing="smoothstep", fade_frames=20),
     # Paper III.A: 8 layers, 512 dims, 4 heads (for GPUs).
     "paper": ModelConfig(layers=8, width=512, heads=4, ffn=1024, batch=32, steps=30000, val_every=1000, checkpoint_every=1000),
     # Tests and CI: seconds per step.

@@ -217,5 +217,8 @@ class InBetweenTransformer(nn.Module):
             h = self.encoder(torch.cat([token, h], dim=1), src_key_padding_mask=padding)[:, 1:]
         out = self.head(h)
         inside = (~naive.given & naive.mask).to(out.dtype)[..., None]
+        if self.config.fade_frames > 0:  # eased in and out next to the given frames
+            u = (torch.minimum(to_first, to_last).to(out.dtype) / self.config.fade_frames).clamp(max=1.0)
+            inside = inside * (u * u * (3.0 - 2.0 * u))[..., None]
         delta = out[..., :D] * self.delta_std * inside
         return NetworkOutput(X=naive.X + delta, delta=delta, contact_logits=out[..., D:])
