@@ -97,6 +97,27 @@ def test_smoothstep_timing_eases_the_same_lerp(batch, kinematics):
         ModelConfig(naive_timing="cubic")
 
 
+def test_ramps_timing_rests_at_both_ends_and_walks_at_constant_speed_between():
+    from pykin_grasp.model.network import frame_weights
+
+    lengths = torch.tensor([2, 3, 30, 48, 100, 142])
+    weights = frame_weights(lengths, 142, torch.float64, "ramps", 20)
+    for row, length in enumerate(lengths.tolist()):
+        w = weights[row, :length]
+        assert float(w[0]) == 0.0 and float(w[-1]) == 1.0 and bool((weights[row, length:] == 1).all())
+        speed = torch.diff(w) * (length - 1)  # 1 = the linear timing's speed
+        assert bool((speed >= 0).all()) and float(speed.max()) <= 1.5 + 1e-9
+        if length >= 48:  # at rest at both ends; for long motions, constant between the ramps
+            assert float(speed[0]) < 0.02 and float(speed[-1]) < 0.02
+        if length >= 100:
+            middle = speed[22 : length - 23]
+            assert float(middle.max() - middle.min()) < 1e-9
+            torch.testing.assert_close(middle, torch.full_like(middle, (length - 1) / (length - 21)))
+    # the ramp's first frames: position r S(i / r), S(t) = t³ - t⁴ / 2, over the total L - 1 - r
+    i = torch.arange(1, 20, dtype=torch.float64)
+    torch.testing.assert_close(weights[4, 1:20], 20 * ((i / 20) ** 3 - 0.5 * (i / 20) ** 4) / 79)
+
+
 def test_the_change_is_faded_next_to_the_given_frames(batch, kinematics):
     X0, XT, J0, JT = ends(batch)
     naive = naive_inbetween(X0, XT, J0, JT, batch["length"], kinematics.body_counts)

@@ -17,7 +17,7 @@ from typing import Any, Mapping
 __all__ = ["ModelConfig", "CONFIG_NAMES"]
 
 SKELETON_CONDITIONING = ("add", "token")
-NAIVE_TIMINGS = ("linear", "smoothstep")
+NAIVE_TIMINGS = ("linear", "smoothstep", "ramps")
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,9 @@ class ModelConfig:
         naive_timing: the timing of the naive in-between Z~ the network refines: "linear"
             (frame i at i / (T - 1) of the way, the paper's lerp/slerp) or "smoothstep" (the same
             lerp/slerp eased, s = 3u² - 2u³: it leaves and reaches the given poses at rest, as
-            ``interp+smooth`` does).
+            ``interp+smooth`` does) or "ramps" (at rest at both poses, the speed eased up and down
+            over ``ramp_frames`` frames and constant between: the smoothstep's middle is 1.5
+            times the linear speed, which the feet then slide at; ``network.frame_weights``).
         fade_frames: the network's change dX is eased in over this many frames after the first
             given frame and out over as many before the last (smoothstep of the distance to the
             nearer one; 0: not eased): the frames next to a given pose stay near the naive
@@ -57,6 +59,7 @@ class ModelConfig:
     skeleton: str = "add"
     naive_timing: str = "linear"
     fade_frames: int = 0
+    ramp_frames: int = 20
     w_translation: float = 1.0
     w_root: float = 1.0
     w_body: float = 1.0
@@ -74,7 +77,7 @@ class ModelConfig:
     seed: int = 0
 
     def __post_init__(self):
-        for name in ("layers", "width", "heads", "ffn", "max_length", "batch", "steps", "val_every", "checkpoint_every", "val_sequences"):
+        for name in ("layers", "width", "heads", "ffn", "max_length", "batch", "steps", "val_every", "checkpoint_every", "val_sequences", "ramp_frames"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"ModelConfig.{name} must be an int >= 1, got {value!r}")
@@ -144,7 +147,7 @@ class ModelConfig:
 _NAMED = {
     # Chosen from step-time measurements on the 2-core CPU (README "Motion model"); the naive
     # in-between eased and the change faded next to the given poses (chosen on the val split)
-    "default": ModelConfig(naive_timing="smoothstep", fade_frames=20),
+    "default": ModelConfig(naive_timing="ramps", fade_frames=20),
     # Paper III.A: 8 layers, 512 dims, 4 heads (for GPUs).
     "paper": ModelConfig(layers=8, width=512, heads=4, ffn=1024, batch=32, steps=30000, val_every=1000, checkpoint_every=1000),
     # Tests and CI: seconds per step.

@@ -196,7 +196,7 @@ class InBetweener:
         with torch.no_grad():
             ends = torch.stack([initial_X, target_X], dim=1)  # (B, 2, D)
             joints = self.kinematics.forward(shaped_body, ends).joints.to(dtype)
-            naive = naive_inbetween(initial_X, target_X, joints[:, 0], joints[:, 1], lengths, self.kinematics.body_counts, self.config.naive_timing)
+            naive = naive_inbetween(initial_X, target_X, joints[:, 0], joints[:, 1], lengths, self.kinematics.body_counts, self.config.naive_timing, self.config.ramp_frames)
             out: NetworkOutput = self.network(naive, bone_lengths.to(device, dtype))
             X = _orthonormal_6d(out.X, naive.given | ~naive.mask)
         return InBetweenResult(X=X, contacts=out.contacts * naive.mask[..., None], mask=naive.mask, lengths=lengths)

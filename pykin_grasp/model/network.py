@@ -65,19 +65,37 @@ def padding_mask(lengths: torch.Tensor, frames: int | None = None) -> torch.Tens
     return torch.arange(frames, device=lengths.device)[None, :] < lengths[:, None]
 
 
-def frame_weights(lengths: torch.Tensor, frames: int, dtype=torch.float32, timing: str = "linear") -> torch.Tensor:
-    """(B, T) interpolation weights u = i / (L - 1), clamped to 1 on padding (``timing``
-    "linear"), or eased, 3u² - 2u³ ("smoothstep"). ``lengths``: (B,) >= 2."""
+def frame_weights(lengths: torch.Tensor, frames: int, dtype=torch.float32, timing: str = "linear", ramp: int = 20) -> torch.Tensor:
+    """(B, T) interpolation weights, 1 on padding. ``lengths``: (B,) >= 2.
+
+    timing "linear": u = i / (L - 1). "smoothstep": 3u² - 2u³ (at rest at both ends, its speed
+    at the middle 1.5 times the linear one). "ramps": at rest at both ends, the speed rising (and
+    at the end falling) as a smoothstep over ``ramp`` frames and constant between (over
+    min(ramp, (L - 1) / 3) frames for short motions): the position is the integral of that speed,
+    r S(i / r) on the first ramp with S(t) = t³ - t⁴ / 2, then r / 2 + (i - r), symmetric at the
+    end, divided by its total L - 1 - r.
+    """
     i = torch.arange(frames, device=lengths.device, dtype=dtype)[None, :]
-    u = (i / (lengths[:, None].to(dtype) - 1)).clamp(max=1.0)
+    steps = lengths[:, None].to(dtype) - 1
+    u = (i / steps).clamp(max=1.0)
     if timing == "linear":
         return u
     if timing == "smoothstep":
         return u * u * (3.0 - 2.0 * u)
-    raise ValueError(f"timing must be 'linear' or 'smoothstep', got {timing!r}")
+    if timing == "ramps":
+        r = torch.minimum(torch.full_like(steps, float(ramp)), steps / 3)  # a third: at most the smoothstep's 1.5x speed
+        x = torch.minimum(i, steps)
+
+        def rise(d):  # the position gained over the first d <= r frames of a ramp
+            t = (d / r).clamp(0.0, 1.0)
+            return r * (t**3 - 0.5 * t**4)
+
+        position = torch.where(x <= r, rise(x), torch.where(x >= steps - r, steps - r - rise(steps - x), r / 2 + (x - r)))
+        return position / (steps - r)
+    raise ValueError(f"timing must be 'linear', 'smoothstep' or 'ramps', got {timing!r}")
 
 
-def naive_inbetween(initial_X, target_X, initial_joints, target_joints, lengths, body_counts: tuple[int, int], timing: str = "linear") -> NaiveInBetween:
+def naive_inbetween(initial_X, target_X, initial_joints, target_joints, lengths, body_counts: tuple[int, int], timing: str = "linear", ramp: int = 20) -> NaiveInBetween:
     """The naive in-between Z~ of paper III.A for a batch of (possibly different) lengths.
 
     Args:
@@ -85,7 +103,7 @@ def naive_inbetween(initial_X, target_X, initial_joints, target_joints, lengths,
         initial_joints, target_joints: (B, J, 3) their joint positions.
         lengths: (B,) int64 frames of each sequence, each >= 2.
         body_counts: (Jb, Jh) body and right-hand joint counts (D = 9 + 6 (Jb + Jh)).
-        timing: :func:`frame_weights`' "linear" or "smoothstep" (``ModelConfig.naive_timing``).
+        timing, ramp: :func:`frame_weights`' (``ModelConfig.naive_timing``, ``ramp_frames``).
     Returns:
         NaiveInBetween padded to T = max(lengths).
     """
@@ -95,7 +113,7 @@ def naive_inbetween(initial_X, target_X, initial_joints, target_joints, lengths,
     if (lengths < 2).any():
         raise ValueError(f"every length must be >= 2, got {lengths.tolist()}")
     frames = int(lengths.max())
-    weights = frame_weights(lengths, frames, initial_X.dtype, timing)  # (B, T)
+    weights = frame_weights(lengths, frames, initial_X.dtype, timing, ramp)  # (B, T)
     transl = initial_X[:, None, :3] + weights[..., None] * (target_X - initial_X)[:, None, :3]
     rotation_count = 1 + sum(body_counts)
     start = rotations.rotation_6d_to_matrix(initial_X[:, 3:].reshape(B, rotation_count, 6))

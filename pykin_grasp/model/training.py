@@ -114,7 +114,7 @@ def training_loss(network, kinematics: BodyKinematics, batch: dict[str, Any], co
     pose vectors, posed with each sequence's own shape.
     """
     initial_X, target_X, initial_joints, target_joints = _ends(batch)
-    naive = naive_inbetween(initial_X, target_X, initial_joints, target_joints, batch["length"], kinematics.body_counts, config.naive_timing)
+    naive = naive_inbetween(initial_X, target_X, initial_joints, target_joints, batch["length"], kinematics.body_counts, config.naive_timing, config.ramp_frames)
     out = network(naive, batch["bone_lengths"])
     need_body = config.w_joints > 0 or config.w_fingers > 0
     pred_joints = pred_fingers = true_fingers = None
@@ -142,7 +142,8 @@ def compute_statistics(network: InBetweenTransformer, kinematics: BodyKinematics
         batch = collate_sequences(items[start : start + 64])
         initial_X, target_X, initial_joints, target_joints = _ends(batch)
         naive = naive_inbetween(
-            initial_X, target_X, initial_joints, target_joints, batch["length"], kinematics.body_counts, network.config.naive_timing
+            initial_X, target_X, initial_joints, target_joints, batch["length"], kinematics.body_counts,
+            network.config.naive_timing, network.config.ramp_frames,
         )
         mask = naive.mask
         features.append(torch.cat([naive.X, naive.joints.flatten(-2)], dim=-1)[mask])
