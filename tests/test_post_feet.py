@@ -208,7 +208,7 @@ def test_slower_foot_labels_leave_no_step_with_both_feet_moving(anny_body, walks
     joints = forward_joints(anny_body, fixed)
     np.testing.assert_allclose(joints, fixed.joints.double().numpy(), atol=1e-4)
     assert skating(joints) < 1.0
-    # each plant's pin serves a foot that glided at most travel_m (0.2 m) in the input
+    # each plant's pin serves a foot that glided at most travel_m (0.15 m) in the input
     for group in post.foot_contact_groups(labels, glide.joints[:, FEET].numpy()):
         path = glide.joints[group.start : group.stop, FEET[group.foot], :2].numpy()
-        assert np.linalg.norm(path - path[0], axis=-1).max() <= 0.2 + 1e-6 or group.stop - group.start <= 4
+        assert np.linalg.norm(path - path[0], axis=-1).max() <= 0.15 + 1e-6 or group.stop - group.start <= 4

@@ -422,9 +422,11 @@ def label_foot_contacts(
         travel_m: a plant whose foot has moved farther than this (horizontally, from where the
             plant began) ends there: one pin cannot serve a foot that glides. The foot is then
             free for ``swing`` frames (it steps onto its next pin) while the other foot is
-            planted (with ``slower_foot``; without it, one free frame). Default: 0.2 m with
-            ``slower_foot``, else no limit (on 48 test sequences model+p1+p2 leaves SKATING 0.66
-            cm/s with 0.3 m, 0.54 with 0.2, 0.49 with 0.15; the jerk grows with the steps).
+            planted (with ``slower_foot``; without it, one free frame). Default: 0.15 m with
+            ``slower_foot``, else no limit (the session 6 model through model+p1+p2 on the first
+            200 val sequences: SKATING 1.04 cm/s with 0.2 m, 0.96 with 0.15, PSKL-J 0.271 /
+            0.299 and 0.287 / 0.310; the jerk grows with the steps. Session 4's model on 48 test
+            sequences: 0.66 with 0.3 m, 0.54 with 0.2, 0.49 with 0.15).
         swing: frames of the step a cut plant takes, with ``slower_foot`` and ``travel_m``.
     Returns:
         (T, 2) float32 labels (left, right), 1 = planted.
@@ -450,7 +452,7 @@ def label_foot_contacts(
                 if stop - start < smooth and start > 0 and stop < len(flags):
                     flags[start:stop] = not value
     if travel_m is None and slower_foot:
-        travel_m = 0.2
+        travel_m = 0.15
     if travel_m is not None:
         # with slower_foot a cut glide is a step taken while the other foot stands; without,
         # one free frame between the two plants
