@@ -382,11 +382,12 @@ impl PyMesh {
         guarded(|| {
             let points = rows::<3, _, _>("points", &points, &[3], "(N, 3) float32")?;
             let rotation = rows::<3, _, _>("rotation", &rotation, &[3], "(3, 3) float32")?;
-            let vector = |name: &str, array: &numpy::PyReadonlyArray1<'py, f32>| -> PyResult<[f32; 3]> {
-                contiguous_slice(name, array)?
-                    .try_into()
-                    .map_err(|_| PyValueError::new_err(format!("{name} must have shape (3,)")))
-            };
+            let vector =
+                |name: &str, array: &numpy::PyReadonlyArray1<'py, f32>| -> PyResult<[f32; 3]> {
+                    contiguous_slice(name, array)?
+                        .try_into()
+                        .map_err(|_| PyValueError::new_err(format!("{name} must have shape (3,)")))
+                };
             let object = PlacedMesh {
                 mesh: &self.mesh,
                 rotation: rotation
@@ -396,22 +397,34 @@ impl PyMesh {
                 low: vector("low", &low)?,
                 high: vector("high", &high)?,
             };
-            let always = always.as_ref().map(|a| contiguous_slice("always", a)).transpose()?;
-            let known = known
-                .as_slice_mut()
-                .map_err(|_| PyValueError::new_err("known must be a C-contiguous (N,) float32 array"))?;
+            let always = always
+                .as_ref()
+                .map(|a| contiguous_slice("always", a))
+                .transpose()?;
+            let known = known.as_slice_mut().map_err(|_| {
+                PyValueError::new_err("known must be a C-contiguous (N,) float32 array")
+            })?;
             let known_at = known_at
                 .as_slice_mut()
                 .ok()
                 .filter(|flat| flat.len() % 3 == 0)
                 .map(|flat| flat.as_chunks_mut::<3>().0)
-                .ok_or_else(|| PyValueError::new_err("known_at must be a C-contiguous (N, 3) float32 array"))?;
+                .ok_or_else(|| {
+                    PyValueError::new_err("known_at must be a C-contiguous (N, 3) float32 array")
+                })?;
             let n = points.len();
             let (mut values, mut directions) = (vec![0.0f32; n], vec![[0.0f32; 3]; n]);
             let measured = detached(py, || {
                 let mut bounds = DistanceBounds { known, known_at };
                 crate::hand::bounded_signed_distances(
-                    &object, points, near, band, always, &mut bounds, &mut values, &mut directions,
+                    &object,
+                    points,
+                    near,
+                    band,
+                    always,
+                    &mut bounds,
+                    &mut values,
+                    &mut directions,
                 )
             })?;
             PyTuple::new(
@@ -871,9 +884,16 @@ fn object_points_in_hand<'py>(
             reference_start: contiguous_slice("reference_start", &reference_start)?,
             references: contiguous_slice("references", &references)?,
         };
-        let object_points = rows::<3, _, _>("object_points", &object_points, &[3], "(P, 3) float32")?;
+        let object_points =
+            rows::<3, _, _>("object_points", &object_points, &[3], "(P, 3) float32")?;
         let found = detached(py, || {
-            crate::hand::object_points_in_hand(&hands, &candidates, object_points, tolerance, thickness)
+            crate::hand::object_points_in_hand(
+                &hands,
+                &candidates,
+                object_points,
+                tolerance,
+                thickness,
+            )
         })?;
         PyTuple::new(
             py,
@@ -914,9 +934,18 @@ fn hand_candidates<'py>(
         };
         let near_box = frame_flags("near_box", &near_box, &vertices)?;
         let frames = contiguous_slice("frames", &frames)?;
-        let object_points = rows::<3, _, _>("object_points", &object_points, &[3], "(P, 3) float32")?;
+        let object_points =
+            rows::<3, _, _>("object_points", &object_points, &[3], "(P, 3) float32")?;
         let (point_start, points, reference_start, references) = detached(py, || {
-            crate::hand::hand_candidates(&hands, near_box, frames, object_points, tolerance, thickness, margin)
+            crate::hand::hand_candidates(
+                &hands,
+                near_box,
+                frames,
+                object_points,
+                tolerance,
+                thickness,
+                margin,
+            )
         })?;
         PyTuple::new(
             py,
@@ -937,7 +966,9 @@ fn hand_vertex_rows<'a>(vertices: &'a PyReadonlyArray3<'_, f32>) -> PyResult<&'a
         .ok()
         .filter(|_| vertices.shape()[2] == 3)
         .map(|flat| flat.as_chunks::<3>().0)
-        .ok_or_else(|| PyValueError::new_err("vertices must be a C-contiguous (T, V, 3) float32 array"))
+        .ok_or_else(|| {
+            PyValueError::new_err("vertices must be a C-contiguous (T, V, 3) float32 array")
+        })
 }
 
 /// (T, V) bool flags of the frames of (T, V, 3) `vertices`.
@@ -950,7 +981,9 @@ fn frame_flags<'a>(
         .as_slice()
         .ok()
         .filter(|_| flags.shape() == &vertices.shape()[..2])
-        .ok_or_else(|| PyValueError::new_err(format!("{name} must be a C-contiguous (T, V) bool array")))
+        .ok_or_else(|| {
+            PyValueError::new_err(format!("{name} must be a C-contiguous (T, V) bool array"))
+        })
 }
 
 fn add_geometry(m: &Bound<'_, PyModule>) -> PyResult<()> {

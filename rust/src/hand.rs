@@ -68,16 +68,20 @@ pub fn bounded_signed_distances(
         let d = [0, 1, 2].map(|k| p[k] - object.translation[k]);
         // R^T d: the point in the object's frame
         let local = [0, 1, 2].map(|k| r[0][k] * d[0] + r[1][k] * d[1] + r[2][k] * d[2]);
-        let excess = [0, 1, 2].map(|k| (local[k] - object.high[k]).max(0.0) - (object.low[k] - local[k]).max(0.0));
-        let outside = (excess[0] * excess[0] + excess[1] * excess[1] + excess[2] * excess[2]).sqrt();
+        let excess = [0, 1, 2]
+            .map(|k| (local[k] - object.high[k]).max(0.0) - (object.low[k] - local[k]).max(0.0));
+        let outside =
+            (excess[0] * excess[0] + excess[1] * excess[1] + excess[2] * excess[2]).sqrt();
         if outside >= near {
             values[i] = outside;
             let unit = excess.map(|e| e / outside.max(1e-30));
-            directions[i] = [0, 1, 2].map(|k| r[k][0] * unit[0] + r[k][1] * unit[1] + r[k][2] * unit[2]);
+            directions[i] =
+                [0, 1, 2].map(|k| r[k][0] * unit[0] + r[k][1] * unit[1] + r[k][2] * unit[2]);
             continue;
         }
         let at = bounds.known_at[i];
-        let moved = ((p[0] - at[0]).powi(2) + (p[1] - at[1]).powi(2) + (p[2] - at[2]).powi(2)).sqrt();
+        let moved =
+            ((p[0] - at[0]).powi(2) + (p[1] - at[1]).powi(2) + (p[2] - at[2]).powi(2)).sqrt();
         let bound = bounds.known[i] - moved;
         values[i] = bound;
         directions[i] = [0.0; 3];
@@ -91,7 +95,9 @@ pub fn bounded_signed_distances(
     }
     let mut signed = vec![0.0f32; measured.len()];
     let mut gradients = vec![[0.0f32; 3]; measured.len()];
-    object.mesh.signed_distance(&local_points, &mut signed, Some(&mut gradients))?;
+    object
+        .mesh
+        .signed_distance(&local_points, &mut signed, Some(&mut gradients))?;
     for ((&i, &s), g) in measured.iter().zip(&signed).zip(&gradients) {
         values[i] = s;
         directions[i] = [0, 1, 2].map(|k| r[k][0] * g[0] + r[k][1] * g[1] + r[k][2] * g[2]);
@@ -141,20 +147,38 @@ pub fn object_points_in_hand(
     thickness: f32,
 ) -> GeometryResult<InsidePoints> {
     let v_count = hands.vertex_count;
-    if v_count == 0 || hands.vertices.len() % v_count != 0 || hands.at_surface.len() != hands.vertices.len() {
+    if v_count == 0
+        || hands.vertices.len() % v_count != 0
+        || hands.at_surface.len() != hands.vertices.len()
+    {
         return Err(GeometryError::Shape {
             what: "hand vertices and at_surface",
             expected: "(T, V, 3) and (T, V) with V >= 1",
-            got: format!("{} vertices, {} flags, V = {v_count}", hands.vertices.len(), hands.at_surface.len()),
+            got: format!(
+                "{} vertices, {} flags, V = {v_count}",
+                hands.vertices.len(),
+                hands.at_surface.len()
+            ),
         });
     }
     let frames = hands.vertices.len() / v_count;
     check_finite(hands.vertices, "hand vertices")?;
     check_finite(object_points, "object points")?;
     let ring = VertexRing::new(hands.faces, v_count)?;
-    let point_rows = compressed_rows("point_start/points", candidates.point_start, candidates.points, frames, object_points.len())?;
-    let reference_rows =
-        compressed_rows("reference_start/references", candidates.reference_start, candidates.references, frames, v_count)?;
+    let point_rows = compressed_rows(
+        "point_start/points",
+        candidates.point_start,
+        candidates.points,
+        frames,
+        object_points.len(),
+    )?;
+    let reference_rows = compressed_rows(
+        "reference_start/references",
+        candidates.reference_start,
+        candidates.references,
+        frames,
+        v_count,
+    )?;
     // frames in parallel (each is independent; the caller's torch runs on one thread), joined
     // in frame order
     let per_frame: Vec<GeometryResult<Vec<(i64, i64)>>> = (0..frames)
@@ -164,7 +188,16 @@ pub fn object_points_in_hand(
             let flags = &hands.at_surface[t * v_count..(t + 1) * v_count];
             let references = &candidates.references[reference_rows[t]..reference_rows[t + 1]];
             let points = &candidates.points[point_rows[t]..point_rows[t + 1]];
-            inside_one_frame(hand, flags, &ring, references, points, object_points, tolerance, thickness)
+            inside_one_frame(
+                hand,
+                flags,
+                &ring,
+                references,
+                points,
+                object_points,
+                tolerance,
+                thickness,
+            )
         })
         .collect();
     let mut found = InsidePoints::default();
@@ -190,7 +223,12 @@ fn inside_one_frame(
     tolerance: f32,
     thickness: f32,
 ) -> GeometryResult<Vec<(i64, i64)>> {
-    let surface: Vec<[f32; 3]> = hand.iter().zip(at_surface).filter(|(_, &s)| s).map(|(v, _)| *v).collect();
+    let surface: Vec<[f32; 3]> = hand
+        .iter()
+        .zip(at_surface)
+        .filter(|(_, &s)| s)
+        .map(|(v, _)| *v)
+        .collect();
     if surface.is_empty() || references.is_empty() || points.is_empty() {
         return Ok(Vec::new());
     }
@@ -261,7 +299,12 @@ pub fn hand_candidates(
         return Err(GeometryError::Shape {
             what: "hand vertices, at_surface and near_box",
             expected: "(T, V, 3), (T, V) and (T, V) with V >= 1",
-            got: format!("{} vertices, {} and {} flags, V = {v_count}", hands.vertices.len(), hands.at_surface.len(), near_box.len()),
+            got: format!(
+                "{} vertices, {} and {} flags, V = {v_count}",
+                hands.vertices.len(),
+                hands.at_surface.len(),
+                near_box.len()
+            ),
         });
     }
     let total = hands.vertices.len() / v_count;
@@ -278,16 +321,31 @@ pub fn hand_candidates(
         .par_iter()
         .map(|&t| {
             let rows = t as usize * v_count..(t as usize + 1) * v_count;
-            let (hand, surface_flags, box_flags) = (&hands.vertices[rows.clone()], &hands.at_surface[rows.clone()], &near_box[rows]);
-            let references: Vec<i64> = (0..v_count as i64).filter(|&v| box_flags[v as usize]).collect();
-            let surface: Vec<[f32; 3]> = hand.iter().zip(surface_flags).filter(|(_, &s)| s).map(|(v, _)| *v).collect();
+            let (hand, surface_flags, box_flags) = (
+                &hands.vertices[rows.clone()],
+                &hands.at_surface[rows.clone()],
+                &near_box[rows],
+            );
+            let references: Vec<i64> = (0..v_count as i64)
+                .filter(|&v| box_flags[v as usize])
+                .collect();
+            let surface: Vec<[f32; 3]> = hand
+                .iter()
+                .zip(surface_flags)
+                .filter(|(_, &s)| s)
+                .map(|(v, _)| *v)
+                .collect();
             if surface.is_empty() || references.is_empty() {
                 return Ok((Vec::new(), references));
             }
             let (hand_low, hand_high) = bounds(hand);
             let (surface_low, surface_high) = bounds(&surface);
-            let low: [f32; 3] = std::array::from_fn(|k| (hand_low[k] - tolerance).max(surface_low[k] - thickness) - margin);
-            let high: [f32; 3] = std::array::from_fn(|k| (hand_high[k] + tolerance).min(surface_high[k] + thickness) + margin);
+            let low: [f32; 3] = std::array::from_fn(|k| {
+                (hand_low[k] - tolerance).max(surface_low[k] - thickness) - margin
+            });
+            let high: [f32; 3] = std::array::from_fn(|k| {
+                (hand_high[k] + tolerance).min(surface_high[k] + thickness) + margin
+            });
             let (mut points, queries): (Vec<i64>, Vec<[f32; 3]>) = object_points
                 .iter()
                 .enumerate()
@@ -295,7 +353,8 @@ pub fn hand_candidates(
                 .map(|(p, q)| (p as i64, *q))
                 .unzip();
             if !points.is_empty() {
-                let (mut reach, mut unused) = (vec![0.0f32; queries.len()], vec![0i64; queries.len()]);
+                let (mut reach, mut unused) =
+                    (vec![0.0f32; queries.len()], vec![0i64; queries.len()]);
                 PointTree::build(&surface)?.query(&queries, &mut reach, &mut unused)?;
                 let mut kept = reach.iter().map(|&r| r <= thickness + margin);
                 points.retain(|_| kept.next().unwrap_or(false));
@@ -303,7 +362,8 @@ pub fn hand_candidates(
             Ok((points, references))
         })
         .collect();
-    let (mut point_start, mut points, mut reference_start, mut references) = (vec![0i64], Vec::new(), vec![0i64], Vec::new());
+    let (mut point_start, mut points, mut reference_start, mut references) =
+        (vec![0i64], Vec::new(), vec![0i64], Vec::new());
     for found in per_frame {
         let (p, r) = found?;
         points.extend(p);
@@ -361,7 +421,11 @@ impl<'a> VertexRing<'a> {
                 fill[c as usize] += 1;
             }
         }
-        Ok(VertexRing { faces, start, around })
+        Ok(VertexRing {
+            faces,
+            start,
+            around,
+        })
     }
 
     /// The area-weighted outward normal (not unit) of `vertex` of a mesh posed as `vertices`.
@@ -413,8 +477,18 @@ mod tests {
             .map(|i| [0, 1, 2].map(|k| if i >> k & 1 == 1 { hi[k] } else { lo[k] }))
             .collect();
         let faces = vec![
-            [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
-            [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5],
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
         ];
         (vertices, faces)
     }
@@ -444,15 +518,29 @@ mod tests {
         let object: Vec<[f32; 3]> = (0..400)
             .map(|i| {
                 let f = i as f32;
-                [(f * 0.37).sin() * 0.04 + 0.02, (f * 0.73).sin() * 0.02 + 0.01, (f * 0.51).cos() * 0.02 + 0.01]
+                [
+                    (f * 0.37).sin() * 0.04 + 0.02,
+                    (f * 0.73).sin() * 0.02 + 0.01,
+                    (f * 0.51).cos() * 0.02 + 0.01,
+                ]
             })
             .collect();
         let points: Vec<i64> = (0..400).chain(0..400).collect();
         let references: Vec<i64> = (0..8).chain(0..8).collect();
         let (thickness, tolerance) = (0.025f32, 0.001f32);
         let found = object_points_in_hand(
-            &PosedHands { vertices: &vertices, vertex_count: 8, at_surface: &at_surface, faces: &faces },
-            &FrameCandidates { point_start: &[0, 400, 800], points: &points, reference_start: &[0, 8, 16], references: &references },
+            &PosedHands {
+                vertices: &vertices,
+                vertex_count: 8,
+                at_surface: &at_surface,
+                faces: &faces,
+            },
+            &FrameCandidates {
+                point_start: &[0, 400, 800],
+                points: &points,
+                reference_start: &[0, 8, 16],
+                references: &references,
+            },
             &object,
             tolerance,
             thickness,
@@ -462,10 +550,15 @@ mod tests {
         let mut expected = InsidePoints::default();
         let hand = &first;
         for (p, q) in object.iter().enumerate() {
-            let in_box = (0..3).all(|k| q[k] >= -tolerance && q[k] <= [0.04, 0.02, 0.02][k] + tolerance);
-            let d = |v: &[f32; 3]| ((q[0] - v[0]).powi(2) + (q[1] - v[1]).powi(2) + (q[2] - v[2]).powi(2)).sqrt();
-            let (vertex, nearest) =
-                (0..8).map(|v| (v, d(&hand[v]))).min_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
+            let in_box =
+                (0..3).all(|k| q[k] >= -tolerance && q[k] <= [0.04, 0.02, 0.02][k] + tolerance);
+            let d = |v: &[f32; 3]| {
+                ((q[0] - v[0]).powi(2) + (q[1] - v[1]).powi(2) + (q[2] - v[2]).powi(2)).sqrt()
+            };
+            let (vertex, nearest) = (0..8)
+                .map(|v| (v, d(&hand[v])))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap();
             let n = ring.normal(hand, vertex);
             let behind = (0..3).map(|k| (q[k] - hand[vertex][k]) * n[k]).sum::<f32>() < 0.0;
             if in_box && nearest <= thickness && behind && d(&hand[0]) <= thickness {
@@ -474,19 +567,33 @@ mod tests {
                 expected.vertex.push(vertex as i64);
             }
         }
-        assert!(!expected.point.is_empty() && expected.point.len() < 400, "{} found", expected.point.len());
+        assert!(
+            !expected.point.is_empty() && expected.point.len() < 400,
+            "{} found",
+            expected.point.len()
+        );
         assert_eq!(found, expected);
     }
 
     #[test]
     fn bad_rows_are_errors() {
         let (vertices, faces) = cube([0.0; 3], [1.0; 3]);
-        let hands = PosedHands { vertices: &vertices, vertex_count: 8, at_surface: &[true; 8], faces: &faces };
+        let hands = PosedHands {
+            vertices: &vertices,
+            vertex_count: 8,
+            at_surface: &[true; 8],
+            faces: &faces,
+        };
         let object = [[0.5f32; 3]];
         let call = |point_start: &[i64], points: &[i64], references: &[i64]| {
             object_points_in_hand(
                 &hands,
-                &FrameCandidates { point_start, points, reference_start: &[0, references.len() as i64], references },
+                &FrameCandidates {
+                    point_start,
+                    points,
+                    reference_start: &[0, references.len() as i64],
+                    references,
+                },
                 &object,
                 0.0,
                 1.0,
@@ -497,8 +604,16 @@ mod tests {
         assert!(call(&[0, 2], &[0], &[0]).is_err()); // offsets past the rows
         assert!(call(&[0, 1], &[0], &[8]).is_err()); // no vertex 8
         let bad_faces = [[0i64, 1, 9]];
-        let bad = PosedHands { faces: &bad_faces, ..hands };
-        let rows = FrameCandidates { point_start: &[0, 0], points: &[], reference_start: &[0, 0], references: &[] };
+        let bad = PosedHands {
+            faces: &bad_faces,
+            ..hands
+        };
+        let rows = FrameCandidates {
+            point_start: &[0, 0],
+            points: &[],
+            reference_start: &[0, 0],
+            references: &[],
+        };
         assert!(object_points_in_hand(&bad, &rows, &object, 0.0, 1.0).is_err());
     }
 
@@ -516,27 +631,65 @@ mod tests {
             high: [0.1; 3],
         };
         // world points: far out along -y of the object's frame (world +x), just inside, near outside
-        let points = [[1.5f32, 0.05, 0.05], [0.95, 0.05, 0.05], [0.95, 0.05, 0.105]];
+        let points = [
+            [1.5f32, 0.05, 0.05],
+            [0.95, 0.05, 0.05],
+            [0.95, 0.05, 0.105],
+        ];
         let (mut known, mut known_at) = (vec![f32::NEG_INFINITY; 3], points.to_vec());
         let (mut values, mut directions) = (vec![0.0; 3], vec![[0.0; 3]; 3]);
-        let mut bounds = DistanceBounds { known: &mut known, known_at: &mut known_at };
-        let measured =
-            bounded_signed_distances(&object, &points, 0.02, 0.002, None, &mut bounds, &mut values, &mut directions).unwrap();
+        let mut bounds = DistanceBounds {
+            known: &mut known,
+            known_at: &mut known_at,
+        };
+        let measured = bounded_signed_distances(
+            &object,
+            &points,
+            0.02,
+            0.002,
+            None,
+            &mut bounds,
+            &mut values,
+            &mut directions,
+        )
+        .unwrap();
         assert_eq!(measured, 2);
         // world (1.5, 0.05) is local (0.05, -0.5): 0.5 below the box's y = 0 side, pointing world +x
-        assert!((values[0] - 0.5).abs() < 1e-6 && (directions[0][0] - 1.0).abs() < 1e-6, "{values:?} {directions:?}");
+        assert!(
+            (values[0] - 0.5).abs() < 1e-6 && (directions[0][0] - 1.0).abs() < 1e-6,
+            "{values:?} {directions:?}"
+        );
         // world (0.95, 0.05, 0.05) is local (0.05, 0.05, 0.05): 5 cm inside, out through any side
         assert!((values[1] + 0.05).abs() < 1e-6, "{values:?}");
-        assert!((values[2] - 0.005).abs() < 1e-6 && (directions[2][2] - 1.0).abs() < 1e-6, "{values:?} {directions:?}");
+        assert!(
+            (values[2] - 0.005).abs() < 1e-6 && (directions[2][2] - 1.0).abs() < 1e-6,
+            "{values:?} {directions:?}"
+        );
         // unmoved, the measured points now have bounds: the outside one (0.5 cm) is above the
         // band and is not measured again; the inside one is
-        let measured =
-            bounded_signed_distances(&object, &points, 0.02, 0.002, None, &mut bounds, &mut values, &mut directions).unwrap();
+        let measured = bounded_signed_distances(
+            &object,
+            &points,
+            0.02,
+            0.002,
+            None,
+            &mut bounds,
+            &mut values,
+            &mut directions,
+        )
+        .unwrap();
         assert_eq!(measured, 1);
         assert!((values[2] - 0.005).abs() < 1e-6 && directions[2] == [0.0; 3]);
         // unless asked always
         let measured = bounded_signed_distances(
-            &object, &points, 0.02, 0.002, Some(&[true, true, true]), &mut bounds, &mut values, &mut directions,
+            &object,
+            &points,
+            0.02,
+            0.002,
+            Some(&[true, true, true]),
+            &mut bounds,
+            &mut values,
+            &mut directions,
         )
         .unwrap();
         assert_eq!(measured, 2); // the far one is never measured
