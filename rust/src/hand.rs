@@ -471,31 +471,11 @@ fn compressed_rows(
 mod tests {
     use super::*;
 
-    /// A closed box (12 triangles, outward) with corners lo..hi.
-    fn cube(lo: [f32; 3], hi: [f32; 3]) -> (Vec<[f32; 3]>, Vec<[i64; 3]>) {
-        let vertices = (0..8)
-            .map(|i| [0, 1, 2].map(|k| if i >> k & 1 == 1 { hi[k] } else { lo[k] }))
-            .collect();
-        let faces = vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ];
-        (vertices, faces)
-    }
+    use crate::test_shapes::cuboid;
 
     #[test]
     fn vertex_normals_point_out_of_a_box() {
-        let (vertices, faces) = cube([0.0; 3], [1.0; 3]);
+        let (vertices, faces) = cuboid([0.0; 3], [1.0; 3]);
         let ring = VertexRing::new(&faces, 8).unwrap();
         for (v, corner) in vertices.iter().enumerate() {
             let n = ring.normal(&vertices, v);
@@ -510,7 +490,7 @@ mod tests {
     /// box "hand" over two frames (the second moved).
     #[test]
     fn inside_points_match_brute_force() {
-        let (first, faces) = cube([0.0; 3], [0.04, 0.02, 0.02]);
+        let (first, faces) = cuboid([0.0; 3], [0.04, 0.02, 0.02]);
         let second: Vec<[f32; 3]> = first.iter().map(|p| [p[0] + 0.01, p[1], p[2]]).collect();
         let vertices: Vec<[f32; 3]> = first.iter().chain(&second).copied().collect();
         let mut at_surface = vec![false; 16];
@@ -577,7 +557,7 @@ mod tests {
 
     #[test]
     fn bad_rows_are_errors() {
-        let (vertices, faces) = cube([0.0; 3], [1.0; 3]);
+        let (vertices, faces) = cuboid([0.0; 3], [1.0; 3]);
         let hands = PosedHands {
             vertices: &vertices,
             vertex_count: 8,
@@ -619,7 +599,7 @@ mod tests {
 
     #[test]
     fn bounded_distances_measure_only_where_needed() {
-        let (vertices, faces) = cube([0.0; 3], [0.1; 3]);
+        let (vertices, faces) = cuboid([0.0; 3], [0.1; 3]);
         let faces: Vec<[i64; 3]> = faces;
         let mesh = Mesh::new(&vertices, &faces).unwrap();
         // the object turned 90° about z and moved by (1, 0, 0)

@@ -15,5 +15,8 @@ pub mod skinning;
 pub mod volume;
 pub mod voxel;
 
+#[cfg(test)]
+mod test_shapes;
+
 #[cfg(feature = "python")]
 mod bindings;

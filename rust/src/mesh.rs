@@ -549,24 +549,7 @@ mod tests {
 
     /// The unit cube [0, 1]³ as 12 outward-facing triangles.
     fn cube() -> (Vec<[f64; 3]>, Vec<[i64; 3]>) {
-        let vertices = (0..8)
-            .map(|k| [(k & 1) as f64, ((k >> 1) & 1) as f64, ((k >> 2) & 1) as f64])
-            .collect();
-        let faces = vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ];
-        (vertices, faces)
+        crate::test_shapes::cuboid([0.0; 3], [1.0; 3])
     }
 
     /// Signed distance to the unit cube, negative inside.
