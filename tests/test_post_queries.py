@@ -144,14 +144,6 @@ def test_the_stepped_queries_match_trimesh_and_brute_force(anny_body, hand_and_o
         assert float(got.object_in_hand.sum()) > 0
 
 
-def test_normals_of_some_vertices_are_those_of_all(anny_body, hand_and_object):
-    hand = hand_and_object[0]
-    frame = torch.tensor([0, 1, 3, 3])
-    vertex = torch.tensor([0, 17, 800, 1554])
-    every = losses.vertex_normals(hand, anny_body.hand_faces)
-    np.testing.assert_allclose(losses.vertex_normals_at(hand, anny_body.hand_faces, frame, vertex), every[frame, vertex], atol=1e-6)
-
-
 def test_a_partial_finger_carries_its_distal_bone(anny_body, shaped):
     transl, rotations = random_poses(anny_body, 3, seed=4)
     index = next(finger for finger in anny_body.fingers if finger.name == "index")

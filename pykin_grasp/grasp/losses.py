@@ -22,7 +22,6 @@ __all__ = [
     "HandObjectDistances",
     "HandObjectEnergies",
     "vertex_normals",
-    "vertex_normals_at",
     "finger_contact",
     "finger_bone_points",
     "finger_separation",
@@ -406,29 +405,6 @@ class _Candidates:
             self.points[t] = points[point_start[i] : point_start[i + 1]]
             self.references[t] = references[reference_start[i] : reference_start[i + 1]]
         self._rows = None
-
-
-_VERTEX_FACES: dict[tuple[int, int, int], tuple[torch.Tensor, torch.Tensor]] = {}
-
-
-def vertex_normals_at(vertices: torch.Tensor, faces: torch.Tensor, frame: torch.Tensor, vertex: torch.Tensor) -> torch.Tensor:
-    """(n, 3) the :func:`vertex_normals` of some vertices only: ``vertex`` (n,) of frame ``frame``
-    (n,) of the meshes (T, V, 3); only the faces around them are formed."""
-    key = (faces.data_ptr(), len(faces), vertices.shape[1])
-    if key not in _VERTEX_FACES:
-        V = vertices.shape[1]
-        corner_of = faces.reshape(-1)
-        face_of = torch.arange(len(faces)).repeat_interleave(3)
-        order = torch.argsort(corner_of, stable=True)
-        counts = torch.bincount(corner_of, minlength=V)
-        slot = torch.arange(len(order)) - torch.repeat_interleave(torch.cumsum(counts, 0) - counts, counts)
-        table = torch.full((V, int(counts.max())), len(faces), dtype=torch.int64)  # len(faces): a degenerate face
-        table[corner_of[order], slot] = face_of[order]
-        _VERTEX_FACES[key] = (table, torch.cat([faces, faces.new_zeros(1, 3)]))
-    table, padded = _VERTEX_FACES[key]
-    corners = padded[table[vertex]]  # (n, D, 3)
-    a, b, c = (vertices[frame[:, None], corners[..., k]] for k in range(3))
-    return torch.nn.functional.normalize(torch.linalg.cross(b - a, c - a).sum(1), dim=-1)
 
 
 def finger_contact(signed: torch.Tensor, finger_vertex_ids, nearest: int = 4) -> torch.Tensor:
