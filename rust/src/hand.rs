@@ -117,6 +117,23 @@ pub struct PosedHands<'a> {
     pub faces: &'a [[i64; 3]],
 }
 
+impl PosedHands<'_> {
+    /// T, after checking that the vertices are T frames of V >= 1 finite points with one
+    /// `at_surface` flag each.
+    fn frame_count(&self) -> GeometryResult<usize> {
+        let (count, v) = (self.vertices.len(), self.vertex_count);
+        if v == 0 || count % v != 0 || self.at_surface.len() != count {
+            return Err(GeometryError::Shape {
+                what: "hand vertices and at_surface",
+                expected: "(T, V, 3) and (T, V) with V >= 1",
+                got: format!("{count} vertices, {} flags, V = {v}", self.at_surface.len()),
+            });
+        }
+        check_finite(self.vertices, "hand vertices")?;
+        Ok(count / v)
+    }
+}
+
 /// Compressed rows per frame: frame t's candidate object points (rows of the object's points)
 /// are `points[point_start[t]..point_start[t + 1]]`, the hand vertices that may be their
 /// nearest `references[reference_start[t]..reference_start[t + 1]]`.
@@ -147,22 +164,7 @@ pub fn object_points_in_hand(
     thickness: f32,
 ) -> GeometryResult<InsidePoints> {
     let v_count = hands.vertex_count;
-    if v_count == 0
-        || hands.vertices.len() % v_count != 0
-        || hands.at_surface.len() != hands.vertices.len()
-    {
-        return Err(GeometryError::Shape {
-            what: "hand vertices and at_surface",
-            expected: "(T, V, 3) and (T, V) with V >= 1",
-            got: format!(
-                "{} vertices, {} flags, V = {v_count}",
-                hands.vertices.len(),
-                hands.at_surface.len()
-            ),
-        });
-    }
-    let frames = hands.vertices.len() / v_count;
-    check_finite(hands.vertices, "hand vertices")?;
+    let frames = hands.frame_count()?;
     check_finite(object_points, "object points")?;
     let ring = VertexRing::new(hands.faces, v_count)?;
     let point_rows = compressed_rows(
@@ -291,23 +293,18 @@ pub fn hand_candidates(
     margin: f32,
 ) -> GeometryResult<(Vec<i64>, Vec<i64>, Vec<i64>, Vec<i64>)> {
     let v_count = hands.vertex_count;
-    if v_count == 0
-        || hands.vertices.len() % v_count != 0
-        || hands.at_surface.len() != hands.vertices.len()
-        || near_box.len() != hands.vertices.len()
-    {
+    let total = hands.frame_count()?;
+    if near_box.len() != hands.at_surface.len() {
         return Err(GeometryError::Shape {
-            what: "hand vertices, at_surface and near_box",
-            expected: "(T, V, 3), (T, V) and (T, V) with V >= 1",
+            what: "near_box",
+            expected: "(T, V) flags, as at_surface",
             got: format!(
-                "{} vertices, {} and {} flags, V = {v_count}",
-                hands.vertices.len(),
-                hands.at_surface.len(),
-                near_box.len()
+                "{} flags for {} vertices",
+                near_box.len(),
+                hands.at_surface.len()
             ),
         });
     }
-    let total = hands.vertices.len() / v_count;
     if let Some(&bad) = frames.iter().find(|&&t| t < 0 || t as usize >= total) {
         return Err(GeometryError::Shape {
             what: "frames",
@@ -315,7 +312,6 @@ pub fn hand_candidates(
             got: format!("frame {bad} of T = {total}"),
         });
     }
-    check_finite(hands.vertices, "hand vertices")?;
     check_finite(object_points, "object points")?;
     let per_frame: Vec<GeometryResult<(Vec<i64>, Vec<i64>)>> = frames
         .par_iter()
