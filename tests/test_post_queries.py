@@ -150,10 +150,17 @@ def test_a_partial_finger_carries_its_distal_bone(anny_body, shaped):
     slots = list(index.joints[:2])  # the distal joint keeps its rotation and rides along
     frozen = shaped.freeze(transl, rotations, slots)
     new = axis_angle_to_matrix(torch.randn(3, 2, 3, generator=torch.Generator().manual_seed(2)).double() * 0.5).float()
+    new.requires_grad_(True)
     out = shaped.forward_frozen(frozen, new)
-    reference = shaped.forward_matrices(transl, rotations.index_copy(1, torch.tensor(slots), new))
-    np.testing.assert_allclose(out.joints, reference.joints, atol=2e-6)
-    np.testing.assert_allclose(out.hand_vertices, reference.hand_vertices, atol=2e-6)
+    own = new.detach().requires_grad_(True)
+    reference = shaped.forward_matrices(transl, rotations.index_copy(1, torch.tensor(slots), own))
+    np.testing.assert_allclose(out.joints.detach(), reference.joints.detach(), atol=2e-6)
+    np.testing.assert_allclose(out.hand_vertices.detach(), reference.hand_vertices.detach(), atol=2e-6)
+    # the gradients through the carried distal bone (its vertices and tip) as through the whole body
+    weights = torch.randn(out.hand_vertices.shape, generator=torch.Generator().manual_seed(3))
+    (grad,) = torch.autograd.grad((out.hand_vertices * weights).sum() + out.joints[..., 30:, :].sum(), new)
+    (grad_reference,) = torch.autograd.grad((reference.hand_vertices * weights).sum() + reference.joints[..., 30:, :].sum(), own)
+    np.testing.assert_allclose(grad, grad_reference, rtol=1e-4, atol=1e-4)
 
 
 def test_the_compiled_hand_queries_refuse_bad_input(hand_and_object, anny_body):
@@ -235,3 +242,58 @@ def test_the_summed_energies_equal_their_autograd_composition(anny_body, hand_an
         assert float(expected[0].detach()) > 0 and float(expected[1].detach()) > 0
         np.testing.assert_allclose(got.detach(), expected.detach(), rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(b.grad, a.grad, rtol=1e-5, atol=1e-6)
+
+
+def test_the_finger_terms_in_numpy_equal_the_torch_terms(anny_body, shaped):
+    """``losses.finger_energies`` (eqs. 13-14 of several windows, one graph node) against
+    ``finger_separation`` and ``joint_speed_floor`` composed by torch: values and gradients, with
+    fingers close enough to break the 1.2 cm gap and hand joints slower than the reference."""
+    from pykin_grasp.post.hand import FINGER_CHAINS, HAND_JOINTS
+
+    B, L = 3, 6
+    transl, rotations = random_poses(anny_body, B * L, seed=7, scale=0.5)
+    joints = shaped.forward_matrices(transl, rotations).joints.reshape(B, L, -1, 3).detach()
+    g = torch.Generator().manual_seed(8)
+    joints = (joints + 0.004 * torch.randn(joints.shape, generator=g)).requires_grad_(True)
+    hand = list(HAND_JOINTS)
+    reference = torch.cat([joints.detach()[:, :1, hand], joints.detach()[:, :, hand]], dim=1)
+    reference = reference + 0.01 * torch.randn(reference.shape, generator=g)
+    got = losses.finger_energies(joints, FINGER_CHAINS, 0.012, HAND_JOINTS, reference)
+    weights = torch.tensor([[1.0, 2.0], [0.5, -1.0], [3.0, 0.25]])
+    (grad,) = torch.autograd.grad((got * weights).sum(), joints)
+    own = joints.detach().clone().requires_grad_(True)
+    expected = torch.stack([
+        torch.stack([
+            losses.finger_separation(own[b], FINGER_CHAINS, 0.012).sum(),
+            losses.joint_speed_floor(torch.cat([reference[b, :1], own[b][:, hand]]), reference[b]),
+        ])
+        for b in range(B)
+    ])
+    (grad_expected,) = torch.autograd.grad((expected * weights).sum(), own)
+    assert float(expected[:, 0].min()) > 0 and float(expected[:, 1].min()) > 0  # both terms active
+    np.testing.assert_allclose(got.detach(), expected.detach(), rtol=1e-5, atol=1e-7)
+    # (torch's terms run in float32: unit vectors between points a few mm apart carry ~1e-5 of error)
+    np.testing.assert_allclose(grad, grad_expected, rtol=1e-4, atol=5e-5)
+
+
+def test_the_turned_rotations_equal_the_matrix_exponential():
+    """p3's turns base @ exp(K(w)) and their gradient in w (one numpy node) against torch's
+    ``matrix_exp`` differentiated by autograd, including turns of 1e-6 rad and 0."""
+    from pykin_grasp.post.hand import _Turned
+
+    g = torch.Generator().manual_seed(0)
+    w = torch.randn(40, 3, generator=g, dtype=torch.float64) * 0.7
+    w[:5] *= 1e-6
+    w[5] = 0.0
+    base = axis_angle_to_matrix(torch.randn(40, 3, generator=g, dtype=torch.float64))
+    weights = torch.randn(40, 3, 3, generator=g, dtype=torch.float64)
+    ours = w.clone().requires_grad_(True)
+    turned = _Turned.apply(ours, base)
+    (grad,) = torch.autograd.grad((turned * weights).sum(), ours)
+    theirs = w.clone().requires_grad_(True)
+    zero = torch.zeros_like(theirs[:, 0])
+    K = torch.stack([zero, -theirs[:, 2], theirs[:, 1], theirs[:, 2], zero, -theirs[:, 0], -theirs[:, 1], theirs[:, 0], zero], -1)
+    reference = base @ torch.linalg.matrix_exp(K.reshape(40, 3, 3))
+    (grad_reference,) = torch.autograd.grad((reference * weights).sum(), theirs)
+    np.testing.assert_allclose(turned.detach(), reference.detach(), atol=1e-12)
+    np.testing.assert_allclose(grad, grad_reference, atol=1e-10)

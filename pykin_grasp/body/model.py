@@ -507,6 +507,9 @@ class FrozenPose:
             ``slots`` turns (read after the k changing ones).
         vertex_ids: (Vc,) hand vertices weighted on a changed skinning bone; features: (Vc, 4 Ks)
             their weights times homogeneous rest positions; base_transforms: (Ks, ..., 3, 4).
+        subtree: (n, n) 0/1, of the n moving bones (levels' order) each one's own bone and those
+            below it; bone_slots: (n,) the position among ``slots`` of each moving bone's rotation
+            (k and up: a carried one). Both for the backward pass (`_FrozenSubtree`).
     """
 
     slots: torch.Tensor
@@ -524,6 +527,8 @@ class FrozenPose:
     base_transforms: torch.Tensor
     fixed_rotations: torch.Tensor
     carried_rotations: torch.Tensor
+    subtree: torch.Tensor
+    bone_slots: torch.Tensor
     # per-pose rest data of several shapes (`FrozenPose.stack`); None: the ShapedBody's one shape
     samples: "_FrozenSamples | None" = None
 
@@ -591,6 +596,8 @@ class FrozenPose:
             base_transforms=torch.cat([f.base_transforms for f in frozens], dim=1),
             fixed_rotations=torch.cat([f.fixed_rotations for f in frozens]),
             carried_rotations=torch.cat([f.carried_rotations for f in frozens], dim=1),
+            subtree=first.subtree,
+            bone_slots=first.bone_slots,
             samples=samples,
         )
 
@@ -608,6 +615,81 @@ class _FrozenSamples:
     rotation_offsets: torch.Tensor | None
     tip_rest: torch.Tensor
     features: torch.Tensor
+
+
+@dataclass(frozen=True)
+class _MovingBones:
+    """What `ShapedBody._frozen_subtree` posed of the n moving bones over M poses: their parents'
+    world rotations and their own (n, M, 3, 3), their heads (n, M, 3), the changed skinning
+    transforms (Ks, M, 3, 4), the changed joints (a, M, 3) and tips ((t, M, 3) or None)."""
+
+    parents: torch.Tensor
+    world: torch.Tensor
+    heads: torch.Tensor
+    transforms: torch.Tensor
+    joints: torch.Tensor
+    tips: torch.Tensor | None
+
+
+class _FrozenSubtree(torch.autograd.Function):
+    """`ShapedBody.forward_frozen` with its backward pass written out.
+
+    Every output point y (a changed joint or tip, or a hand vertex as one skinning bone alone
+    carries it) moves rigidly with the bone it hangs from, and a moving bone c carries all of
+    its subtree: y = p_c + G_c r with r fixed, so with f = dE/dy, dE/dG_c = W_c G_c where
+    W_c = Σ_y f (y - p_c)^T over the points of the subtree, and G_c = G_parent D_c gives
+    dE/dD_c = G_parent^T W_c G_c. Summed per bone (Q_d = Σ f y^T, F_d = Σ f), the subtrees are one
+    product with `FrozenPose.subtree`; the vertices' sums are those of the skinning features
+    (Σ_v w_vb f_v [x_v; 1]^T), one matrix product. Equal to differentiating every op of the
+    forward (tests/test_post_queries.py), at a fraction of its cost.
+    """
+
+    @staticmethod
+    def forward(ctx, slot_rotations, shaped, frozen):
+        out, moving = shaped._frozen_subtree(frozen, slot_rotations)
+        ctx.frozen, ctx.moving, ctx.joint_count = frozen, moving, shaped.model.joint_bone_count
+        return out.joints, out.hand_vertices
+
+    @staticmethod
+    def backward(ctx, grad_joints, grad_hand):
+        frozen, moving = ctx.frozen, ctx.moving
+        n, M = moving.heads.shape[:2]
+        fixed_count = len(frozen.sources_fixed[0])
+        force = moving.heads.new_zeros(n, M, 3)  # Σ f per bone
+        moment = moving.heads.new_zeros(n, M, 3, 3)  # Σ f y^T per bone
+        if grad_joints is not None:
+            groups = [(frozen.joint_rows, frozen.joint_anchors, moving.joints)]
+            if frozen.tip_rows:
+                tip_ids = torch.tensor([ctx.joint_count + t for t, _ in frozen.tip_rows])
+                groups.append((tip_ids, frozen.skin_anchors[[r for _, r in frozen.tip_rows]], moving.tips))
+            for rows, anchors, points in groups:
+                f = grad_joints.index_select(-2, rows).movedim(-2, 0)  # (a, M, 3)
+                force.index_add_(0, anchors - fixed_count, f)
+                moment.index_add_(0, anchors - fixed_count, f[..., :, None] * points[..., None, :])
+        if grad_hand is not None:
+            skinned, Vc = len(moving.transforms), len(frozen.vertex_ids)
+            g = grad_hand.index_select(-2, frozen.vertex_ids).transpose(0, 1)  # (Vc, M, 3)
+            if frozen.samples is None:
+                sums = frozen.features.T @ g.reshape(Vc, M * 3)  # (4 Ks, M 3)
+            else:  # per group of poses, its shape's features
+                features = frozen.samples.features
+                groups = len(features)
+                per_group = g.reshape(Vc, groups, -1).movedim(1, 0)  # (G, Vc, Mg 3)
+                sums = torch.bmm(features.transpose(1, 2), per_group).movedim(0, 1).reshape(4 * skinned, M * 3)
+            sums = sums.reshape(skinned, 4, M, 3)  # [l, i]: Σ_v w_vb x_h[l] f_v[i]
+            anchors = frozen.skin_anchors[:skinned] - fixed_count
+            force.index_add_(0, anchors, sums[:, 3])
+            # Σ_v w f (A x_h)^T = sums^T A^T
+            moment.index_add_(0, anchors, torch.einsum("slmi,smjl->smij", sums, moving.transforms))
+        subtree = frozen.subtree.to(force.dtype)
+        force = torch.einsum("cd,dmi->cmi", subtree, force)
+        moment = torch.einsum("cd,dmij->cmij", subtree, moment)
+        about_pivot = moment - force[..., :, None] * moving.heads[..., None, :]  # W_c
+        per_bone = moving.parents.transpose(-1, -2) @ about_pivot @ moving.world  # dE/dD_c
+        k = frozen.fixed_rotations.shape[1]
+        driven = torch.nonzero(frozen.bone_slots < k).flatten()
+        grad = per_bone.new_zeros(k, M, 3, 3).index_add_(0, frozen.bone_slots[driven], per_bone[driven])
+        return grad.movedim(0, 1), None, None
 
 
 @dataclass(eq=False)
@@ -816,6 +898,16 @@ class ShapedBody:
                 (torch.tensor(parent_sources), torch.tensor([slot_position[bone_slots[b]] for b in bones]), torch.tensor(bones))
             )
         changing = {bone: source_of[bone] for bone in changed_depth}
+        # the moving bones in levels' order (their sources after the fixed ones), and each one's
+        # subtree among them (a bone's parent comes before it)
+        fixed_count = len(fixed_parents)
+        order = sorted(changed_depth, key=lambda b: source_of[b])
+        subtree = torch.eye(len(order), dtype=model.dtype)
+        for bone in reversed(order):  # children before parents: each parent takes its children's rows
+            parent = parents[bone]
+            if parent in changed_depth:
+                subtree[source_of[parent] - fixed_count] += subtree[source_of[bone] - fixed_count]
+        moving_slots = torch.tensor([slot_position[bone_slots[b]] for b in order], dtype=torch.int64)
         anchors = model.output_anchors.tolist()
         joint_count = model.joint_bone_count
         joint_rows = [r for r in range(joint_count) if anchors[r] in changing]
@@ -855,6 +947,8 @@ class ShapedBody:
             base_transforms=base_transforms,
             fixed_rotations=rotations.index_select(-3, slots),
             carried_rotations=rotations.index_select(-3, torch.tensor(carried, dtype=torch.int64)).movedim(-3, 0),
+            subtree=subtree,
+            bone_slots=moving_slots,
         )
 
     def forward_frozen(self, frozen: FrozenPose, slot_rotations: torch.Tensor) -> BodyOutput:
@@ -862,14 +956,23 @@ class ShapedBody:
 
         Equal to ``forward_matrices(transl, rotations with rotations[..., frozen.slots] =
         slot_rotations)`` (joints, hand_vertices; ``joint_rotations`` None), at the cost of the
-        changing subtree only; differentiable in ``slot_rotations``.
+        changing subtree only; differentiable in ``slot_rotations``, by a backward pass written
+        out (`_FrozenSubtree`: a few products instead of the graph of every op here).
 
         Args:
             frozen: from `freeze`. slot_rotations: (M, k, 3, 3) local rotations of its slots.
         """
-        model = self.model
         if tuple(slot_rotations.shape) != tuple(frozen.fixed_rotations.shape):
             raise ValueError(f"slot_rotations must have shape {tuple(frozen.fixed_rotations.shape)}, got {tuple(slot_rotations.shape)}")
+        if torch.is_grad_enabled() and slot_rotations.requires_grad:
+            joints, hand = _FrozenSubtree.apply(slot_rotations, self, frozen)
+            return BodyOutput(joints=joints, hand_vertices=hand)
+        return self._frozen_subtree(frozen, slot_rotations)[0]
+
+    def _frozen_subtree(self, frozen: FrozenPose, slot_rotations: torch.Tensor):
+        """`forward_frozen` (not differentiated): the BodyOutput and the `_MovingBones` its
+        backward pass needs."""
+        model = self.model
         local = torch.cat([slot_rotations.movedim(-3, 0), frozen.carried_rotations])  # (k + c, M, 3, 3), bone-major like the core
         samples = frozen.samples
         if samples is None:  # one shape: its rest data broadcast over the poses
@@ -881,11 +984,12 @@ class ShapedBody:
             rotation_offsets = samples.rotation_offsets
         # G_c = G_p D_c, p_c = p_p + G_p o_c (kinematics.forward_kinematics), level by level of
         # the changing subtree, the parents read from the fixed sources or an earlier level
-        rotations_so_far, heads_so_far = [frozen.sources_fixed[0]], [frozen.sources_fixed[1]]
+        rotations_so_far, heads_so_far, parents_world = [frozen.sources_fixed[0]], [frozen.sources_fixed[1]], []
         for parent_sources, slot_rows, bones in frozen.levels:
             all_rotations, all_heads = torch.cat(rotations_so_far), torch.cat(heads_so_far)
             parent_rotations = all_rotations.index_select(0, parent_sources)
             parent_heads = all_heads.index_select(0, parent_sources)
+            parents_world.append(parent_rotations)
             rotations_so_far.append(kinematics._matmul3(parent_rotations, local.index_select(0, slot_rows)))
             heads_so_far.append(parent_heads + kinematics.apply_rotations(parent_rotations, offsets[bones]))
         fixed_count = len(frozen.sources_fixed[0])
@@ -907,6 +1011,7 @@ class ShapedBody:
             None if rotation_offsets is None else rotation_offsets[skin_bones],
         )
         joints = frozen.base.joints.index_copy(-2, frozen.joint_rows, joint_heads.movedim(0, -2))
+        tips = None
         if frozen.tip_rows:
             tip_ids = torch.tensor([t for t, _ in frozen.tip_rows])
             tip_transforms = transforms.index_select(0, torch.tensor([r for _, r in frozen.tip_rows]))
@@ -924,7 +1029,8 @@ class ShapedBody:
             moved = delta.reshape(groups, Vc, -1, 3).movedim(0, 1).reshape(Vc, -1, 3)
         # vertex-major, then viewed pose-major (M, Vh, 3)
         hand = frozen.base_hand_by_vertex.index_add(0, frozen.vertex_ids, moved).transpose(0, 1)
-        return BodyOutput(joints=joints, hand_vertices=hand)
+        moving = _MovingBones(torch.cat(parents_world), world, heads, transforms[:skinned], joint_heads, tips)
+        return BodyOutput(joints=joints, hand_vertices=hand), moving
 
     def _spreaders(self, batch_shape):
         """The two reshapes that broadcast per-shape tensors over a pose's leading dims (B, ...).

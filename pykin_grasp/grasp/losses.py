@@ -27,6 +27,7 @@ __all__ = [
     "finger_separation",
     "finger_overlap",
     "joint_speed_floor",
+    "finger_energies",
     "finger_vertex_groups",
 ]
 
@@ -234,16 +235,17 @@ class HandObjectQueries:
         gradients as composing them from :meth:`__call__`, but each term and its gradient found
         in numpy and joined to the graph as one node (``_SparseGradients``)."""
         T, V = hand_vertices.shape[:2]
-        values, direction = self._values_and_directions(hand_vertices.detach())
+        hands = np.ascontiguousarray(hand_vertices.detach().numpy(), dtype=np.float32)  # one copy per call
+        values, direction = self._values_and_directions(hands)
         signed = values.reshape(T, V)
         rows, vectors = [], []  # per term, its gradient's rows (into T V) and vectors
         # eq. 11, first term: Σ max(|v - p| - δ, 0) over the object points p inside the hand, v
         # the nearest vertex of each; d/dv = (v - p) / |v - p| where beyond δ
         into_hand, vertex, offset = 0.0, np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.float32)
-        frame, point, nearest_vertex = self._inside(hand_vertices.detach(), torch.from_numpy(signed))
+        frame, point, nearest_vertex = self._inside(hands, signed)
         if len(frame):
             vertex = frame * V + nearest_vertex
-            offset = hand_vertices.detach().reshape(-1, 3).numpy()[vertex] - self.obj.points.numpy()[point]
+            offset = hands.reshape(-1, 3)[vertex] - self.obj.points.numpy()[point]
             distance = np.linalg.norm(offset, axis=1)
             far = distance > self.tolerance
             into_hand = float((distance[far] - self.tolerance).sum())
@@ -282,7 +284,7 @@ class HandObjectQueries:
 
     def _signed(self, hand_vertices: torch.Tensor) -> torch.Tensor:
         vertices = hand_vertices.detach()
-        values, direction = self._values_and_directions(vertices)
+        values, direction = self._values_and_directions(np.ascontiguousarray(vertices.numpy(), dtype=np.float32))
         values = torch.from_numpy(values).reshape(vertices.shape[:-1])
         if not hand_vertices.requires_grad:
             return values
@@ -291,12 +293,12 @@ class HandObjectQueries:
         # backward pass of one product
         return values + ((hand_vertices - vertices) * torch.from_numpy(direction).reshape(vertices.shape)).sum(-1)
 
-    def _values_and_directions(self, vertices: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        """(T V,) signed distances and (T V, 3) their outward directions (world), found by the
-        compiled core without a graph: the box distance far out, the bound where it cannot
-        matter, the mesh elsewhere (updating the bounds)."""
+    def _values_and_directions(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T V,) signed distances and (T V, 3) their outward directions (world) of hand
+        vertices (T, V, 3) float32 (C order), found by the compiled core: the box distance far
+        out, the bound where it cannot matter, the mesh elsewhere (updating the bounds)."""
         obj = self.obj
-        points = np.ascontiguousarray(vertices.reshape(-1, 3).numpy())
+        points = vertices.reshape(-1, 3)
         if self.known is None or self.known.shape != points.shape[:1]:
             self.known = np.full(len(points), -np.inf, dtype=np.float32)
             self.known_at = points.copy()
@@ -309,28 +311,30 @@ class HandObjectQueries:
 
     def _object_in_hand(self, hand_vertices: torch.Tensor, signed: torch.Tensor) -> torch.Tensor:
         totals = hand_vertices.new_zeros(len(hand_vertices))
-        frame, point, vertex = (torch.from_numpy(rows) for rows in self._inside(hand_vertices.detach(), signed))
+        hands = np.ascontiguousarray(hand_vertices.detach().numpy(), dtype=np.float32)
+        frame, point, vertex = (torch.from_numpy(rows) for rows in self._inside(hands, signed.numpy()))
         if len(frame) == 0:
             return totals
         distance = (hand_vertices[frame, vertex] - self.obj.points[point]).norm(dim=-1)
         return totals.index_add(0, frame, tolerant_penetration(-distance, self.tolerance))
 
-    def _inside(self, vertices: torch.Tensor, signed: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _inside(self, vertices: np.ndarray, signed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(frame, object point, nearest vertex) (K,) int64 of the object points inside the hand
-        (vertices (T, V, 3), detached; signed (T, V))."""
+        (vertices (T, V, 3) float32, C order; signed (T, V))."""
         from pykin_grasp import _core
 
         at_surface = signed < _SURFACE_BAND
-        if not bool(at_surface.any()):
+        active = at_surface.any(axis=1)  # a frame without a vertex at the surface has none inside
+        if not active.any():
             return (np.zeros(0, dtype=np.int64),) * 3
         if self._candidates is None or self._candidates.at.shape != vertices.shape:
-            self._candidates = _Candidates(self.obj, vertices, signed, self.tolerance)
+            self._candidates = _Candidates(self.obj, vertices, signed, self.tolerance, np.flatnonzero(active))
         else:
-            self._candidates.refresh(vertices, signed)
+            self._candidates.refresh(vertices, signed, np.flatnonzero(active))
         # which candidates are inside is not differentiated: found by the compiled core, frame
         # by frame (rust/src/hand.rs), each with its nearest vertex
         return _core.object_points_in_hand(
-            np.ascontiguousarray(vertices.numpy()), np.ascontiguousarray(at_surface.numpy()), self._faces,
+            vertices, np.ascontiguousarray(at_surface), self._faces,
             *self._candidates.rows(), self._candidates.object_points, self.tolerance, _HAND_THICKNESS,
         )
 
@@ -353,27 +357,36 @@ class _Candidates:
     is within the thickness, is within the thickness of the object's box, so within thickness + m
     of it here: those vertices are the references.
 
+    Only the frames asked for (those with a vertex at the surface: the others have no object
+    point inside) are found and kept fresh; the others' rows stay as they were (empty if never
+    found) and are not read.
+
     at: (T, V, 3) float32 the vertices when each frame was found. points: per frame (n,) int64
     object-point rows. references: per frame (r,) int64 vertex rows. found: how many frames
     were found, over all calls.
     """
 
-    def __init__(self, obj: "ObjectInWorld", vertices: torch.Tensor, signed: torch.Tensor, tolerance: float):
+    def __init__(self, obj: "ObjectInWorld", vertices: np.ndarray, signed: np.ndarray, tolerance: float, frames):
         self.obj, self.tolerance = obj, tolerance
         self.object_points = np.ascontiguousarray(obj.points.numpy())
+        self._to_local = (obj.rotation.numpy(), obj.translation.numpy(), obj.low.numpy(), obj.high.numpy())
         T = len(vertices)
-        self.at = vertices.numpy().copy()
-        self.points, self.references = [None] * T, [None] * T
+        self.at = vertices.copy()
+        empty = np.zeros(0, dtype=np.int64)
+        self.points, self.references = [empty] * T, [empty] * T
+        self.known = np.zeros(T, dtype=bool)  # frames found at least once
         self.found = 0
         self._rows = None
-        self._find(vertices, signed, range(T))
+        self._find(vertices, signed, frames)
 
-    def refresh(self, vertices: torch.Tensor, signed: torch.Tensor) -> None:
-        """Find again the frames whose hand moved farther than the margin."""
-        step = vertices.numpy() - self.at
-        moved = np.flatnonzero(np.einsum("tvd,tvd->tv", step, step).max(1) > _CANDIDATE_MARGIN**2)
-        if len(moved):
-            self._find(vertices, signed, moved.tolist())
+    def refresh(self, vertices: np.ndarray, signed: np.ndarray, frames) -> None:
+        """Find again those of ``frames`` never found or whose hand moved farther than the margin."""
+        frames = np.asarray(frames, dtype=np.int64)
+        step = vertices[frames] - self.at[frames]
+        moved = np.einsum("tvd,tvd->tv", step, step).max(1) > _CANDIDATE_MARGIN**2
+        stale = frames[moved | ~self.known[frames]]
+        if len(stale):
+            self._find(vertices, signed, stale)
 
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The candidates of all frames as compressed rows, for ``_core.object_points_in_hand``:
@@ -386,24 +399,26 @@ class _Candidates:
             self._rows = (*compressed(self.points), *compressed(self.references))
         return self._rows
 
-    def _find(self, vertices: torch.Tensor, signed: torch.Tensor, frames) -> None:
+    def _find(self, vertices: np.ndarray, signed: np.ndarray, frames) -> None:
         from pykin_grasp import _core
 
-        frames = list(frames)
-        rows = torch.tensor(frames, dtype=torch.int64)
+        frames = np.asarray(frames, dtype=np.int64)
+        rotation, translation, low, high = self._to_local
+        local = (vertices[frames] - translation) @ rotation  # the object's frame (ObjectInWorld.box_distance)
+        outside = np.linalg.norm(np.maximum(low - local, 0.0) + np.maximum(local - high, 0.0), axis=-1)
         near_box = np.zeros(signed.shape, dtype=bool)
-        near_box[frames] = (self.obj.box_distance(vertices[rows]) < _HAND_THICKNESS + _CANDIDATE_MARGIN).numpy()
-        hands = np.ascontiguousarray(vertices.numpy())
+        near_box[frames] = outside < _HAND_THICKNESS + _CANDIDATE_MARGIN
         # the compiled core, frame by frame in parallel (rust/src/hand.rs)
         point_start, points, reference_start, references = _core.hand_candidates(
-            hands, np.ascontiguousarray((signed < _SURFACE_BAND + _CANDIDATE_MARGIN).numpy()), near_box,
-            np.asarray(frames, dtype=np.int64), self.object_points, self.tolerance, _HAND_THICKNESS, _CANDIDATE_MARGIN,
+            vertices, np.ascontiguousarray(signed < _SURFACE_BAND + _CANDIDATE_MARGIN), near_box,
+            frames, self.object_points, self.tolerance, _HAND_THICKNESS, _CANDIDATE_MARGIN,
         )
-        for i, t in enumerate(frames):
+        for i, t in enumerate(frames.tolist()):
             self.found += 1
-            self.at[t] = hands[t]
+            self.at[t] = vertices[t]
             self.points[t] = points[point_start[i] : point_start[i + 1]]
             self.references[t] = references[reference_start[i] : reference_start[i + 1]]
+        self.known[frames] = True
         self._rows = None
 
 
@@ -480,6 +495,80 @@ def joint_speed_floor(joints: torch.Tensor, reference: torch.Tensor) -> torch.Te
     speed = (joints[1:] - joints[:-1]).norm(dim=-1)
     reference_speed = (reference[1:] - reference[:-1]).norm(dim=-1)
     return torch.relu(reference_speed - speed).sum()
+
+
+def finger_energies(joints: torch.Tensor, finger_chains, minimum: float, hand_joints, reference: torch.Tensor) -> torch.Tensor:
+    """Eqs. 13 and 14 of several motions' windows, found in numpy with their gradients and joined
+    to the graph as one node (``_SparseGradients``); the values and gradients of
+    :func:`finger_separation` summed over each window's frames and of :func:`joint_speed_floor`.
+
+    Args:
+        joints: (B, L, J, 3) the windows' joints. finger_chains, minimum: as finger_separation's.
+        hand_joints: (Jh,) the joints eq. 14 keeps moving. reference: (B, L + 1, Jh, 3) per
+            motion the frame before the window and the generated window (eq. 14's v̂).
+    Returns:
+        (B, 2): per motion Σ over frames of eq. 13, and eq. 14, metres.
+    """
+    B, L, J = joints.shape[:3]
+    x = joints.detach().numpy().astype(np.float64).reshape(B * L, J, 3)
+    G = len(finger_chains)
+    along = np.array([list(chain[1:]) for chain in finger_chains])  # (G, 3)
+    bases = np.array([list(chain[:-1]) for chain in finger_chains])
+    # finger_bone_points: per finger its 3 joints past the first, then its 3 bone middles
+    points = np.concatenate([x[:, along], 0.5 * (x[:, bases] + x[:, along])], axis=2).reshape(B * L, G * 6, 3)
+    squared = np.zeros((B * L, G * 6, G * 6))
+    for k in range(3):
+        step = points[:, :, None, k] - points[:, None, :, k]
+        squared += step * step
+    distance = np.sqrt(squared)
+    finger = np.repeat(np.arange(G), 6)
+    distance[:, finger[:, None] == finger[None, :]] = np.inf
+    per_point = distance.reshape(B * L, G, 6, G * 6).reshape(B * L, G, -1)
+    nearest = per_point.argmin(-1)  # (B L, G) over finger g's points x all points
+    closest = np.take_along_axis(per_point, nearest[..., None], -1)[..., 0]
+    short = closest < minimum
+    separation = np.where(short, minimum - closest, 0.0).reshape(B, L, G).sum((1, 2))
+    # d/dp of (minimum - |p - q|) = -(p - q)/|p - q|, d/dq its opposite
+    frame, g = np.nonzero(short)
+    p = g * 6 + nearest[frame, g] // (G * 6)
+    q = nearest[frame, g] % (G * 6)
+    unit = (points[frame, p] - points[frame, q]) / closest[frame, g, None]
+    point_grad = np.zeros((B * L, G * 6, 3))
+    np.add.at(point_grad, (frame, p), -unit)
+    np.add.at(point_grad, (frame, q), unit)
+    point_grad = point_grad.reshape(B * L, G, 6, 3)
+    separation_grad = np.zeros((B * L, J, 3))
+    for k in range(3):
+        np.add.at(separation_grad, (slice(None), along[:, k]), point_grad[:, :, k] + 0.5 * point_grad[:, :, 3 + k])
+        np.add.at(separation_grad, (slice(None), bases[:, k]), 0.5 * point_grad[:, :, 3 + k])
+    # eq. 14: the steps of the hand joints from the frame before the window, not shorter than generated
+    hand_joints = np.asarray(hand_joints)
+    reference = reference.detach().numpy().astype(np.float64)
+    moving = np.concatenate([reference[:, :1], x.reshape(B, L, J, 3)[:, :, hand_joints]], axis=1)  # (B, L + 1, Jh, 3)
+    steps = moving[:, 1:] - moving[:, :-1]
+    speed = np.sqrt((steps**2).sum(-1))
+    reference_speed = np.sqrt(((reference[:, 1:] - reference[:, :-1]) ** 2).sum(-1))
+    slow = reference_speed > speed
+    speed_floor = np.where(slow, reference_speed - speed, 0.0).sum((1, 2))
+    # d/d(step) of -|step| = -step/|step| (0 for a joint standing still, as torch's norm)
+    step_grad = np.where((slow & (speed > 0))[..., None], -steps / np.maximum(speed, 1e-300)[..., None], 0.0)
+    moving_grad = np.zeros_like(moving)
+    moving_grad[:, 1:] += step_grad
+    moving_grad[:, :-1] -= step_grad
+    speed_grad = np.zeros((B, L, J, 3))
+    speed_grad[:, :, hand_joints] = moving_grad[:, 1:]
+    separation_grad = separation_grad.reshape(B, L * J, 3)
+    speed_grad = speed_grad.reshape(B, L * J, 3)
+    totals = torch.tensor(np.stack([separation, speed_floor], axis=1).reshape(-1), dtype=joints.dtype)
+    if joints.requires_grad:
+        rows, vectors = [], []
+        for b in range(B):
+            for grad in (separation_grad[b], speed_grad[b]):
+                nonzero = np.flatnonzero(grad.any(-1))
+                rows.append(torch.from_numpy(b * L * J + nonzero))
+                vectors.append(torch.from_numpy(grad[nonzero]).to(joints.dtype))
+        totals = _SparseGradients.apply(joints.reshape(-1, 3), totals, rows, vectors)
+    return totals.reshape(B, 2)
 
 
 def finger_vertex_groups(hand_vertices: torch.Tensor, joints: torch.Tensor, finger_chains, wrist: int) -> torch.Tensor:

@@ -249,22 +249,45 @@ def _window_basis(frames: int, controls: int) -> torch.Tensor:
     return torch.from_numpy(basis)
 
 
-def _skew_exp(w: torch.Tensor) -> torch.Tensor:
-    """(..., 3) axis-angle -> (..., 3, 3) rotations by Rodrigues' formula
-    I + sin θ/θ K + (1 - cos θ)/θ² K², K the skew matrix of w, its two coefficients by their
-    series below θ = 1e-3 (where the quotients lose precision, and at 0, where the norm's
-    gradient is NaN): the matrix exponential of K, with a backward pass ~10x cheaper than
-    ``torch.linalg.matrix_exp``'s."""
-    zero = torch.zeros_like(w[..., 0])
-    K = torch.stack([zero, -w[..., 2], w[..., 1], w[..., 2], zero, -w[..., 0], -w[..., 1], w[..., 0], zero], dim=-1)
-    K = K.reshape(*w.shape[:-1], 3, 3)
+def _rodrigues(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(..., 3) axis-angle (float64) -> rotations (..., 3, 3) = exp(K(w)) by Rodrigues' formula
+    cos θ I + sin θ/θ K + (1 - cos θ)/θ² w wᵀ, and the coefficients (1 - cos θ)/θ², (θ - sin θ)/θ³
+    of the exponential's Jacobian; each coefficient by its series below θ = 1e-3, where the
+    quotients lose precision."""
     squared = (w * w).sum(-1)
     small = squared < 1e-6
-    theta = torch.where(small, 1.0, squared).sqrt()
-    a = torch.where(small, 1.0 - squared / 6.0, torch.sin(theta) / theta)
-    b = torch.where(small, 0.5 - squared / 24.0, (1.0 - torch.cos(theta)) / torch.where(small, 1.0, squared))
-    identity = torch.eye(3, dtype=w.dtype, device=w.device)
-    return identity + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    theta = np.sqrt(np.where(small, 1.0, squared))
+    a = np.where(small, 1.0 - squared / 6.0, np.sin(theta) / theta)
+    b = np.where(small, 0.5 - squared / 24.0, (1.0 - np.cos(theta)) / np.where(small, 1.0, squared))
+    c = np.where(small, 1.0 / 6.0 - squared / 120.0, (theta - np.sin(theta)) / (np.where(small, 1.0, squared) * theta))
+    K = np.zeros(w.shape + (3,))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    rotation = (1.0 - b * squared)[..., None, None] * np.eye(3) + a[..., None, None] * K + b[..., None, None] * (w[..., :, None] * w[..., None, :])
+    return rotation, b, c
+
+
+class _Turned(torch.autograd.Function):
+    """base @ exp(K(w)): rotations (..., 3, 3) turned by axis-angles w (..., 3) (``base``
+    fixed), in numpy, as one graph node. Backward: a change dw turns the result by
+    exp(K(J dw)) on the right, J = I - b K + c K² the exponential's Jacobian, so
+    dE/dw = Jᵀ axial(Rᵀ dE/dR) = a + b w × a + c w × (w × a), a = axial(Rᵀ dE/dR)."""
+
+    @staticmethod
+    def forward(ctx, w, base):
+        w64 = w.detach().numpy().astype(np.float64)
+        turn, b, c = _rodrigues(w64)
+        turned = base.detach().numpy().astype(np.float64) @ turn
+        ctx.saved = (w64, turned, b, c)
+        return torch.from_numpy(turned).to(w.dtype)
+
+    @staticmethod
+    def backward(ctx, grad):
+        w, turned, b, c = ctx.saved
+        X = np.swapaxes(turned, -1, -2) @ grad.numpy().astype(np.float64)
+        a = np.stack([X[..., 2, 1] - X[..., 1, 2], X[..., 0, 2] - X[..., 2, 0], X[..., 1, 0] - X[..., 0, 1]], axis=-1)
+        wa = np.cross(w, a)
+        return torch.from_numpy(a + b[..., None] * wa + c[..., None] * np.cross(w, wa)).to(grad.dtype), None
 
 
 class _TorchObject:
@@ -426,7 +449,7 @@ def _refine_fingers(states: list[_MotionState], settings: HandRefinementSettings
     torch_faces = model.hand_faces
     hand_joints = list(HAND_JOINTS)
     frozen_pose = not model.has_pose_correctives
-    bases, transls, parts, contact_ids, before_window, references, queries = [], [], [], [], [], [], []
+    bases, transls, parts, contact_ids, references, queries = [], [], [], [], [], []
     for state in states:
         T = state.motion.length
         base = torch.as_tensor(state.local[T - L :], dtype=dtype)
@@ -444,10 +467,11 @@ def _refine_fingers(states: list[_MotionState], settings: HandRefinementSettings
         transls.append(transl)
         parts.append((state.shaped, frozen))
         contact_ids.append(ids)
-        before_window.append(before)
         references.append(torch.cat([before[None], start.joints[:, hand_joints].float()]))
         queries.append(None if state.peer is not None else losses.HandObjectQueries(state.obj, torch_faces, settings.tolerance_m, always=pads))
     base = torch.cat(bases)  # (B L, R, 3, 3)
+    reference_all = torch.stack(references)  # (B, L + 1, Jh, 3)
+    base_slots = base[:, slots]
     frozen = None
     if frozen_pose:
         frozen = parts[0][1] if B == 1 else FrozenPose.stack(parts)
@@ -458,7 +482,7 @@ def _refine_fingers(states: list[_MotionState], settings: HandRefinementSettings
         return torch.einsum("lk,bkjd->bljd", basis, controls).reshape(B * L, len(REFINED_JOINTS), 3)
 
     def energies() -> list[dict[str, torch.Tensor]]:
-        turned = base[:, slots] @ _skew_exp(turns())
+        turned = _Turned.apply(turns(), base_slots)
         if frozen is not None:
             out = states[0].shaped.forward_frozen(frozen, turned)
             joints_all, hand_all = out.joints, out.hand_vertices
@@ -469,10 +493,18 @@ def _refine_fingers(states: list[_MotionState], settings: HandRefinementSettings
             ]
             joints_all, hand_all = torch.cat([o.joints for o in outs]), torch.cat([o.hand_vertices for o in outs])
         hand_all, joints_all = hand_all.float(), joints_all.float()
-        separation = losses.finger_separation(joints_all, FINGER_CHAINS, settings.finger_gap_m).reshape(B, L)
+        if states[0].peer is None:  # eqs. 13-14 of every motion and their gradients in numpy, one graph node
+            fingers = losses.finger_energies(joints_all.unflatten(0, (B, L)), FINGER_CHAINS, settings.finger_gap_m, hand_joints, reference_all)
+        else:  # the peer: torch's ops
+            separation = losses.finger_separation(joints_all, FINGER_CHAINS, settings.finger_gap_m).reshape(B, L).sum(1)
+            speed = [
+                losses.joint_speed_floor(torch.cat([references[b][:1], joints_all[b * L : (b + 1) * L, hand_joints]]), references[b])
+                for b in range(B)
+            ]
+            fingers = torch.stack([separation, torch.stack(speed)], dim=1)
         terms = []
         for b, state in enumerate(states):
-            hand, joints = hand_all[b * L : (b + 1) * L], joints_all[b * L : (b + 1) * L]
+            hand = hand_all[b * L : (b + 1) * L]
             began = time.perf_counter()
             if state.peer is None:  # the terms and their gradients in numpy, one graph node
                 summed = queries[b].energies(hand, contact_ids[b], settings.contact_vertices)
@@ -483,13 +515,7 @@ def _refine_fingers(states: list[_MotionState], settings: HandRefinementSettings
                 penetration = losses.tolerant_penetration(signed, settings.tolerance_m).sum()
                 contact = losses.finger_contact(signed[-1], contact_ids[b], settings.contact_vertices).sum()
             state.geometry_seconds += time.perf_counter() - began
-            moving = torch.cat([before_window[b][None], joints[:, hand_joints]])
-            terms.append({
-                "E1": a1 * into_hand + a2 * penetration,
-                "E2": a3 * contact,
-                "E3": a4 * separation[b].sum(),
-                "E4": a5 * losses.joint_speed_floor(moving, references[b]),
-            })
+            terms.append({"E1": a1 * into_hand + a2 * penetration, "E2": a3 * contact, "E3": a4 * fingers[b, 0], "E4": a5 * fingers[b, 1]})
         return terms
 
     with torch.enable_grad():  # also when called under no_grad (e.g. by the evaluation harness)
@@ -504,7 +530,7 @@ def _refine_fingers(states: list[_MotionState], settings: HandRefinementSettings
     with torch.no_grad():
         for state, own in zip(states, energies()):
             state.last_terms = {k: float(v) for k, v in own.items()}
-        refined = (base[:, slots] @ _skew_exp(turns())).double().numpy()
+        refined = _Turned.apply(turns(), base_slots).double().numpy()
     for b, state in enumerate(states):
         T = state.motion.length
         state.local[T - L :, list(REFINED_JOINTS)] = refined[b * L : (b + 1) * L]
