@@ -270,7 +270,7 @@ def test_the_finger_terms_in_numpy_equal_the_torch_terms(anny_body, shaped):
         for b in range(B)
     ])
     (grad_expected,) = torch.autograd.grad((expected * weights).sum(), own)
-    assert float(expected[:, 0].min()) > 0 and float(expected[:, 1].min()) > 0  # both terms active
+    assert float(expected.detach()[:, 0].min()) > 0 and float(expected.detach()[:, 1].min()) > 0  # both terms active
     np.testing.assert_allclose(got.detach(), expected.detach(), rtol=1e-5, atol=1e-7)
     # (torch's terms run in float32: unit vectors between points a few mm apart carry ~1e-5 of error)
     np.testing.assert_allclose(grad, grad_expected, rtol=1e-4, atol=5e-5)
