@@ -221,7 +221,7 @@ def test_the_summed_energies_equal_their_autograd_composition(anny_body, hand_an
     always = torch.zeros(hand.shape[:2], dtype=torch.bool)
     always[-1, torch.cat(groups)] = True
     composed = losses.HandObjectQueries(obj, faces, tolerance=0.001, always=always)
-    fused = losses.HandObjectQueries(obj, faces, tolerance=0.001, always=always)
+    fused = losses.HandObjectQueries(obj, faces, tolerance=0.001)  # measures only the pads that may be nearest
     g = torch.Generator().manual_seed(7)
     vertices = hand.clone()
     for step in range(4):
@@ -297,3 +297,39 @@ def test_the_turned_rotations_equal_the_matrix_exponential():
     (grad_reference,) = torch.autograd.grad((reference * weights).sum(), theirs)
     np.testing.assert_allclose(turned.detach(), reference.detach(), atol=1e-12)
     np.testing.assert_allclose(grad, grad_reference, atol=1e-10)
+
+
+def test_the_contact_term_measures_only_the_pads_that_may_be_nearest(anny_body, shaped, hand_and_object):
+    """Eq. 12 from ``energies`` (bounds: only the finger vertices that may be among their
+    finger's 4 nearest are measured) equals the term over every finger vertex measured, on a hand
+    next to the mug moving 0.5 mm per step, while most vertices are skipped."""
+    from pykin_grasp.body.model import ROLES
+    from pykin_grasp.post.hand import FINGER_CHAINS
+
+    hand, grasp_object, pose = hand_and_object
+    obj = losses.ObjectInWorld.of(grasp_object, pose)
+    faces = anny_body.hand_faces
+    near_hand = hand[:1].repeat(3, 1, 1)  # the pose next to the mug, as the window's last frame
+    with torch.no_grad():  # the fixture's first pose
+        joints = shaped.forward_matrices(*(x[:1] for x in random_poses(anny_body, 4, seed=3, scale=0.15))).joints[0]
+    owner = losses.finger_vertex_groups(near_hand[-1], joints, FINGER_CHAINS, ROLES.index("right_wrist"))
+    groups = [torch.nonzero(owner == g).flatten() for g in range(4)]
+    always = torch.zeros(near_hand.shape[:2], dtype=torch.bool)
+    always[-1, torch.cat(groups)] = True
+    composed = losses.HandObjectQueries(obj, faces, tolerance=0.001, always=always)
+    fused = losses.HandObjectQueries(obj, faces, tolerance=0.001)
+    g = torch.Generator().manual_seed(11)
+    vertices, skipped = near_hand.clone(), []
+    for step in range(6):
+        vertices = vertices + 0.0005 * torch.randn(3, generator=g)
+        a = vertices.clone().requires_grad_(True)
+        expected = losses.finger_contact(composed(a).signed[-1], groups, 4).sum()
+        expected.backward()
+        wanted = fused._contact_candidates(np.ascontiguousarray(vertices.numpy()), groups, 4)
+        skipped.append(len(torch.cat(groups)) - int(wanted.sum()))
+        b = vertices.clone().requires_grad_(True)
+        got = fused.energies(b, groups, 4).contact
+        got.backward()
+        np.testing.assert_allclose(float(got.detach()), float(expected.detach()), rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(b.grad, a.grad, rtol=1e-5, atol=1e-7)
+    assert float(expected.detach()) > 0 and max(skipped) > len(torch.cat(groups)) // 2

@@ -10,6 +10,7 @@ first), 15 right-hand joints, then 5 right fingertips (thumb..pinky), J = 42.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -532,6 +533,22 @@ class FrozenPose:
     # per-pose rest data of several shapes (`FrozenPose.stack`); None: the ShapedBody's one shape
     samples: "_FrozenSamples | None" = None
 
+    @functools.cached_property
+    def tip_index(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``tip_rows`` as two (t,) int64 tensors: the fingertips (0..4), their rows among ``skin_rows``."""
+        return torch.tensor([t for t, _ in self.tip_rows], dtype=torch.int64), torch.tensor([r for _, r in self.tip_rows], dtype=torch.int64)
+
+    @functools.cached_property
+    def driven_bones(self) -> torch.Tensor:
+        """(d,) the moving bones that a slot turns (``bone_slots`` below k; the others are carried)."""
+        return torch.nonzero(self.bone_slots < len(self.slots)).flatten()
+
+    @functools.cached_property
+    def features_t(self) -> torch.Tensor:
+        """``features`` (or each group's) transposed, contiguous: the backward pass's left factor."""
+        features = self.features if self.samples is None else self.samples.features
+        return features.transpose(-1, -2).contiguous()
+
     @staticmethod
     def stack(parts) -> "FrozenPose":
         """The frozen poses of several shapes as one, for one `ShapedBody.forward_frozen` over all.
@@ -660,35 +677,32 @@ class _FrozenSubtree(torch.autograd.Function):
         if grad_joints is not None:
             groups = [(frozen.joint_rows, frozen.joint_anchors, moving.joints)]
             if frozen.tip_rows:
-                tip_ids = torch.tensor([ctx.joint_count + t for t, _ in frozen.tip_rows])
-                groups.append((tip_ids, frozen.skin_anchors[[r for _, r in frozen.tip_rows]], moving.tips))
+                tips, tip_skin_rows = frozen.tip_index
+                groups.append((ctx.joint_count + tips, frozen.skin_anchors[tip_skin_rows], moving.tips))
             for rows, anchors, points in groups:
                 f = grad_joints.index_select(-2, rows).movedim(-2, 0)  # (a, M, 3)
                 force.index_add_(0, anchors - fixed_count, f)
                 moment.index_add_(0, anchors - fixed_count, f[..., :, None] * points[..., None, :])
         if grad_hand is not None:
             skinned, Vc = len(moving.transforms), len(frozen.vertex_ids)
-            g = grad_hand.index_select(-2, frozen.vertex_ids).transpose(0, 1)  # (Vc, M, 3)
+            g = grad_hand.index_select(-2, frozen.vertex_ids).transpose(0, 1).reshape(Vc, M * 3)  # (Vc, M 3)
             if frozen.samples is None:
-                sums = frozen.features.T @ g.reshape(Vc, M * 3)  # (4 Ks, M 3)
+                sums = frozen.features_t @ g  # (4 Ks, M 3)
             else:  # per group of poses, its shape's features
-                features = frozen.samples.features
-                groups = len(features)
-                per_group = g.reshape(Vc, groups, -1).movedim(1, 0)  # (G, Vc, Mg 3)
-                sums = torch.bmm(features.transpose(1, 2), per_group).movedim(0, 1).reshape(4 * skinned, M * 3)
+                groups = len(frozen.features_t)
+                sums = torch.bmm(frozen.features_t, g.reshape(Vc, groups, -1).movedim(1, 0)).movedim(0, 1).reshape(4 * skinned, M * 3)
             sums = sums.reshape(skinned, 4, M, 3)  # [l, i]: Σ_v w_vb x_h[l] f_v[i]
             anchors = frozen.skin_anchors[:skinned] - fixed_count
             force.index_add_(0, anchors, sums[:, 3])
             # Σ_v w f (A x_h)^T = sums^T A^T
-            moment.index_add_(0, anchors, torch.einsum("slmi,smjl->smij", sums, moving.transforms))
+            moment.index_add_(0, anchors, sums.permute(0, 2, 3, 1) @ moving.transforms.transpose(-1, -2))
         subtree = frozen.subtree.to(force.dtype)
-        force = torch.einsum("cd,dmi->cmi", subtree, force)
-        moment = torch.einsum("cd,dmij->cmij", subtree, moment)
+        force = (subtree @ force.reshape(n, -1)).reshape(n, M, 3)
+        moment = (subtree @ moment.reshape(n, -1)).reshape(n, M, 3, 3)
         about_pivot = moment - force[..., :, None] * moving.heads[..., None, :]  # W_c
-        per_bone = moving.parents.transpose(-1, -2) @ about_pivot @ moving.world  # dE/dD_c
-        k = frozen.fixed_rotations.shape[1]
-        driven = torch.nonzero(frozen.bone_slots < k).flatten()
-        grad = per_bone.new_zeros(k, M, 3, 3).index_add_(0, frozen.bone_slots[driven], per_bone[driven])
+        driven = frozen.driven_bones
+        per_bone = moving.parents[driven].transpose(-1, -2) @ about_pivot[driven] @ moving.world[driven]  # dE/dD_c
+        grad = per_bone.new_zeros(len(frozen.slots), M, 3, 3).index_add_(0, frozen.bone_slots[driven], per_bone)
         return grad.movedim(0, 1), None, None
 
 
@@ -1013,8 +1027,8 @@ class ShapedBody:
         joints = frozen.base.joints.index_copy(-2, frozen.joint_rows, joint_heads.movedim(0, -2))
         tips = None
         if frozen.tip_rows:
-            tip_ids = torch.tensor([t for t, _ in frozen.tip_rows])
-            tip_transforms = transforms.index_select(0, torch.tensor([r for _, r in frozen.tip_rows]))
+            tip_ids, tip_skin_rows = frozen.tip_index
+            tip_transforms = transforms.index_select(0, tip_skin_rows)
             tips = (tip_transforms[..., :3] * tip_rest[tip_ids][..., None, :]).sum(-1) + tip_transforms[..., 3]
             joints = joints.index_copy(-2, joint_count + tip_ids, tips.movedim(0, -2))
         skinned = len(frozen.base_transforms)

@@ -21,6 +21,7 @@ __all__ = [
     "HandObjectQueries",
     "HandObjectDistances",
     "HandObjectEnergies",
+    "stacked_energies",
     "vertex_normals",
     "finger_contact",
     "finger_bone_points",
@@ -191,6 +192,32 @@ class _SparseGradients(torch.autograd.Function):
         return grad, None, None, None
 
 
+def stacked_energies(queries, hand_vertices: torch.Tensor, finger_vertex_ids, nearest: int = 4) -> torch.Tensor:
+    """:meth:`HandObjectQueries.energies` of several motions whose windows are stacked in one
+    tensor, joined to the graph as one node (no per-motion slices in the backward pass).
+
+    Args:
+        queries: B ``HandObjectQueries``, one per motion (each of T frames).
+        hand_vertices: (B T, V, 3) float32, motion after motion. finger_vertex_ids: per motion,
+            as ``energies``'. nearest: as ``energies``'.
+    Returns:
+        (B, 3): per motion eq. 11's two terms and eq. 12's, summed (``HandObjectEnergies``' order).
+    """
+    B = len(queries)
+    T, V = len(hand_vertices) // B, hand_vertices.shape[1]
+    hands = np.ascontiguousarray(hand_vertices.detach().numpy(), dtype=np.float32)  # one copy per call
+    totals, rows, vectors = [], [], []
+    for b, (query, ids) in enumerate(zip(queries, finger_vertex_ids)):
+        values, own_rows, own_vectors = query._terms(hands[b * T : (b + 1) * T], ids, nearest)
+        totals.extend(values)
+        rows.extend(torch.from_numpy(np.asarray(r, dtype=np.int64) + b * T * V) for r in own_rows)
+        vectors.extend(torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)).to(hand_vertices.dtype) for v in own_vectors)
+    totals = torch.tensor(totals, dtype=hand_vertices.dtype)
+    if hand_vertices.requires_grad:
+        totals = _SparseGradients.apply(hand_vertices.reshape(-1, 3), totals, rows, vectors)
+    return totals.reshape(B, 3)
+
+
 class HandObjectQueries:
     """The hand-object distances of eqs. 11-12 for an optimiser that moves the same T hands at
     each of many steps, querying only what can matter.
@@ -212,7 +239,9 @@ class HandObjectQueries:
         obj: the placed object. hand_faces: (F, 3) int64 watertight triangles (outward).
         tolerance: δ of eq. 11, metres. near: see ``ObjectInWorld.signed_distance``.
         always: optional (T, V) bool mask of vertices whose signed distance is always measured
-            where near (the contact fingers' vertices of eq. 12, which pull from afar).
+            where near (for :meth:`__call__`: the contact fingers' vertices of eq. 12, which pull
+            from afar; :meth:`energies` measures of those only the ones that may be among each
+            finger's nearest, by the same bounds).
     """
 
     def __init__(self, obj: ObjectInWorld, hand_faces: torch.Tensor, tolerance: float = 0.004, *, near: float = 0.02,
@@ -234,9 +263,14 @@ class HandObjectQueries:
         ``nearest``) for hand vertices (T, V, 3) float32, summed, with the same values and
         gradients as composing them from :meth:`__call__`, but each term and its gradient found
         in numpy and joined to the graph as one node (``_SparseGradients``)."""
-        T, V = hand_vertices.shape[:2]
-        hands = np.ascontiguousarray(hand_vertices.detach().numpy(), dtype=np.float32)  # one copy per call
-        values, direction = self._values_and_directions(hands)
+        into_hand, penetration, contact = stacked_energies([self], hand_vertices, [finger_vertex_ids], nearest)[0]
+        return HandObjectEnergies(into_hand=into_hand, penetration=penetration, contact=contact)
+
+    def _terms(self, hands: np.ndarray, finger_vertex_ids, nearest: int):
+        """:meth:`energies` in numpy of hands (T, V, 3) float32 (C order): the three totals and
+        per term its gradient's rows (into T V) and vectors."""
+        T, V = hands.shape[:2]
+        values, direction = self._values_and_directions(hands, self._contact_candidates(hands, finger_vertex_ids, nearest))
         signed = values.reshape(T, V)
         rows, vectors = [], []  # per term, its gradient's rows (into T V) and vectors
         # eq. 11, first term: Σ max(|v - p| - δ, 0) over the object points p inside the hand, v
@@ -273,14 +307,7 @@ class HandObjectQueries:
         picked = np.concatenate(picked) if picked else np.zeros(0, dtype=np.int64)
         rows.append(picked)
         vectors.append(direction[picked] * np.concatenate(weights)[:, None] if len(picked) else direction[:0])
-        totals = torch.tensor([into_hand, penetration, contact], dtype=hand_vertices.dtype)
-        if hand_vertices.requires_grad:
-            totals = _SparseGradients.apply(
-                hand_vertices.reshape(-1, 3), totals,
-                [torch.from_numpy(np.asarray(r, dtype=np.int64)) for r in rows],
-                [torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)).to(hand_vertices.dtype) for v in vectors],
-            )
-        return HandObjectEnergies(into_hand=totals[0], penetration=totals[1], contact=totals[2])
+        return (into_hand, penetration, contact), rows, vectors
 
     def _signed(self, hand_vertices: torch.Tensor) -> torch.Tensor:
         vertices = hand_vertices.detach()
@@ -293,21 +320,49 @@ class HandObjectQueries:
         # backward pass of one product
         return values + ((hand_vertices - vertices) * torch.from_numpy(direction).reshape(vertices.shape)).sum(-1)
 
-    def _values_and_directions(self, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _values_and_directions(self, vertices: np.ndarray, also: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(T V,) signed distances and (T V, 3) their outward directions (world) of hand
         vertices (T, V, 3) float32 (C order), found by the compiled core: the box distance far
-        out, the bound where it cannot matter, the mesh elsewhere (updating the bounds)."""
+        out, the bound where it cannot matter, the mesh elsewhere (updating the bounds); ``also``
+        (T V,) bool: more vertices measured where near, beside ``always``."""
         obj = self.obj
         points = vertices.reshape(-1, 3)
+        self._start(points)
+        always = self._always if also is None else also if self._always is None else also | self._always
+        values, direction, _ = obj.mesh.bounded_signed_distances(
+            points, obj.rotation, obj.translation, obj.low, obj.high, self.near, _SURFACE_BAND, self.known, self.known_at,
+            always=always,
+        )
+        return values, direction
+
+    def _start(self, points: np.ndarray) -> None:
+        """The bounds (none known yet) for hands of these (T V, 3) points, unless they are kept."""
         if self.known is None or self.known.shape != points.shape[:1]:
             self.known = np.full(len(points), -np.inf, dtype=np.float32)
             self.known_at = points.copy()
             self._always = None if self.always is None else np.ascontiguousarray(self.always.reshape(-1).numpy())
-        values, direction, _ = obj.mesh.bounded_signed_distances(
-            points, obj.rotation, obj.translation, obj.low, obj.high, self.near, _SURFACE_BAND, self.known, self.known_at,
-            always=self._always,
-        )
-        return values, direction
+
+    def _contact_candidates(self, hands: np.ndarray, finger_vertex_ids, nearest: int) -> np.ndarray:
+        """(T V,) bool: the last frame's finger vertices that may be among their finger's
+        ``nearest`` smallest signed distances (eq. 12), which are then measured exactly. A signed
+        distance moves no faster than its point, so with s the last measured value and m how far
+        the vertex moved since, it lies in [s - m, s + m]; a vertex whose lower end is above the
+        ``nearest``-th smallest upper end cannot be among them (one never measured: (-inf, inf))."""
+        T, V = hands.shape[:2]
+        self._start(hands.reshape(-1, 3))
+        wanted = np.zeros(T * V, dtype=bool)
+        for ids in finger_vertex_ids:
+            ids = np.asarray(ids, dtype=np.int64)
+            if len(ids) == 0:
+                continue
+            rows = (T - 1) * V + ids
+            moved = np.linalg.norm(hands[-1, ids] - self.known_at[rows], axis=1)
+            known = self.known[rows]
+            lower = known - moved
+            upper = np.where(np.isfinite(known), known + moved, np.inf)
+            k = min(nearest, len(ids))
+            wanted[rows[lower <= np.partition(upper, k - 1)[k - 1]]] = True
+        return wanted
 
     def _object_in_hand(self, hand_vertices: torch.Tensor, signed: torch.Tensor) -> torch.Tensor:
         totals = hand_vertices.new_zeros(len(hand_vertices))

@@ -461,14 +461,12 @@ def _refine_fingers(states: list[_MotionState], settings: HandRefinementSettings
         finger_ids = losses.finger_vertex_groups(start.hand_vertices[-1].float(), start.joints[-1].float(), FINGER_CHAINS, wrist)
         ids = [torch.nonzero(finger_ids == g).flatten() for g in range(CONTACT_FINGERS)]
         before = torch.as_tensor(state.joints[T - L - 1, hand_joints], dtype=torch.float32)
-        pads = torch.zeros(L, start.hand_vertices.shape[1], dtype=torch.bool)
-        pads[-1, torch.cat(ids)] = True  # eq. 12 pulls these from afar: always measured
         bases.append(base)
         transls.append(transl)
         parts.append((state.shaped, frozen))
         contact_ids.append(ids)
         references.append(torch.cat([before[None], start.joints[:, hand_joints].float()]))
-        queries.append(None if state.peer is not None else losses.HandObjectQueries(state.obj, torch_faces, settings.tolerance_m, always=pads))
+        queries.append(None if state.peer is not None else losses.HandObjectQueries(state.obj, torch_faces, settings.tolerance_m))
     base = torch.cat(bases)  # (B L, R, 3, 3)
     reference_all = torch.stack(references)  # (B, L + 1, Jh, 3)
     base_slots = base[:, slots]
@@ -502,21 +500,34 @@ def _refine_fingers(states: list[_MotionState], settings: HandRefinementSettings
                 for b in range(B)
             ]
             fingers = torch.stack([separation, torch.stack(speed)], dim=1)
-        terms = []
-        for b, state in enumerate(states):
-            hand = hand_all[b * L : (b + 1) * L]
-            began = time.perf_counter()
-            if state.peer is None:  # the terms and their gradients in numpy, one graph node
-                summed = queries[b].energies(hand, contact_ids[b], settings.contact_vertices)
-                into_hand, penetration, contact = summed.into_hand, summed.penetration, summed.contact
-            else:
+        began = time.perf_counter()
+        if states[0].peer is None:  # every motion's terms and their gradients in numpy, one graph node
+            hand_object = losses.stacked_energies(queries, hand_all, contact_ids, settings.contact_vertices)
+            share = (time.perf_counter() - began) / B
+            for state in states:
+                state.geometry_seconds += share
+        else:
+            per_motion = []
+            for b, state in enumerate(states):
+                hand = hand_all[b * L : (b + 1) * L]
                 signed = state.peer.signed_distance(hand)
-                into_hand = state.peer.object_in_hand(hand, torch_faces, settings.tolerance_m).sum()
-                penetration = losses.tolerant_penetration(signed, settings.tolerance_m).sum()
-                contact = losses.finger_contact(signed[-1], contact_ids[b], settings.contact_vertices).sum()
-            state.geometry_seconds += time.perf_counter() - began
-            terms.append({"E1": a1 * into_hand + a2 * penetration, "E2": a3 * contact, "E3": a4 * fingers[b, 0], "E4": a5 * fingers[b, 1]})
-        return terms
+                per_motion.append(torch.stack([
+                    state.peer.object_in_hand(hand, torch_faces, settings.tolerance_m).sum(),
+                    losses.tolerant_penetration(signed, settings.tolerance_m).sum(),
+                    losses.finger_contact(signed[-1], contact_ids[b], settings.contact_vertices).sum(),
+                ]))
+                state.geometry_seconds += time.perf_counter() - began
+                began = time.perf_counter()
+            hand_object = torch.stack(per_motion)
+        return [
+            {
+                "E1": a1 * hand_object[b, 0] + a2 * hand_object[b, 1],
+                "E2": a3 * hand_object[b, 2],
+                "E3": a4 * fingers[b, 0],
+                "E4": a5 * fingers[b, 1],
+            }
+            for b in range(B)
+        ]
 
     with torch.enable_grad():  # also when called under no_grad (e.g. by the evaluation harness)
         for step in range(settings.steps):
@@ -598,8 +609,8 @@ def refine_hands_with_report(
     backend: str = "core",
 ) -> list[tuple[Motion, HandRefinementReport]]:
     """:func:`refine_hands` and each motion's :class:`HandRefinementReport` (its ``seconds`` its
-    own steps 1, 1b and 3 plus its share of the batched step 2, ``geometry_seconds`` its own
-    queries)."""
+    own steps 1, 1b and 3 plus its share of the batched step 2, ``geometry_seconds`` its share
+    of the hand-object queries: the compiled backend answers all motions' in one call per step)."""
     if isinstance(motions, Motion) or not isinstance(motions, (list, tuple)):
         raise TypeError(f"motions must be a list of Motions, got {type(motions).__name__}")
     if len(motions) == 0:
