@@ -333,3 +333,27 @@ def test_the_contact_term_measures_only_the_pads_that_may_be_nearest(anny_body, 
         np.testing.assert_allclose(float(got.detach()), float(expected.detach()), rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(b.grad, a.grad, rtol=1e-5, atol=1e-7)
     assert float(expected.detach()) > 0 and max(skipped) > len(torch.cat(groups)) // 2
+
+
+def test_the_subtree_backward_through_a_branching_subtree(anny_body, shaped):
+    """``forward_frozen``'s written-out backward where the changing slots sit on a branching
+    subtree (spine1 carries both arms, the head and both hands) and along one chain (shoulder,
+    elbow, wrist, a finger), against the full forward's autograd: every joint and hand vertex
+    weighted."""
+    from pykin_grasp.body.model import ROLES
+
+    transl, rotations = random_poses(anny_body, 5, seed=12)
+    slots = [ROLES.index(name) for name in ("spine1", "right_shoulder", "right_elbow", "right_wrist", "right_index1")]
+    frozen = shaped.freeze(transl, rotations, slots)
+    g = torch.Generator().manual_seed(13)
+    new = axis_angle_to_matrix(torch.randn(5, len(slots), 3, generator=g).double() * 0.5).float().requires_grad_(True)
+    out = shaped.forward_frozen(frozen, new)
+    own = new.detach().requires_grad_(True)
+    reference = shaped.forward_matrices(transl, rotations.index_copy(1, torch.tensor(slots), own))
+    np.testing.assert_allclose(out.joints.detach(), reference.joints.detach(), atol=2e-6)
+    np.testing.assert_allclose(out.hand_vertices.detach(), reference.hand_vertices.detach(), atol=2e-6)
+    weights = torch.randn(reference.hand_vertices.shape, generator=g)
+    joint_weights = torch.randn(reference.joints.shape, generator=g)
+    (grad,) = torch.autograd.grad((out.hand_vertices * weights).sum() + (out.joints * joint_weights).sum(), new)
+    (grad_reference,) = torch.autograd.grad((reference.hand_vertices * weights).sum() + (reference.joints * joint_weights).sum(), own)
+    np.testing.assert_allclose(grad, grad_reference, rtol=1e-4, atol=1e-4)
