@@ -357,3 +357,39 @@ def test_the_subtree_backward_through_a_branching_subtree(anny_body, shaped):
     (grad,) = torch.autograd.grad((out.hand_vertices * weights).sum() + (out.joints * joint_weights).sum(), new)
     (grad_reference,) = torch.autograd.grad((reference.hand_vertices * weights).sum() + (reference.joints * joint_weights).sum(), own)
     np.testing.assert_allclose(grad, grad_reference, rtol=1e-4, atol=1e-4)
+
+
+def test_stacked_energies_of_several_motions_equal_each_alone(anny_body, hand_and_object):
+    """``losses.stacked_energies`` (every motion's terms, their object-in-hand searches as one
+    compiled call over all motions' frames) against each motion's ``energies`` alone, values
+    and gradients, over a few moving steps: three motions, two objects, one of them away from its
+    hands (no frame at the surface)."""
+    hand, grasp_object, pose = hand_and_object
+    faces = anny_body.hand_faces
+    bottle = objects.load("bottle")
+    far = pose.copy()
+    far[:3, 3] += 1.0
+    placed = [(grasp_object, pose), (bottle, pose), (grasp_object, far)]
+    groups = [torch.arange(100 * g, 100 * g + 60) for g in range(4)]
+
+    def queries():
+        return [losses.HandObjectQueries(losses.ObjectInWorld.of(o, p), faces, tolerance=0.001) for o, p in placed]
+
+    stacked, alone = queries(), queries()
+    g = torch.Generator().manual_seed(17)
+    windows = hand.repeat(3, 1, 1)
+    for step in range(3):
+        windows = windows + 0.002 * torch.randn(windows.shape[:-1] + (1,), generator=g) * torch.randn(3, generator=g)
+        a = windows.clone().requires_grad_(True)
+        got = losses.stacked_energies(stacked, a, [groups] * 3, 4)
+        weights = torch.tensor([[1.0, 2.0, 50.0]]).expand(3, 3)
+        (got * weights).sum().backward()
+        T = len(hand)
+        for b, query in enumerate(alone):
+            own = windows[b * T : (b + 1) * T].clone().requires_grad_(True)
+            e = query.energies(own, groups, 4)
+            expected = torch.stack([e.into_hand, e.penetration, e.contact])
+            (expected * weights[0]).sum().backward()
+            np.testing.assert_allclose(got[b].detach(), expected.detach(), rtol=1e-6, atol=1e-9)
+            np.testing.assert_allclose(a.grad[b * T : (b + 1) * T], own.grad, rtol=1e-6, atol=1e-9)
+    assert float(got.detach()[:2, 0].min()) > 0 and float(got.detach()[2, :2].abs().max()) == 0.0

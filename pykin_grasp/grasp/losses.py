@@ -206,9 +206,12 @@ def stacked_energies(queries, hand_vertices: torch.Tensor, finger_vertex_ids, ne
     B = len(queries)
     T, V = len(hand_vertices) // B, hand_vertices.shape[1]
     hands = np.ascontiguousarray(hand_vertices.detach().numpy(), dtype=np.float32)  # one copy per call
+    windows = [hands[b * T : (b + 1) * T] for b in range(B)]
+    measured = [query._measure(window, ids, nearest) for query, window, ids in zip(queries, windows, finger_vertex_ids)]
+    inside = _inside_all(queries, hands, windows, [values.reshape(T, V) for values, _ in measured])
     totals, rows, vectors = [], [], []
     for b, (query, ids) in enumerate(zip(queries, finger_vertex_ids)):
-        values, own_rows, own_vectors = query._terms(hands[b * T : (b + 1) * T], ids, nearest)
+        values, own_rows, own_vectors = query._terms(windows[b], *measured[b], inside[b], ids, nearest)
         totals.extend(values)
         rows.extend(torch.from_numpy(np.asarray(r, dtype=np.int64) + b * T * V) for r in own_rows)
         vectors.extend(torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32)).to(hand_vertices.dtype) for v in own_vectors)
@@ -216,6 +219,54 @@ def stacked_energies(queries, hand_vertices: torch.Tensor, finger_vertex_ids, ne
     if hand_vertices.requires_grad:
         totals = _SparseGradients.apply(hand_vertices.reshape(-1, 3), totals, rows, vectors)
     return totals.reshape(B, 3)
+
+
+def _inside_all(queries, hands: np.ndarray, windows, signed) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per motion (frame, object point, nearest vertex) of the object points inside its hands
+    (``HandObjectQueries._inside``), all motions' frames searched by one compiled call (one
+    wake-up of its threads, the frames of every motion shared among them): the hands stacked
+    as given (``hands`` (B T, V, 3), ``windows`` its per-motion views, ``signed`` per motion
+    (T, V)), the candidates' rows into the motions' object points laid end to end."""
+    from pykin_grasp import _core
+
+    B, T = len(queries), len(windows[0])
+    empty = (np.zeros(0, dtype=np.int64),) * 3
+    searches = [query._search(window, own) for query, window, own in zip(queries, windows, signed)]
+    if all(search is None for search in searches):
+        return [empty] * B
+    if B == 1 or len({(q.tolerance, q._faces.shape) for q in queries}) > 1 or any(
+        not np.array_equal(q._faces, queries[0]._faces) for q in queries[1:]
+    ):  # (motions of different hands or tolerances: one call each)
+        return [q._found(w, search) for q, w, search in zip(queries, windows, searches)]
+    at_surface = np.zeros(hands.shape[:2], dtype=bool)
+    point_starts, points, reference_starts, references, objects = [np.zeros(1, dtype=np.int64)], [], [np.zeros(1, dtype=np.int64)], [], []
+    offsets = [0]
+    for b, search in enumerate(searches):
+        count = 0
+        if search is not None:
+            surface, (point_start, rows, reference_start, vertices), object_points = search
+            at_surface[b * T : (b + 1) * T] = surface
+            points.append(rows + offsets[-1])
+            references.append(vertices)
+            point_starts.append(point_start[1:] + point_starts[-1][-1])
+            reference_starts.append(reference_start[1:] + reference_starts[-1][-1])
+            objects.append(object_points)
+            count = len(object_points)
+        else:  # no frame of this motion at the surface: its frames have no candidates
+            point_starts.append(np.full(T, point_starts[-1][-1], dtype=np.int64))
+            reference_starts.append(np.full(T, reference_starts[-1][-1], dtype=np.int64))
+        offsets.append(offsets[-1] + count)
+    frame, point, vertex = _core.object_points_in_hand(
+        hands, at_surface, queries[0]._faces, np.concatenate(point_starts), np.concatenate(points),
+        np.concatenate(reference_starts), np.concatenate(references), np.ascontiguousarray(np.concatenate(objects)),
+        queries[0].tolerance, _HAND_THICKNESS,
+    )
+    owner = frame // T
+    cuts = np.searchsorted(owner, np.arange(B + 1))
+    return [
+        (frame[cuts[b] : cuts[b + 1]] - b * T, point[cuts[b] : cuts[b + 1]] - offsets[b], vertex[cuts[b] : cuts[b + 1]])
+        for b in range(B)
+    ]
 
 
 class HandObjectQueries:
@@ -266,17 +317,22 @@ class HandObjectQueries:
         into_hand, penetration, contact = stacked_energies([self], hand_vertices, [finger_vertex_ids], nearest)[0]
         return HandObjectEnergies(into_hand=into_hand, penetration=penetration, contact=contact)
 
-    def _terms(self, hands: np.ndarray, finger_vertex_ids, nearest: int):
-        """:meth:`energies` in numpy of hands (T, V, 3) float32 (C order): the three totals and
-        per term its gradient's rows (into T V) and vectors."""
+    def _measure(self, hands: np.ndarray, finger_vertex_ids, nearest: int) -> tuple[np.ndarray, np.ndarray]:
+        """The signed distances and directions :meth:`energies` needs of hands (T, V, 3) float32
+        (C order): ``_values_and_directions`` with the contact fingers' possible nearest."""
+        return self._values_and_directions(hands, self._contact_candidates(hands, finger_vertex_ids, nearest))
+
+    def _terms(self, hands: np.ndarray, values: np.ndarray, direction: np.ndarray, inside, finger_vertex_ids, nearest: int):
+        """:meth:`energies` in numpy of hands (T, V, 3) float32 (C order), their ``_measure``d
+        values and directions and the object points ``inside`` them (``_inside``): the three
+        totals and per term its gradient's rows (into T V) and vectors."""
         T, V = hands.shape[:2]
-        values, direction = self._values_and_directions(hands, self._contact_candidates(hands, finger_vertex_ids, nearest))
         signed = values.reshape(T, V)
         rows, vectors = [], []  # per term, its gradient's rows (into T V) and vectors
         # eq. 11, first term: Σ max(|v - p| - δ, 0) over the object points p inside the hand, v
         # the nearest vertex of each; d/dv = (v - p) / |v - p| where beyond δ
         into_hand, vertex, offset = 0.0, np.zeros(0, dtype=np.int64), np.zeros((0, 3), dtype=np.float32)
-        frame, point, nearest_vertex = self._inside(hands, signed)
+        frame, point, nearest_vertex = inside
         if len(frame):
             vertex = frame * V + nearest_vertex
             offset = hands.reshape(-1, 3)[vertex] - self.obj.points.numpy()[point]
@@ -376,22 +432,32 @@ class HandObjectQueries:
     def _inside(self, vertices: np.ndarray, signed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(frame, object point, nearest vertex) (K,) int64 of the object points inside the hand
         (vertices (T, V, 3) float32, C order; signed (T, V))."""
+        return self._found(vertices, self._search(vertices, signed))
+
+    def _found(self, vertices: np.ndarray, search):
+        """``_inside`` of hands (T, V, 3) given their ``_search``."""
         from pykin_grasp import _core
 
-        at_surface = signed < _SURFACE_BAND
+        if search is None:
+            return (np.zeros(0, dtype=np.int64),) * 3
+        at_surface, rows, object_points = search
+        # which candidates are inside is not differentiated: found by the compiled core, frame
+        # by frame (rust/src/hand.rs), each with its nearest vertex
+        return _core.object_points_in_hand(vertices, at_surface, self._faces, *rows, object_points, self.tolerance, _HAND_THICKNESS)
+
+    def _search(self, vertices: np.ndarray, signed: np.ndarray):
+        """What the object-in-hand search of hands (T, V, 3) with signed distances (T, V) is
+        given: (at_surface (T, V) bool, the candidates' compressed rows, the object points), the
+        candidates refreshed first; None where no frame has a vertex at the surface."""
+        at_surface = np.ascontiguousarray(signed < _SURFACE_BAND)
         active = at_surface.any(axis=1)  # a frame without a vertex at the surface has none inside
         if not active.any():
-            return (np.zeros(0, dtype=np.int64),) * 3
+            return None
         if self._candidates is None or self._candidates.at.shape != vertices.shape:
             self._candidates = _Candidates(self.obj, vertices, signed, self.tolerance, np.flatnonzero(active))
         else:
             self._candidates.refresh(vertices, signed, np.flatnonzero(active))
-        # which candidates are inside is not differentiated: found by the compiled core, frame
-        # by frame (rust/src/hand.rs), each with its nearest vertex
-        return _core.object_points_in_hand(
-            vertices, np.ascontiguousarray(at_surface), self._faces,
-            *self._candidates.rows(), self._candidates.object_points, self.tolerance, _HAND_THICKNESS,
-        )
+        return at_surface, self._candidates.rows(), self._candidates.object_points
 
 
 # the candidates of `HandObjectQueries`' object-in-hand term are kept until a hand vertex may have
