@@ -194,7 +194,8 @@ class _SparseGradients(torch.autograd.Function):
 
 def stacked_energies(queries, hand_vertices: torch.Tensor, finger_vertex_ids, nearest: int = 4) -> torch.Tensor:
     """:meth:`HandObjectQueries.energies` of several motions whose windows are stacked in one
-    tensor, joined to the graph as one node (no per-motion slices in the backward pass).
+    tensor, joined to the graph as one node (no per-motion slices in the backward pass), their
+    object-in-hand searches as one compiled call (``_inside_all``).
 
     Args:
         queries: B ``HandObjectQueries``, one per motion (each of T frames).
