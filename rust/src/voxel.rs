@@ -398,31 +398,16 @@ impl SolidVoxels {
 mod tests {
     use super::*;
 
-    /// An axis-aligned box as 12 outward-facing triangles.
+    /// `test_shapes::cuboid` as parry vectors and u32 faces, as this module's meshes hold them.
     fn cuboid(lo: [f32; 3], hi: [f32; 3]) -> (Vec<Vector>, Vec<[u32; 3]>) {
-        let mut vertices = Vec::new();
-        for k in 0..8 {
-            vertices.push(Vector::new(
-                if k & 1 == 0 { lo[0] } else { hi[0] },
-                if k & 2 == 0 { lo[1] } else { hi[1] },
-                if k & 4 == 0 { lo[2] } else { hi[2] },
-            ));
-        }
-        let faces = vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6], // z- / z+
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7], // y- / y+
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5], // x- / x+
-        ];
-        (vertices, faces)
+        let (vertices, faces) = crate::test_shapes::cuboid(lo, hi);
+        (
+            vertices
+                .into_iter()
+                .map(|[x, y, z]| Vector::new(x, y, z))
+                .collect(),
+            faces.into_iter().map(|f| f.map(|i| i as u32)).collect(),
+        )
     }
 
     #[test]
