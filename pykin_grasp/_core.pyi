@@ -58,24 +58,23 @@ def nearest_neighbors(query: _np.ndarray, reference: _np.ndarray) -> tuple[_np.n
 def chamfer(a: _np.ndarray, b: _np.ndarray) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]:
     """-> (a_distances (N,), a_indices (N,) int64, b_distances (M,), b_indices (M,) int64)"""
 
-# p3's object points inside the hand (grasp.losses.HandObjectQueries, rust/src/hand.rs): per
-# frame t, of the candidate object points points[point_start[t]:point_start[t + 1]], those in the
-# hand's box grown by `tolerance`, within `thickness` of their nearest vertex among
+# p3's object points inside the hand (grasp.losses.HandObjectQueries, rust/src/hand.rs), for B
+# motions' hands laid one motion after another: per frame t of a motion, of its candidate object
+# points points[point_start[t]:point_start[t + 1]], those in the hand's box grown by `tolerance`,
+# within `thickness` of their nearest vertex among
 # references[reference_start[t]:reference_start[t + 1]], behind its outward normal, and within
 # `thickness` of a vertex marked at_surface.
 def object_points_in_hand(
     vertices: _np.ndarray,
     at_surface: _np.ndarray,
     faces: _np.ndarray,
-    point_start: _np.ndarray,
-    points: _np.ndarray,
-    reference_start: _np.ndarray,
-    references: _np.ndarray,
-    object_points: _np.ndarray,
+    motions: list[tuple[_np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray, _np.ndarray]],
     tolerance: float,
     thickness: float,
 ) -> tuple[_np.ndarray, _np.ndarray, _np.ndarray]:
-    """vertices (T, V, 3) float32, at_surface (T, V) bool -> (frame, point, vertex) (K,) int64"""
+    """vertices (B T, V, 3) float32, at_surface (B T, V) bool, per motion (point_start (T + 1,),
+    points, reference_start (T + 1,), references, object_points (P, 3) float32)
+    -> (frame, point, vertex) (K,) int64"""
 
 # The candidates of object_points_in_hand for the frames `frames` (grasp.losses._Candidates):
 # valid while no vertex moves farther than `margin`; at_surface here marks the vertices whose

@@ -191,18 +191,24 @@ def test_the_compiled_hand_queries_refuse_bad_input(hand_and_object, anny_body):
     faces = anny_body.hand_faces.numpy().astype(np.int64)
     surface = np.ones(vertices.shape[:2], dtype=bool)
     object_points = obj.points.numpy()
-    rows = np.array([0, 2, 4], dtype=np.int64), np.array([0, 1, 2, 3], dtype=np.int64)
-    refs = np.array([0, 1, 2], dtype=np.int64), np.array([0, 1], dtype=np.int64)
-    frame, point, vertex = _core.object_points_in_hand(vertices, surface, faces, *rows, *refs, object_points, 0.001, 0.025)
+    point_start, points = np.array([0, 2, 4], dtype=np.int64), np.array([0, 1, 2, 3], dtype=np.int64)
+    reference_start, references = np.array([0, 1, 2], dtype=np.int64), np.array([0, 1], dtype=np.int64)
+
+    def inside(motions, flags=surface, hand_faces=faces):
+        return _core.object_points_in_hand(vertices, flags, hand_faces, motions, 0.001, 0.025)
+
+    frame, point, vertex = inside([(point_start, points, reference_start, references, object_points)])
     assert frame.dtype == point.dtype == vertex.dtype == np.int64 and len(frame) == len(point) == len(vertex)
     with pytest.raises(ValueError, match="point_start/points"):  # an object point that is not there
-        _core.object_points_in_hand(vertices, surface, faces, rows[0], np.array([0, 1, 2, 5000]), *refs, object_points, 0.001, 0.025)
+        inside([(point_start, np.array([0, 1, 2, 5000]), reference_start, references, object_points)])
     with pytest.raises(ValueError, match="reference_start/references"):  # offsets for three frames
-        _core.object_points_in_hand(vertices, surface, faces, *rows, np.array([0, 1, 1, 2]), refs[1], object_points, 0.001, 0.025)
+        inside([(point_start, points, np.array([0, 1, 1, 2]), references, object_points)])
+    with pytest.raises(ValueError, match="motions"):  # three motions of two frames
+        inside([(point_start, points, reference_start, references, object_points)] * 3)
     with pytest.raises(ValueError, match="at_surface"):
-        _core.object_points_in_hand(vertices, surface[:1], faces, *rows, *refs, object_points, 0.001, 0.025)
+        inside([(point_start, points, reference_start, references, object_points)], flags=surface[:1])
     with pytest.raises(ValueError, match="faces"):
-        _core.object_points_in_hand(vertices, surface, faces + 10000, *rows, *refs, object_points, 0.001, 0.025)
+        inside([(point_start, points, reference_start, references, object_points)], hand_faces=faces + 10000)
     found = _core.hand_candidates(vertices, surface, surface, np.array([1, 0]), object_points, 0.001, 0.025, 0.006)
     assert [len(a) for a in (found[0], found[2])] == [3, 3] and len(found[3]) == 2 * vertices.shape[1]
     with pytest.raises(ValueError, match="frames"):

@@ -227,7 +227,7 @@ def _inside_all(queries, hands: np.ndarray, windows, signed) -> list[tuple[np.nd
     (``HandObjectQueries._inside``), all motions' frames searched by one compiled call (one
     wake-up of its threads, the frames of every motion shared among them): the hands stacked
     as given (``hands`` (B T, V, 3), ``windows`` its per-motion views, ``signed`` per motion
-    (T, V)), the candidates' rows into the motions' object points laid end to end."""
+    (T, V)), each motion with its own candidates and object points."""
     from pykin_grasp import _core
 
     B, T = len(queries), len(windows[0])
@@ -240,34 +240,18 @@ def _inside_all(queries, hands: np.ndarray, windows, signed) -> list[tuple[np.nd
     ):  # (motions of different hands or tolerances: one call each)
         return [q._found(w, search) for q, w, search in zip(queries, windows, searches)]
     at_surface = np.zeros(hands.shape[:2], dtype=bool)
-    point_starts, points, reference_starts, references, objects = [np.zeros(1, dtype=np.int64)], [], [np.zeros(1, dtype=np.int64)], [], []
-    offsets = [0]
+    motions = []
     for b, search in enumerate(searches):
-        count = 0
-        if search is not None:
-            surface, (point_start, rows, reference_start, vertices), object_points = search
+        if search is None:  # no frame of this motion at the surface: no candidates
+            start, none = np.zeros(T + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+            motions.append((start, none, start, none, np.zeros((0, 3), dtype=np.float32)))
+        else:
+            surface, rows, object_points = search
             at_surface[b * T : (b + 1) * T] = surface
-            points.append(rows + offsets[-1])
-            references.append(vertices)
-            point_starts.append(point_start[1:] + point_starts[-1][-1])
-            reference_starts.append(reference_start[1:] + reference_starts[-1][-1])
-            objects.append(object_points)
-            count = len(object_points)
-        else:  # no frame of this motion at the surface: its frames have no candidates
-            point_starts.append(np.full(T, point_starts[-1][-1], dtype=np.int64))
-            reference_starts.append(np.full(T, reference_starts[-1][-1], dtype=np.int64))
-        offsets.append(offsets[-1] + count)
-    frame, point, vertex = _core.object_points_in_hand(
-        hands, at_surface, queries[0]._faces, np.concatenate(point_starts), np.concatenate(points),
-        np.concatenate(reference_starts), np.concatenate(references), np.ascontiguousarray(np.concatenate(objects)),
-        queries[0].tolerance, _HAND_THICKNESS,
-    )
-    owner = frame // T
-    cuts = np.searchsorted(owner, np.arange(B + 1))
-    return [
-        (frame[cuts[b] : cuts[b + 1]] - b * T, point[cuts[b] : cuts[b + 1]] - offsets[b], vertex[cuts[b] : cuts[b + 1]])
-        for b in range(B)
-    ]
+            motions.append((*rows, object_points))
+    frame, point, vertex = _core.object_points_in_hand(hands, at_surface, queries[0]._faces, motions, queries[0].tolerance, _HAND_THICKNESS)
+    cuts = np.searchsorted(frame // T, np.arange(B + 1))
+    return [(frame[cuts[b] : cuts[b + 1]] - b * T, point[cuts[b] : cuts[b + 1]], vertex[cuts[b] : cuts[b + 1]]) for b in range(B)]
 
 
 class HandObjectQueries:
@@ -444,7 +428,7 @@ class HandObjectQueries:
         at_surface, rows, object_points = search
         # which candidates are inside is not differentiated: found by the compiled core, frame
         # by frame (rust/src/hand.rs), each with its nearest vertex
-        return _core.object_points_in_hand(vertices, at_surface, self._faces, *rows, object_points, self.tolerance, _HAND_THICKNESS)
+        return _core.object_points_in_hand(vertices, at_surface, self._faces, [(*rows, object_points)], self.tolerance, _HAND_THICKNESS)
 
     def _search(self, vertices: np.ndarray, signed: np.ndarray):
         """What the object-in-hand search of hands (T, V, 3) with signed distances (T, V) is

@@ -849,23 +849,18 @@ fn bone_transforms<'py>(
     })
 }
 
-/// object_points_in_hand(vertices (T, V, 3) f32, at_surface (T, V) bool, faces (F, 3) i64,
-/// point_start (T + 1,) i64, points (n,) i64, reference_start (T + 1,) i64, references (r,)
-/// i64, object_points (P, 3) f32, tolerance, thickness) -> (frame, point, vertex) (K,) i64 each:
-/// the candidate object points inside each frame's hand and their nearest vertex
-/// (rust/src/hand.rs).
+/// object_points_in_hand(vertices (B T, V, 3) f32, at_surface (B T, V) bool, faces (F, 3) i64,
+/// motions: B tuples (point_start (T + 1,) i64, points (n,) i64, reference_start (T + 1,) i64,
+/// references (r,) i64, object_points (P, 3) f32), tolerance, thickness) -> (frame, point,
+/// vertex) (K,) i64 each: the candidate object points inside each frame's hand (frame within
+/// B T, point a row of its motion's object points) and their nearest vertex (rust/src/hand.rs).
 #[pyfunction]
-#[allow(clippy::too_many_arguments)]
 fn object_points_in_hand<'py>(
     py: Python<'py>,
     vertices: PyReadonlyArray3<'py, f32>,
     at_surface: PyReadonlyArray2<'py, bool>,
     faces: PyReadonlyArray2<'py, i64>,
-    point_start: numpy::PyReadonlyArray1<'py, i64>,
-    points: numpy::PyReadonlyArray1<'py, i64>,
-    reference_start: numpy::PyReadonlyArray1<'py, i64>,
-    references: numpy::PyReadonlyArray1<'py, i64>,
-    object_points: PyReadonlyArray2<'py, f32>,
+    motions: Vec<MotionCandidates<'py>>,
     tolerance: f32,
     thickness: f32,
 ) -> PyResult<Bound<'py, PyTuple>> {
@@ -878,22 +873,27 @@ fn object_points_in_hand<'py>(
             at_surface: frame_flags("at_surface", &at_surface, &vertices)?,
             faces: rows::<3, _, _>("faces", &faces, &[3], "(F, 3) int64")?,
         };
-        let candidates = FrameCandidates {
-            point_start: contiguous_slice("point_start", &point_start)?,
-            points: contiguous_slice("points", &points)?,
-            reference_start: contiguous_slice("reference_start", &reference_start)?,
-            references: contiguous_slice("references", &references)?,
-        };
-        let object_points =
-            rows::<3, _, _>("object_points", &object_points, &[3], "(P, 3) float32")?;
-        let found = detached(py, || {
-            crate::hand::object_points_in_hand(
-                &hands,
-                &candidates,
-                object_points,
-                tolerance,
-                thickness,
+        let candidates = motions
+            .iter()
+            .map(
+                |(point_start, points, reference_start, references, object_points)| {
+                    Ok(FrameCandidates {
+                        point_start: contiguous_slice("point_start", point_start)?,
+                        points: contiguous_slice("points", points)?,
+                        reference_start: contiguous_slice("reference_start", reference_start)?,
+                        references: contiguous_slice("references", references)?,
+                        object_points: rows::<3, _, _>(
+                            "object_points",
+                            object_points,
+                            &[3],
+                            "(P, 3) float32",
+                        )?,
+                    })
+                },
             )
+            .collect::<PyResult<Vec<_>>>()?;
+        let found = detached(py, || {
+            crate::hand::object_points_in_hand(&hands, &candidates, tolerance, thickness)
         })?;
         PyTuple::new(
             py,
@@ -906,9 +906,18 @@ fn object_points_in_hand<'py>(
     })
 }
 
+/// One motion's candidates as Python passes them to object_points_in_hand.
+type MotionCandidates<'py> = (
+    numpy::PyReadonlyArray1<'py, i64>,
+    numpy::PyReadonlyArray1<'py, i64>,
+    numpy::PyReadonlyArray1<'py, i64>,
+    numpy::PyReadonlyArray1<'py, i64>,
+    PyReadonlyArray2<'py, f32>,
+);
+
 /// hand_candidates(vertices (T, V, 3) f32, at_surface (T, V) bool, near_box (T, V) bool, frames
 /// (k,) i64, object_points (P, 3) f32, tolerance, thickness, margin) -> (point_start (k + 1,),
-/// points, reference_start (k + 1,), references) i64: per requested frame, the candidates of
+/// points, reference_start (k + 1,), references) i64: the requested frames' candidates of
 /// object_points_in_hand that stay valid while no vertex moves farther than `margin`
 /// (rust/src/hand.rs).
 #[pyfunction]

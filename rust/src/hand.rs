@@ -134,14 +134,15 @@ impl PosedHands<'_> {
     }
 }
 
-/// Compressed rows per frame: frame t's candidate object points (rows of the object's points)
-/// are `points[point_start[t]..point_start[t + 1]]`, the hand vertices that may be their
-/// nearest `references[reference_start[t]..reference_start[t + 1]]`.
+/// One motion's candidates as compressed rows per frame: frame t's candidate object points (rows
+/// of `object_points`) are `points[point_start[t]..point_start[t + 1]]`, the hand vertices that
+/// may be their nearest `references[reference_start[t]..reference_start[t + 1]]`.
 pub struct FrameCandidates<'a> {
     pub point_start: &'a [i64],
     pub points: &'a [i64],
     pub reference_start: &'a [i64],
     pub references: &'a [i64],
+    pub object_points: &'a [[f32; 3]],
 }
 
 /// Object point `point[i]` lies inside frame `frame[i]`'s hand, nearest to its vertex `vertex[i]`.
@@ -155,48 +156,58 @@ pub struct InsidePoints {
 /// The candidate object points inside each frame's hand: those (1) in the hand's bounding box
 /// grown by `tolerance`, (2) whose nearest reference vertex is within `thickness`, (3) behind
 /// that vertex's outward (area-weighted) normal, and (4) within `thickness` of a vertex at the
-/// surface.
+/// surface. The hands are B motions' frames one motion after another, `motions` their B
+/// candidates (each motion's frames, T = frames / B, in order).
 pub fn object_points_in_hand(
     hands: &PosedHands,
-    candidates: &FrameCandidates,
-    object_points: &[[f32; 3]],
+    motions: &[FrameCandidates],
     tolerance: f32,
     thickness: f32,
 ) -> GeometryResult<InsidePoints> {
     let v_count = hands.vertex_count;
     let frames = hands.frame_count()?;
-    check_finite(object_points, "object points")?;
+    if motions.is_empty() || frames % motions.len() != 0 {
+        return Err(GeometryError::Shape {
+            what: "motions",
+            expected: "B >= 1 motions' candidates, B dividing the frame count",
+            got: format!("{} for {frames} frames", motions.len()),
+        });
+    }
+    let per_motion = frames / motions.len();
     let ring = VertexRing::new(hands.faces, v_count)?;
-    let point_rows = compressed_rows(
-        "point_start/points",
-        candidates.point_start,
-        candidates.points,
-        frames,
-        object_points.len(),
-    )?;
-    let reference_rows = compressed_rows(
-        "reference_start/references",
-        candidates.reference_start,
-        candidates.references,
-        frames,
-        v_count,
-    )?;
+    let mut rows = Vec::with_capacity(motions.len());
+    for motion in motions {
+        check_finite(motion.object_points, "object points")?;
+        let points = compressed_rows(
+            "point_start/points",
+            motion.point_start,
+            motion.points,
+            per_motion,
+            motion.object_points.len(),
+        )?;
+        let references = compressed_rows(
+            "reference_start/references",
+            motion.reference_start,
+            motion.references,
+            per_motion,
+            v_count,
+        )?;
+        rows.push((points, references));
+    }
     // frames in parallel (each is independent; the caller's torch runs on one thread), joined
     // in frame order
     let per_frame: Vec<GeometryResult<Vec<(i64, i64)>>> = (0..frames)
         .into_par_iter()
         .map(|t| {
-            let hand = &hands.vertices[t * v_count..(t + 1) * v_count];
-            let flags = &hands.at_surface[t * v_count..(t + 1) * v_count];
-            let references = &candidates.references[reference_rows[t]..reference_rows[t + 1]];
-            let points = &candidates.points[point_rows[t]..point_rows[t + 1]];
+            let (motion, (points, references)) = (&motions[t / per_motion], &rows[t / per_motion]);
+            let own = t % per_motion;
             inside_one_frame(
-                hand,
-                flags,
+                &hands.vertices[t * v_count..(t + 1) * v_count],
+                &hands.at_surface[t * v_count..(t + 1) * v_count],
                 &ring,
-                references,
-                points,
-                object_points,
+                &motion.references[references[own]..references[own + 1]],
+                &motion.points[points[own]..points[own + 1]],
+                motion.object_points,
                 tolerance,
                 thickness,
             )
@@ -511,13 +522,13 @@ mod tests {
                 at_surface: &at_surface,
                 faces: &faces,
             },
-            &FrameCandidates {
+            &[FrameCandidates {
                 point_start: &[0, 400, 800],
                 points: &points,
                 reference_start: &[0, 8, 16],
                 references: &references,
-            },
-            &object,
+                object_points: &object,
+            }],
             tolerance,
             thickness,
         )
@@ -564,13 +575,13 @@ mod tests {
         let call = |point_start: &[i64], points: &[i64], references: &[i64]| {
             object_points_in_hand(
                 &hands,
-                &FrameCandidates {
+                &[FrameCandidates {
                     point_start,
                     points,
                     reference_start: &[0, references.len() as i64],
                     references,
-                },
-                &object,
+                    object_points: &object,
+                }],
                 0.0,
                 1.0,
             )
@@ -589,8 +600,10 @@ mod tests {
             points: &[],
             reference_start: &[0, 0],
             references: &[],
+            object_points: &object,
         };
-        assert!(object_points_in_hand(&bad, &rows, &object, 0.0, 1.0).is_err());
+        assert!(object_points_in_hand(&bad, &[rows], 0.0, 1.0).is_err());
+        assert!(object_points_in_hand(&hands, &[], 0.0, 1.0).is_err()); // no motion
     }
 
     #[test]
