@@ -206,7 +206,9 @@ def stacked_energies(queries, hand_vertices: torch.Tensor, finger_vertex_ids, ne
     """
     B = len(queries)
     T, V = len(hand_vertices) // B, hand_vertices.shape[1]
-    hands = np.ascontiguousarray(hand_vertices.detach().numpy(), dtype=np.float32)  # one copy per call
+    # one copy per call (the body forward's hands are a transposed view), shared with the graph
+    hand_vertices = hand_vertices.contiguous()
+    hands = np.ascontiguousarray(hand_vertices.detach().numpy(), dtype=np.float32)
     windows = [hands[b * T : (b + 1) * T] for b in range(B)]
     measured = [query._measure(window, ids, nearest) for query, window, ids in zip(queries, windows, finger_vertex_ids)]
     inside = _inside_all(queries, hands, windows, [values.reshape(T, V) for values, _ in measured])
