@@ -945,7 +945,7 @@ fn hand_candidates<'py>(
         let frames = contiguous_slice("frames", &frames)?;
         let object_points =
             rows::<3, _, _>("object_points", &object_points, &[3], "(P, 3) float32")?;
-        let (point_start, points, reference_start, references) = detached(py, || {
+        let found = detached(py, || {
             crate::hand::hand_candidates(
                 &hands,
                 near_box,
@@ -959,10 +959,10 @@ fn hand_candidates<'py>(
         PyTuple::new(
             py,
             [
-                point_start.into_pyarray(py).into_any(),
-                points.into_pyarray(py).into_any(),
-                reference_start.into_pyarray(py).into_any(),
-                references.into_pyarray(py).into_any(),
+                found.point_start.into_pyarray(py).into_any(),
+                found.points.into_pyarray(py).into_any(),
+                found.reference_start.into_pyarray(py).into_any(),
+                found.references.into_pyarray(py).into_any(),
             ],
         )
     })

@@ -302,7 +302,7 @@ pub fn hand_candidates(
     tolerance: f32,
     thickness: f32,
     margin: f32,
-) -> GeometryResult<(Vec<i64>, Vec<i64>, Vec<i64>, Vec<i64>)> {
+) -> GeometryResult<CandidateRows> {
     let v_count = hands.vertex_count;
     let total = hands.frame_count()?;
     if near_box.len() != hands.at_surface.len() {
@@ -378,7 +378,20 @@ pub fn hand_candidates(
         point_start.push(points.len() as i64);
         reference_start.push(references.len() as i64);
     }
-    Ok((point_start, points, reference_start, references))
+    Ok(CandidateRows {
+        point_start,
+        points,
+        reference_start,
+        references,
+    })
+}
+
+/// [`hand_candidates`]' answer: the rows of [`FrameCandidates`] for the requested frames.
+pub struct CandidateRows {
+    pub point_start: Vec<i64>,
+    pub points: Vec<i64>,
+    pub reference_start: Vec<i64>,
+    pub references: Vec<i64>,
 }
 
 /// The bounding box (low, high) of points.
