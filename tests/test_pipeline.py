@@ -254,6 +254,21 @@ def test_generate_many_equals_generate(body_model):
         assert many.timings["total"] == pytest.approx(sum(v for k, v in many.timings.items() if k != "total"))
 
 
+def test_the_model_runs_on_cuda_when_present(body_model):
+    """device="cuda" puts the in-betweening network on the GPU; the target pose and p1-p3 stay
+    on the CPU (the compiled core), so the whole pipeline runs and gives the CPU's motion up to
+    the GPU's float differences (which p3's discrete choices can grow to ~1e-2)."""
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device here")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UnreachedGraspWarning)
+        on_gpu = generate("mug", placement=PLACEMENT, body=body_model, length=40, steps=STEPS, device="cuda")
+        on_cpu = generate("mug", placement=PLACEMENT, body=body_model, length=40, steps=STEPS)
+    assert on_gpu.X.device.type == "cpu" and on_gpu.info["device"] == "cuda"
+    assert torch.isfinite(on_gpu.X).all() and on_gpu.length == on_cpu.length == 40
+    torch.testing.assert_close(on_gpu.X, on_cpu.X, atol=2e-2, rtol=0)
+
+
 def test_initial_pose_away_from_the_origin(body_model):
     """A start elsewhere in the world: the model runs in the start frame, the motion comes back."""
     from pykin_grasp.data.procedural import turn_pose

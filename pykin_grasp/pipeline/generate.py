@@ -436,7 +436,15 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
         raise TypeError(f"length_rule must be a pipeline.LengthRule, got {type(length_rule).__name__}")
     steps = _check_steps(steps)
     started_all = time.perf_counter()
-    body_model = load_body(body, device)
+    # the body model on the CPU, where the target pose and p1-p3 run (their queries are the
+    # compiled core's, on numpy arrays); only the in-betweening network goes to `device` (an
+    # InBetweener keeps its own copy of the body model there and returns its motions on the CPU)
+    body_model = load_body(body, "cpu")
+    if str(body_model.device) != "cpu":
+        raise ValueError(
+            f"body must be a body model on the CPU (the target pose and p1-p3 run there), got one on {body_model.device}; "
+            "device= places the in-betweening model"
+        )
     inbetweener = _inbetweener(body_model, device, model)
     max_length = int(inbetweener.config.max_length)
     pose_dim = int(inbetweener.network.pose_dim)
@@ -505,7 +513,6 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
                         object=p.object_ref,
                         grasp_object=p.grasp_object,
                         table=p.scene.table,
-                        device=device,
                     )
                 )
             motions.append(motion.replace(body=body_ref, object=p.object_ref, table=p.scene.table, target_X=target_X))
@@ -581,8 +588,10 @@ def generate(
         length: frames T in [2, the model's max_length]; None = ``length_rule`` of the distance
             and turn from the start to the target pose (at least 16 frames with p3).
         steps: post-processing stages, a subset of ("p1", "p2", "p3"), in the order to run them.
-        device: where the model and the post stages run. seed: the placement draws and the target
-            pose's choice among equal candidates. progress: a tqdm bar over the stages.
+        device: where the in-betweening model runs ("cuda" for a GPU); the target pose and
+            p1-p3 run on the CPU, in the compiled geometry core, and the Motion is on the CPU.
+            seed: the placement draws and the target pose's choice among equal candidates.
+            progress: a tqdm bar over the stages.
         length_rule: the :class:`length.LengthRule` used when ``length`` is None.
         model: a ``model.InBetweener`` for ``body`` (e.g. ``model.load(path, body_model)``);
             None = the shipped model (Anny only).
