@@ -12,6 +12,7 @@ import torch
 import trimesh
 
 from pykin_grasp import grasp, objects
+from pykin_grasp.grasp import losses
 from pykin_grasp.grasp.rig import CONTACT_FINGERS
 
 # (object, object seed, direction from the character (rad), table height (m), object yaw (rad)):
@@ -203,3 +204,28 @@ def test_reached_fails_an_unmeasured_exact_volume():
     assert grasp_reached(4, 0.2, 0.05)
     assert not grasp_reached(4, float("nan"), 0.05)
     assert not grasp_reached(4, 1.5, 0.05) and not grasp_reached(2, 0.2, 0.05) and not grasp_reached(4, 0.2, 0.0)
+
+
+def test_the_coordinatewise_point_geometry_equals_torchs():
+    """losses.to_frame / box_outside / row_norm (written per coordinate for speed) against the
+    broadcast matmul and norm they replace, values and gradients; inside the box the distance
+    is 0 with a zero gradient (no NaN from sqrt at 0)."""
+    g = torch.Generator().manual_seed(4)
+    points = (torch.randn(5, 40, 3, generator=g) * 0.03).requires_grad_(True)
+    rotation = torch.linalg.qr(torch.randn(5, 3, 3, generator=g)).Q
+    translation = torch.randn(5, 1, 3, generator=g) * 0.05
+    low, high = -torch.rand(5, 1, 3, generator=g) * 0.05, torch.rand(5, 1, 3, generator=g) * 0.05
+    local = losses.to_frame(points, rotation[:, None], translation)
+    reference = (points - translation) @ rotation
+    torch.testing.assert_close(local, reference, atol=1e-6, rtol=0)
+    outside = losses.box_outside(local, low, high)
+    expected = (torch.relu(low - reference) + torch.relu(reference - high)).norm(dim=-1)
+    torch.testing.assert_close(outside, expected, atol=1e-6, rtol=0)
+    inside = outside == 0
+    assert 0 < int(inside.sum()) < inside.numel()
+    (grad,) = torch.autograd.grad(outside.sum(), points)
+    (expected_grad,) = torch.autograd.grad(expected.sum(), points)
+    assert torch.isfinite(grad).all() and (grad[inside] == 0).all()
+    torch.testing.assert_close(grad, expected_grad, atol=1e-5, rtol=1e-5)
+    vectors = torch.randn(7, 3, generator=g)
+    torch.testing.assert_close(losses.row_norm(vectors), vectors.norm(dim=-1), atol=1e-6, rtol=0)

@@ -14,6 +14,9 @@ import numpy as np
 import torch
 
 __all__ = [
+    "to_frame",
+    "box_outside",
+    "row_norm",
     "ObjectInWorld",
     "tolerant_penetration",
     "hand_in_object",
@@ -31,6 +34,42 @@ __all__ = [
     "finger_energies",
     "finger_vertex_groups",
 ]
+
+
+# Per-point geometry of (..., n, 3) tensors written coordinate by coordinate: on the CPU, torch's
+# ops that broadcast a (..., 1, 3) operand over them or reduce their last axis of 3 run their
+# inner loop over the 3 coordinates, 4-12x slower than the same ops over (..., n) rows (64 x
+# 1555 hand vertices: a broadcast subtraction 1.0 ms against 0.08, `norm(dim=-1)` 1.2 against 0.3).
+
+
+def to_frame(points: torch.Tensor, rotation: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+    """(points - translation) @ rotation for points (..., 3), rotation (..., 3, 3) and
+    translation (..., 3) whose leading dims broadcast against the points' (a (K, 1, 3, 3)
+    rotation for (K, n, 3) points), coordinate by coordinate."""
+    d = [points[..., k] - translation[..., k] for k in range(3)]
+    return torch.stack([d[0] * rotation[..., 0, j] + d[1] * rotation[..., 1, j] + d[2] * rotation[..., 2, j] for j in range(3)], dim=-1)
+
+
+def box_outside(local: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """(...) distances of points (..., 3) to the boxes low..high ((..., 3), broadcast as in
+    :func:`to_frame`), 0 inside; the gradient is 0 where the distance is (as ``norm``'s)."""
+    total = 0.0
+    for k in range(3):
+        x = local[..., k]
+        gap = torch.relu(low[..., k] - x) + torch.relu(x - high[..., k])
+        total = total + gap * gap
+    return _root(total)
+
+
+def row_norm(vectors: torch.Tensor) -> torch.Tensor:
+    """(...) lengths of vectors (..., 3) (``vectors.norm(dim=-1)``, coordinate by coordinate)."""
+    return _root(vectors[..., 0] * vectors[..., 0] + vectors[..., 1] * vectors[..., 1] + vectors[..., 2] * vectors[..., 2])
+
+
+def _root(squared: torch.Tensor) -> torch.Tensor:
+    """sqrt with a zero gradient at 0 (not sqrt's infinite one)."""
+    positive = squared > 0
+    return torch.where(positive, torch.where(positive, squared, 1.0).sqrt(), 0.0)
 
 
 @dataclass(frozen=True)
@@ -67,13 +106,12 @@ class ObjectInWorld:
 
     def to_local(self, points: torch.Tensor) -> torch.Tensor:
         """(..., 3) world points in the object's frame."""
-        return (points - self.translation) @ self.rotation
+        return to_frame(points, self.rotation, self.translation)
 
     def box_distance(self, points: torch.Tensor) -> torch.Tensor:
         """(...) distance of world points (..., 3) to the object's bounding box (0 inside it):
         a lower bound of the distance to the object."""
-        local = self.to_local(points)
-        return (torch.relu(self.low - local) + torch.relu(local - self.high)).norm(dim=-1)
+        return box_outside(self.to_local(points), self.low, self.high)
 
     def signed_distance(self, points: torch.Tensor, near: float | None = 0.02, exact: torch.Tensor | None = None) -> torch.Tensor:
         """(...) differentiable signed distances of world points (..., 3), negative inside.
@@ -87,7 +125,7 @@ class ObjectInWorld:
         local = self.to_local(points)
         if near is None:
             return geometry.signed_distance_torch(self.mesh, local)
-        outside = (torch.relu(self.low - local) + torch.relu(local - self.high)).norm(dim=-1)
+        outside = box_outside(local, self.low, self.high)
         mask = outside < near
         if exact is not None:
             mask = mask | exact

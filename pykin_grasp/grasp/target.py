@@ -408,8 +408,8 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         # (bit for bit what one request's tensors give alone); then one exact query per object
         owner = torch.repeat_interleave(torch.arange(len(problems)), torch.tensor(counts) * rows_per_candidate)
         rotation, translation, low, high = (value[owner] for value in objects)
-        local = (points - translation) @ rotation
-        outside = (torch.relu(low - local) + torch.relu(local - high)).norm(dim=-1)
+        local = losses_module.to_frame(points, rotation[:, None], translation)
+        outside = losses_module.box_outside(local, low, high)
         near = (outside < 0.02) | pad_mask
         signed = outside.clone() if fallback is None else torch.where(near, fallback, outside)
         if query is not None:
@@ -448,7 +448,7 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         if known["signed"] is None:
             return None, None
         last, at = known["signed"].repeat_interleave(repeat, 0), known["at"].repeat_interleave(repeat, 0)
-        moved = (hand.detach() - at).norm(dim=-1)
+        moved = losses_module.row_norm(hand.detach() - at)
         # a vertex never measured (-inf) has no upper bound: +inf, so it never lets another
         # pad vertex be skipped
         lower, upper = last - moved, torch.where(last > float("-inf"), last + moved, float("inf"))
@@ -514,7 +514,7 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
                 points = hands[:, c]
                 query, fallback = in_use, None
                 if last is not None:
-                    moved = (points - at).norm(dim=-1)
+                    moved = losses_module.row_norm(points - at)
                     fallback, upper = last - moved, upper_last + moved
                     query = fallback < 0.0005
                     for ids in finger_pads.values():
