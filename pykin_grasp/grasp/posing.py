@@ -43,4 +43,6 @@ class FixedShapePosing:
         output = self.shaped.forward_matrices(transl, rotations, hand=hand and not world_rotations)
         if world_rotations:
             return output.joints, output.joint_rotations
-        return output.joints, output.hand_vertices
+        # the body's hands are a vertex-major view: made pose-major once here, for the many
+        # per-vertex ops of the grasp losses (on a transposed view each runs a strided loop)
+        return output.joints, None if output.hand_vertices is None else output.hand_vertices.contiguous()
