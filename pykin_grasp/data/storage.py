@@ -344,16 +344,9 @@ class SequenceSource(Protocol):
 _WORKER_SOURCE: SequenceSource | None = None
 
 
-def _init_worker(source: SequenceSource, threads: int) -> None:
-    """A worker's source, and its share of the CPUs: ``threads`` torch threads and as many for
-    the compiled core's pool (unless RAYON_NUM_THREADS says otherwise), so that the workers
-    together do not run more threads than there are cores."""
+def _init_worker(source: SequenceSource) -> None:
     global _WORKER_SOURCE
     _WORKER_SOURCE = source
-    import torch
-
-    torch.set_num_threads(threads)
-    os.environ.setdefault("RAYON_NUM_THREADS", str(threads))  # read when the core's pool starts
 
 
 def _make_shard_in_worker(job: tuple[str, int, int, list[int]]) -> dict[str, Any]:
@@ -489,9 +482,7 @@ def _build_dataset_locked(out: Path, source: SequenceSource, n: int, seed: int, 
         else:
             # spawn, not fork: torch and the body models hold threads and caches that fork copies badly.
             context = multiprocessing.get_context("spawn")
-            processes = min(workers, len(jobs))
-            threads = max(1, (os.cpu_count() or 1) // processes)
-            with context.Pool(processes, initializer=_init_worker, initargs=(source, threads)) as pool:
+            with context.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(source,)) as pool:
                 for info_json in pool.imap_unordered(_make_shard_in_worker, jobs):
                     info = ShardInfo.from_json(info_json)
                     finished(info, int(info.name.split("_")[1]))
