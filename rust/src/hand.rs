@@ -8,7 +8,6 @@ use crate::coords::check_finite;
 use crate::error::{GeometryError, GeometryResult};
 use crate::knn::PointTree;
 use crate::mesh::Mesh;
-use rayon::prelude::*;
 
 /// A placed object as the hand sees it: its mesh in its own frame, the object-to-world
 /// rotation (row-major, column vectors) and translation, its bounding box in its own frame.
@@ -196,9 +195,8 @@ pub fn object_points_in_hand(
     }
     // frames in parallel (each is independent; the caller's torch runs on one thread), joined
     // in frame order
-    let per_frame: Vec<GeometryResult<Vec<(i64, i64)>>> = (0..frames)
-        .into_par_iter()
-        .map(|t| {
+    let per_frame: Vec<GeometryResult<Vec<(i64, i64)>>> =
+        crate::parallel::shared_with_caller(frames, |t| {
             let (motion, (points, references)) = (&motions[t / per_motion], &rows[t / per_motion]);
             let own = t % per_motion;
             inside_one_frame(
@@ -211,8 +209,7 @@ pub fn object_points_in_hand(
                 tolerance,
                 thickness,
             )
-        })
-        .collect();
+        });
     let mut found = InsidePoints::default();
     for (t, pairs) in per_frame.into_iter().enumerate() {
         for (point, vertex) in pairs? {
@@ -324,9 +321,9 @@ pub fn hand_candidates(
         });
     }
     check_finite(object_points, "object points")?;
-    let per_frame: Vec<GeometryResult<(Vec<i64>, Vec<i64>)>> = frames
-        .par_iter()
-        .map(|&t| {
+    let per_frame: Vec<GeometryResult<(Vec<i64>, Vec<i64>)>> =
+        crate::parallel::shared_with_caller(frames.len(), |i| {
+            let t = frames[i];
             let rows = t as usize * v_count..(t as usize + 1) * v_count;
             let (hand, surface_flags, box_flags) = (
                 &hands.vertices[rows.clone()],
@@ -367,8 +364,7 @@ pub fn hand_candidates(
                 points.retain(|_| kept.next().unwrap_or(false));
             }
             Ok((points, references))
-        })
-        .collect();
+        });
     let (mut point_start, mut points, mut reference_start, mut references) =
         (vec![0i64], Vec::new(), vec![0i64], Vec::new());
     for found in per_frame {

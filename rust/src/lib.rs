@@ -11,6 +11,7 @@ pub mod hand;
 pub mod ik;
 pub mod knn;
 pub mod mesh;
+pub mod parallel;
 pub mod skinning;
 pub mod volume;
 pub mod voxel;

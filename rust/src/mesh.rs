@@ -273,26 +273,24 @@ fn for_each_query<T: Scalar, R: Copy + Send + Sync>(
         return;
     }
     let order = coherent_order(points);
-    let mut answers: Vec<Option<R>> = vec![None; points.len()];
-    order
-        .par_chunks(QUERY_RUN)
-        .zip(answers.par_chunks_mut(QUERY_RUN))
-        .for_each(|(indices, answers)| {
-            let mut hint = 0;
-            for (answers, indices) in answers.chunks_mut(PACKET).zip(indices.chunks(PACKET)) {
-                // A short last packet repeats its last point in the spare lanes.
-                let packet: [DVec3; PACKET] = std::array::from_fn(|k| {
-                    DVec3::from_xyz(&points[indices[k.min(indices.len() - 1)] as usize])
-                });
-                let nearest = bvh.nearest_packet(&packet, hint);
-                for (k, slot) in answers.iter_mut().enumerate() {
-                    *slot = Some(answer(packet[k], nearest[k]));
-                }
-                hint = nearest[indices.len() - 1].slot;
-            }
-        });
-    for (&i, result) in order.iter().zip(answers) {
-        write(i as usize, result.expect("every query was answered"));
+    let runs = order.len().div_ceil(QUERY_RUN);
+    let answers: Vec<Vec<R>> = crate::parallel::shared_with_caller(runs, |run| {
+        let indices = &order[run * QUERY_RUN..((run + 1) * QUERY_RUN).min(order.len())];
+        let mut answers = Vec::with_capacity(indices.len());
+        let mut hint = 0;
+        for indices in indices.chunks(PACKET) {
+            // A short last packet repeats its last point in the spare lanes.
+            let packet: [DVec3; PACKET] = std::array::from_fn(|k| {
+                DVec3::from_xyz(&points[indices[k.min(indices.len() - 1)] as usize])
+            });
+            let nearest = bvh.nearest_packet(&packet, hint);
+            answers.extend((0..indices.len()).map(|k| answer(packet[k], nearest[k])));
+            hint = nearest[indices.len() - 1].slot;
+        }
+        answers
+    });
+    for (&i, result) in order.iter().zip(answers.into_iter().flatten()) {
+        write(i as usize, result);
     }
 }
 
