@@ -21,7 +21,7 @@ pub fn shared_with_caller<T: Send>(n: usize, work: impl Fn(usize) -> T + Sync) -
             .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(answer);
     };
     rayon::in_place_scope(|scope| {
-        // the caller is one of the pool's share of threads: as many drain as the pool has
+        // the caller and (pool size - 1) workers: as many threads drain as the pool has
         for _ in 1..rayon::current_num_threads().min(n) {
             scope.spawn(|_| drain());
         }
