@@ -263,7 +263,7 @@ impl Mesh {
 /// per traversal, each packet starting from the slot that answered the previous one:
 /// neighbouring queries have neighbouring answers, so the first bound is nearly tight and
 /// most of the BVH is pruned at once.
-fn for_each_query<T: Scalar, R: Copy + Send + Sync>(
+fn for_each_query<T: Scalar, R: Send>(
     bvh: &TriangleBvh,
     points: &[[T; 3]],
     answer: impl Fn(DVec3, Nearest) -> R + Sync,
