@@ -50,7 +50,7 @@ def draw(targets, scenes, body_model, path):
         for row, zoom in enumerate((False, True)):
             axis = figure.add_subplot(2, len(targets), 1 + column + row * len(targets), projection="3d")
             if scene.table is not None:
-                table = scene.table.box(scene.ground_z)
+                table = scene.table.mesh(scene.ground_z)
                 _draw_mesh(axis, table.vertices, table.faces, "burlywood", 0.25)
             _draw_mesh(axis, world.vertices, world.faces, "tab:orange", 0.6)
             _draw_mesh(axis, hand, hand_faces, "peachpuff", 0.7 if zoom else 0.9)

@@ -24,9 +24,10 @@ key                shape / type        meaning
                                        folder of the dataset's objects; ``""`` for procedural
 ``object_pose``    (4, 4) float32      object-to-world transform (column-vector convention) of
                                        the object in its ``objects.load`` frame
-``table``          (6,) float32        (height, size_x, size_y, center_x, center_y, yaw) in metres
-                                       and radians, all NaN if none
-                                       (``motion.table_to_array`` / ``table_from_array``)
+``table``          (10,) float32       the furniture: (height, size_x, size_y, center_x, center_y,
+                                       yaw, kind, top_thickness, leg_width, leg_inset) in metres
+                                       and radians, kind an index into ``objects.FURNITURE_KINDS``;
+                                       all NaN if none (``motion.table_to_array`` / ``table_from_array``)
 ``target_X``       (D,) float32        the target grasp pose (``X[-1]`` in our data)
 ``seed``           int                 the seed the sequence was made from (drives the split)
 ``length``         int                 T, the number of frames (30 fps)
@@ -53,7 +54,7 @@ INT_KEYS = ("seed", "length", "object_seed")
 STRING_KEYS = ("body_backend", "body_gender", "object_name", "object_source", "object_mesh", "split")
 SCALAR_KEYS = INT_KEYS + STRING_KEYS
 SEQUENCE_KEYS = PER_FRAME_KEYS + PER_SEQUENCE_ARRAY_KEYS + SCALAR_KEYS
-TABLE_SIZE = 6  # (height, size_x, size_y, center_x, center_y, yaw): motion.table_to_array
+TABLE_SIZE = 10  # motion.TABLE_ARRAY_SIZE: (height, size_x, size_y, center_x, center_y, yaw, kind, top, leg width, leg inset)
 # The same names as body.BACKENDS and motion.OBJECT_SOURCES (tests check it); repeated here so
 # that this module needs numpy only.
 BODY_BACKENDS = ("anny", "smplx")
@@ -161,10 +162,10 @@ def check_sequence(sequence: Mapping[str, Any], dims: SequenceDims | None = None
     if not np.allclose(out["object_pose"][3], (0, 0, 0, 1)):
         raise ValueError(f"{where}: 'object_pose' must be a rigid (4, 4) transform with last row (0, 0, 0, 1)")
     table = out["table"]
-    if not (np.isnan(table).all() or (np.isfinite(table).all() and (table[:3] > 0).all())):
+    if not (np.isnan(table).all() or (np.isfinite(table).all() and (table[:3] > 0).all() and table[6] in (0, 1, 2))):
         raise ValueError(
-            f"{where}: 'table' must be (height, size_x, size_y, center_x, center_y, yaw) with positive height and "
-            f"sizes, or all NaN for no table; got {table}"
+            f"{where}: 'table' must be (height, size_x, size_y, center_x, center_y, yaw, kind, top_thickness, leg_width, "
+            f"leg_inset) with positive height and sizes and kind 0, 1 or 2, or all NaN for no table; got {table}"
         )
     for key in INT_KEYS:
         out[key] = _as_int(sequence[key], key, where)

@@ -276,7 +276,9 @@ def rotation_row_to_column(global_orient: np.ndarray) -> np.ndarray:
 
 
 def table_of_mesh(world_vertices: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """(6,) the table (height, size_x, size_y, center_x, center_y, yaw) of its mesh in the world.
+    """(10,) the table (``motion.table_to_array``) of its mesh in the world: the "counter" kind
+    (a solid block from the ground to the top) around the mesh, which keeps a body that is clear
+    of it clear of the real table.
 
     The top's rectangle is the smallest-area rectangle around the vertices seen from above, so
     a mesh modelled lying on its side and stood up by ``rotation`` gives the same table. Of the
@@ -300,7 +302,8 @@ def table_of_mesh(world_vertices: np.ndarray, rotation: np.ndarray) -> np.ndarra
     turns = int(np.round((hint - yaw) / (np.pi / 2)))
     yaw = float(rotations.wrap_angle(yaw + turns * np.pi / 2))
     size = extents[::-1] if turns % 2 else extents
-    return np.array([points[:, 2].max(), size[0], size[1], center[0], center[1], yaw], np.float32)
+    # kind 1 ("counter"; objects.FURNITURE_KINDS); the last three are unused by a counter.
+    return np.array([points[:, 2].max(), size[0], size[1], center[0], center[1], yaw, 1.0, 0.04, 0.05, 0.05], np.float32)
 
 
 def foot_contact_labels(
@@ -369,14 +372,14 @@ def start_frame_transform(root_position: np.ndarray, root_rotation: np.ndarray) 
 
 
 def move_table(table: np.ndarray, transform: np.ndarray) -> np.ndarray:
-    """(6,) a table (``motion.table_to_array``) moved by a rigid ``transform`` (4, 4) that turns
+    """(10,) a table (``motion.table_to_array``) moved by a rigid ``transform`` (4, 4) that turns
     about +Z only; all-NaN (no table) stays NaN."""
     table = np.asarray(table, np.float64)
     if np.isnan(table).all():
         return table.astype(np.float32)
     center = transform[:2, :2] @ table[3:5] + transform[:2, 3]
     yaw = rotations.wrap_angle(table[5] + float(np.arctan2(transform[1, 0], transform[0, 0])))
-    return np.array([table[0] + transform[2, 3], table[1], table[2], center[0], center[1], yaw], np.float32)
+    return np.array([table[0] + transform[2, 3], table[1], table[2], center[0], center[1], yaw, *table[6:]], np.float32)
 
 
 def subject_body_model(body_model, template_vertices: np.ndarray):
@@ -526,10 +529,10 @@ class GrabLoader:
         return self._objects[sequence.object_name]
 
     def table(self, sequence: GrabSequence, frame: int) -> np.ndarray:
-        """(6,) the table at ``frame`` in GRAB's world (``table_of_mesh`` of its rotated, moved
+        """(10,) the table at ``frame`` in GRAB's world (``table_of_mesh`` of its rotated, moved
         mesh), or NaNs when the file names no table mesh."""
         if sequence.table_mesh is None:
-            return np.full(6, np.nan, np.float32)
+            return np.full(10, np.nan, np.float32)
         import trimesh
 
         path = self.root / sequence.table_mesh

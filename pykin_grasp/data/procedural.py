@@ -696,7 +696,6 @@ def make_sequence(body_model, group: TargetGroup, seed: int, settings: Procedura
     frame (start root above the origin at heading 0, facing −Y). Returns a sequence dict
     (``data.format``; ``motion.Motion.from_item`` reads it)."""
     from pykin_grasp.motion import table_to_array
-    from pykin_grasp.objects import Table
 
     rng = np.random.default_rng(seed)
     scene, target = group.scene, group.target
@@ -737,7 +736,7 @@ def make_sequence(body_model, group: TargetGroup, seed: int, settings: Procedura
     table = scene.table
     if table is not None:
         center = unturn[:2, :2] @ (np.asarray(table.center) + shift[:2])
-        table = Table(height=table.height, size=table.size, center=(float(center[0]), float(center[1])), yaw=float(table.yaw - heading))
+        table = table.moved(center, float(table.yaw - heading))
 
     motion = synthesize_motion(body_model, character, start_pose, target_pose, look_at, rng, settings, table=table, grasped=(group.scene.obj, object_pose))
     return {

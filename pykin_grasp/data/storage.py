@@ -12,9 +12,9 @@ A dataset directory::
         split.npy (N,) fixed-width unicode
         shard.json        counts and dims of this shard
 
-``index.json`` names the format and its version (``FORMAT_VERSION``, 2: the keys of
-``data.format`` that record the body, the object's source and the table's placement). A dataset
-of another version is refused with the command that rebuilds it.
+``index.json`` names the format and its version (``FORMAT_VERSION``, 3: the keys of
+``data.format`` that record the body, the object's source and the furniture, its kind and sizes
+included). A dataset of another version is refused with the command that rebuilds it.
 
 Every file is a plain ``.npy`` so that readers can memory-map it (``np.load(mmap_mode="r")``).
 A shard is built in a hidden temporary directory and moved into place with one ``os.replace``,
@@ -40,7 +40,7 @@ from .format import FPS, INT_KEYS, PER_FRAME_KEYS, PER_SEQUENCE_ARRAY_KEYS, SPLI
 
 INDEX_NAME = "index.json"
 FORMAT_NAME = "pykin-grasp-motion"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 _TMP_PREFIX = ".tmp-"
 
 

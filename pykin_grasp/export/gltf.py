@@ -226,7 +226,7 @@ def build_gltf(motion, rig: PosedRig, grasp_object=None):
         gltf.nodes.append(pygltflib.Node(name=f"object_{grasp_object.name}", mesh=index, matrix=matrix))
         gltf.nodes[0].children.append(len(gltf.nodes) - 1)
     if motion.table is not None:
-        box = motion.table.box()
+        box = motion.table.mesh()  # every solid of the furniture (top, legs)
         box_vertices, box_faces = np.asarray(box.vertices, dtype=np.float64), np.asarray(box.faces, dtype=np.int64)
         # Flat-shaded box: each face its own corners, so normals do not blend across the edges.
         corners = box_vertices[box_faces].reshape(-1, 3)

@@ -39,7 +39,7 @@ from pykin_grasp.grasp import losses as losses_module
 from pykin_grasp.grasp import measure
 from pykin_grasp.grasp.candidates import GraspFrames, grasp_frames
 from pykin_grasp.grasp.rig import CONTACT_FINGERS, FINGERS, GraspRig, build_rig, palm_frame
-from pykin_grasp.objects.scene import Scene
+from pykin_grasp.objects.scene import Scene, boxes_signed_distance
 from pykin_grasp.rotations import axis_angle_to_matrix, heading_of, heading_vector, yaw_matrix
 
 CONTACT_TOLERANCE_MM = 5.0
@@ -306,21 +306,15 @@ def _problem(body_model, request: TargetRequest, settings: GraspSettings) -> _Pr
 
 
 class _TableDistance:
-    """``Table.signed_distance`` of one scene's table with its transform made once (the same
-    arithmetic: the optimisation asks it twice per step)."""
+    """``Table.signed_distance`` of one scene's furniture with its solids read once (the
+    optimisation asks it twice per step)."""
 
     def __init__(self, scene: Scene):
-        transform = torch.as_tensor(scene.table.transform(scene.ground_z), dtype=torch.float32)
-        self.rotation, self.translation = transform[:3, :3], transform[:3, 3]
-        self.half = torch.as_tensor(scene.table.half_extents(), dtype=torch.float32)
-        self.top = scene.ground_z + scene.table.height  # m: the box lies below this height
+        self.solids = scene.table.solid_array(scene.ground_z)
+        self.top = scene.ground_z + scene.table.height  # m: every solid lies below this height
 
     def __call__(self, points: torch.Tensor) -> torch.Tensor:
-        excess = ((points - self.translation) @ self.rotation).abs() - self.half
-        outside = excess.clamp(min=0.0)
-        outside_distance = torch.sqrt((outside * outside).sum(-1) + 1e-12) - 1e-6
-        largest = excess.max(dim=-1).values
-        return torch.where(largest > 0, outside_distance, largest.clamp(max=0.0))
+        return boxes_signed_distance(points, self.solids)
 
 
 def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> list[GraspTarget]:

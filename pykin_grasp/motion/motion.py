@@ -27,9 +27,21 @@ import torch
 
 from pykin_grasp._files import atomic_write
 
-__all__ = ["BodyRef", "ObjectRef", "Motion", "MOTION_FORMAT_VERSION", "OBJECT_SOURCES", "table_from_array", "table_to_array"]
+__all__ = [
+    "BodyRef",
+    "ObjectRef",
+    "Motion",
+    "MOTION_FORMAT_VERSION",
+    "OBJECT_SOURCES",
+    "TABLE_ARRAY_SIZE",
+    "table_from_array",
+    "table_to_array",
+]
 
-MOTION_FORMAT_VERSION = 1
+# 2: the table array gained the furniture kind and sizes (10 values); version 1 files are read
+# with their (6,) table as the solid block it was.
+MOTION_FORMAT_VERSION = 2
+_READABLE_MOTION_VERSIONS = (1, 2)
 OBJECT_SOURCES = ("procedural", "grab", "file")
 _MAGIC = "pykin-grasp motion"
 
@@ -176,25 +188,45 @@ class ObjectRef:
         return isinstance(other, ObjectRef) and self.key() == other.key() and np.allclose(self.pose, other.pose)
 
 
+TABLE_ARRAY_SIZE = 10  # (height, size_x, size_y, center_x, center_y, yaw, kind, top, leg width, leg inset)
+TABLE_ARRAY_FIELDS = "(height, size_x, size_y, center_x, center_y, yaw, kind, top_thickness, leg_width, leg_inset)"
+
+
 def table_to_array(table, dtype=np.float32) -> np.ndarray:
-    """(6,) (height, size_x, size_y, center_x, center_y, yaw) of an ``objects.Table``, all NaN for None."""
+    """(10,) ``TABLE_ARRAY_FIELDS`` of an ``objects.Table`` (kind as its index in
+    ``objects.FURNITURE_KINDS``), all NaN for None."""
     if table is None:
-        return np.full(6, np.nan, dtype=dtype)
-    return np.array([table.height, *table.size, *table.center, table.yaw], dtype=dtype)
+        return np.full(TABLE_ARRAY_SIZE, np.nan, dtype=dtype)
+    return np.array(
+        [table.height, *table.size, *table.center, table.yaw, table.kind_code, table.top_thickness, table.leg_width, table.leg_inset],
+        dtype=dtype,
+    )
 
 
 def table_from_array(values) -> Any:
-    """The ``objects.Table`` of a (6,) array as :func:`table_to_array` writes it (None if all NaN)."""
-    from pykin_grasp.objects import Table
+    """The ``objects.Table`` of a (10,) array as :func:`table_to_array` writes it (None if all NaN).
+
+    A (6,) array (height, size_x, size_y, center_x, center_y, yaw), as files before the furniture
+    kinds stored it, is read as the block it described then: a "counter" (solid to the ground).
+    """
+    from pykin_grasp.objects import FURNITURE_KINDS, Table
 
     values = np.asarray(values.detach().cpu().numpy() if isinstance(values, torch.Tensor) else values, dtype=np.float64)
-    if values.shape != (6,):
-        raise ValueError(f"a table array must have shape (6,) = (height, size_x, size_y, center_x, center_y, yaw), got {values.shape}")
+    if values.shape not in ((TABLE_ARRAY_SIZE,), (6,)):
+        raise ValueError(f"a table array must have shape ({TABLE_ARRAY_SIZE},) = {TABLE_ARRAY_FIELDS}, got {values.shape}")
     if np.isnan(values).all():
         return None
     if not np.isfinite(values).all():
         raise ValueError(f"a table array must be all finite or all NaN (no table), got {values}")
-    return Table(height=float(values[0]), size=(float(values[1]), float(values[2])), center=(float(values[3]), float(values[4])), yaw=float(values[5]))
+    placement = dict(height=float(values[0]), size=(float(values[1]), float(values[2])), center=(float(values[3]), float(values[4])), yaw=float(values[5]))
+    if values.shape == (6,):
+        return Table(kind="counter", **placement)
+    code = int(round(values[6]))
+    if code != values[6] or not 0 <= code < len(FURNITURE_KINDS):
+        raise ValueError(f"a table array's kind must be an index into {FURNITURE_KINDS}, got {values[6]}")
+    return Table(
+        kind=FURNITURE_KINDS[code], top_thickness=float(values[7]), leg_width=float(values[8]), leg_inset=float(values[9]), **placement
+    )
 
 
 def _scalar(value) -> Any:
@@ -431,9 +463,9 @@ class Motion:
             raise ValueError(f"{path} is not a pykin-grasp motion (no readable 'meta' entry)") from error
         if not isinstance(meta, dict) or meta.get("magic") != _MAGIC:
             raise ValueError(f"{path} is not a pykin-grasp motion file")
-        if meta.get("version") != MOTION_FORMAT_VERSION:
+        if meta.get("version") not in _READABLE_MOTION_VERSIONS:
             raise ValueError(
-                f"{path} has motion format version {meta.get('version')!r}; this pykin-grasp reads version {MOTION_FORMAT_VERSION}"
+                f"{path} has motion format version {meta.get('version')!r}; this pykin-grasp reads versions {_READABLE_MOTION_VERSIONS}"
             )
         try:
             body_meta, object_meta = meta["body"], meta["object"]

@@ -63,7 +63,7 @@ def draw_sequences(items, parents, feet, path, frames_per_row=6):
         centre, half = (low + high) / 2, max((high - low).max() / 2, 0.9)
         top = None
         if motion.table is not None:
-            corners = motion.table.box().vertices
+            corners = motion.table.solids()[0].mesh().vertices  # the top
             top = corners[corners[:, 2] > corners[:, 2].mean()]
             top = top[np.argsort(np.arctan2(*(top[:, :2] - top[:, :2].mean(0)).T[::-1]))]
         for column, t in enumerate(np.linspace(0, T - 1, frames_per_row).round().astype(int)):

@@ -24,8 +24,8 @@ class MotionMeshes:
         body_faces: (F, 3) int64 its triangles.
         object_vertices: (Vo, 3) float32 the object placed by ``motion.object.pose``, or (0, 3).
         object_faces: (Fo, 3) int64, or (0, 3).
-        table_vertices: (8, 3) float32 the table box, or (0, 3) without a table.
-        table_faces: (12, 3) int64, or (0, 3).
+        table_vertices: (Vt, 3) float32 the furniture's solids (``Table.mesh``: top, legs), or (0, 3).
+        table_faces: (Ft, 3) int64, or (0, 3).
         fps: frames per second.
     """
 
@@ -89,7 +89,7 @@ def motion_meshes(motion, body_model=None) -> MotionMeshes:
         object_faces = np.asarray(mesh.faces, dtype=np.int64)
     table_vertices, table_faces = _empty()
     if motion.table is not None:
-        box = motion.table.box()
+        box = motion.table.mesh()
         table_vertices, table_faces = np.asarray(box.vertices, np.float32), np.asarray(box.faces, np.int64)
     return MotionMeshes(
         body_vertices=np.concatenate(chunks),
