@@ -111,6 +111,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--direction", type=float, default=None, help="degrees about +Z from the character's facing: 0 ahead, 90 its left (default: drawn)")
     parser.add_argument("--height", type=float, default=None, help="table-top height, m (default: drawn)")
     parser.add_argument("--yaw", type=float, default=None, help="the object's rotation on the table, degrees (default: drawn)")
+    parser.add_argument("--furniture", default="table", choices=("table", "counter", "shelf"),
+                        help="what the object stands on: a table on legs (default), a counter (closed block) or a shelf (a board)")
     parser.add_argument("--body", default="anny", help="body model: anny (default) or smplx")
     parser.add_argument("--length", type=int, default=None, help="frames (default: the length rule of distance and turn)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the drawn values and the target pose (default 0)")
@@ -157,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
             direction=None if args.direction is None else math.radians(args.direction),
             height=args.height,
             yaw=None if args.yaw is None else math.radians(args.yaw),
+            kind=args.furniture,
         )
         body_model = load_body(args.body)
         grasp_object = objects.load(args.object)  # once, for the motion and its metrics

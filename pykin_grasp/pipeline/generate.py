@@ -56,14 +56,22 @@ class Placement:
         direction: radians about +Z from the facing −Y (0 ahead, +π/2 the character's left).
         height: the table top's height above the ground, m.
         yaw: the object's rotation about +Z on the table, radians.
+        kind: the furniture under the object, one of ``objects.FURNITURE_KINDS``: "table" (a top
+            on four legs, the default), "counter" (a closed block) or "shelf" (a board); its
+            sizes are drawn from the request's seed.
     """
 
     distance: float | None = None
     direction: float | None = None
     height: float | None = None
     yaw: float | None = None
+    kind: str = "table"
 
     def __post_init__(self):
+        from pykin_grasp.objects import FURNITURE_KINDS
+
+        if self.kind not in FURNITURE_KINDS:
+            raise ValueError(f"Placement.kind must be one of {FURNITURE_KINDS}, got {self.kind!r}")
         for name in ("distance", "direction", "height", "yaw"):
             value = getattr(self, name)
             if value is None:
@@ -203,7 +211,7 @@ def _scene_of(request: GraspRequest):
             raise ValueError("object is required unless a ready scene is given")
         grasp_object, ref = _object_of(request.object)
         scene = objects.place_on_table(
-            grasp_object, placement.distance, placement.direction, placement.height, placement.yaw, seed=request.seed
+            grasp_object, placement.distance, placement.direction, placement.height, placement.yaw, seed=request.seed, kind=placement.kind
         )
     ref = ObjectRef(name=ref.name, source=ref.source, seed=ref.seed, mesh_path=ref.mesh_path, pose=scene.object_pose)
     return grasp_object, ref, scene
