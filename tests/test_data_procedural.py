@@ -71,7 +71,7 @@ def test_synthesized_motion_walks_on_planted_feet_into_the_target(anny_body, cha
     skating = motion_checks(anny_body, motion["X"], motion["joints"], motion["contacts"], target_X)
     assert skating < 5.0
     T = len(motion["X"])
-    assert 1.0 <= T / FPS <= 5.0
+    assert 1.0 <= T / FPS <= procedural.MAX_SECONDS
     assert (motion["contacts"].min(axis=1) == 0).any()  # it does step
     start_X = start.to_vector().numpy()
     # The first frame is the start pose, up to the arm swing that begins at zero.
@@ -162,7 +162,7 @@ def test_generated_sequences_meet_the_acceptance_checks(generated, anny_body):
         SHAPES[id(anny_body)] = item["shape"]
         motion_checks(anny_body, item["X"], item["joints"], item["contacts"], item["target_X"])
         np.testing.assert_allclose(item["bone_lengths"], anny_body.bone_lengths(torch.as_tensor(item["shape"]))[0].numpy(), atol=1e-6)
-        assert 1.0 <= int(item["length"]) / FPS <= 5.0
+        assert 1.0 <= int(item["length"]) / FPS <= procedural.MAX_SECONDS + 1 / FPS
         # The canonical start frame: root above the origin, at heading 0 (facing -Y).
         joints = item["joints"]
         np.testing.assert_allclose(joints[0, 0, :2], 0.0, atol=1e-5)
@@ -257,12 +257,13 @@ def test_the_hand_approaches_from_a_pregrasp_pose(generated, anny_body):
 
 def test_consecutive_frames_are_continuous(generated):
     """No joint moves faster than the gait lets a swinging foot (a minimum-jerk swing peaks at
-    1.875x its mean speed; a foot swings at most two step lengths in swing_fraction of the
+    1.875x its mean speed; a foot swings at most 2.5 of the longest steps (the first and last
+    steps of a walk whose speed ramps over half a step) in the swing share of the
     quickest step), and no step - including X[-2] -> X[-1], where the target pose is put - jumps
     out of its neighbours' pace."""
     items, _ = generated
     g = gait.GaitSettings()
-    fastest = 1.875 * 2 * g.step_length / (g.swing_fraction * g.min_step_time)  # m/s
+    fastest = 1.875 * 2.5 * g.max_step_length / (g.swing_time_fraction * g.min_step_time)  # m/s
     for item in items:
         step = np.linalg.norm(np.diff(item["joints"].astype(np.float64), axis=0), axis=-1)  # (T-1, J) m/frame
         assert step.max() * FPS < fastest

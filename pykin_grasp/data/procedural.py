@@ -1,6 +1,6 @@
 """The procedural grasp-motion generator: open objects, the default body model, no licensed data.
 
-One sequence: the character stands in a varied pose (arms, heading) 0.3–2.5 m from an object
+One sequence: the character stands in a varied pose (arms, heading) 0.3–4 m from an object
 on a table (``objects.place_on_table``), walks and turns towards it with planted feet (the
 footsteps of ``gait.plan_gait``; legs solved by ``geometry.two_bone_ik``; pelvis sway and bob),
 and reaches and grasps the way a hand approaches an object: the wrist is carried (lifted first,
@@ -8,7 +8,7 @@ then brought forward) to a pre-grasp pose 5–10 cm back along the grasp's appro
 the fingers open and the hand already turned as in the grasp, then moves straight in along that
 direction to the target pose of ``grasp.target_pose``, the fingers closing only in the last part;
 the head looks at the object. The last frame is the target pose exactly. 30 fps; the length
-follows from the distance and the turns (about 1.5–5 s).
+follows from the distance and the turns (about 1.5–6.5 s).
 
 Target poses cost most of the time, so one target (object variant, placement, shape, grasp), a
 ``TargetGroup``, is shared by ``starts_per_target`` consecutive sequences that start from
@@ -46,7 +46,7 @@ from .format import FPS
 from .splits import SplitRule
 from .storage import sequence_seed
 
-MAX_SECONDS = 5.0  # longest sequence the generator aims for
+MAX_SECONDS = 6.5  # longest sequence the generator aims for (the model takes up to 8 s)
 # Largest voxel hand-object intersection (cm^3, 5 mm pitch) a target pose may have to be used: every
 # frame of the data must stay under 1 cm^3, and the last ten frames hold the target's grasp.
 MAX_TARGET_VOXEL_CM3 = 0.5
@@ -89,7 +89,7 @@ class ProceduralSettings:
     body: str = "anny"
     model_path: str | None = None
     objects: tuple[str, ...] | None = None
-    start_distance: tuple[float, float] = (0.3, 2.5)
+    start_distance: tuple[float, float] = (0.3, 4.0)
     table_height: tuple[float, float] = (0.6, 1.0)
     starts_per_target: int = 8
     reach_time: tuple[float, float] = (1.0, 1.4)
