@@ -111,7 +111,7 @@ def test_validation_names_what_was_expected():
 def test_dataset_items_round_trip():
     motion = a_motion()
     item = motion.to_item(bone_lengths=np.ones(41))
-    assert item["table"].shape == (6,) and item["body_backend"] == "anny" and item["object_seed"] == 3
+    assert item["table"].shape == (10,) and item["body_backend"] == "anny" and item["object_seed"] == 3
     assert item["seed"] == 4 and item["split"] == "test"
     back = Motion.from_item(item)
     assert torch.equal(back.X, motion.X) and back.body == motion.body and back.object == motion.object
@@ -146,3 +146,122 @@ def test_registry_names_methods_and_loads_lazy_ones():
     assert "from-json" in method_names()
     with pytest.raises(ValueError, match="unknown method"):
         get_method("from-json")
+
+
+# ---- hostile motion files: refused before anything large is read ----------------------------
+
+
+def _rewrite(path, out, change):
+    """A copy of the npz at ``path`` with ``change(arrays, meta)`` applied, as np.savez writes it."""
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {key: data[key] for key in data.files}
+    meta = json.loads(str(arrays["meta"]))
+    change(arrays, meta)
+    arrays["meta"] = np.array(json.dumps(meta) if not isinstance(meta, str) else meta)
+    np.savez(out, **arrays)
+    return out
+
+
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (lambda a, m: a.update(X=a["X"][:, :10], target_X=a["target_X"][:10]), "'X' must have shape (T, 225)"),
+        (lambda a, m: a.update(joints=a["joints"][:, :5]), "'joints' must have shape (T, 42, 3)"),
+        (lambda a, m: a.update(shape=a["shape"][:3]), "'shape' must have shape (6,)"),
+        (lambda a, m: a.update(shape=a["shape"][:0]), "'shape' must have shape (6,)"),
+        (lambda a, m: a.update(X=a["X"].astype(np.int64)), "'X' must be float32"),
+        (lambda a, m: a.update(X=a["X"].astype(np.float16)), "'X' must be float32"),
+        (lambda a, m: a.update(contacts=a["contacts"][:3]), "'contacts' has 3 frames"),
+        (lambda a, m: m.update(version=True), "motion format version True"),
+        (lambda a, m: m.update(fps=1e300), "'fps' must be a number in (0, 1000]"),
+        (lambda a, m: m.update(info=[1, 2]), "meta 'info' must be a JSON object"),
+        (lambda a, m: m.update(timings=[1]), "meta 'timings' must be a JSON object"),
+        (lambda a, m: m.update(body={"backend": "robot"}), "'backend' must be one of"),
+    ],
+)
+def test_load_refuses_arrays_and_meta_that_fit_no_body(tmp_path, change, words):
+    path = a_motion().save(tmp_path / "good.npz")
+    bad = _rewrite(path, tmp_path / "bad.npz", change)
+    with pytest.raises(ValueError) as error:
+        Motion.load(bad)
+    assert words in str(error.value)
+
+
+def test_load_refuses_deep_json_without_recursing(tmp_path):
+    path = a_motion().save(tmp_path / "good.npz")
+
+    def deep(arrays, meta):
+        meta["info"] = {"nest": json.loads("[" * 200 + "]" * 200)}
+
+    with pytest.raises(ValueError, match="nests 202 levels deep"):
+        Motion.load(_rewrite(path, tmp_path / "deep.npz", deep))
+    bomb = tmp_path / "bomb.npz"
+
+    def text_bomb(arrays, meta):
+        meta.clear()
+
+    _rewrite(path, bomb, text_bomb)
+    with np.load(bomb) as data:
+        arrays = {key: data[key] for key in data.files}
+    arrays["meta"] = np.array("[" * 100_000 + "]" * 100_000)  # json.loads would raise RecursionError
+    np.savez(bomb, **arrays)
+    with pytest.raises(ValueError, match="nests 100000 levels deep"):
+        Motion.load(bomb)
+
+
+def test_load_reads_only_known_entries_and_checks_sizes_before_reading(tmp_path):
+    path = a_motion().save(tmp_path / "good.npz")
+    # An unknown entry whose header claims 12 GB: ignored unread (a sparse header, no 12 GB on disk).
+    import zipfile
+
+    extra = tmp_path / "extra.npz"
+    extra.write_bytes(path.read_bytes())
+    header = np.lib.format.header_data_from_array_1_0(np.zeros(1))
+    header["shape"] = (1_500_000_000,)
+    with zipfile.ZipFile(extra, "a") as archive, archive.open("huge.npy", "w", force_zip64=True) as stream:
+        np.lib.format.write_array_header_1_0(stream, header)
+    back = Motion.load(extra)
+    assert back.length == 6
+    # A known entry claiming more frames than the file holds: refused from its header.
+    liar = tmp_path / "liar.npz"
+    with zipfile.ZipFile(path) as source, zipfile.ZipFile(liar, "w") as archive:
+        for item in source.infolist():
+            if item.filename in ("X.npy", "joints.npy", "contacts.npy"):
+                continue
+            archive.writestr(item, source.read(item))
+        for key, row in (("X", (225,)), ("joints", (42, 3)), ("contacts", (2,))):
+            header = np.lib.format.header_data_from_array_1_0(np.zeros((1, *row), np.float32))
+            header["shape"] = (90_000, *row)
+            with archive.open(f"{key}.npy", "w") as stream:
+                np.lib.format.write_array_header_1_0(stream, header)
+    with pytest.raises(ValueError, match="far more than the file's"):
+        Motion.load(liar)
+
+
+def test_a_killed_save_leaves_temporaries_that_the_next_save_removes(tmp_path):
+    from pykin_grasp import _files
+
+    target = tmp_path / "walk.npz"
+    stale = tmp_path / ".walk.npz.abc123.tmp"
+    stale.write_bytes(b"x" * 1000)
+    fresh = tmp_path / ".walk.npz.def456.tmp"  # a save still writing: kept
+    fresh.write_bytes(b"y")
+    old = os.stat(stale).st_mtime - 2 * _files.STALE_SECONDS
+    os.utime(stale, (old, old))
+    other = tmp_path / ".other.npz.zzz.tmp"  # another target's: not ours to remove
+    other.write_bytes(b"z")
+    os.utime(other, (old, old))
+    a_motion().save(target)
+    assert not stale.exists() and fresh.exists() and other.exists() and target.exists()
+
+
+def test_a_version_1_file_reads_its_table_as_the_block_it_was(tmp_path):
+    path = a_motion().save(tmp_path / "new.npz")
+
+    def old_format(arrays, meta):
+        meta["version"] = 1
+        arrays["table"] = np.array([0.8, 1.0, 0.6, 0.1, -0.9, 0.3])
+
+    back = Motion.load(_rewrite(path, tmp_path / "old.npz", old_format))
+    assert back.table == Table(0.8, (1.0, 0.6), (0.1, -0.9), 0.3, kind="counter")
+    assert len(back.table.solids()) == 1 and back.table.solids()[0].half[2] == pytest.approx(0.4)

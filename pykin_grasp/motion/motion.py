@@ -448,29 +448,34 @@ class Motion:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Motion":
-        """Read a motion written by :meth:`save`; a foreign, corrupt or newer file is a ValueError."""
+        """Read a motion written by :meth:`save`; a foreign, corrupt, hostile or newer file is a
+        ValueError naming what was expected.
+
+        Only the known arrays are read, each after its header (dtype, shape, size) was checked
+        against the layout of the recorded body (``MOTION_LAYOUT``) and against the file's own
+        size, so a file never makes the reader allocate much more than it holds; other entries
+        are ignored unread. ``meta`` is bounded in size and nesting (``MAX_META_BYTES``,
+        ``MAX_META_DEPTH``).
+        """
         path = Path(path)
         if not path.is_file():
             raise ValueError(f"no motion file at {path}")
         try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {key: data[key] for key in data.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+            with zipfile.ZipFile(path) as archive:
+                meta = _read_meta(archive, path)
+                body_meta = meta["body"]
+                layout = _layout_of(body_meta, path)
+                arrays = _read_arrays(archive, path, layout, os.path.getsize(path))
+        except (OSError, zipfile.BadZipFile, EOFError) as error:
             raise ValueError(f"{path} is not a readable .npz motion file: {error}") from error
         try:
-            meta = json.loads(str(arrays["meta"]))
-        except (KeyError, json.JSONDecodeError) as error:
-            raise ValueError(f"{path} is not a pykin-grasp motion (no readable 'meta' entry)") from error
-        if not isinstance(meta, dict) or meta.get("magic") != _MAGIC:
-            raise ValueError(f"{path} is not a pykin-grasp motion file")
-        if meta.get("version") not in _READABLE_MOTION_VERSIONS:
-            raise ValueError(
-                f"{path} has motion format version {meta.get('version')!r}; this pykin-grasp reads versions {_READABLE_MOTION_VERSIONS}"
-            )
-        try:
-            body_meta, object_meta = meta["body"], meta["object"]
+            object_meta = meta["object"]
             obj = None
             if object_meta is not None:
+                if not isinstance(object_meta, dict):
+                    raise ValueError(f"meta 'object' must be an object or null, got {type(object_meta).__name__}")
+                if "object_pose" not in arrays:
+                    raise KeyError("object_pose")
                 obj = ObjectRef(pose=arrays["object_pose"], **object_meta)
             return cls(
                 X=arrays["X"],
@@ -488,3 +493,152 @@ class Motion:
             raise ValueError(f"{path}: the motion file lacks {error.args[0]!r}") from error
         except (TypeError, ValueError) as error:
             raise ValueError(f"{path}: invalid motion data: {error}") from error
+
+
+# ---- reading motion files defensively ---------------------------------------------------------
+
+# The pose layout every body model of the project shares (``body.ROLES``): X is
+# [t (3), root 6D (6), 21 body joints 6D, 15 right-hand joints 6D] = 225 numbers, joints are the
+# 42 role joints; the shape is Anny's 6 phenotypes or SMPL-X's 10 betas.
+POSE_DIM = 225
+JOINT_COUNT = 42
+SHAPE_SIZES = {"anny": 6, "smplx": 10}
+MAX_FRAMES = 100_000  # an hour at 30 fps: far past any motion the project makes
+MAX_META_BYTES = 1 << 20
+MAX_META_DEPTH = 32
+MAX_FPS = 1000.0
+_FLOATS = ("f4", "f8")
+
+
+def _read_meta(archive: zipfile.ZipFile, path: Path) -> dict:
+    """The ``meta`` entry's JSON, checked: bounded size and depth, the magic, a readable version."""
+    header = _array_header(archive, "meta", path)
+    if header is None:
+        raise ValueError(f"{path} is not a pykin-grasp motion (no readable 'meta' entry)")
+    shape, dtype = header
+    if shape != () or dtype.kind != "U" or dtype.itemsize > 4 * MAX_META_BYTES:
+        raise ValueError(f"{path}: 'meta' must be one JSON string of at most {MAX_META_BYTES} bytes, got dtype {dtype} shape {shape}")
+    text = str(_read_array(archive, "meta"))
+    if len(text) > MAX_META_BYTES:
+        raise ValueError(f"{path}: 'meta' is {len(text)} characters, more than the {MAX_META_BYTES} a motion's meta may hold")
+    depth = _json_depth(text)
+    if depth > MAX_META_DEPTH:
+        raise ValueError(f"{path}: 'meta' nests {depth} levels deep; a motion's meta nests at most {MAX_META_DEPTH}")
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path} is not a pykin-grasp motion (its 'meta' is not JSON: {error})") from error
+    if not isinstance(meta, dict) or meta.get("magic") != _MAGIC:
+        raise ValueError(f"{path} is not a pykin-grasp motion file")
+    version = meta.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version not in _READABLE_MOTION_VERSIONS:
+        raise ValueError(f"{path} has motion format version {version!r}; this pykin-grasp reads versions {_READABLE_MOTION_VERSIONS}")
+    for key, kind in (("body", dict), ("timings", dict), ("info", dict)):
+        if key in meta and not isinstance(meta[key], kind):
+            raise ValueError(f"{path}: meta '{key}' must be a JSON object, got {type(meta[key]).__name__}")
+    fps = meta.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (0 < fps <= MAX_FPS):
+        raise ValueError(f"{path}: meta 'fps' must be a number in (0, {MAX_FPS:g}], got {fps!r}")
+    if "body" not in meta:
+        raise ValueError(f"{path}: the motion file lacks 'body'")
+    return meta
+
+
+def _json_depth(text: str) -> int:
+    """The deepest nesting of ``[`` / ``{`` in JSON ``text``, strings skipped (no recursion, so
+    a hostile file cannot exhaust the stack of the parser that would measure it)."""
+    depth = deepest = 0
+    in_string = escaped = False
+    for char in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif char == "\\":
+                escaped = True
+            elif char == '"':
+                in_string = False
+        elif char == '"':
+            in_string = True
+        elif char in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif char in "]}":
+            depth -= 1
+    return deepest
+
+
+def _layout_of(body_meta, path: Path) -> dict[str, tuple[tuple[str, ...], list[tuple]]]:
+    """Per known array: (allowed dtypes, allowed shapes with None for T) for the recorded body."""
+    if not isinstance(body_meta, dict):
+        raise ValueError(f"{path}: meta 'body' must be a JSON object, got {type(body_meta).__name__}")
+    backend = body_meta.get("backend")
+    if backend not in SHAPE_SIZES:
+        raise ValueError(f"{path}: meta body 'backend' must be one of {tuple(SHAPE_SIZES)}, got {backend!r}")
+    return {
+        "X": (("f4",), [(None, POSE_DIM)]),
+        "joints": (("f4",), [(None, JOINT_COUNT, 3)]),
+        "contacts": (("f4",), [(None, 2)]),
+        "target_X": (("f4",), [(POSE_DIM,)]),
+        "shape": (("f4",), [(SHAPE_SIZES[backend],)]),
+        "table": (_FLOATS, [(TABLE_ARRAY_SIZE,), (6,)]),  # (6,): version 1's block table
+        "object_pose": (_FLOATS, [(4, 4)]),
+    }
+
+
+def _array_header(archive: zipfile.ZipFile, key: str, path: Path):
+    """(shape, dtype) of the ``key`` array of an npz from its header alone, or None if absent."""
+    try:
+        member = archive.getinfo(f"{key}.npy")
+    except KeyError:
+        return None
+    with archive.open(member) as stream:
+        try:
+            version = np.lib.format.read_magic(stream)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(stream)
+            elif version == (2, 0):
+                shape, _, dtype = np.lib.format.read_array_header_2_0(stream)
+            else:
+                raise ValueError(f"npy format version {version}")
+        except ValueError as error:
+            raise ValueError(f"{path}: the '{key}' entry is not a readable array: {error}") from error
+    if dtype.hasobject:
+        raise ValueError(f"{path}: '{key}' holds Python objects; motion files hold numbers and text only")
+    return tuple(shape), dtype
+
+
+def _read_array(archive: zipfile.ZipFile, key: str) -> np.ndarray:
+    with archive.open(f"{key}.npy") as stream:
+        return np.lib.format.read_array(stream, allow_pickle=False)
+
+
+def _read_arrays(archive: zipfile.ZipFile, path: Path, layout: dict, file_size: int) -> dict[str, np.ndarray]:
+    """The arrays of ``layout`` that the file has, each header checked before it is read."""
+    headers = {}
+    frames = None
+    for key, (dtypes, shapes) in layout.items():
+        header = _array_header(archive, key, path)
+        if header is None:
+            continue
+        found, dtype = header
+        if dtype.kind + str(dtype.itemsize) not in dtypes:
+            raise ValueError(f"{path}: '{key}' must be {' or '.join('float' + str(8 * int(d[1])) for d in dtypes)}, got {dtype}")
+        if not any(len(found) == len(s) and all(n is None or n == m for n, m in zip(s, found)) for s in shapes):
+            expected = " or ".join("(" + ", ".join("T" if n is None else str(n) for n in s) + (",)" if len(s) == 1 else ")") for s in shapes)
+            raise ValueError(f"{path}: '{key}' must have shape {expected} for this body, got {found}")
+        if shapes[0][0] is None:
+            if frames is None:
+                frames = found[0]
+            if found[0] != frames:
+                raise ValueError(f"{path}: '{key}' has {found[0]} frames, 'X' {frames}")
+            if not 2 <= found[0] <= MAX_FRAMES:
+                raise ValueError(f"{path}: a motion has 2 to {MAX_FRAMES} frames, '{key}' has {found[0]}")
+        headers[key] = int(np.prod(found, dtype=np.int64)) * dtype.itemsize
+    # npz entries are stored, not compressed, by Motion.save: what they hold cannot much exceed
+    # the file (a compressed foreign file gets 64x).
+    if sum(headers.values()) > 64 * file_size + (1 << 16):
+        raise ValueError(f"{path}: its arrays would take {sum(headers.values())} bytes, far more than the file's {file_size}")
+    for key in ("X", "joints", "target_X", "shape", "table"):
+        if key not in headers:
+            raise ValueError(f"{path}: the motion file lacks {key!r}")
+    return {key: _read_array(archive, key) for key in headers}
