@@ -107,6 +107,10 @@ def load(name_or_path: str | os.PathLike, seed: int = 0, scale: float = 1.0, rep
         raise TypeError(f"name_or_path must be a library name or a path, got {type(name_or_path).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+    if not 0 <= seed < 2**32:
+        raise ValueError(f"seed must be in [0, 2**32), got {seed}")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float, np.integer, np.floating)):
+        raise TypeError(f"scale must be a number (metres per mesh unit, e.g. 0.001 for mm), got {type(scale).__name__}")
     if not np.isfinite(scale) or scale <= 0:
         raise ValueError(f"scale must be a positive finite number, got {scale}")
     text = os.fspath(name_or_path)
@@ -139,22 +143,45 @@ def from_trimesh(mesh: trimesh.Trimesh, name: str = "mesh", seed: int = 0, repai
     return _with_samples(name, mesh, int(seed), source=None, offset=offset, repair=report)
 
 
+# Larger than this (m) is no object a hand grasps: most likely a file in mm or cm.
+MAX_OBJECT_EXTENT_M = 3.0
+
+
 def _read_mesh_file(path: Path, scale: float, repair: bool) -> tuple[trimesh.Trimesh, RepairReport | None]:
     if not path.exists():
         raise ValueError(f"mesh file not found: {path}")
     if not path.is_file():
         raise ValueError(f"expected a mesh file, got a directory: {path}")
     try:
-        loaded = trimesh.load(path, force="mesh", process=True)
+        # unprocessed first: processing drops NaN vertices, which would leave an open sheet and
+        # the wrong diagnosis
+        loaded = trimesh.load(path, force="mesh", process=False)
     except Exception as error:  # trimesh raises many types for corrupt files; name the file instead
         raise ValueError(f"could not read a mesh from {path}: {error}") from error
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0 or len(loaded.vertices) == 0:
         raise ValueError(f"{path} holds no triangles (expected a surface mesh, got {type(loaded).__name__})")
     if not np.all(np.isfinite(loaded.vertices)):
         raise ValueError(f"{path} has NaN or infinite vertex coordinates")
-    if scale != 1.0:
-        loaded.apply_scale(scale)
+    # the extent of the referenced vertices, before processing (whose vertex merge rounds
+    # coordinates to integers and breaks on a mesh a trillion units across)
+    used = np.asarray(loaded.vertices, dtype=np.float64)[np.unique(np.asarray(loaded.faces))] * float(scale)
+    extent = float(np.max(np.ptp(used, axis=0)))
+    if extent > MAX_OBJECT_EXTENT_M:
+        raise ValueError(
+            f"{path} is {extent:.3g} m across after scale={scale:g}; a graspable object is under {MAX_OBJECT_EXTENT_M:g} m. "
+            f"If the file is not in metres, pass its scale: scale={_suggested_scale(extent)} would make it "
+            f"{extent * _suggested_scale(extent):.3g} m"
+        )
+    loaded = trimesh.Trimesh(np.asarray(loaded.vertices, dtype=np.float64) * float(scale), loaded.faces, process=True)
     return _repaired(loaded, str(path), repair, stacklevel=4)
+
+
+def _suggested_scale(extent: float) -> float:
+    """The unit (mm, cm, dm) that brings a mesh ``extent`` m across under half a metre."""
+    for unit in (0.1, 0.01, 0.001, 1e-4, 1e-5, 1e-6):
+        if extent * unit <= 0.5:
+            return unit
+    return 0.5 / extent
 
 
 def _repaired(mesh: trimesh.Trimesh, label: str, repair: bool, stacklevel: int = 3) -> tuple[trimesh.Trimesh, RepairReport | None]:
@@ -164,6 +191,14 @@ def _repaired(mesh: trimesh.Trimesh, label: str, repair: bool, stacklevel: int =
     if result.report is not None:
         # once per mesh, where the user called load/from_trimesh: their solid is not their file
         warnings.warn(result.report.summary(), MeshRepairWarning, stacklevel=stacklevel)
+    else:
+        parts = int(result.mesh.body_count)
+        if parts > 1:
+            warnings.warn(
+                f"{label}: {parts} disjoint parts loaded as one object (the grasp treats them as one rigid solid)",
+                MeshRepairWarning,
+                stacklevel=stacklevel,
+            )
     return result.mesh, result.report
 
 

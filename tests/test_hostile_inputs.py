@@ -1,0 +1,59 @@
+"""Hostile files and absurd requests: each refused with a ValueError / TypeError that names the
+field and what was expected, before any large allocation."""
+
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+
+from pykin_grasp import objects
+
+
+def test_a_nan_vertex_is_named_as_such_not_as_an_open_sheet(tmp_path):
+    path = tmp_path / "nan.obj"
+    box = trimesh.creation.box(extents=(0.1, 0.1, 0.1))
+    lines = [f"v {x} {y} {z}" for x, y, z in box.vertices]
+    lines[3] = "v nan 0.05 0.05"
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in box.faces]
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match="NaN or infinite vertex coordinates"):
+        objects.load(path)
+    lines[3] = "v inf 0.05 0.05"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match="NaN or infinite vertex coordinates"):
+        objects.load(path)
+
+
+def test_a_huge_closed_box_is_refused_with_the_scale_that_would_fit(tmp_path):
+    path = tmp_path / "huge.stl"
+    trimesh.creation.box(extents=(1e12, 1e12, 1e12)).export(path)
+    with pytest.raises(ValueError, match=r"across after scale=1; a graspable object is under 3 m.*pass its scale"):
+        objects.load(path)
+    millimetres = tmp_path / "mm.stl"
+    trimesh.creation.box(extents=(80.0, 80.0, 120.0)).export(millimetres)  # a box modelled in mm
+    with pytest.raises(ValueError, match=r"scale=0\.001 would make it 0\.12 m"):
+        objects.load(millimetres)
+    assert objects.load(millimetres, scale=0.001).extents == pytest.approx((0.08, 0.08, 0.12))
+
+
+def test_scale_and_seed_of_the_wrong_kind_name_themselves(tmp_path):
+    path = tmp_path / "box.stl"
+    trimesh.creation.box(extents=(0.1, 0.1, 0.1)).export(path)
+    with pytest.raises(TypeError, match="scale must be a number"):
+        objects.load(path, scale="1")
+    with pytest.raises(ValueError, match=r"seed must be in \[0, 2\*\*32\), got -1"):
+        objects.load("mug", seed=-1)
+
+
+def test_disjoint_parts_load_with_a_warning(tmp_path):
+    spheres = [trimesh.creation.icosphere(subdivisions=1, radius=0.002).apply_translation((0.01 * i, 0.0, 0.0)) for i in range(50)]
+    path = tmp_path / "dust.stl"
+    trimesh.util.concatenate(spheres).export(path)
+    with pytest.warns(objects.MeshRepairWarning, match="50 disjoint parts loaded as one object"):
+        objects.load(path)
+    single = tmp_path / "one.stl"
+    trimesh.creation.box(extents=(0.1, 0.1, 0.1)).export(single)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", objects.MeshRepairWarning)
+        objects.load(single)
