@@ -57,3 +57,51 @@ def test_disjoint_parts_load_with_a_warning(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error", objects.MeshRepairWarning)
         objects.load(single)
+
+
+def test_generate_names_a_device_that_is_not_here():
+    import torch
+
+    import pykin_grasp
+
+    with pytest.raises(ValueError, match=r"device must be 'cpu', 'cuda' or 'cuda:N', got 'banana'"):
+        pykin_grasp.generate("mug", device="banana", steps=())
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA device"):
+            pykin_grasp.generate("mug", device="cuda:7", steps=())
+    with pytest.raises(TypeError, match="device must be a device name"):
+        pykin_grasp.generate("mug", device=3, steps=())
+
+
+@pytest.mark.parametrize(
+    "arguments, words",
+    [
+        (["--export", "npz,,glb"], "has an empty entry"),
+        (["--steps", ""], "has an empty entry"),
+        (["--steps", "p1,,p2"], "has an empty entry"),
+    ],
+)
+def test_the_grasp_command_refuses_empty_list_entries_before_generating(tmp_path, capsys, arguments, words):
+    from pykin_grasp.cli import main
+
+    assert main(["grasp", "--object", "mug", "--out", str(tmp_path / "out"), *arguments]) == 2
+    assert words in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_grasp_command_refuses_an_out_that_is_a_file_before_generating(tmp_path, capsys, monkeypatch):
+    import importlib
+
+    from pykin_grasp.cli import main
+
+    generate_module = importlib.import_module("pykin_grasp.pipeline.generate")
+
+    def never(*args, **kwargs):  # the check must come first: nothing is generated
+        raise AssertionError("generate ran before --out was checked")
+
+    monkeypatch.setattr(generate_module, "generate", never)
+    target = tmp_path / "taken"
+    target.write_text("a user's file")
+    assert main(["grasp", "--object", "mug", "--out", str(target)]) == 2
+    assert "is a file; expected a folder" in capsys.readouterr().err
+    assert target.read_text() == "a user's file"

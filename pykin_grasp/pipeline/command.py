@@ -89,7 +89,10 @@ def parse_exports(text: str) -> tuple[str, ...]:
     Raises:
         ValueError: an unknown format, naming the known ones.
     """
-    formats = tuple(dict.fromkeys(part.strip() for part in text.split(",") if part.strip()))
+    parts = [part.strip() for part in text.split(",")] if text.strip() else []
+    if any(not part for part in parts):
+        raise ValueError(f"--export {text!r} has an empty entry: expected a comma list of {sorted(EXPORTERS)}, e.g. npz,glb")
+    formats = tuple(dict.fromkeys(parts))
     unknown = [f for f in formats if f not in EXPORTERS]
     if unknown:
         raise ValueError(f"unknown export format(s) {unknown}: expected a comma list of {sorted(EXPORTERS)}")
@@ -97,12 +100,15 @@ def parse_exports(text: str) -> tuple[str, ...]:
 
 
 def parse_steps(text: str) -> tuple[str, ...]:
-    """Post-processing stages of a comma list ("p1,p2,p3"; "none" or "" for none)."""
+    """Post-processing stages of a comma list ("p1,p2,p3"; "none" for none)."""
     from pykin_grasp.pipeline.generate import _check_steps
 
-    if text.strip().lower() in ("", "none"):
+    if text.strip().lower() == "none":
         return ()
-    return _check_steps(tuple(part.strip() for part in text.split(",") if part.strip()))
+    parts = [part.strip() for part in text.split(",")]
+    if any(not part for part in parts):
+        raise ValueError(f"--steps {text!r} has an empty entry: expected a comma list such as p1,p2,p3, or none for no post-processing")
+    return _check_steps(tuple(parts))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -140,6 +146,10 @@ def format_report(motion, result) -> str:
     volumes = "n/a" if result.v1_cm3 is None else f"{result.v1_cm3:.2f} / {result.v5_cm3:.2f} / {result.v10_cm3:.2f}"
     lines.append(f"END-MJD body {result.end_mjd_body_mm:.2f} mm, hand {result.end_mjd_hand_mm:.2f} mm")
     lines.append(f"SKATING {result.skating_cm_s:.2f} cm/s")
+    lines.append(
+        f"gait: no planted foot in {result.no_planted_share:.1%} of frames, foot acc. p99.5 {result.foot_acc_p995_m_s2:.1f} m/s^2, "
+        f"pops (> 60 m/s^2) {result.pop_share:.2%}, cadence {result.cadence_steps_min:.0f} steps/min, stride {result.stride_m:.2f} m"
+    )
     lines.append(f"V1 / V5 / V10 {volumes} cm^3")
     if result.fingertip_distance_mm is not None:
         tips = ", ".join(f"{d:.1f}" for d in result.fingertip_distance_mm)
@@ -154,6 +164,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         formats = parse_exports(args.export)
         steps = parse_steps(args.steps)
+        if args.out.exists() and not args.out.is_dir():
+            raise ValueError(f"--out {args.out} is a file; expected a folder to write the motion into (created if missing)")
         placement = Placement(
             distance=args.distance,
             direction=None if args.direction is None else math.radians(args.direction),

@@ -35,6 +35,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from pykin_grasp._devices import check_device
 from pykin_grasp.pipeline.length import DEFAULT_LENGTH_RULE, LengthRule, length_features
 
 __all__ = ["GraspRequest", "Placement", "STEPS", "UnreachedGraspWarning", "generate", "generate_many", "load_body"]
@@ -436,6 +437,7 @@ class _Progress:
 
 def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, length_rule: LengthRule, single: bool, model=None) -> list:
     from pykin_grasp import grasp
+    from pykin_grasp.model.scene import SceneInputs, scene_in_frame
     from pykin_grasp.motion import BodyRef, MethodContext
     from pykin_grasp.post.hand import refine_hands
     from pykin_grasp.post.methods import post_process
@@ -443,6 +445,7 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
     if not isinstance(length_rule, LengthRule):
         raise TypeError(f"length_rule must be a pipeline.LengthRule, got {type(length_rule).__name__}")
     steps = _check_steps(steps)
+    device = check_device(device)
     started_all = time.perf_counter()
     # the body model on the CPU, where the target pose and p1-p3 run (their queries are the
     # compiled core's, on numpy arrays); only the in-betweening network goes to `device` (an
@@ -473,7 +476,7 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
         bar.stage("model")
         started = time.perf_counter()
         frames, length_info = [], []
-        starts, initial, final = [], [], []
+        starts, initial, final, scenes = [], [], [], []
         for p, target in zip(prepared, targets):
             target_X = target.pose.to_vector().detach().to(body_model.dtype)
             features = length_features(p.init_X, target_X)
@@ -496,9 +499,11 @@ def _run(requests: Sequence[GraspRequest], body, steps, device, progress: bool, 
             starts.append(frame)
             initial.append(p.init_X if frame.is_identity else frame.to_start(p.init_X))
             final.append(target_X if frame.is_identity else frame.to_start(target_X))
+            # the model sees the request's furniture and object where they are in its start frame
+            scenes.append(SceneInputs.of(*scene_in_frame(p.scene.table, p.scene.object_pose, frame.origin.numpy(), frame.heading)))
         with torch.no_grad():
             generated = inbetweener.generate(
-                torch.stack(initial).float(), torch.stack(final).float(), None, frames, shape=torch.stack([p.shape for p in prepared])
+                torch.stack(initial).float(), torch.stack(final).float(), None, frames, shape=torch.stack([p.shape for p in prepared]), scene=scenes
             )
         model_share = (time.perf_counter() - started) / B
         bar.done()
