@@ -1,103 +1,222 @@
-"""Body-table collision (python-fcl) against an independent check: the signed distance of every
-posed body vertex to the table box, computed here from the full-mesh forward."""
+"""Body-furniture collision (``metrics.scene.TableCollider``) against an independent check: the
+full-mesh forward of the body model posed every frame, its vertices' signed distances to each of
+the furniture's boxes computed here from the box's own transform, and python-fcl's verdict on the
+whole posed mesh against an ``fcl.Box`` per solid; for each kind (a table on legs, a counter, a
+shelf), a contact with a table's leg alone, and the legroom under a table's top."""
 
 import numpy as np
 import pytest
 import torch
 
 from pykin_grasp.body import Pose
-from pykin_grasp.metrics.scene import TableCollider
+from pykin_grasp.metrics.scene import COLLISION_DEPTH_M, TableCollider
 from pykin_grasp.objects import Table
 
 
-def vertex_depths(bm, shape, X, table):
-    """Per frame the smallest signed distance (m, negative inside) of a body vertex to the box."""
+def box_sdf(points, transform, half):
+    """Signed distance (m, negative inside) of points (..., 3) to a box at ``transform`` (4, 4)."""
+    local = (points - transform[:3, 3]) @ transform[:3, :3]
+    excess = np.abs(local) - half
+    return np.linalg.norm(np.maximum(excess, 0), axis=-1) + np.minimum(excess.max(-1), 0)
+
+
+def full_mesh(bm, shape, X):
+    """(T, V, 3) float64 the body model's own full-mesh forward of every frame."""
     with torch.no_grad():
-        vertices = bm.forward(Pose.from_vector(X, bm), shape, vertices=True).vertices.double().numpy()
-    transform = table.transform()
-    local = (vertices - transform[:3, 3]) @ transform[:3, :3]
-    excess = np.abs(local) - table.half_extents()
-    sdf = np.linalg.norm(np.maximum(excess, 0), axis=-1) + np.minimum(excess.max(-1), 0)
-    return sdf.min(axis=1)
+        return bm.forward(Pose.from_vector(X, bm), shape, vertices=True).vertices.double().numpy().reshape(len(X), -1, 3)
 
 
-@pytest.fixture(scope="module")
-def approach(anny_body):
-    """The standing character gliding 0.6 m forwards (-y, its facing) in 24 frames into a
-    0.75 m table whose near edge its front reaches after about two thirds of the way."""
-    bm = anny_body
-    shape = bm.default_shape().reshape(-1)
-    X = bm.standing_pose(shape).to_vector().repeat(24, 1).clone()
-    X[:, 1] -= torch.linspace(0.0, 0.6, 24)
-    with torch.no_grad():
-        start = bm.forward(Pose.from_vector(X[0], bm), shape, vertices=True).vertices
-    front = float(start[:, 1].min())  # the body's most forward point at the start
-    table = Table(height=0.75, size=(1.2, 0.6), center=(0.0, front - 0.45 - 0.3), yaw=0.2)
-    return bm, shape, X, table
+def reference_contacts(bm, shape, X, table):
+    """Per frame and solid (T, S): the deepest full-mesh vertex's depth in the solid (m, 0 where
+    none is inside), and fcl's verdict on the whole posed mesh against the solid's box."""
+    import fcl
+
+    vertices = full_mesh(bm, shape, X)
+    faces = bm.faces.numpy().astype(np.int32)
+    solids = table.solids()
+    depth = np.zeros((len(X), len(solids)))
+    touches = np.zeros((len(X), len(solids)), dtype=bool)
+    boxes = [fcl.CollisionObject(fcl.Box(*(2 * np.asarray(s.half))), fcl.Transform(s.transform()[:3, :3], s.transform()[:3, 3])) for s in solids]
+    for frame, posed in enumerate(vertices):
+        mesh = fcl.BVHModel()
+        mesh.beginModel(len(posed), len(faces))
+        mesh.addSubModel(posed, faces)
+        mesh.endModel()
+        body = fcl.CollisionObject(mesh, fcl.Transform())
+        for index, (solid, box) in enumerate(zip(solids, boxes)):
+            depth[frame, index] = max(0.0, -box_sdf(posed, solid.transform(), np.asarray(solid.half)).min())
+            touches[frame, index] = fcl.collide(body, box, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+    return depth, touches
 
 
-def test_walking_into_a_table_is_caught_on_the_right_frames_with_the_right_depth(approach):
-    bm, shape, X, table = approach
+def collide(bm, shape, X, table, collider=None):
     shaped = bm.with_shape(shape)
     with torch.no_grad():
         joints = shaped.forward(Pose.from_vector(X, bm)).joints.double().numpy()
-    result = TableCollider(shaped).collide(Pose.from_vector(X, bm), joints, table)
-    reference = vertex_depths(bm, shape, X, table)
-    inside = reference < -0.002
-    clear = reference > 0.015  # a vertex-free crossing needs a vertex within a triangle's size
-    assert inside.sum() >= 4 and clear.sum() >= 4  # the motion really goes from clear to inside
-    assert result.in_collision[inside].all() and not result.in_collision[clear].any()
-    np.testing.assert_allclose(result.depth_m[inside], -reference[inside], atol=0.002)
+    return (collider or TableCollider(shaped)).collide(Pose.from_vector(X, bm), joints, table)
+
+
+def assert_matches_reference(result, depth, touches):
+    """The collider's frames, depths and solids against the full mesh's (``reference_contacts``)."""
+    frame_depth = depth.max(axis=1)
+    vertex_inside = frame_depth > 0
+    # where a vertex is inside, its depth (float32 body model); where fcl finds the whole mesh clear
+    # of every solid, exactly clear
+    np.testing.assert_allclose(result.depth_m[vertex_inside], frame_depth[vertex_inside], atol=1e-4)
+    clear = ~touches.any(axis=1)
+    assert (result.depth_m[clear] == 0).all() and (result.deepest_solid[clear] == -1).all()
+    # fcl's contacts with no vertex inside: a solid's edge through a triangle, caught too
+    edge_only = touches.any(axis=1) & ~vertex_inside
+    assert (result.depth_m[edge_only] > 0).all()
+    # the column: deeper than 5 mm (away from the threshold, where fcl's edge depth is an estimate)
+    sure = np.abs(frame_depth - COLLISION_DEPTH_M) > 0.002
+    np.testing.assert_array_equal(result.in_collision[sure], frame_depth[sure] > COLLISION_DEPTH_M)
+    deep = frame_depth > COLLISION_DEPTH_M
+    np.testing.assert_array_equal(result.deepest_solid[deep], depth[deep].argmax(axis=1))
     assert result.share == pytest.approx(result.in_collision.mean())
     assert result.max_depth_cm == pytest.approx(100 * result.depth_m.max())
-    assert result.frames_posed < len(X)  # the far frames were cleared by their joints alone
+    assert result.threshold_m == COLLISION_DEPTH_M
+
+
+@pytest.fixture(scope="module")
+def standing(anny_body):
+    """The standing character's pose vector, its shape and its most forward point (y, m): it faces -y."""
+    bm = anny_body
+    shape = bm.default_shape().reshape(-1)
+    X = bm.standing_pose(shape).to_vector()
+    front = float(full_mesh(bm, shape, X[None])[0, :, 1].min())
+    return bm, shape, X, front
+
+
+def glide(X, frames=24, distance=0.6):
+    """(frames, D) the pose ``X`` gliding ``distance`` m forwards (-y, its facing)."""
+    moved = X.repeat(frames, 1).clone()
+    moved[:, 1] -= torch.linspace(0.0, distance, frames)
+    return moved
+
+
+@pytest.fixture(scope="module")
+def approach(standing):
+    """The character gliding 0.6 m forwards in 24 frames into a 0.75 m counter (a block to the
+    floor) whose near face its front reaches after about two thirds of the way."""
+    bm, shape, X, front = standing
+    table = Table(height=0.75, size=(1.2, 0.6), center=(0.0, front - 0.45 - 0.3), yaw=0.2, kind="counter")
+    return bm, shape, glide(X), table
+
+
+# Each kind, and how far (m) beyond the standing character's front its near edge is: the glide
+# of 0.6 m meets it a half to three quarters of the way.
+FURNITURE = {
+    "table": (Table(height=0.75, size=(1.2, 0.7), yaw=0.2, kind="table", top_thickness=0.04, leg_width=0.06, leg_inset=0.05), 0.45),
+    "counter": (Table(height=0.9, size=(1.2, 0.6), yaw=-0.1, kind="counter"), 0.45),
+    "shelf": (Table(height=1.1, size=(1.0, 0.3), yaw=0.1, kind="shelf", top_thickness=0.025), 0.3),
+}
+
+
+def placed(kind, front):
+    """``FURNITURE[kind]`` moved to its place in front of a character whose front is at y = ``front``."""
+    furniture, gap = FURNITURE[kind]
+    return furniture.moved((0.0, front - gap - furniture.size[1] / 2), furniture.yaw)
+
+
+@pytest.mark.parametrize("kind", sorted(FURNITURE))
+def test_walking_into_each_kind_of_furniture_matches_the_full_mesh(standing, kind):
+    bm, shape, X, front = standing
+    table = placed(kind, front)
+    moving = glide(X)
+    result = collide(bm, shape, moving, table)
+    depth, touches = reference_contacts(bm, shape, moving, table)
+    frame_depth = depth.max(axis=1)
+    # the motion really goes from clear to more than 5 mm in (a vertex is at most half a shelf's
+    # 2.5 cm board deep in it)
+    assert (frame_depth > COLLISION_DEPTH_M + 0.003).sum() >= 4 and (~touches.any(axis=1)).sum() >= 4
+    assert_matches_reference(result, depth, touches)
+    assert result.frames_posed < len(moving)  # the far frames were cleared by their joints alone
+    if kind == "table":
+        assert len(table.solids()) == 5 and (depth[:, 0] > 0).any()  # the top's edge is met
+
+
+def tall_table(x, y):
+    """A table whose 1.95 m top is above the 1.84 m character's head: only its legs can be met
+    (1.6 m deep: the far legs stay well behind a character near the near ones)."""
+    return Table(height=1.95, size=(1.0, 1.6), center=(x, y), kind="table", top_thickness=0.04, leg_width=0.06, leg_inset=0.05)
+
+
+def test_a_leg_alone_is_caught_where_the_top_is_out_of_reach(standing):
+    """Gliding into one leg of a table whose top is above the head: every frame in collision is
+    in that leg (the top alone, the single box of old, would report nothing)."""
+    bm, shape, X, front = standing
+    # the leg at (-x, -y) (solid 1) 0.1 m to the character's right of its middle, its near face
+    # 0.3 m beyond the front: met halfway
+    centred = tall_table(0.0, 0.0)
+    leg = centred.solids()[1]
+    table = centred.moved(np.array([-0.1, front - 0.3 - leg.half[1]]) - leg.center[:2], 0.0)
+    assert np.allclose(table.solids()[1].center[:2], (-0.1, front - 0.3 - leg.half[1]))
+    moving = glide(X)
+    result = collide(bm, shape, moving, table)
+    depth, touches = reference_contacts(bm, shape, moving, table)
+    assert not touches[:, 0].any() and (depth[:, 2:] == 0).all()  # the top and the other legs never met
+    assert (depth[:, 1] > 0.02).sum() >= 4
+    assert_matches_reference(result, depth, touches)
+    assert result.in_collision.any() and set(result.deepest_solid[result.in_collision]) == {1}
+    top_only = Table(height=1.95, size=table.size, center=table.center, yaw=table.yaw, kind="shelf", top_thickness=0.04)
+    assert collide(bm, shape, moving, top_only).share == 0.0
+
+
+def test_standing_in_a_tables_legroom_is_clear_and_in_a_counter_is_not(standing):
+    bm, shape, X, front = standing
+    still = X.repeat(4, 1).clone()
+    table = tall_table(0.0, 0.0)  # the character between the legs, under the top's middle
+    assert collide(bm, shape, still, table).share == 0.0
+    depth, touches = reference_contacts(bm, shape, still, table)
+    assert not touches.any()
+    counter = Table(height=1.95, size=table.size, center=table.center, kind="counter")
+    result = collide(bm, shape, still, counter)
+    assert result.share == 1.0 and (result.deepest_solid == 0).all()
+    assert result.max_depth_cm > 10  # the whole body is inside the block
 
 
 def test_a_motion_clear_of_the_table_reports_zero(approach):
     bm, shape, X, table = approach
-    shaped = bm.with_shape(shape)
     clear = X[:6]
-    with torch.no_grad():
-        joints = shaped.forward(Pose.from_vector(clear, bm)).joints.double().numpy()
-    assert vertex_depths(bm, shape, clear, table).min() > 0.1
-    result = TableCollider(shaped).collide(Pose.from_vector(clear, bm), joints, table)
+    depth, touches = reference_contacts(bm, shape, clear, table)
+    assert not touches.any()
+    result = collide(bm, shape, clear, table)
     assert result.share == 0.0 and result.max_depth_cm == 0.0 and not result.in_collision.any()
-    assert result.frames_posed == 0
+    assert result.frames_posed == 0 and (result.deepest_solid == -1).all()
 
 
-def test_the_harness_reports_the_table_columns(approach):
+def test_the_harness_reports_the_scene_columns(standing):
     from pykin_grasp.metrics import harness
     from pykin_grasp.motion import table_to_array
 
-    bm, shape, X, table = approach
+    bm, shape, X, front = standing
+    table = placed("table", front)
+    moving = glide(X)
     item = {
-        "X": X,
-        "joints": torch.zeros(len(X), 42, 3),
-        "target_X": X[-1],
+        "X": moving,
+        "joints": torch.zeros(len(moving), 42, 3),
+        "target_X": moving[-1],
         "shape": shape,
         "body_backend": "anny",
         "object_name": "mug",
         "object_pose": np.eye(4),
         "table": table_to_array(table),
-        "length": len(X),
+        "length": len(moving),
     }
-    no_table = item | {"table": np.full(6, np.nan)}
+    no_table = item | {"table": np.full(10, np.nan)}
     report = harness.evaluate([item, no_table], "data", bm, object_for=lambda ref: None, progress=False)
     results = report.per_sequence["data"]
-    reference = vertex_depths(bm, shape, X, table)
-    assert results[0].table_collision_share == pytest.approx((reference < 0).mean(), abs=1.5 / len(X))
-    assert results[0].table_depth_cm == pytest.approx(-100 * reference.min(), abs=0.2)
+    depth, _ = reference_contacts(bm, shape, moving, table)
+    frame_depth = depth.max(axis=1)
+    assert results[0].table_collision_share == pytest.approx((frame_depth > COLLISION_DEPTH_M).mean(), abs=1.5 / len(moving))
+    assert results[0].table_depth_cm == pytest.approx(100 * frame_depth.max(), abs=0.2)
     assert results[1].table_collision_share is None and results[1].table_depth_cm is None
     row = report.rows[0]
     assert row.table_collision_share == pytest.approx(results[0].table_collision_share)
     assert row.table_max_depth_cm == pytest.approx(results[0].table_depth_cm)
-    assert "table coll. frames / depth (cm)" in str(report)
-
-
-def box_sdf(points, transform, half):
-    local = (points - transform[:3, 3]) @ transform[:3, :3]
-    excess = np.abs(local) - half
-    return np.linalg.norm(np.maximum(excess, 0), axis=-1) + np.minimum(excess.max(-1), 0)
+    assert "scene coll. >5 mm frames / depth (cm)" in str(report)
+    assert "5 mm" in report.to_json()["settings"]["scene_collision"]
 
 
 def test_the_compiled_skinning_reproduces_the_body_models_own_vertices(approach):
@@ -106,7 +225,6 @@ def test_the_compiled_skinning_reproduces_the_body_models_own_vertices(approach)
     the full mesh's deepest vertex, for boxes at the table, at the right hand and at a foot; the
     corners of the triangles it hands to fcl are the body model's vertices of that frame."""
     from pykin_grasp import _core
-    from pykin_grasp.objects import Table
 
     bm, shape, X, table = approach
     shaped = bm.with_shape(shape)
@@ -123,9 +241,9 @@ def test_the_compiled_skinning_reproduces_the_body_models_own_vertices(approach)
     everywhere = np.full(reference.shape[1], np.inf)
     hand = joints[:, bm.hand_joints[0]].mean(axis=0)
     foot = joints[:, bm.feet[0]].mean(axis=0)
-    boxes = [table, Table(height=float(hand[2]), size=(0.2, 0.2), center=(float(hand[0]), float(hand[1])), yaw=0.5),
-             Table(height=0.05, size=(0.3, 0.2), center=(float(foot[0]), float(foot[1])), yaw=-0.3)]  # fmt: skip
-    boxes = [(box.transform(), np.asarray(box.half_extents(), dtype=np.float64)) for box in boxes]
+    blocks = [table, Table(height=float(hand[2]), size=(0.2, 0.2), center=(float(hand[0]), float(hand[1])), yaw=0.5, kind="counter"),
+              Table(height=0.05, size=(0.3, 0.2), center=(float(foot[0]), float(foot[1])), yaw=-0.3, kind="counter")]  # fmt: skip
+    boxes = [(block.solids()[0].transform(), np.asarray(block.solids()[0].half, dtype=np.float64)) for block in blocks]
     # and a 4 mm cube at the middle of the largest triangle in frame 5: no vertex inside, the
     # triangle through it (the core must hand it to fcl)
     face = int(np.argmax(collider.edge_length))
@@ -188,7 +306,8 @@ def test_the_compiled_core_refuses_bad_input(approach):
     collider = TableCollider(bm.with_shape(shape))
     with torch.no_grad():
         transforms = np.ascontiguousarray(collider.shaped_body.bone_transforms(Pose.from_vector(X[:2], bm)).double().numpy())
-    transform, half = table.transform(), np.asarray(table.half_extents(), dtype=np.float64)
+    solid = table.solids()[0]
+    transform, half = solid.transform(), np.asarray(solid.half, dtype=np.float64)
     to_local = np.c_[transform[:3, :3].T, -transform[:3, :3].T @ transform[:3, 3]]
     joints = len(collider.joint_reach)
     topology = (collider._faces, collider._face_start, collider._vertex_faces, collider.edge_length, to_local, half)
@@ -213,21 +332,33 @@ def test_the_compiled_core_refuses_bad_input(approach):
         _core.posed_box_contacts(np.array([len(collider._rest)]), np.zeros((1, 3)), *topology)
 
 
-def test_the_compiled_and_the_dense_paths_agree(approach):
-    """The dense path (models with pose correctives, e.g. SMPL-X) forced on Anny gives the
-    compiled path's frames and depths."""
+def test_the_collider_refuses_bad_input(approach):
     bm, shape, X, table = approach
     shaped = bm.with_shape(shape)
     pose = Pose.from_vector(X, bm)
     with torch.no_grad():
         joints = shaped.forward(pose).joints.double().numpy()
-    compiled = TableCollider(shaped)
+    collider = TableCollider(shaped)
+    with pytest.raises(TypeError, match="objects.Table"):
+        collider.collide(pose, joints, table.solid_array())
+    with pytest.raises(ValueError, match=r"joints must be \(T, \d+, 3\)"):
+        collider.collide(pose, joints[:, :5], table)
+
+
+def test_the_compiled_and_the_dense_paths_agree(standing):
+    """The dense path (models with pose correctives, e.g. SMPL-X) forced on Anny gives the
+    compiled path's frames, depths and solids, on a table's top and legs."""
+    bm, shape, X, front = standing
+    table = placed("table", front)
+    moving = glide(X)
+    shaped = bm.with_shape(shape)
     dense = TableCollider(shaped)
     dense._compiled = False
-    a, b = compiled.collide(pose, joints, table), dense.collide(pose, joints, table)
+    a, b = collide(bm, shape, moving, table), collide(bm, shape, moving, table, collider=dense)
     assert a.in_collision.any()
     np.testing.assert_array_equal(a.in_collision, b.in_collision)
     np.testing.assert_allclose(a.depth_m, b.depth_m, atol=1e-6)  # float32 body model against float64 skinning
+    np.testing.assert_array_equal(a.deepest_solid, b.deepest_solid)
     assert a.frames_posed == b.frames_posed
 
 
@@ -243,8 +374,9 @@ def test_a_box_edge_through_a_triangle_with_no_vertex_inside_is_caught(approach)
     collider = TableCollider(bm.with_shape(shape))
     face = int(np.argmax(collider.edge_length))  # the longest triangle: room around the edge
     ids = collider.faces[face].astype(np.int64)
-    transform = table.transform()
-    rotation, centre, half = transform[:3, :3], transform[:3, 3], table.half_extents()
+    solid = table.solids()[0]
+    transform = solid.transform()
+    rotation, centre, half = transform[:3, :3], transform[:3, 3], np.asarray(solid.half, dtype=np.float64)
     size = 0.3 * float(collider.edge_length[face])
     # In the box's frame: the top front edge runs along x at (y, z) = (-hy, hz); the triangle's
     # corners sit in front of the front face and above the top face, the edge pokes through it.
@@ -257,7 +389,7 @@ def test_a_box_edge_through_a_triangle_with_no_vertex_inside_is_caught(approach)
         assert (_box_signed_distance(local_corners, half) > 0).all()  # no corner inside
         deepest, triangles = _core.posed_box_contacts(
             ids, vertices, collider._faces, collider._face_start, collider._vertex_faces, collider.edge_length,
-            np.c_[rotation.T, -rotation.T @ centre], np.asarray(half, dtype=np.float64),
+            np.c_[rotation.T, -rotation.T @ centre], half,
         )
         assert deepest > 0 and len(triangles) == expected  # the core hands fcl the crossing triangle only
         box = fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(rotation, centre))
@@ -280,3 +412,34 @@ def test_a_second_character_shares_the_patch_grouping_with_balls_of_its_own_rest
         gap = np.linalg.norm(collider._rest[vertex] - sphere[owner, :3], axis=1)
         assert (gap <= sphere[owner, 3] + 1e-12).all()
     assert np.sort(first._patches[1]).tolist() == list(range(len(first._rest)))  # every vertex once
+
+
+@pytest.mark.xfail(
+    reason="needs the scene-clearance stage (issue 23): without it the final grasp frame can cut into the furniture",
+    raises=AssertionError,
+    strict=False,
+)
+@pytest.mark.parametrize(
+    "placement",
+    [
+        dict(distance=1.5, direction=3.1, height=0.8, kind="table"),  # behind: turn, walk, reach
+        dict(distance=0.6, direction=0.0, height=0.8, kind="table"),  # close: legs under the top
+        dict(distance=1.2, direction=0.3, height=0.8, kind="counter"),
+    ],
+    ids=["table-behind", "table-close", "counter"],
+)
+def test_the_final_frame_of_a_generated_grasp_is_clear_of_the_furniture(anny_body, placement):
+    """The issue's check of the final frame, as its equivalent geometric test: every vertex of the
+    body model's full mesh posed at the last frame of ``pykin_grasp.generate`` (every step) is at
+    most 5 mm inside the furniture (``Table.signed_distance``, negative inside), and the collider
+    agrees."""
+    from pykin_grasp import Placement, generate
+
+    motion = generate("mug", placement=Placement(**placement), body=anny_body, seed=0)
+    assert motion.table is not None and motion.table.kind == placement["kind"]
+    shape = motion.body.shape_tensor(anny_body.dtype)
+    final = full_mesh(anny_body, shape, motion.X[-1:].to(anny_body.dtype))[0]
+    depth = -motion.table.signed_distance(final).min()
+    assert depth <= COLLISION_DEPTH_M, f"a body vertex {100 * depth:.2f} cm inside the {motion.table.kind} in the final frame"
+    result = collide(anny_body, shape, motion.X[-1:].to(anny_body.dtype), motion.table)
+    assert not result.in_collision.any()

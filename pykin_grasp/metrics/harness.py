@@ -22,7 +22,7 @@ import torch
 
 from pykin_grasp.metrics.contact import fingertip_distances, inter_volume
 from pykin_grasp.metrics.motion import bone_length_drift, end_mjd, foot_ground, jerk, pskl_j, skating
-from pykin_grasp.metrics.scene import TableCollider
+from pykin_grasp.metrics.scene import COLLISION_DEPTH_M, TableCollider
 
 __all__ = [
     "EvaluationReport",
@@ -32,6 +32,15 @@ __all__ = [
     "evaluate_dataset",
     "format_table",
 ]
+
+
+# What the table_collision columns are, as report.json's settings say it.
+SCENE_COLLISION_NOTE = (
+    f"table_collision_share: the share of frames with some body part (a posed body vertex, or a body triangle "
+    f"crossed by a solid's edge) deeper than {COLLISION_DEPTH_M * 1e3:g} mm in any solid of the scene's furniture "
+    f"(a table's top and legs, a counter's block, a shelf's board); table_depth_cm / table_max_depth_cm: the worst "
+    f"depth over all frames, cm"
+)
 
 
 # ---- results -----------------------------------------------------------------------------------
@@ -60,6 +69,8 @@ class SequenceResult:
     bone_drift_max_mm: float
     jerk_m_s3: float
     fingertip_distance_mm: list[float] | None
+    # the share of frames with some body part deeper than COLLISION_DEPTH_M (5 mm) in any solid of
+    # the furniture (a table's top and legs, a counter, a shelf), and the worst depth over all frames
     table_collision_share: float | None
     table_depth_cm: float | None
     generate_s: float
@@ -92,8 +103,8 @@ class TableRow:
     bone_drift_mean_mm: float
     jerk_m_s3: float
     fingertip_abs_distance_mm: float
-    table_collision_share: float
-    table_max_depth_cm: float
+    table_collision_share: float  # mean over sequences of their share of frames deeper than 5 mm in a solid
+    table_max_depth_cm: float  # the worst depth in any solid over every sequence
     pskl_frames: int
     stage_s: dict[str, float] = field(default_factory=dict)
 
@@ -153,7 +164,7 @@ _EXTRA_COLUMNS = (
     ("bone drift (mm)", "bone_drift_mean_mm", "{:.3f}"),
     ("jerk (m/s3)", "jerk_m_s3", "{:.1f}"),
     ("fingertip dist. (mm)", "fingertip_abs_distance_mm", "{:.1f}"),
-    ("table coll. frames / depth (cm)", None, None),
+    (f"scene coll. >{COLLISION_DEPTH_M * 1e3:g} mm frames / depth (cm)", None, None),
     ("TIME per stage (s)", None, None),
     ("sequences", "sequences", "{}"),
 )
@@ -162,7 +173,7 @@ _EXTRA_COLUMNS = (
 def _cell(row: TableRow, attribute, pattern, title) -> str:
     if title.startswith("exact V1"):
         return "/".join(_number(v, "{:.2f}") for v in (row.exact_v1_cm3, row.exact_v5_cm3, row.exact_v10_cm3))
-    if title.startswith("table coll"):
+    if title.startswith("scene coll"):
         return f"{_number(row.table_collision_share, '{:.3f}')}/{_number(row.table_max_depth_cm, '{:.2f}')}"
     if title.startswith("TIME per stage"):
         return " + ".join(f"{stage} {seconds:.4f}" for stage, seconds in row.stage_s.items()) or "-"
@@ -469,6 +480,7 @@ def evaluate(
         per_sequence[name] = results
     backends = sorted({p[2].body_model.backend for p in prepared})
     settings = {"fps": prepared[0][1].fps, "pitch_m": pitch, "exact": exact, "body": ",".join(backends), "sequences": len(references)}
+    settings["scene_collision"] = SCENE_COLLISION_NOTE
     return EvaluationReport(rows=rows, per_sequence=per_sequence, settings=settings)
 
 
