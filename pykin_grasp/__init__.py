@@ -11,7 +11,7 @@ dependencies load only there. ``generate``, ``generate_many``, ``Placement`` and
 
 __version__ = "0.1.0"
 
-_PIPELINE_NAMES = ("generate", "generate_many", "Placement", "GraspRequest")
+_PIPELINE_NAMES = ("generate", "generate_many", "Placement", "GraspRequest", "UnreachedGraspWarning", "BeyondTrainingDataWarning")
 
 
 def __getattr__(name):

@@ -105,3 +105,35 @@ def test_the_grasp_command_refuses_an_out_that_is_a_file_before_generating(tmp_p
     assert main(["grasp", "--object", "mug", "--out", str(target)]) == 2
     assert "is a file; expected a folder" in capsys.readouterr().err
     assert target.read_text() == "a user's file"
+
+
+def test_absurd_placements_are_refused_with_the_range():
+    from pykin_grasp import Placement
+
+    for distance in (50.0, 1e300):
+        with pytest.raises(ValueError, match=r"Placement.distance must be in \(0, 6\] m"):
+            Placement(distance=distance)
+    with pytest.raises(ValueError, match=r"Placement.height must be in \(0, 2\] m"):
+        Placement(height=3.5)
+
+
+def test_the_grasp_command_refuses_a_walk_of_50_m(tmp_path, capsys):
+    from pykin_grasp.cli import main
+
+    assert main(["grasp", "--object", "mug", "--distance", "50", "--out", str(tmp_path / "out")]) == 2
+    assert "Placement.distance must be in (0, 6] m" in capsys.readouterr().err
+
+
+def test_a_request_beyond_the_training_data_is_warned_about_and_recorded(anny_body):
+    import pykin_grasp
+    from pykin_grasp import Placement
+    from pykin_grasp.data.procedural import ProceduralSettings
+
+    far = ProceduralSettings().start_distance[1] + 0.8
+    with pytest.warns(pykin_grasp.BeyondTrainingDataWarning, match="beyond the training data: a walk of"):
+        motion = pykin_grasp.generate("mug", placement=Placement(far, 0.0, 0.8, 0.0), body=anny_body, steps=())
+    assert motion.info["beyond_training_data"] and "walk of" in motion.info["beyond_training_data"][0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", pykin_grasp.BeyondTrainingDataWarning)
+        near = pykin_grasp.generate("mug", placement=Placement(1.2, 0.0, 0.8, 0.0), body=anny_body, steps=())
+    assert near.info["beyond_training_data"] == []

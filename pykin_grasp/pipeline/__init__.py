@@ -9,11 +9,23 @@ Public names:
              progress) -> motion.Motion
     generate_many(requests, *, body, steps, device, progress) -> list of motion.Motion
     Placement(distance, direction, height, yaw), GraspRequest(object, placement, shape,
-        init_pose, length, seed), UnreachedGraspWarning, load_body(name)
+        init_pose, length, seed), UnreachedGraspWarning, BeyondTrainingDataWarning (a request the
+        data does not cover: motion.info["beyond_training_data"]), load_body(name)
     LengthRule, DEFAULT_LENGTH_RULE, length_features(initial_X, target_X) -> LengthFeatures
 """
 
-from pykin_grasp.pipeline.generate import STEPS, GraspRequest, Placement, UnreachedGraspWarning, generate, generate_many, load_body
+from pykin_grasp.pipeline.generate import (
+    STEPS,
+    SUPPORTED_DISTANCE_M,
+    SUPPORTED_HEIGHT_M,
+    BeyondTrainingDataWarning,
+    GraspRequest,
+    Placement,
+    UnreachedGraspWarning,
+    generate,
+    generate_many,
+    load_body,
+)
 from pykin_grasp.pipeline.length import DEFAULT_LENGTH_RULE, LengthFeatures, LengthRule, length_features
 
 __all__ = [
@@ -24,6 +36,9 @@ __all__ = [
     "Placement",
     "STEPS",
     "UnreachedGraspWarning",
+    "BeyondTrainingDataWarning",
+    "SUPPORTED_DISTANCE_M",
+    "SUPPORTED_HEIGHT_M",
     "generate",
     "generate_many",
     "length_features",

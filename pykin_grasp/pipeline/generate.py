@@ -38,14 +38,26 @@ import torch
 from pykin_grasp._devices import check_device
 from pykin_grasp.pipeline.length import DEFAULT_LENGTH_RULE, LengthRule, length_features
 
-__all__ = ["GraspRequest", "Placement", "STEPS", "UnreachedGraspWarning", "generate", "generate_many", "load_body"]
+__all__ = ["BeyondTrainingDataWarning", "GraspRequest", "Placement", "STEPS", "SUPPORTED_DISTANCE_M", "SUPPORTED_HEIGHT_M", "UnreachedGraspWarning", "generate", "generate_many", "load_body"]
 
 STEPS = ("p1", "p2", "p3")
+
+
+class BeyondTrainingDataWarning(UserWarning):
+    """The request is inside what the pipeline accepts but outside what the shipped model's
+    training data covers (``motion.info["beyond_training_data"]`` names what)."""
 
 
 class UnreachedGraspWarning(UserWarning):
     """The target pose is a best effort (``grasp.GraspReport.reached`` is False): the motion is
     made anyway and ``motion.info["reached"]`` says so."""
+
+
+# The requests the pipeline accepts: the walk (object distance from the start, m) and the
+# furniture's top (m). Inside them but beyond the training data is warned about
+# (``BeyondTrainingDataWarning``) and named in ``motion.info["beyond_training_data"]``.
+SUPPORTED_DISTANCE_M = (0.0, 6.0)
+SUPPORTED_HEIGHT_M = (0.0, 2.0)
 
 
 @dataclass(frozen=True)
@@ -82,10 +94,14 @@ class Placement:
             if not math.isfinite(float(value)):
                 raise ValueError(f"Placement.{name} must be finite, got {value}")
             object.__setattr__(self, name, float(value))
-        if self.distance is not None and self.distance <= 0:
-            raise ValueError(f"Placement.distance must be > 0 m, got {self.distance}")
-        if self.height is not None and self.height <= 0:
-            raise ValueError(f"Placement.height must be > 0 m, got {self.height}")
+        low, high = SUPPORTED_DISTANCE_M
+        if self.distance is not None and not low < self.distance <= high:
+            raise ValueError(
+                f"Placement.distance must be in ({low:g}, {high:g}] m (the walk the motion model makes), got {self.distance}"
+            )
+        low, high = SUPPORTED_HEIGHT_M
+        if self.height is not None and not low < self.height <= high:
+            raise ValueError(f"Placement.height must be in ({low:g}, {high:g}] m (a top within a person's reach), got {self.height}")
 
 
 @dataclass(frozen=True)
@@ -119,6 +135,7 @@ class _Prepared:
     init_X: torch.Tensor
     forced_length: int | None
     seed: int
+    beyond_training_data: tuple[str, ...] = ()
 
 
 # ---- loading, once per process -------------------------------------------------------------
@@ -308,7 +325,28 @@ def _prepare(request: GraspRequest, body_model, pose_dim: int, max_length: int, 
         if not where:
             raise
         raise type(error)(f"{where}{error}") from error
-    return _Prepared(grasp_object, ref, scene, shape, init_pose, init_X, length, int(seed))
+    beyond = _beyond_training_data(scene, init_X)
+    if beyond:
+        warnings.warn(f"{where}the request lies beyond the training data: {'; '.join(beyond)}", BeyondTrainingDataWarning, stacklevel=4)
+    return _Prepared(grasp_object, ref, scene, shape, init_pose, init_X, length, int(seed), beyond)
+
+
+def _beyond_training_data(scene, init_X: torch.Tensor) -> tuple[str, ...]:
+    """What of a request lies outside the procedural training data's ranges (the walk from the
+    start root to the object, the furniture's height), in words; empty if nothing does."""
+    from pykin_grasp.data.procedural import ProceduralSettings
+
+    settings = ProceduralSettings()
+    found = []
+    distance = float(np.hypot(*(scene.object_center()[:2] - init_X[:2].double().cpu().numpy())))
+    low, high = settings.start_distance
+    if not low <= distance <= high:
+        found.append(f"a walk of {distance:.2f} m to the object (the data covers {low:g}-{high:g} m)")
+    if scene.table is not None:
+        low, high = settings.table_height
+        if not low <= scene.table.height <= high:
+            found.append(f"a {scene.table.height:.2f} m top (the data covers {low:g}-{high:g} m)")
+    return tuple(found)
 
 
 def _check_steps(steps) -> tuple[str, ...]:
@@ -409,6 +447,7 @@ def _motion_info(p: _Prepared, report, steps: tuple[str, ...], length: dict, dev
         "steps": list(steps),
         "seed": p.seed,
         "device": str(device),
+        "beyond_training_data": list(p.beyond_training_data),
     }
 
 
