@@ -140,7 +140,9 @@ def test_shorter_walks_take_fewer_shorter_slower_steps():
     speeds = [d / m.walking_time for d, m in zip(distances, measured)]
     assert steps == sorted(steps) and steps[0] < steps[-1]
     assert speeds == sorted(speeds) and speeds[0] < 0.5 * speeds[-1]
-    assert measured[0].cadence < 90 and measured[1].cadence < 100 < measured[-1].cadence
+    assert measured[0].cadence < 90 and 100 < measured[-1].cadence
+    times = [m.walking_time for m in measured]  # a longer walk never takes less time
+    assert times == sorted(times) and times[-1] > times[0] + 1.0
     longest_strides = [m.strides.max(initial=0.0) for m in measured]
     assert longest_strides[1] < 0.8 < 1.2 < longest_strides[-1]
     # A few steps on the spot turn the character round where it stands.

@@ -219,16 +219,17 @@ def _turns(start_xy, start_heading, goal_xy, goal_heading, settings: GaitSetting
 def _plan_walk(distance: float, direct: bool, first_turn: float, last_turn: float, settings: GaitSettings) -> _Walk:
     """Choose the number of steps, the step time and the speed profile of a walk.
 
-    Every whole number of steps is tried (and, where the walk would last over ``max_walk_time``,
-    a quicker turn on the spot); for each, the ramp within ``ramp_steps`` that brings the step
-    time closest to the walk ratio's for the target speed is taken, the step time following
-    from distance = speed × (moving time − ramp) with speed = 60 WR / τ² (the walk ratio). The
-    candidate whose step time is closest to the target's wins (a quicker one counts 1.5x, a
-    quicker turn on the spot adds a little).
+    The root's moving time is that of the target speed with a mid-length ramp each way,
+    distance / v + ramp · τ(v) (τ(v) the walk ratio's step time at v): it grows with the
+    distance. Every whole number of steps is tried (and, where the walk would last over
+    ``max_walk_time``, a quicker turn on the spot); each gives a step time (moving time / moving
+    steps) and, with the ramp within ``ramp_steps``, a step length. The candidate whose step
+    time is closest to τ(v) and whose step length / cadence is closest to the walk ratio wins.
     """
     per_step = settings.turn_per_step
     target_time = settings.step_time_at(settings.target_speed(distance))
-    target_length = min(settings.max_step_length, settings.target_speed(distance) * target_time)
+    low, high = settings.ramp_steps
+    moving_time = distance / max(settings.target_speed(distance), 1e-3) + 0.5 * (low + high) * target_time
     if direct:
         turn_steps = (abs(first_turn) / per_step, 0.0)
         in_place = (0.0, 0.0)
@@ -239,7 +240,6 @@ def _plan_walk(distance: float, direct: bool, first_turn: float, last_turn: floa
         turn_steps = (abs(first_turn) / per_step, abs(last_turn) / per_step)
         in_place = tuple(max(0.0, steps - settings.turn_while_walking) for steps in turn_steps)
         fewest = 2
-    low, high = settings.ramp_steps
     best = None
     for steps in range(fewest, fewest + 40):
         for squeeze in (1.0, 0.8, 0.6, 0.4):  # share of the on-the-spot turning time kept
@@ -250,17 +250,18 @@ def _plan_walk(distance: float, direct: bool, first_turn: float, last_turn: floa
             if distance < 1e-3 or (direct and fewest > 2):
                 # Turning on the spot (or nearly): the turn sets the pace, the walk ratio does not
                 # apply (it holds from 0.5 m/s up).
-                step_time, ramp = target_time, min(high, moving / 2)
+                step_time, ramp, mismatch = target_time, min(high, moving / 2), 0.0
             else:
-                # Equivalent steps at full speed: moving − ramp, the ramp at most half the moving time.
+                step_time = float(np.clip(moving_time / moving, settings.min_step_time, settings.max_step_time))
+                # Equivalent steps at full speed: moving − ramp, the ramp at most half the moving time;
+                # the walk ratio wants distance / full = WR · 60 / τ.
                 full_low, full_high = moving - min(high, moving / 2), moving - min(low, moving / 2)
-                full = float(np.clip(distance / target_length, full_low, full_high))
+                full = float(np.clip(distance * step_time / (60.0 * settings.walk_ratio), full_low, full_high))
                 ramp = moving - full
-                step_time = 60.0 * settings.walk_ratio * full / distance
+                length = min(distance / full, settings.max_step_length)
+                mismatch = abs(np.log(length * step_time / (60.0 * settings.walk_ratio)))
             step_time = float(np.clip(step_time, settings.min_step_time, settings.max_step_time))
-            # Quicker than the target counts more: short walks take slow steps rather than few quick ones.
-            mismatch = float(np.log(step_time / target_time))
-            score = (steps * step_time > settings.max_walk_time, abs(mismatch) * (1.5 if mismatch < 0 else 1.0) + 0.1 * (1 - squeeze))
+            score = (steps * step_time > settings.max_walk_time, abs(np.log(step_time / target_time)) + mismatch + 0.1 * (1 - squeeze))
             if best is None or score < best[0]:
                 best = (score, steps, step_time, before, after, moving, ramp)
         if steps * settings.min_step_time > settings.max_walk_time:
