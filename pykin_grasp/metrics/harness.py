@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from pykin_grasp.metrics.contact import fingertip_distances, inter_volume
+from pykin_grasp.metrics.gait import GAIT_NOTE, gait_metrics
 from pykin_grasp.metrics.motion import bone_length_drift, end_mjd, foot_ground, jerk, pskl_j, skating
 from pykin_grasp.metrics.scene import COLLISION_DEPTH_M, TableCollider
 
@@ -68,6 +69,11 @@ class SequenceResult:
     bone_drift_mean_mm: float
     bone_drift_max_mm: float
     jerk_m_s3: float
+    no_planted_share: float
+    foot_acc_p995_m_s2: float
+    pop_share: float
+    cadence_steps_min: float
+    stride_m: float
     fingertip_distance_mm: list[float] | None
     # the share of frames with some body part deeper than COLLISION_DEPTH_M (5 mm) in any solid of
     # the furniture (a table's top and legs, a counter, a shelf), and the worst depth over all frames
@@ -102,6 +108,11 @@ class TableRow:
     foot_float_cm: float
     bone_drift_mean_mm: float
     jerk_m_s3: float
+    no_planted_share: float
+    foot_acc_p995_m_s2: float
+    pop_share: float
+    cadence_steps_min: float
+    stride_m: float
     fingertip_abs_distance_mm: float
     table_collision_share: float  # mean over sequences of their share of frames deeper than 5 mm in a solid
     table_max_depth_cm: float  # the worst depth in any solid over every sequence
@@ -163,6 +174,11 @@ _EXTRA_COLUMNS = (
     ("foot pen./float (cm)", None, None),
     ("bone drift (mm)", "bone_drift_mean_mm", "{:.3f}"),
     ("jerk (m/s3)", "jerk_m_s3", "{:.1f}"),
+    ("no planted foot", "no_planted_share", "{:.3f}"),
+    ("foot acc. p99.5 (m/s2)", "foot_acc_p995_m_s2", "{:.1f}"),
+    ("pops > 60 m/s2", "pop_share", "{:.4f}"),
+    ("cadence (steps/min)", "cadence_steps_min", "{:.0f}"),
+    ("stride (m)", "stride_m", "{:.2f}"),
     ("fingertip dist. (mm)", "fingertip_abs_distance_mm", "{:.1f}"),
     (f"scene coll. >{COLLISION_DEPTH_M * 1e3:g} mm frames / depth (cm)", None, None),
     ("TIME per stage (s)", None, None),
@@ -246,6 +262,7 @@ def _sequence_metrics(index, motion, context, target_joints, rest_foot_height, b
     feet = joints[:, list(bm.feet)]
     skate = skating(feet, fps=motion.fps)
     ground = foot_ground(feet, rest_height=rest_foot_height)
+    gait = gait_metrics(feet, fps=motion.fps, rest_height=rest_foot_height)
     drift = bone_length_drift(joints, bm.parents, bone_lengths)
     jerk_value = jerk(joints, fps=motion.fps) if len(joints) >= 4 else float("nan")
     volume = tips = None
@@ -274,6 +291,11 @@ def _sequence_metrics(index, motion, context, target_joints, rest_foot_height, b
         bone_drift_mean_mm=drift.mean_mm,
         bone_drift_max_mm=drift.max_mm,
         jerk_m_s3=jerk_value,
+        no_planted_share=gait.no_planted_share,
+        foot_acc_p995_m_s2=gait.foot_acc_p995_m_s2,
+        pop_share=gait.pop_share,
+        cadence_steps_min=gait.cadence_steps_min,
+        stride_m=gait.stride_m,
         fingertip_distance_mm=None if tips is None else tips.per_finger_mm.tolist(),
         table_collision_share=None if table is None else table.share,
         table_depth_cm=None if table is None else table.max_depth_cm,
@@ -468,6 +490,11 @@ def evaluate(
                 foot_float_cm=_mean(r.foot_float_cm for r in results),
                 bone_drift_mean_mm=_mean(r.bone_drift_mean_mm for r in results),
                 jerk_m_s3=_mean(r.jerk_m_s3 for r in results),
+                no_planted_share=_mean(r.no_planted_share for r in results),
+                foot_acc_p995_m_s2=_mean(r.foot_acc_p995_m_s2 for r in results),
+                pop_share=_mean(r.pop_share for r in results),
+                cadence_steps_min=_mean(r.cadence_steps_min for r in results),
+                stride_m=_mean(r.stride_m for r in results),
                 fingertip_abs_distance_mm=_mean(
                     float(np.mean(np.abs(r.fingertip_distance_mm))) if r.fingertip_distance_mm else None for r in results
                 ),
@@ -480,6 +507,7 @@ def evaluate(
         per_sequence[name] = results
     backends = sorted({p[2].body_model.backend for p in prepared})
     settings = {"fps": prepared[0][1].fps, "pitch_m": pitch, "exact": exact, "body": ",".join(backends), "sequences": len(references)}
+    settings["gait"] = GAIT_NOTE
     settings["scene_collision"] = SCENE_COLLISION_NOTE
     return EvaluationReport(rows=rows, per_sequence=per_sequence, settings=settings)
 
