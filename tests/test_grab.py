@@ -359,7 +359,7 @@ def test_gender_object_and_table_follow_grabs_conventions(grab_root, smplx_dir):
     assert table is not None
     np.testing.assert_allclose([table.height, *table.size], [0.75, 1.2, 0.8], atol=1e-5)
     np.testing.assert_allclose(rotations.wrap_angle(table.yaw - (TABLE_YAW - heading)), 0.0, atol=1e-5)
-    box = table.box()
+    box = table.solids()[0].mesh()  # the top (first of the solids)
     top = np.asarray(box.vertices)[np.asarray(box.vertices)[:, 2] > table.height - 1e-6]
     distance, _ = cKDTree(world[world[:, 2] > world[:, 2].max() - 1e-6]).query(top)
     assert len(top) == 4 and distance.max() < 1e-5

@@ -91,15 +91,16 @@ def test_feet_stay_on_the_ground_and_the_body_clear_of_the_table(case, results, 
     feet = list(anny_body.feet)
     np.testing.assert_allclose(target.joints[feet, 2].numpy(), standing[feet, 2].numpy(), atol=0.01)
     assert target.report.foot_height_error_m < 0.01
-    table = scene.table
-    box = fcl.CollisionObject(fcl.Box(*(2 * table.half_extents())), fcl.Transform(table.transform()[:3, :3], table.transform()[:3, 3]))
+    # every solid of the furniture (a table's top and legs)
+    boxes = [fcl.CollisionObject(fcl.Box(*(2 * np.asarray(solid.half))), fcl.Transform(solid.transform()[:3, :3], solid.transform()[:3, 3]))
+             for solid in scene.table.solids()]  # fmt: skip
     hand_joints = set(anny_body.hand_joints) | {finger.tip for finger in anny_body.fingers}
     wrist = anny_body.arm_chain[2]
     for joint in range(target.joints.shape[0]):
         if joint in hand_joints or joint == wrist:
             continue
         probe = fcl.CollisionObject(fcl.Sphere(0.02), fcl.Transform(target.joints[joint].numpy().astype(np.float64)))
-        assert not fcl.collide(probe, box, fcl.CollisionRequest(), fcl.CollisionResult()), anny_body.joint_names[joint]
+        assert not any(fcl.collide(probe, box, fcl.CollisionRequest(), fcl.CollisionResult()) for box in boxes), anny_body.joint_names[joint]
 
 
 @pytest.mark.parametrize("case", [case[0] for case in CASES])

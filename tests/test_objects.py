@@ -200,33 +200,194 @@ def test_place_on_table_directions_are_measured_from_the_characters_facing(anny_
     assert rotations.heading_of(np.array([1.0, 0.0])) == pytest.approx(np.pi / 2)  # +X is heading pi/2
 
 
+# One of each kind, turned and moved off the origin.
+KINDS = {
+    "table": objects.Table(height=0.8, size=(1.2, 0.7), center=(0.3, 1.1), yaw=0.6, kind="table", top_thickness=0.04, leg_width=0.06, leg_inset=0.08),
+    "counter": objects.Table(height=0.9, size=(1.4, 0.6), center=(-0.4, 0.9), yaw=-0.3, kind="counter"),
+    "shelf": objects.Table(height=1.2, size=(0.9, 0.3), center=(0.2, -1.0), yaw=1.1, kind="shelf", top_thickness=0.025),
+}
+
+
+def local_point(table, x, y, z):
+    """A world point at (x, y) in the table's frame (x along its width, from the top's centre), height z."""
+    c, s = np.cos(table.yaw), np.sin(table.yaw)
+    return np.array([table.center[0] + c * x - s * y, table.center[1] + s * x + c * y, z])
+
+
+def test_each_kind_has_its_solids():
+    table, counter, shelf = KINDS["table"], KINDS["counter"], KINDS["shelf"]
+    # a table: a top slab and four legs from the ground to its underside, inset from the edges
+    top, *legs = table.solids()
+    assert len(legs) == 4
+    np.testing.assert_allclose([top.center[2] + top.half[2], 2 * top.half[2]], [0.8, 0.04])
+    np.testing.assert_allclose(2 * np.asarray(top.half[:2]), table.size)
+    for leg in legs:
+        np.testing.assert_allclose([leg.center[2] - leg.half[2], leg.center[2] + leg.half[2]], [0.0, 0.8 - 0.04], atol=1e-12)
+        np.testing.assert_allclose(2 * np.asarray(leg.half[:2]), [0.06, 0.06])
+        c, s = np.cos(table.yaw), np.sin(table.yaw)
+        offset = np.array([[c, s], [-s, c]]) @ (np.asarray(leg.center[:2]) - table.center)  # in the table's frame
+        np.testing.assert_allclose(np.abs(offset), [0.6 - 0.08 - 0.03, 0.35 - 0.08 - 0.03], atol=1e-12)
+    # legroom: under the top between the legs is outside; in a leg and in the top inside
+    under = [local_point(table, 0.0, 0.0, z) for z in (0.05, 0.4, 0.74)]
+    assert (table.signed_distance(np.array(under)) > 0).all()
+    assert table.signed_distance(local_point(table, 0.0, 0.0, 0.78)) < 0
+    assert table.signed_distance(np.asarray(legs[2].center)) < 0
+    # a counter is solid to the floor; the same footprint's point is inside it at every height
+    for z in (0.01, 0.4, 0.89):
+        assert counter.signed_distance(local_point(counter, 0.1, 0.05, z)) < 0
+    assert counter.solids()[0].center[2] - counter.solids()[0].half[2] == 0.0
+    # a shelf: a board at its height, open under and above
+    (board,) = shelf.solids()
+    assert shelf.signed_distance(local_point(shelf, 0.0, 0.0, 1.19)) < 0
+    for z in (0.1, 1.15, 1.25):
+        assert shelf.signed_distance(local_point(shelf, 0.0, 0.0, z)) > 0
+    np.testing.assert_allclose(shelf.signed_distance(local_point(shelf, 0.0, 0.0, 0.5)), 1.2 - 0.025 - 0.5)
+    # solid_array and mesh describe the same boxes
+    for furniture in KINDS.values():
+        rows = furniture.solid_array()
+        assert rows.shape == (len(furniture.solids()), 7) and rows.dtype == np.float64
+        mesh = furniture.mesh()
+        assert len(mesh.vertices) == 8 * len(rows) and len(mesh.faces) == 12 * len(rows)
+        np.testing.assert_allclose(mesh.bounds[0, 2], 0.0 if furniture.kind != "shelf" else 1.2 - 0.025, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", objects.FURNITURE_KINDS)
+def test_drawn_sizes_are_in_the_real_ranges_and_reproduced_by_the_seed(kind):
+    bounds = objects.FURNITURE_SIZES[kind]
+    drawn = [objects.Table.draw(kind, 0.8, seed=seed) for seed in range(30)]
+    for table in drawn:
+        assert table.kind == kind and table.height == 0.8
+        assert bounds["width"][0] <= table.size[0] <= bounds["width"][1]
+        assert bounds["depth"][0] <= table.size[1] <= bounds["depth"][1]
+        if kind != "counter":
+            assert bounds["top"][0] <= table.top_thickness <= bounds["top"][1]
+        if kind == "table":
+            assert bounds["leg"][0] <= table.leg_width <= bounds["leg"][1]
+            assert bounds["inset"][0] <= table.leg_inset <= bounds["inset"][1]
+    assert len({table.size for table in drawn}) == len(drawn)  # the seed changes the sizes
+    assert objects.Table.draw(kind, 0.8, seed=7) == objects.Table.draw(kind, 0.8, seed=7)
+    generator = np.random.default_rng(3)
+    assert objects.Table.draw(kind, 0.8, seed=generator) != objects.Table.draw(kind, 0.8, seed=generator)  # the generator moves on
+    first, again = (objects.place_on_table(objects.load("mug"), seed=11, kind=kind) for _ in range(2))
+    assert first.table == again.table and first.table.kind == kind
+    assert objects.place_on_table(objects.load("mug"), seed=12, kind=kind).table.size != first.table.size
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_signed_distance_matches_trimesh_and_brute_force(kind):
+    """Against references built here: the sign from trimesh's ``contains`` of each solid's own mesh,
+    the distance outside from the closest point on each solid's mesh (trimesh), the depth inside
+    by brute force over every box's six faces; torch and numpy agree, float64 and float32."""
+    table = KINDS[kind]
+    rng = np.random.default_rng(0)
+    low, high = table.mesh().bounds
+    points = rng.uniform(low - 0.2, high + 0.2, size=(1500, 3))
+    # and points near every solid (legs are thin: few uniform points fall in them)
+    for solid in table.solids():
+        points = np.r_[points, rng.normal(solid.center, np.asarray(solid.half), size=(200, 3))]
+    ours = table.signed_distance(points)
+    assert ours.shape == (len(points),) and isinstance(ours, np.ndarray)
+    meshes = [solid.mesh() for solid in table.solids()]
+    inside = np.any([mesh.contains(points) for mesh in meshes], axis=0)
+    assert inside.sum() > 40 and (~inside).sum() > 40
+    np.testing.assert_array_equal(ours < 0, inside)
+    nearest = np.min([trimesh.proximity.closest_point(mesh, points[~inside])[1] for mesh in meshes], axis=0)
+    np.testing.assert_allclose(ours[~inside], nearest, atol=1e-7)
+    depths = []
+    for solid in table.solids():
+        local = (points[inside] - solid.transform()[:3, 3]) @ solid.transform()[:3, :3]
+        depth = np.min(np.asarray(solid.half) - np.abs(local), axis=1)  # to the nearest of the six faces
+        depths.append(np.where(depth > 0, depth, -np.inf))  # (only the boxes the point is in)
+    np.testing.assert_allclose(ours[inside], -np.max(depths, axis=0), atol=1e-9)
+    for dtype in (torch.float64, torch.float32):
+        torch_values = table.signed_distance(torch.as_tensor(points, dtype=dtype))
+        assert torch_values.dtype == dtype and torch_values.shape == (len(points),)
+        # (torch's distance outside is sqrt(|d|^2 + 1e-12) - 1e-6, for a finite gradient at a face: within 1e-6)
+        np.testing.assert_allclose(torch_values.numpy(), ours, atol=1.5e-6 if dtype == torch.float64 else 2e-5)
+    # leading batch dims
+    assert table.signed_distance(points.reshape(5, -1, 3)).shape == (5, len(points) // 5)
+    np.testing.assert_allclose(objects.boxes_signed_distance(points, table.solid_array()), ours)
+
+
 def test_table_signed_distance_matches_python_fcl():
     import fcl
 
-    table = objects.Table(height=0.8, size=(1.2, 0.7), center=(0.3, 1.1), yaw=0.6)
-    box = fcl.CollisionObject(fcl.Box(*(2 * table.half_extents())), fcl.Transform(table.transform()[:3, :3], table.transform()[:3, 3]))
-    rng = np.random.default_rng(0)
-    points = rng.uniform([-1, 0, 0], [1.5, 2.5, 1.5], size=(200, 3))
-    ours = table.signed_distance(torch.as_tensor(points)).numpy()
-    for point, distance in zip(points, ours):
-        probe = fcl.CollisionObject(fcl.Sphere(1e-9), fcl.Transform(point))
-        request = fcl.DistanceRequest(enable_signed_distance=True)
-        result = fcl.DistanceResult()
-        reference = fcl.distance(probe, box, request, result)
-        if reference > 0:
-            assert distance == pytest.approx(reference, abs=1e-6)
-        else:
-            assert distance <= 1e-9
-    # inside, the depth is the distance to the nearest face, by brute force over the six faces
-    local = (points - table.transform()[:3, 3]) @ table.transform()[:3, :3]
-    inside = np.all(np.abs(local) < table.half_extents(), axis=1)
-    depth = np.min(table.half_extents() - np.abs(local[inside]), axis=1)
-    np.testing.assert_allclose(ours[inside], -depth, atol=1e-9)
+    for table in KINDS.values():
+        boxes = [fcl.CollisionObject(fcl.Box(*(2 * np.asarray(s.half))), fcl.Transform(s.transform()[:3, :3], s.transform()[:3, 3]))
+                 for s in table.solids()]  # fmt: skip
+        rng = np.random.default_rng(1)
+        low, high = table.mesh().bounds
+        points = rng.uniform(low - 0.3, high + 0.3, size=(150, 3))
+        ours = table.signed_distance(torch.as_tensor(points)).numpy()
+        for point, distance in zip(points, ours):
+            probe = fcl.CollisionObject(fcl.Sphere(1e-9), fcl.Transform(point))
+            reference = min(fcl.distance(probe, box, fcl.DistanceRequest(), fcl.DistanceResult()) for box in boxes)
+            if reference > 0:
+                assert distance == pytest.approx(reference, abs=1e-6)
+            else:
+                assert distance <= 1e-9
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_the_table_array_round_trips_every_kind(kind):
+    from pykin_grasp.motion import table_from_array, table_to_array
+
+    table = KINDS[kind]
+    values = table_to_array(table, dtype=np.float64)
+    assert values.shape == (10,)
+    again = table_from_array(values)
+    assert again == table
+    np.testing.assert_allclose(again.solid_array(), table.solid_array())
+    assert table_from_array(table_to_array(table)).kind == kind  # float32, as files store it
+
+
+def test_a_six_value_table_array_reads_as_the_block_it_was():
+    from pykin_grasp.motion import table_from_array
+
+    old = table_from_array(np.array([0.8, 1.2, 0.6, 0.3, 1.1, 0.6]))
+    assert old.kind == "counter" and old.height == 0.8 and old.size == (1.2, 0.6)
+    (block,) = old.solids()
+    np.testing.assert_allclose([block.center[2] - block.half[2], block.center[2] + block.half[2]], [0.0, 0.8])
+    assert table_from_array(np.full(6, np.nan)) is None and table_from_array(np.full(10, np.nan)) is None
+
+
+def test_bad_furniture_is_refused():
+    from pykin_grasp.motion import table_from_array
+
+    with pytest.raises(ValueError, match="kind must be one of"):
+        objects.Table(height=0.8, kind="sofa")
+    with pytest.raises(ValueError, match="kind must be one of"):
+        objects.Table.draw("sofa", 0.8)
+    with pytest.raises(ValueError, match="kind must be one of"):
+        objects.place_on_table(objects.load("mug"), seed=0, kind="sofa")
+    with pytest.raises(ValueError, match="do not fit"):
+        objects.Table(height=0.8, size=(0.3, 0.3), kind="table", leg_width=0.1, leg_inset=0.06)
+    with pytest.raises(ValueError, match="leg_width"):
+        objects.Table(height=0.8, kind="table", leg_width=0.0)
+    with pytest.raises(ValueError, match="top_thickness"):
+        objects.Table(height=0.8, kind="shelf", top_thickness=0.9)
+    with pytest.raises(ValueError, match="size"):
+        objects.Table(height=0.8, size=(1.0, -0.5))
+    with pytest.raises(ValueError, match="shape"):
+        table_from_array(np.zeros(7))
+    with pytest.raises(ValueError, match="kind"):
+        table_from_array(np.r_[0.8, 1.0, 0.6, 0.0, 0.0, 0.0, 5.0, 0.04, 0.05, 0.05])
+    with pytest.raises(ValueError, match="at least one box"):
+        objects.boxes_signed_distance(np.zeros((2, 3)), np.zeros((0, 7)))
 
 
 def test_table_signed_distance_has_finite_gradients_everywhere():
-    table = objects.Table(height=0.7)
+    block = objects.Table(height=0.7, kind="counter")
     points = torch.tensor([[0.0, 0.0, 0.35], [0.5, 0.3, 0.7], [2.0, 0.0, 0.3]], dtype=torch.float64, requires_grad=True)
+    block.signed_distance(points).sum().backward()
+    assert torch.all(torch.isfinite(points.grad))
+    np.testing.assert_allclose(points.grad[2].numpy(), [1.0, 0.0, 0.0], atol=1e-9)
+    # a table on legs: on a leg's face, at the top's underside, and under the top beside a leg
+    # (there the nearest solid is the leg: the gradient points away from it, along x)
+    table = objects.Table(height=0.7, kind="table", leg_width=0.05, leg_inset=0.05)
+    leg = table.solids()[1]
+    points = torch.tensor([[leg.center[0] + leg.half[0], leg.center[1], 0.3], [0.0, 0.0, 0.66], [leg.center[0] + 0.1, leg.center[1], 0.3]],
+                          dtype=torch.float64, requires_grad=True)  # fmt: skip
     table.signed_distance(points).sum().backward()
     assert torch.all(torch.isfinite(points.grad))
     np.testing.assert_allclose(points.grad[2].numpy(), [1.0, 0.0, 0.0], atol=1e-9)
