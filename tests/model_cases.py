@@ -2,7 +2,9 @@
 
 The sequences are real Anny motions (joints from the body model's forward): the character walks
 forwards while its legs and right arm swing sinusoidally and its right fingers curl, each with
-its own shape, speed and length; the foot-contact labels come from the foot heights.
+its own shape, speed and length; the foot-contact labels come from the foot heights. With
+``tables=True`` each sequence has furniture ahead of the walk (the kinds in turn, sizes drawn by
+``objects.Table.draw``) and the object on its top; otherwise no table and the object at the origin.
 """
 
 from __future__ import annotations
@@ -13,14 +15,14 @@ import numpy as np
 import torch
 
 
-def make_sequences(body_model, count: int = 12, seed: int = 0, lengths=(20, 40)) -> list[dict]:
+def make_sequences(body_model, count: int = 12, seed: int = 0, lengths=(20, 40), tables: bool = False) -> list[dict]:
     """``count`` sequences; the first 2/3 train, then val and test alternately."""
     from pykin_grasp.body import Pose, rotation_6d_to_matrix, matrix_to_rotation_6d
     from pykin_grasp import rotations
 
     rng = np.random.default_rng(seed)
     shapes = body_model.random_shapes(count, seed=seed)
-    table = np.full(6, np.nan, np.float32)  # no table
+    table = np.full(10, np.nan, np.float32)  # no table
     sequences = []
     for n in range(count):
         shape = shapes[n]
@@ -60,21 +62,30 @@ def make_sequences(body_model, count: int = 12, seed: int = 0, lengths=(20, 40))
         feet = joints[:, list(body_model.feet), 2]
         contacts = (feet < feet.min(0).values + 0.02).float()
         split = "train" if n < 2 * count // 3 else ("val" if n % 2 == 0 else "test")
+        object_pose, table_array = np.eye(4, dtype=np.float32), table
+        if tables:
+            from pykin_grasp.motion import table_to_array
+            from pykin_grasp.objects import FURNITURE_KINDS, Table
+
+            ahead = speed * float(t[-1]) + 0.5
+            furniture = Table.draw(FURNITURE_KINDS[n % len(FURNITURE_KINDS)], float(rng.uniform(0.6, 0.95)), (float(rng.uniform(-0.3, 0.3)), -ahead), float(rng.uniform(-0.5, 0.5)), seed=n)
+            table_array = table_to_array(furniture)
+            object_pose[:3, 3] = (furniture.center[0], furniture.center[1], furniture.height)
         sequences.append(
             {
                 "X": X.numpy(), "joints": joints.numpy(), "contacts": contacts.numpy(),
                 "bone_lengths": body_model.bone_lengths(shape)[0].numpy(), "shape": shape.numpy(),
                 "body_backend": body_model.backend, "body_gender": "neutral",
                 "object_name": "box", "object_source": "procedural", "object_seed": 0, "object_mesh": "",
-                "object_pose": np.eye(4, dtype=np.float32), "table": table,
+                "object_pose": object_pose, "table": table_array,
                 "target_X": X[-1].numpy(), "seed": n, "length": T, "split": split,
             }
         )
     return sequences
 
 
-def write_small_dataset(path, body_model, count: int = 12, seed: int = 0, lengths=(20, 40)):
+def write_small_dataset(path, body_model, count: int = 12, seed: int = 0, lengths=(20, 40), tables: bool = False):
     from pykin_grasp import data
 
-    data.write_dataset(path, make_sequences(body_model, count, seed, lengths), run={"source": {"settings": {"body": body_model.backend}}})
+    data.write_dataset(path, make_sequences(body_model, count, seed, lengths, tables), run={"source": {"settings": {"body": body_model.backend}}})
     return path

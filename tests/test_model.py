@@ -1,6 +1,7 @@
 """The in-betweening network: naive in-between, shapes, masking, any T, the losses of eqs. 1-7
 against hand-computed values, generation as Motions, checkpoints and their refusals."""
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -472,3 +473,245 @@ def test_checkpoint_refusals(inbetweener, tmp_path, anny_body):
     other = BodySignature(signature.backend, signature.joint_names, signature.pose_dim, signature.num_joints, signature.num_bones, 10, signature.body_counts)
     with pytest.raises(CheckpointError, match="shape_dim is 6"):
         load_checkpoint(good, other)
+
+
+# ---- the scene the network sees -----------------------------------------------------------------
+
+SCENE_TINY = replace(TINY, scene_inputs=("solids", "object"))
+
+
+def test_scene_inputs_pad_the_furniture_solids_and_mask_the_rest():
+    from pykin_grasp.model.scene import MAX_SOLIDS, SceneInputs
+    from pykin_grasp.motion import table_to_array
+    from pykin_grasp.objects import Table
+
+    pose = np.eye(4)
+    pose[:3, 3] = (0.2, -1.4, 0.8)
+    for kind, count in (("table", 5), ("counter", 1), ("shelf", 1)):
+        table = Table.draw(kind, 0.8, (0.3, -1.5), 0.4, seed=3)
+        scene = SceneInputs.of(table, pose)
+        assert scene.solids.shape == (MAX_SOLIDS, 7) and scene.solid_mask.tolist() == [True] * count + [False] * (MAX_SOLIDS - count)
+        assert np.allclose(scene.solids[:count], table.solid_array(), atol=1e-6) and not scene.solids[count:].any()
+        assert np.allclose(scene.object, (0.2, -1.4, 0.8)) and bool(scene.object_mask)
+        # the (10,) array the data stores gives the same inputs as the Table
+        assert np.allclose(SceneInputs.of(table_to_array(table), pose).solids, scene.solids, atol=1e-6)
+    empty = SceneInputs.of(np.full(10, np.nan), None)
+    assert not empty.solid_mask.any() and not bool(empty.object_mask)
+    with pytest.raises(ValueError, match=r"\(4, 4\)"):
+        SceneInputs.of(None, np.eye(3))
+
+
+def test_scene_in_the_start_frame_is_the_pipelines_start_frame():
+    """``scene_in_frame`` moves the world scene into the frame ``pipeline._StartFrame`` defines:
+    mapping the moved solids and object back with ``_StartFrame.to_world_points`` gives the world ones."""
+    from pykin_grasp.model.scene import scene_in_frame
+    from pykin_grasp.objects import Table
+    from pykin_grasp.pipeline.generate import _StartFrame
+
+    frame = _StartFrame(torch.tensor([1.2, -0.7, 0.0], dtype=torch.float64), 2.1, torch.zeros(3, dtype=torch.float64))
+    table = Table.draw("table", 0.75, (2.0, 0.5), 0.3, seed=1)
+    pose = np.eye(4)
+    pose[:3, :3] = rotations.yaw_matrix(torch.tensor(0.9, dtype=torch.float64)).numpy()
+    pose[:3, 3] = (1.9, 0.4, 0.76)
+    moved_table, moved_pose = scene_in_frame(table, pose, frame.origin.numpy(), frame.heading)
+    world, local = table.solid_array(), moved_table.solid_array()
+    assert np.allclose(frame.to_world_points(torch.as_tensor(local[:, :3])).numpy(), world[:, :3], atol=1e-9)
+    assert np.allclose(local[:, 3:6], world[:, 3:6]) and np.allclose(local[:, 6] + frame.heading, world[:, 6])
+    assert np.allclose(frame.to_world_points(torch.as_tensor(moved_pose[:3, 3])).numpy(), pose[:3, 3], atol=1e-9)
+    assert np.allclose(moved_pose[:3, :3], rotations.yaw_matrix(torch.tensor(0.9 - 2.1, dtype=torch.float64)).numpy(), atol=1e-9)
+
+
+def scene_batch(B, kinds=("table", "counter", "shelf", None), shift=0.0):
+    from pykin_grasp.model.scene import SceneInputs
+    from pykin_grasp.objects import Table
+
+    scenes = []
+    for b in range(B):
+        kind = kinds[b % len(kinds)]
+        table = None if kind is None else Table.draw(kind, 0.8 + shift, (0.1 * b + shift, -1.5 - shift), 0.2 * b, seed=b)
+        pose = np.eye(4)
+        pose[:3, 3] = (0.1 * b + shift, -1.5, 0.8 + shift)
+        scenes.append(SceneInputs.of(table, pose))
+    return SceneInputs.stack(scenes)
+
+
+def test_network_with_scene_inputs_shapes_masking_and_the_scene_changes_the_output(batch, kinematics):
+    X0, XT, J0, JT = ends(batch)
+    naive = naive_inbetween(X0, XT, J0, JT, batch["length"], kinematics.body_counts)
+    B, T = naive.mask.shape
+    network = random_network(kinematics, SCENE_TINY)
+    scene = scene_batch(B)
+    with torch.no_grad():
+        out = network(naive, batch["bone_lengths"], scene)
+        assert out.X.shape == (B, T, 225) and out.contact_logits.shape == (B, T, 2)
+        assert torch.equal(out.X[:, 0], X0)  # the given frames are kept
+        # without scene inputs (an empty room) it runs too, and differs
+        empty = network(naive, batch["bone_lengths"], None)
+        assert empty.X.shape == (B, T, 225) and not torch.allclose(empty.X, out.X)
+        # another table and object change the prediction
+        other = network(naive, batch["bone_lengths"], scene_batch(B, shift=0.3))
+        inside = naive.mask & ~naive.given
+        assert (other.X - out.X)[inside].abs().max() > 1e-4 and (other.contact_logits - out.contact_logits)[naive.mask].abs().max() > 1e-4
+        # the masked rows (a counter's or shelf's unused slots, no table) do not count
+        garbage = scene_batch(B)
+        garbage.solids[~garbage.solid_mask] = 7.0
+        assert torch.allclose(network(naive, batch["bone_lengths"], garbage).X, out.X, atol=1e-6)
+        # a scene-free network ignores a scene
+        plain = random_network(kinematics, TINY)
+        assert torch.equal(plain(naive, batch["bone_lengths"], scene).X, plain(naive, batch["bone_lengths"]).X)
+        with pytest.raises(ValueError, match="scene solids must be"):
+            network(naive, batch["bone_lengths"], scene_batch(B - 1))
+
+
+@pytest.mark.parametrize("skeleton", ["add", "token"])
+def test_scene_tokens_train_and_leave_the_scene_free_tensors_as_they_were(batch, kinematics, skeleton):
+    from pykin_grasp.model.training import training_loss
+
+    plain = random_network(kinematics, replace(TINY, skeleton=skeleton))
+    network = random_network(kinematics, replace(SCENE_TINY, skeleton=skeleton)).train()
+    scene_names = {"solid_mean", "solid_std", "solid_in.weight", "solid_in.bias", "solid_slot", "object_mean", "object_std", "object_in.weight", "object_in.bias"}
+    assert set(network.state_dict()) == set(plain.state_dict()) | scene_names
+    scene = scene_batch(batch["X"].shape[0])
+    scene_entries = {"scene_solids": scene.solids, "scene_solid_mask": scene.solid_mask, "scene_object": scene.object, "scene_object_mask": scene.object_mask}
+    terms = training_loss(network, kinematics, {**batch, **scene_entries}, network.config)
+    terms.total.backward()
+    assert network.solid_in.weight.grad.abs().sum() > 0 and network.object_in.weight.grad.abs().sum() > 0
+
+
+def test_scene_inputs_config_is_checked_and_recorded():
+    config = ModelConfig.from_json({**TINY.to_json(), "scene_inputs": ["object", "solids"]})
+    assert config.scene_inputs == ("solids", "object") and config.to_json()["scene_inputs"] == ["solids", "object"]
+    assert ModelConfig.from_json(config.to_json()) == config
+    old = {key: value for key, value in TINY.to_json().items() if key not in ("scene_inputs", "w_feet", "w_foot_contact")}
+    assert ModelConfig.from_json(old).scene_inputs == () and ModelConfig.from_json(old).w_feet == 0.0
+    default = ModelConfig.named("default")
+    assert default.scene_inputs == ("solids", "object") and default.w_feet > 0
+    assert ModelConfig.named("plain") == replace(default, scene_inputs=(), w_feet=0.0)
+    with pytest.raises(ValueError, match="scene_inputs"):
+        ModelConfig(scene_inputs=("solids", "walls"))
+    with pytest.raises(ValueError, match="at most once"):
+        ModelConfig(scene_inputs=("object", "object"))
+    with pytest.raises(TypeError, match="tuple of names"):
+        ModelConfig(scene_inputs="solids")
+
+
+def test_generate_passes_the_scene_and_takes_it_from_the_context(kinematics, batch, anny_body, dataset_dir):
+    from pykin_grasp import data
+    from pykin_grasp.model.inbetweener import InBetweener
+    from pykin_grasp.model.scene import SceneInputs
+    from pykin_grasp.model.training import compute_statistics
+    from pykin_grasp.motion import BodyRef, MethodContext, ObjectRef
+    from pykin_grasp.objects import Table
+
+    network = random_network(kinematics, SCENE_TINY)
+    compute_statistics(network, kinematics, data.GraspMotionDataset(dataset_dir, "train"))
+    inbetweener = InBetweener(network, anny_body)
+    X0, XT, _, _ = ends(batch)
+    table = Table.draw("table", 0.8, (0.0, -1.2), 0.3, seed=0)
+    pose = np.eye(4)
+    pose[:3, 3] = (0.0, -1.2, 0.8)
+    k, shape = batch["bone_lengths"][0], batch["shape"][0]
+    seen = inbetweener.generate(X0[0], XT[0], k, 30, shape=shape, scene=SceneInputs.of(table, pose))
+    empty = inbetweener.generate(X0[0], XT[0], k, 30, shape=shape)
+    assert not torch.allclose(seen.X, empty.X)
+    context = MethodContext.of(anny_body, BodyRef("anny", shape.numpy()))
+    context = replace(context, table=table, object=ObjectRef("box", pose=pose))
+    assert torch.allclose(inbetweener.generate(X0[0], XT[0], k, 30, context=context).X, seen.X, atol=1e-5)
+    batched = inbetweener.generate(X0[:2], XT[:2], batch["bone_lengths"][:2], 30, shape=batch["shape"][:2], scene=[SceneInputs.of(table, pose), SceneInputs.of(None, pose)])
+    assert torch.allclose(batched[0].X, seen.X, atol=1e-5)
+    with pytest.raises(ValueError, match="sequence of 2"):
+        inbetweener.generate(X0[:2], XT[:2], batch["bone_lengths"][:2], 30, shape=batch["shape"][:2], scene=[SceneInputs.of(table, pose)])
+
+
+def test_a_checkpoint_written_before_scene_inputs_existed_loads_scene_free(inbetweener, batch, tmp_path, anny_body):
+    """Its config lacks scene_inputs and the foot weights: it reads as () and 0 and gives the
+    saved network's output."""
+    from pykin_grasp.model.inbetweener import InBetweener
+
+    good = tmp_path / "now.safetensors"
+    inbetweener.save(good)
+
+    def strip(metadata):
+        for key in ("scene_inputs", "w_feet", "w_foot_contact"):
+            metadata["config"].pop(key)
+
+    old = _rewrite(good, tmp_path / "old.safetensors", strip)
+    loaded = InBetweener.from_checkpoint(old, anny_body)
+    assert loaded.config == inbetweener.config and loaded.config.scene_inputs == ()
+    X0, XT, _, _ = ends(batch)
+    a = inbetweener.generate(X0[1], XT[1], batch["bone_lengths"][1], 33, shape=batch["shape"][1])
+    b = loaded.generate(X0[1], XT[1], batch["bone_lengths"][1], 33, shape=batch["shape"][1], scene=scene_batch(1))
+    assert torch.equal(a.X, b.X)
+
+
+def test_scene_entries_of_dataset_items_and_batches(anny_body, tmp_path):
+    from model_cases import write_small_dataset
+    from pykin_grasp import data
+    from pykin_grasp.motion import table_from_array
+
+    path = write_small_dataset(tmp_path / "tables", anny_body, count=6, tables=True)
+    items = [data.GraspMotionDataset(path, "all")[i] for i in range(3)]
+    for item in items:
+        table = table_from_array(item["table"])
+        count = len(table.solids())
+        assert item["scene_solid_mask"].tolist() == [True] * count + [False] * (5 - count)
+        assert torch.allclose(item["scene_solids"][:count], torch.as_tensor(table.solid_array(), dtype=torch.float32), atol=1e-6)
+        assert torch.equal(item["scene_object"], item["object_pose"][:3, 3]) and bool(item["scene_object_mask"])
+    collated = data.collate_sequences(items)
+    assert collated["scene_solids"].shape == (3, 5, 7) and collated["scene_solid_mask"].shape == (3, 5)
+    assert collated["scene_object"].shape == (3, 3) and collated["scene_object_mask"].shape == (3,)
+
+
+# ---- the foot terms -------------------------------------------------------------------------------
+
+
+def test_foot_terms_match_a_brute_force_sum():
+    """feet: sum over valid pairs (t, t+1) and both feet of c_true(t) |P(t+1) - P(t)|, over the
+    pair count; foot_contact: the same with the predicted contacts."""
+    generator = torch.Generator().manual_seed(4)
+    B, T, J = 3, 7, 6
+    feet = [4, 1]
+    pred_joints = torch.randn(B, T, J, 3, generator=generator, dtype=torch.float64)
+    true_c = (torch.rand(B, T, 2, generator=generator) > 0.4).double()
+    pred_c = torch.rand(B, T, 2, generator=generator, dtype=torch.float64)
+    lengths = [7, 4, 2]
+    mask = torch.arange(T)[None] < torch.tensor(lengths)[:, None]
+    D = 9 + 6 * 2
+    X = torch.zeros(B, T, D, dtype=torch.float64)
+    config = replace(TINY, w_joints=0.0, w_fingers=0.0, w_smooth=0.0, w_feet=2.0, w_foot_contact=0.5)
+    terms = loss_terms(X, pred_c, X, true_c, mask, config, 1, pred_joints=pred_joints, feet=feet)
+    expected_feet = expected_contact = 0.0
+    pairs = 0
+    for b in range(B):
+        for t in range(lengths[b] - 1):
+            pairs += 1
+            for side, joint in enumerate(feet):
+                speed = math.sqrt(sum((float(pred_joints[b, t + 1, joint, i]) - float(pred_joints[b, t, joint, i])) ** 2 for i in range(3)))
+                expected_feet += float(true_c[b, t, side]) * speed
+                expected_contact += float(pred_c[b, t, side]) * speed
+    assert terms.feet.item() == pytest.approx(expected_feet / pairs, rel=1e-12)
+    assert terms.foot_contact.item() == pytest.approx(expected_contact / pairs, rel=1e-12)
+    assert terms.total.item() == pytest.approx(terms.l1.item() + 2.0 * expected_feet / pairs + 0.5 * expected_contact / pairs, rel=1e-12)
+    # a foot held still where the data has it planted costs nothing
+    still = pred_joints.clone()
+    still[..., feet, :] = still[:, :1, feet, :]
+    assert loss_terms(X, pred_c, X, true_c, mask, config, 1, pred_joints=still, feet=feet).feet.item() == 0.0
+    with pytest.raises(ValueError, match="foot terms"):
+        loss_terms(X, pred_c, X, true_c, mask, config, 1, pred_joints=pred_joints)
+
+
+def test_training_loss_has_the_foot_term_of_the_bodys_feet(batch, kinematics, anny_body):
+    from pykin_grasp.model.training import training_loss
+
+    network = random_network(kinematics)
+    config = replace(TINY, w_feet=3.0)
+    with torch.no_grad():
+        terms = training_loss(network, kinematics, batch, config)
+        base = training_loss(network, kinematics, batch, TINY)
+        pred_X = network(naive_inbetween(*ends(batch), batch["length"], kinematics.body_counts), batch["bone_lengths"]).X
+        joints = kinematics.forward(anny_body.with_shape(batch["shape"]), pred_X).joints
+    assert kinematics.feet == list(anny_body.feet)
+    feet_only = replace(config, w_joints=0.0, w_fingers=0.0)
+    manual = loss_terms(pred_X, torch.zeros_like(batch["contacts"]), batch["X"], batch["contacts"], batch["mask"], feet_only, kinematics.body_counts[0], pred_joints=joints, feet=kinematics.feet)
+    assert terms.feet > 0 and torch.allclose(terms.feet, manual.feet, rtol=1e-5)
+    assert torch.allclose(terms.total, base.total + 3.0 * terms.feet, rtol=1e-5)

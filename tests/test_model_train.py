@@ -144,3 +144,41 @@ def test_ddp_two_processes_equal_one_process_with_the_doubled_batch(dataset_dir,
         assert torch.allclose(tensor, one[name], atol=1e-6, rtol=1e-6), name
     # The runs did train: the weights moved from their initialisation by far more than that.
     assert float((one["head.weight"]).abs().max()) > 1e-4
+
+
+def test_a_run_with_scene_inputs_and_the_foot_term_round_trips(anny_body, tmp_path):
+    """A few steps of the tiny config seeing the furniture and the object, with the foot term,
+    on sequences with a table, a counter or a shelf ahead: its checkpoint records the scene
+    inputs and loads with ``model.load`` to the same weights and the same scene-dependent output."""
+    import json
+
+    import numpy as np
+
+    from model_cases import write_small_dataset
+    from pykin_grasp import data
+    from pykin_grasp.model import load
+    from pykin_grasp.model.scene import SceneInputs
+
+    tables = write_small_dataset(tmp_path / "tables", anny_body, count=12, tables=True)
+    config = tmp_path / "scene.json"
+    config.write_text(json.dumps({"base": "tiny", "scene_inputs": ["solids", "object"], "w_feet": 10.0}))
+    out = tmp_path / "run"
+    assert run_train("--data", tables, "--out", out, "--steps", 3, "--config", config, "--batch", "4", "--threads", "1", "--no-progress") == 0
+    rows = list(csv.DictReader((out / "log.csv").open()))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3] and all(float(r["feet"]) > 0 for r in rows)
+    checkpoint = weights(out)
+    assert checkpoint.metadata["config"]["scene_inputs"] == ["solids", "object"] and checkpoint.metadata["config"]["w_feet"] == 10.0
+    model = load(out / "last.safetensors", anny_body)
+    assert model.config.scene_inputs == ("solids", "object")
+    for name, tensor in checkpoint.tensors.items():
+        assert torch.equal(model.network.state_dict()[name], tensor), name
+    # the statistics of the scene came from the data: the solids' centres lie ahead (-Y)
+    assert float(model.network.solid_mean[1]) < -0.5 and float(model.network.solid_std[0]) < 1.0
+    item = data.GraspMotionDataset(tables, "val")[0]
+    X = item["X"]
+    scene = SceneInputs.of(item["table"].numpy(), item["object_pose"].numpy())
+    seen = model.generate(X[0], X[-1], item["bone_lengths"], len(X), shape=item["shape"], scene=scene)
+    empty = model.generate(X[0], X[-1], item["bone_lengths"], len(X), shape=item["shape"])
+    assert seen.X.shape == X.shape and torch.equal(seen.X[-1], X[-1]) and not torch.allclose(seen.X, empty.X)
+    # trained 3 steps from the zero head: the scene already moves the in-between frames
+    assert np.isfinite(seen.X.numpy()).all()

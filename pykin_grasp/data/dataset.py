@@ -29,8 +29,11 @@ class GraspMotionDataset(torch.utils.data.Dataset):
         split: ``"train"``, ``"val"``, ``"test"``, or ``"all"``.
 
     Items are dicts (see ``data.format``): ``X`` (T, D), ``joints`` (T, J, 3), ``contacts`` (T, 2),
-    ``bone_lengths`` (K,), ``shape`` (S,), ``object_pose`` (4, 4), ``table`` (6,), ``target_X`` (D,)
-    as float32 tensors; ``seed``, ``length`` and ``object_seed`` as int64 0-d tensors;
+    ``bone_lengths`` (K,), ``shape`` (S,), ``object_pose`` (4, 4), ``table`` (10,), ``target_X`` (D,)
+    as float32 tensors; ``seed``, ``length`` and ``object_seed`` as int64 0-d tensors; the
+    scene as the model sees it (``model.scene.SceneInputs`` of ``table`` and ``object_pose``):
+    ``scene_solids`` (5, 7) float32, ``scene_solid_mask`` (5,) bool, ``scene_object`` (3,)
+    float32, ``scene_object_mask`` () bool;
     ``body_backend``, ``body_gender``, ``object_name``, ``object_source``, ``object_mesh`` and
     ``split`` as str. ``motion.Motion.from_item(item)`` makes a ``Motion`` of one; use
     ``collate_sequences`` to batch them.
@@ -90,6 +93,9 @@ class GraspMotionDataset(torch.utils.data.Dataset):
         item |= {key: torch.tensor(int(arrays[key][j]), dtype=torch.int64) for key in INT_KEYS}
         item["length"] = torch.tensor(stop - start, dtype=torch.int64)
         item |= {key: str(arrays[key][j]) for key in STRING_KEYS}
+        from pykin_grasp.model.scene import SceneInputs
+
+        item |= SceneInputs.of(item["table"].numpy(), item["object_pose"].numpy()).as_item()
         return item
 
     def __getstate__(self) -> dict[str, Any]:
@@ -108,7 +114,8 @@ def collate_sequences(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
     Returns:
         dict with ``X`` (B, T, D), ``joints`` (B, T, J, 3), ``contacts`` (B, T, 2) padded to the
         longest T; ``mask`` (B, T) bool, True on real frames; ``length`` (B,) int64; the
-        per-sequence arrays stacked to (B, ...) (``table`` (B, 6)); ``seed`` and ``object_seed``
+        per-sequence arrays stacked to (B, ...) (``table`` (B, 10)), and the scene entries
+        (``scene_*``) where the items have them; ``seed`` and ``object_seed``
         (B,) int64; ``body_backend``, ``body_gender``, ``object_name``, ``object_source``,
         ``object_mesh`` and ``split`` as lists of str.
     """
@@ -130,6 +137,9 @@ def collate_sequences(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for key in INT_KEYS:
         if key != "length":
             batch[key] = torch.stack([torch.as_tensor(item[key], dtype=torch.int64) for item in items])
+    for key in ("scene_solids", "scene_solid_mask", "scene_object", "scene_object_mask"):
+        if all(key in item for item in items):
+            batch[key] = torch.stack([torch.as_tensor(item[key]) for item in items])
     for key in STRING_KEYS:
         batch[key] = [str(item[key]) for item in items]
     return batch

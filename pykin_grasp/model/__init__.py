@@ -41,6 +41,7 @@ _EXPORTS = {
     "NaiveInBetween": "network",
     "NetworkOutput": "network",
     "naive_inbetween": "network",
+    "SceneInputs": "scene",
     "TrainResult": "training",
     "TrainSettings": "training",
     "train": "training",

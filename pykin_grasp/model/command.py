@@ -17,7 +17,7 @@ HELP = "train the in-betweening transformer on a dataset (checkpoints, logs; --r
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, type=Path, help="dataset folder (from make-dataset)")
     parser.add_argument("--out", required=True, type=Path, help="run folder: log.csv, last.safetensors, train_state.safetensors, loss.png")
-    parser.add_argument("--config", default="default", help="default | paper | tiny | a JSON file of ModelConfig fields (default: default)")
+    parser.add_argument("--config", default="default", help="default | plain | paper | tiny | a JSON file of ModelConfig fields (default: default)")
     parser.add_argument("--steps", type=int, default=None, help="optimiser steps (default: the config's)")
     parser.add_argument("--batch", type=int, default=None, help="sequences per step over all processes (default: the config's)")
     parser.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the config's, 1e-4)")

@@ -18,6 +18,7 @@ __all__ = ["ModelConfig", "CONFIG_NAMES"]
 
 SKELETON_CONDITIONING = ("add", "token")
 NAIVE_TIMINGS = ("linear", "smoothstep", "ramps")
+SCENE_INPUTS = ("solids", "object")
 
 
 @dataclass(frozen=True)
@@ -41,9 +42,16 @@ class ModelConfig:
             given frame and out over as many before the last (smoothstep of the distance to the
             nearer one; 0: not eased): the frames next to a given pose stay near the naive
             in-between, which with "smoothstep" timing is at rest at that pose.
+        scene_inputs: which parts of the scene (in the frame of the given poses) the network
+            sees, a subset of ``SCENE_INPUTS`` in that order: "solids" (the furniture's boxes,
+            one token each) and "object" (the object's position, one token); () sees none.
     Loss weights (eqs. 1 and 7):
         w_translation, w_root, w_body, w_hand, w_contact: the L1 terms' weights.
         w_smooth, w_joints, w_fingers: omega_2, omega_3, omega_4 of eq. 7 (0 drops a term).
+        w_feet: the foot term beyond the paper: the predicted feet's velocity (L1, m per frame)
+            where the data's foot is in contact. w_foot_contact: the predicted contact
+            probabilities times the predicted feet's speed (m per frame): contacts that agree
+            with the feet. 0 drops either.
     Training:
         lr: Adam's learning rate; batch: sequences per step (over all processes);
         steps: optimiser steps; val_every / checkpoint_every: in steps; val_sequences: how many
@@ -60,6 +68,7 @@ class ModelConfig:
     naive_timing: str = "linear"
     fade_frames: int = 0
     ramp_frames: int = 20
+    scene_inputs: tuple[str, ...] = ()
     w_translation: float = 1.0
     w_root: float = 1.0
     w_body: float = 1.0
@@ -68,6 +77,8 @@ class ModelConfig:
     w_smooth: float = 1.0
     w_joints: float = 5.0
     w_fingers: float = 20.0
+    w_feet: float = 0.0
+    w_foot_contact: float = 0.0
     lr: float = 1e-4
     batch: int = 16
     steps: int = 5000
@@ -91,6 +102,13 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.fade_frames must be an int >= 0, got {self.fade_frames!r}")
         if self.naive_timing not in NAIVE_TIMINGS:
             raise ValueError(f"ModelConfig.naive_timing must be one of {NAIVE_TIMINGS}, got {self.naive_timing!r}")
+        if isinstance(self.scene_inputs, str) or not isinstance(self.scene_inputs, (tuple, list)):
+            raise TypeError(f"ModelConfig.scene_inputs must be a tuple of names from {SCENE_INPUTS}, got {self.scene_inputs!r}")
+        scene = tuple(self.scene_inputs)
+        if any(name not in SCENE_INPUTS for name in scene) or len(set(scene)) != len(scene):
+            raise ValueError(f"ModelConfig.scene_inputs must name each of {SCENE_INPUTS} at most once, got {scene!r}")
+        # one spelling per set (JSON gives a list), in SCENE_INPUTS order, so configs compare equal
+        object.__setattr__(self, "scene_inputs", tuple(name for name in SCENE_INPUTS if name in scene))
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"ModelConfig.dropout must lie in [0, 1), got {self.dropout}")
         for field in fields(self):
@@ -102,7 +120,8 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.seed must be an int >= 0, got {self.seed!r}")
 
     def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+        """The fields as JSON values (``scene_inputs`` a list, as JSON reads back)."""
+        return {**asdict(self), "scene_inputs": list(self.scene_inputs)}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> "ModelConfig":
@@ -146,8 +165,11 @@ class ModelConfig:
 
 _NAMED = {
     # Chosen from step-time measurements on the 2-core CPU (README "Motion model"); the naive
-    # in-between eased and the change faded next to the given poses (chosen on the val split)
-    "default": ModelConfig(naive_timing="ramps", fade_frames=20),
+    # in-between eased and the change faded next to the given poses (chosen on the val split);
+    # the furniture's solids and the object as tokens, and the contact-weighted foot speed
+    "default": ModelConfig(naive_timing="ramps", fade_frames=20, scene_inputs=("solids", "object"), w_feet=10.0),
+    # The default without the scene and the foot term (the network and losses of the paper).
+    "plain": ModelConfig(naive_timing="ramps", fade_frames=20),
     # Paper III.A: 8 layers, 512 dims, 4 heads (for GPUs).
     "paper": ModelConfig(layers=8, width=512, heads=4, ffn=1024, batch=32, steps=30000, val_every=1000, checkpoint_every=1000),
     # Tests and CI: seconds per step.

@@ -4,6 +4,7 @@
     inbetweener = model.load_default()                 # the shipped model (offline)
     motion = inbetweener.generate(initial_X, target_X, k, 90, shape=shape)
     motions = inbetweener.generate(X0s, XTs, ks, lengths, shape=shapes)   # batched: a list
+    motion = inbetweener.generate(X0, XT, None, 90, scene=SceneInputs.of(table, object_pose))
 
 The two given frames are kept exactly, so the motion ends on the target (END-MJD 0).
 """
@@ -23,6 +24,7 @@ from pykin_grasp import rotations
 from pykin_grasp.model.checkpoint import BodySignature, CheckpointError, load_checkpoint, save_checkpoint
 from pykin_grasp.model.config import ModelConfig
 from pykin_grasp.model.network import InBetweenTransformer, NetworkOutput, naive_inbetween
+from pykin_grasp.model.scene import SceneInputs
 
 __all__ = ["InBetweener", "InBetweenResult", "BodyKinematics", "load", "load_default", "default_checkpoint_path", "model_method"]
 
@@ -48,7 +50,8 @@ class BodyKinematics:
     """The body-model quantities the network and its losses use, for one body model.
 
     body_counts: (Jb, Jh); wrist: the right wrist's joint index; fingers: the finger joints
-    (hand joints and fingertips) whose wrist-frame positions L4 compares.
+    (hand joints and fingertips) whose wrist-frame positions L4 compares; feet: the (left,
+    right) foot joints, in the order of the contact labels.
     """
 
     def __init__(self, body_model):
@@ -58,6 +61,7 @@ class BodyKinematics:
         self.wrist = int(body_model.arm_chain[2])
         tips = [finger.tip for finger in body_model.fingers]
         self.fingers = [int(j) for j in body_model.hand_joints] + [int(t) for t in tips]
+        self.feet = [int(j) for j in body_model.feet]
         # joint_rotations covers the joints that pose rotations drive, in joint order.
         self.wrist_rotation_index = self.wrist
 
@@ -176,7 +180,7 @@ class InBetweener:
 
     # ---- generation ------------------------------------------------------------------------
 
-    def predict(self, initial_X, target_X, bone_lengths, lengths, shaped_body) -> InBetweenResult:
+    def predict(self, initial_X, target_X, bone_lengths, lengths, shaped_body, scene: SceneInputs | None = None) -> InBetweenResult:
         """Generate a batch (tensors in, tensors out).
 
         Args:
@@ -185,6 +189,8 @@ class InBetweener:
             lengths: (B,) int64 frames per motion, each in [2, config.max_length].
             shaped_body: ``body_model.with_shape(shapes)`` with 1 or B shapes (the joints of
                 the two given frames come from its forward).
+            scene: batched ``SceneInputs`` (B, ...) in the frame of the given poses, read when
+                ``config.scene_inputs`` names some (None: an empty room).
         """
         device, dtype = self.device, self.network.head.weight.dtype
         initial_X, target_X = initial_X.to(device, dtype), target_X.to(device, dtype)
@@ -197,11 +203,13 @@ class InBetweener:
             ends = torch.stack([initial_X, target_X], dim=1)  # (B, 2, D)
             joints = self.kinematics.forward(shaped_body, ends).joints.to(dtype)
             naive = naive_inbetween(initial_X, target_X, joints[:, 0], joints[:, 1], lengths, self.kinematics.body_counts, self.config.naive_timing, self.config.ramp_frames)
-            out: NetworkOutput = self.network(naive, bone_lengths.to(device, dtype))
+            if scene is not None:
+                scene = scene.to(device, dtype)
+            out: NetworkOutput = self.network(naive, bone_lengths.to(device, dtype), scene)
             X = _orthonormal_6d(out.X, naive.given | ~naive.mask)
         return InBetweenResult(X=X, contacts=out.contacts * naive.mask[..., None], mask=naive.mask, lengths=lengths)
 
-    def generate(self, initial_X, target_X, k=None, length: int | Sequence[int] = 60, *, shape=None, context=None):
+    def generate(self, initial_X, target_X, k=None, length: int | Sequence[int] = 60, *, shape=None, context=None, scene=None):
         """Motions from initial to target poses.
 
         Args:
@@ -211,6 +219,9 @@ class InBetweener:
             shape: (S,) or (B, S) the characters' shape parameters (default: the context's,
                 else the body model's default shape).
             context: a ``motion.MethodContext`` (its character and scene go into the Motion).
+            scene: what a model with ``config.scene_inputs`` sees, in the frame of the given
+                poses: a ``SceneInputs`` of one scene (for every motion) or a sequence of B, or
+                a batched one; default: the context's table and object pose, else an empty room.
         Returns:
             a ``motion.Motion`` for (D,) inputs, else a list of B Motions, each with contacts
             and ``timings["model"]`` (its share of the batch's wall time).
@@ -241,7 +252,7 @@ class InBetweener:
         if bones.shape[0] != B:
             raise ValueError(f"k must have shape ({K},) or ({B}, {K}), got {tuple(bones.shape)}")
         lengths = torch.full((B,), int(length), dtype=torch.int64) if isinstance(length, int) else torch.as_tensor(list(length), dtype=torch.int64)
-        result = self.predict(initial, target, bones, lengths, shaped)
+        result = self.predict(initial, target, bones, lengths, shaped, self._scene_batch(scene, context, B))
         with torch.no_grad():
             joints = self.kinematics.forward(shaped, result.X).joints.float().cpu()
         seconds = (time.perf_counter() - started) / B
@@ -258,6 +269,25 @@ class InBetweener:
                 body = BodyRef(backend=model.backend, shape=shapes[0 if shapes.shape[0] == 1 else b].float().cpu().numpy())
                 motions.append(Motion(X=X, joints=joints[b, :L], body=body, contacts=contacts, target_X=target[b], timings=timings, info=info))
         return motions[0] if single else motions
+
+
+    def _scene_batch(self, scene, context, B: int) -> SceneInputs | None:
+        if not self.config.scene_inputs:
+            return None
+        if scene is None:
+            if context is None or (context.table is None and context.object is None):
+                return None
+            scene = SceneInputs.of(context.table, None if context.object is None else context.object.pose)
+        if isinstance(scene, SceneInputs):
+            if isinstance(scene.solids, torch.Tensor) and scene.solids.dim() == 3:
+                if scene.solids.shape[0] != B:
+                    raise ValueError(f"a batched scene must hold {B} scenes, got {scene.solids.shape[0]}")
+                return scene
+            scene = [scene] * B
+        scene = list(scene)
+        if len(scene) != B or not all(isinstance(one, SceneInputs) for one in scene):
+            raise ValueError(f"scene must be a SceneInputs or a sequence of {B} of them")
+        return SceneInputs.stack(scene)
 
 
 def default_checkpoint_path() -> Path:

@@ -4,6 +4,12 @@ Every term is a per-frame norm (L1 norms, and the L2 norm of the contact error) 
 valid frames (or frame pairs / triples for the differences) and divided by their count; padding
 frames enter no term. The counts can be given from outside (DDP: the counts of the whole global
 batch) so that the distributed gradient equals the one-process gradient of the doubled batch.
+
+Beyond the paper, two foot terms over the valid frame pairs (t, t + 1), each foot's speed
+``|P_f(t + 1) - P_f(t)|`` (m per frame) of the predicted joints: ``feet`` weights it by the
+data's contact label c_f(t) (a planted foot stays put, as motion in-betweening work penalises
+foot sliding), ``foot_contact`` by the predicted contact probability (the contacts the network
+reports agree with the feet it moves).
 """
 
 from __future__ import annotations
@@ -32,7 +38,9 @@ class LossTerms:
 
     translation, root, body, hand, contact: the five parts of L1 (eq. 1), unweighted.
     l1: their weighted sum; l2: eq. 2; l3: eq. 3 (joints, their velocity, their acceleration);
-    l4: eq. 6 (finger joints in the wrist frame); total: L1 + w2 L2 + w3 L3 + w4 L4 (eq. 7).
+    l4: eq. 6 (finger joints in the wrist frame); feet, foot_contact: the foot terms (see the
+    module docstring); total: L1 + w2 L2 + w3 L3 + w4 L4 (eq. 7) + w_feet feet + w_foot_contact
+    foot_contact.
     """
 
     translation: torch.Tensor
@@ -44,6 +52,8 @@ class LossTerms:
     l2: torch.Tensor
     l3: torch.Tensor
     l4: torch.Tensor
+    feet: torch.Tensor
+    foot_contact: torch.Tensor
     total: torch.Tensor
 
     def as_floats(self) -> dict[str, float]:
@@ -95,6 +105,7 @@ def loss_terms(
     pred_fingers: torch.Tensor | None = None,
     true_fingers: torch.Tensor | None = None,
     counts: LossCounts | None = None,
+    feet: list[int] | None = None,
 ) -> LossTerms:
     """The losses of eqs. 1-7.
 
@@ -107,6 +118,8 @@ def loss_terms(
         pred_joints, true_joints: (B, T, J, 3) joint positions (needed when ``w_joints > 0``).
         pred_fingers, true_fingers: (B, T, F, 3) finger joints in the wrist frame (``w_fingers > 0``).
         counts: the denominators; default those of ``mask``.
+        feet: the (left, right) foot joint indices into the joints, in the contacts' order
+            (needed when ``w_feet`` or ``w_foot_contact`` > 0; they read ``pred_joints``).
     Returns:
         LossTerms.
     """
@@ -148,5 +161,15 @@ def loss_terms(
         if pred_fingers is None or true_fingers is None:
             raise ValueError("L4 (w_fingers > 0) needs pred_fingers and true_fingers (B, T, F, 3)")
         l4 = _masked_mean((pred_fingers - true_fingers).abs().sum((-1, -2)), m, counts.frames)
-    total = l1 + config.w_smooth * l2 + config.w_joints * l3 + config.w_fingers * l4
-    return LossTerms(part["translation"], part["root"], part["body"], part["hand"], contact, l1, l2, l3, l4, total)
+    foot = foot_contact = zero
+    if config.w_feet > 0 or config.w_foot_contact > 0:
+        if pred_joints is None or feet is None or len(feet) != pred_contacts.shape[-1]:
+            raise ValueError(f"the foot terms (w_feet, w_foot_contact > 0) need pred_joints (B, T, J, 3) and {pred_contacts.shape[-1]} foot joint indices, got feet={feet}")
+        positions = pred_joints[..., feet, :]  # (B, T, 2, 3)
+        speed = torch.linalg.vector_norm(positions[:, 1:] - positions[:, :-1], dim=-1)  # (B, T-1, 2) m per frame
+        if config.w_feet > 0:
+            foot = _masked_mean((speed * true_contacts[:, :-1].to(speed.dtype)).sum(-1), pairs, counts.pairs)
+        if config.w_foot_contact > 0:
+            foot_contact = _masked_mean((speed * pred_contacts[:, :-1]).sum(-1), pairs, counts.pairs)
+    total = l1 + config.w_smooth * l2 + config.w_joints * l3 + config.w_fingers * l4 + config.w_feet * foot + config.w_foot_contact * foot_contact
+    return LossTerms(part["translation"], part["root"], part["body"], part["hand"], contact, l1, l2, l3, l4, foot, foot_contact, total)

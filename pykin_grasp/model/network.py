@@ -8,6 +8,11 @@ only (the given frames are kept exactly), and two foot-contact probabilities (le
 
 Time enters only as each frame's distances to the two given frames (``i`` and ``T - 1 - i``,
 sinusoidally encoded), so one network serves every T from 2 to ``config.max_length``.
+
+Scene (``config.scene_inputs``, beyond the paper): each solid box of the furniture and the
+object's position become one extra token each (``model.scene``), in the frame of the given poses,
+that every frame attends to through the same encoder; masked tokens (no table, fewer solids) are
+key-padding. A config without scene inputs builds exactly the network of the paper.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from torch import nn
 
 from pykin_grasp import rotations
 from pykin_grasp.model.config import ModelConfig
+from pykin_grasp.model.scene import MAX_SOLIDS, SceneInputs, solid_features
 
 __all__ = ["InBetweenTransformer", "NetworkOutput", "NaiveInBetween", "naive_inbetween", "frame_weights", "padding_mask"]
 
@@ -179,6 +185,17 @@ class InBetweenTransformer(nn.Module):
         self.bones_in = nn.Linear(num_bones, width)
         if config.skeleton == "token":
             self.token_type = nn.Parameter(torch.zeros(width))
+        # Scene tokens (only when asked for, so that a scene-free config keeps the paper's tensors).
+        if "solids" in config.scene_inputs:
+            self.register_buffer("solid_mean", torch.zeros(8))
+            self.register_buffer("solid_std", torch.ones(8))
+            self.solid_in = nn.Linear(8, width)
+            # which of the MAX_SOLIDS slots (the top first, then the legs): a table's parts differ
+            self.solid_slot = nn.Parameter(torch.zeros(MAX_SOLIDS, width))
+        if "object" in config.scene_inputs:
+            self.register_buffer("object_mean", torch.zeros(3))
+            self.register_buffer("object_std", torch.ones(3))
+            self.object_in = nn.Linear(3, width)
         layer = nn.TransformerEncoderLayer(
             width, config.heads, config.ffn, config.dropout, activation="gelu", batch_first=True, norm_first=True
         )
@@ -197,12 +214,50 @@ class InBetweenTransformer(nn.Module):
             self.bones_std.copy_(bones_std.clamp_min(1e-3))
             self.delta_std.copy_(delta_std.clamp_min(1e-4))
 
-    def forward(self, naive: NaiveInBetween, bone_lengths: torch.Tensor) -> NetworkOutput:
+    def set_scene_statistics(self, solids: torch.Tensor, objects: torch.Tensor) -> None:
+        """Set the scene normalisation buffers from real solid rows (N, 7) and object positions
+        (M, 3) of the training data (no rows: the buffers stay 0 / 1; stds clamped from 0)."""
+        with torch.no_grad():
+            if "solids" in self.config.scene_inputs and len(solids) > 1:
+                features = solid_features(solids.double())
+                self.solid_mean.copy_(features.mean(0))
+                self.solid_std.copy_(features.std(0).clamp_min(1e-2))
+            if "object" in self.config.scene_inputs and len(objects) > 1:
+                self.object_mean.copy_(objects.double().mean(0))
+                self.object_std.copy_(objects.double().std(0).clamp_min(1e-2))
+
+    def _scene_tokens(self, scene: SceneInputs | None, B: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(B, N, width) scene tokens and their (B, N) padding (True: masked), or None without scene inputs."""
+        inputs = self.config.scene_inputs
+        if not inputs:
+            return None
+        if scene is None:  # an empty room: every scene token masked
+            scene = SceneInputs(
+                like.new_zeros(B, MAX_SOLIDS, 7), torch.zeros(B, MAX_SOLIDS, dtype=torch.bool, device=like.device),
+                like.new_zeros(B, 3), torch.zeros(B, dtype=torch.bool, device=like.device),
+            )
+        tokens, padding = [], []
+        if "solids" in inputs:
+            if scene.solids.shape != (B, MAX_SOLIDS, 7) or scene.solid_mask.shape != (B, MAX_SOLIDS):
+                raise ValueError(f"scene solids must be ({B}, {MAX_SOLIDS}, 7) with a ({B}, {MAX_SOLIDS}) mask, got {tuple(scene.solids.shape)} and {tuple(scene.solid_mask.shape)}")
+            features = (solid_features(scene.solids.to(like.dtype)) - self.solid_mean) / self.solid_std
+            tokens.append(self.solid_in(features) + self.solid_slot)
+            padding.append(~scene.solid_mask.bool())
+        if "object" in inputs:
+            if scene.object.shape != (B, 3) or scene.object_mask.shape != (B,):
+                raise ValueError(f"the scene object must be ({B}, 3) with a ({B},) mask, got {tuple(scene.object.shape)} and {tuple(scene.object_mask.shape)}")
+            tokens.append(self.object_in((scene.object.to(like.dtype) - self.object_mean) / self.object_std)[:, None])
+            padding.append(~scene.object_mask.bool()[:, None])
+        return torch.cat(tokens, dim=1), torch.cat(padding, dim=1)
+
+    def forward(self, naive: NaiveInBetween, bone_lengths: torch.Tensor, scene: SceneInputs | None = None) -> NetworkOutput:
         """Refine a naive in-between.
 
         Args:
             naive: from :func:`naive_inbetween`, (B, T, ...) with T <= config.max_length.
             bone_lengths: (B, K) the skeleton code k, metres.
+            scene: the batched ``SceneInputs`` in the frame of the given poses (read only when
+                ``config.scene_inputs`` names some; None: an empty room, every scene token masked).
         Returns:
             NetworkOutput (B, T, ...).
         """
@@ -228,11 +283,15 @@ class InBetweenTransformer(nn.Module):
         bones = self.bones_in((bone_lengths - self.bones_mean) / self.bones_std)  # (B, width)
         padding = ~naive.mask
         if self.config.skeleton == "add":
-            h = self.encoder(h + bones[:, None], src_key_padding_mask=padding)
+            h, first = h + bones[:, None], 0
         else:
             token = (bones + self.token_type)[:, None]
+            h, first = torch.cat([token, h], dim=1), 1
             padding = torch.cat([padding.new_zeros(B, 1), padding], dim=1)
-            h = self.encoder(torch.cat([token, h], dim=1), src_key_padding_mask=padding)[:, 1:]
+        extra = self._scene_tokens(scene, B, h)
+        if extra is not None:  # after the frames: the frames keep their places
+            h, padding = torch.cat([h, extra[0]], dim=1), torch.cat([padding, extra[1]], dim=1)
+        h = self.encoder(h, src_key_padding_mask=padding)[:, first : first + T]
         out = self.head(h)
         inside = (~naive.given & naive.mask).to(out.dtype)[..., None]
         if self.config.fade_frames > 0:  # eased in and out next to the given frames

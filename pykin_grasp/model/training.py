@@ -5,8 +5,9 @@
 
 One step: a batch of training sequences (the global batch split over the processes by a
 ``DistributedSampler`` whose order depends only on the seed and the epoch), the naive in-between
-of each sequence's first and last frames, the network, the body model's differentiable forward
-of the predicted poses with each sequence's shape, the losses of eqs. 1-7, one Adam step. The
+of each sequence's first and last frames, the network (with the sequence's scene when the config
+names scene inputs), the body model's differentiable forward of the predicted poses with each
+sequence's shape, the losses of eqs. 1-7 and the foot terms, one Adam step. The
 loss terms are divided by the frame counts of the whole global batch, so two processes with
 batch B each compute the gradient of one process with batch 2 B.
 
@@ -36,6 +37,7 @@ from pykin_grasp.model.config import ModelConfig
 from pykin_grasp.model.inbetweener import BodyKinematics, InBetweener
 from pykin_grasp.model.losses import LossCounts, LossTerms, loss_counts, loss_terms
 from pykin_grasp.model.network import InBetweenTransformer, naive_inbetween
+from pykin_grasp.model.scene import SceneInputs
 
 __all__ = ["TrainSettings", "TrainResult", "train", "compute_statistics", "training_loss", "LOG_COLUMNS"]
 
@@ -44,7 +46,7 @@ STATISTICS_SEQUENCES = 256
 # Config fields a resumed run may change: they say how long to run and how often to look, not what to compute.
 _SCHEDULE_FIELDS = ("steps", "val_every", "checkpoint_every", "val_sequences")
 LOG_COLUMNS = (
-    "step", "epoch", "seconds", "loss", "l1", "l2", "l3", "l4", "contact",
+    "step", "epoch", "seconds", "loss", "l1", "l2", "l3", "l4", "contact", "feet", "foot_contact",
     "val_loss", "val_end_mjd_body_mm", "val_end_mjd_hand_mm", "val_pskl_gen_data", "val_pskl_data_gen",
 )
 
@@ -111,12 +113,13 @@ def training_loss(network, kinematics: BodyKinematics, batch: dict[str, Any], co
     """The loss of eq. 7 on one collated batch (``data.collate_sequences`` on the network's device).
 
     The predicted joints come from the body model's differentiable forward of the predicted
-    pose vectors, posed with each sequence's own shape.
+    pose vectors, posed with each sequence's own shape; the batch's ``scene_*`` entries are the
+    network's scene inputs.
     """
     initial_X, target_X, initial_joints, target_joints = _ends(batch)
     naive = naive_inbetween(initial_X, target_X, initial_joints, target_joints, batch["length"], kinematics.body_counts, config.naive_timing, config.ramp_frames)
-    out = network(naive, batch["bone_lengths"])
-    need_body = config.w_joints > 0 or config.w_fingers > 0
+    out = network(naive, batch["bone_lengths"], SceneInputs.from_batch(batch) if config.scene_inputs else None)
+    need_body = config.w_joints > 0 or config.w_fingers > 0 or config.w_feet > 0 or config.w_foot_contact > 0
     pred_joints = pred_fingers = true_fingers = None
     if need_body:
         shaped = kinematics.body_model.with_shape(batch["shape"])
@@ -127,17 +130,18 @@ def training_loss(network, kinematics: BodyKinematics, batch: dict[str, Any], co
     return loss_terms(
         out.X, out.contacts, batch["X"], batch["contacts"], batch["mask"], config, kinematics.body_counts[0],
         pred_joints=pred_joints, true_joints=batch["joints"], pred_fingers=pred_fingers, true_fingers=true_fingers, counts=counts,
+        feet=kinematics.feet,
     )
 
 
 def compute_statistics(network: InBetweenTransformer, kinematics: BodyKinematics, dataset, count: int = STATISTICS_SEQUENCES) -> None:
-    """Set the network's normalisation buffers from the first ``count`` sequences of ``dataset``."""
+    """Set the network's normalisation buffers (the scene's too) from the first ``count`` sequences of ``dataset``."""
     from pykin_grasp.data import collate_sequences
 
     items = [dataset[i] for i in range(min(count, len(dataset)))]
     if not items:
         raise ValueError("the training split is empty: nothing to compute normalisation statistics from")
-    features, deltas, bones = [], [], []
+    features, deltas, bones, solids, positions = [], [], [], [], []
     for start in range(0, len(items), 64):
         batch = collate_sequences(items[start : start + 64])
         initial_X, target_X, initial_joints, target_joints = _ends(batch)
@@ -149,11 +153,16 @@ def compute_statistics(network: InBetweenTransformer, kinematics: BodyKinematics
         features.append(torch.cat([naive.X, naive.joints.flatten(-2)], dim=-1)[mask])
         deltas.append((batch["X"] - naive.X)[mask & ~naive.given])
         bones.append(batch["bone_lengths"])
+        if "scene_solids" in batch:
+            solids.append(batch["scene_solids"][batch["scene_solid_mask"]])
+            positions.append(batch["scene_object"][batch["scene_object_mask"]])
     features, deltas, bones = torch.cat(features).double(), torch.cat(deltas).double(), torch.cat(bones).double()
     network.set_statistics(
         features.mean(0).float(), features.std(0).float(), bones.mean(0).float(), bones.std(0).float() if len(bones) > 1 else torch.ones(bones.shape[1]),
         deltas.abs().mean(0).float() if len(deltas) else torch.ones(deltas.shape[1]),
     )
+    if network.config.scene_inputs and solids:
+        network.set_scene_statistics(torch.cat(solids), torch.cat(positions))
 
 
 # ---- validation -------------------------------------------------------------------------
@@ -181,7 +190,7 @@ def validate(inbetweener: InBetweener, dataset, config: ModelConfig) -> dict[str
             loss_sum, frames = loss_sum + float(terms.total) * n, frames + n
             initial_X, target_X, _, _ = _ends(batch)
             shaped = kinematics.body_model.with_shape(batch["shape"])
-            result = inbetweener.predict(initial_X, target_X, batch["bone_lengths"], batch["length"], shaped)
+            result = inbetweener.predict(initial_X, target_X, batch["bone_lengths"], batch["length"], shaped, SceneInputs.from_batch(batch))
             joints = kinematics.forward(shaped, result.X).joints.float().cpu()
             for b, L in enumerate(batch["length"].tolist()):
                 generated.append(joints[b, :L].numpy())
@@ -373,7 +382,12 @@ def train(settings: TrainSettings) -> TrainResult:
         lineage = _load_init(network, Path(settings.init), config, body_model)
     if settings.resume:
         saved = read_tensors(state_path, magic=_STATE_MAGIC)
-        stored = {key: value for key, value in (saved.metadata.get("config") or {}).items() if key not in _SCHEDULE_FIELDS}
+        # through ModelConfig, so that a run saved before a field existed reads with its default
+        try:
+            stored_config = ModelConfig.from_json(saved.metadata.get("config") or {}).to_json()
+        except (TypeError, ValueError) as error:
+            raise CheckpointError(f"--resume: the run in {out} has an unreadable config ({error})") from error
+        stored = {key: value for key, value in stored_config.items() if key not in _SCHEDULE_FIELDS}
         current = {key: value for key, value in config.to_json().items() if key not in _SCHEDULE_FIELDS}
         if stored != current:
             changed = sorted(key for key in set(stored) | set(current) if stored.get(key) != current.get(key))
@@ -496,11 +510,11 @@ def train(settings: TrainSettings) -> TrainResult:
         (terms.total * world).backward()
         optimizer.step()
         step += 1
-        logged = torch.stack([terms.total, terms.l1, terms.l2, terms.l3, terms.l4, terms.contact]).detach()
+        logged = torch.stack([terms.total, terms.l1, terms.l2, terms.l3, terms.l4, terms.contact, terms.feet, terms.foot_contact]).detach()
         if world > 1:
             dist.all_reduce(logged)
         last_loss = float(logged[0])
-        row = dict(zip(("loss", "l1", "l2", "l3", "l4", "contact"), logged.tolist()))
+        row = dict(zip(("loss", "l1", "l2", "l3", "l4", "contact", "feet", "foot_contact"), logged.tolist()))
         if rank == 0:
             if step % config.val_every == 0 or step == config.steps:
                 validation = validate(inbetweener, val_set, config)
