@@ -5,14 +5,16 @@ hand, per frame).
 
 Suite per sequence: END-MJD, PSKL-J of the sequence against a 10-sequence reference set,
 SKATING + ratio, foot-ground, bone-length drift, jerk, INTER-VOLUME V1/V5/V10 over the last 10
-frames, fingertip distances, and the body-table collision column (python-fcl on the body
-triangles near the table; the peer: fcl on the whole posed mesh of every frame). The body
+frames, fingertip distances, and the body-furniture collision column (every solid of the table:
+its top and legs, or a counter's block with ``--kind counter``; the compiled core and python-fcl
+on the body triangles near each solid; the peer: fcl on the whole posed mesh of every frame
+against every solid). The body
 model's forward pass (joints and hand vertices) is done once beforehand: it is not a metric.
 The exact manifold3d volume is timed apart. One torch thread, as the pykin-grasp command runs
 the metrics (``--threads`` to change it): on a shared 2-core machine two OpenMP threads spinning
 at every barrier made the collision column 3-5x slower (measured, load 7).
 
-    python benchmarks/metrics.py [--repeats 15] [--threads 1]
+    python benchmarks/metrics.py [--repeats 15] [--threads 1] [--kind table]
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ FRAMES = 60
 PITCH = 0.005
 
 
-def make_sequence(bm):
+def make_sequence(bm, kind="table"):
     """A 60-frame glide whose last frames put the right hand into a mug."""
     shape = bm.default_shape().reshape(-1)
     standing = bm.standing_pose(shape).to_vector()
@@ -50,11 +52,14 @@ def make_sequence(bm):
     # the mug's centre 3 cm from the final hand centre: a partial overlap over the last frames
     pose[:3, 3] = hand[-1].mean(axis=0) - mug.mesh.centroid + [0.03, 0.0, 0.0]
     hand_in_mug = hand - pose[:3, 3]  # the mug is only translated
-    # a 0.8 m table in front of the body's final place (it faces -y), its near face 2 cm into the
-    # body's front at the end; the glide starts 1 m to the side of it
+    # a 0.8 m table (or counter) in front of the body's final place (it faces -y), its near edge
+    # 2 cm into the body's front at the end (the front at the top's height: a table's legroom
+    # takes the feet; anywhere below the top for a counter); the glide starts 1 m to the side of it
     with torch.no_grad():
         final = bm.forward(Pose.from_vector(X[-1], bm), shape, vertices=True).vertices.double().numpy()
-    table = objects.Table(height=0.8, size=(0.5, 0.6), center=(float(final[:, 0].mean()), float(final[:, 1].min() - 0.3 + 0.02)), yaw=0.0)
+    reach = final[np.abs(final[:, 2] - 0.78) < 0.05] if kind == "table" else final[final[:, 2] < 0.8]
+    centre = (float(final[:, 0].mean()), float(reach[:, 1].min() - 0.3 + 0.02))
+    table = objects.Table(height=0.8, size=(0.5, 0.6), center=centre, yaw=0.0, kind=kind, leg_width=0.05, leg_inset=0.03)
     collider = TableCollider(bm.with_shape(shape))
     return joints, hand_in_mug, mug, bm.bone_lengths(shape)[0].numpy(), (Pose.from_vector(X, bm), table, collider)
 
@@ -80,21 +85,21 @@ def project_suite(bm, joints, hand, faces, mug, bone_lengths, reference_set, tar
 
 
 def peer_table_collision(bm, pose, table):
-    """fcl on the whole posed body mesh of every frame: in collision or not, per frame."""
+    """fcl on the whole posed body mesh of every frame against every solid: in collision or not, per frame."""
     import fcl
 
     with torch.no_grad():
         vertices = bm.forward(pose, bm.default_shape(), vertices=True).vertices.double().numpy()
     faces = bm.faces.numpy().astype(np.int32)
-    transform = table.transform()
-    box = fcl.CollisionObject(fcl.Box(*(2 * table.half_extents())), fcl.Transform(transform[:3, :3], transform[:3, 3]))
+    boxes = [fcl.CollisionObject(fcl.Box(*(2 * np.asarray(s.half))), fcl.Transform(s.transform()[:3, :3], s.transform()[:3, 3])) for s in table.solids()]
     hits = []
     for frame in vertices:
         mesh = fcl.BVHModel()
         mesh.beginModel(len(frame), len(faces))
         mesh.addSubModel(frame, faces)
         mesh.endModel()
-        hits.append(fcl.collide(fcl.CollisionObject(mesh, fcl.Transform()), box, fcl.CollisionRequest(), fcl.CollisionResult()) > 0)
+        body = fcl.CollisionObject(mesh, fcl.Transform())
+        hits.append(any(fcl.collide(body, box, fcl.CollisionRequest(), fcl.CollisionResult()) > 0 for box in boxes))
     return np.array(hits)
 
 
@@ -121,11 +126,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (the pykin-grasp command's default: 1)")
+    parser.add_argument("--kind", default="table", choices=objects.FURNITURE_KINDS[:2], help="the furniture: a table on legs or a counter")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
     bm = body.load("anny")
-    joints, hand, mug, bone_lengths, scene = make_sequence(bm)
+    joints, hand, mug, bone_lengths, scene = make_sequence(bm, args.kind)
     faces = bm.hand_faces.numpy()
     rng = np.random.default_rng(0)
     reference_set = [joints + rng.normal(scale=0.002, size=joints.shape) for _ in range(10)]
@@ -151,12 +157,13 @@ def main() -> None:
     peer_hits = peer_table_collision(bm, pose, table)
     table_ms = median_ms(lambda: collider.collide(pose, joints, table), args.repeats)
     peer_table_ms = median_ms(lambda: peer_table_collision(bm, pose, table), max(3, args.repeats // 5))
-    print(f"body-table collision: {collision.in_collision.sum()} of {FRAMES} frames (peer: {peer_hits.sum()}), "
+    print(f"body-{table.kind} collision ({len(table.solids())} solids): {collision.in_collision.sum()} of {FRAMES} frames deeper than "
+          f"{collision.threshold_m * 1e3:g} mm, {(collision.depth_m > 0).sum()} touching (peer, any contact: {peer_hits.sum()}), "
           f"worst depth {collision.max_depth_cm:.2f} cm, {collision.frames_posed} frames posed")
     print(f"{'':<52}{'median ms':>10}{'ratio':>8}")
     print(f"{'project: full suite (compiled voxel volume)':<52}{project_ms:>10.2f}{'':>8}")
     print(f"{'  of which V1/V5/V10 over 10 frames':<52}{volume_ms:>10.2f}")
-    print(f"{'  of which body-table collision (fcl, near table)':<52}{table_ms:>10.2f}")
+    print(f"{'  of which body-furniture collision (near solids)':<52}{table_ms:>10.2f}")
     print(f"{'peer: fcl on the whole posed mesh, every frame':<52}{peer_table_ms:>10.1f}{peer_table_ms / table_ms:>8.1f}")
     print(f"{'peers: same suite, trimesh voxelise + contains':<52}{peer_ms:>10.1f}{peer_ms / project_ms:>8.1f}")
     print(f"{'project: volume with the exact manifold3d value too':<52}{exact_ms:>10.1f}")

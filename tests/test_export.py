@@ -325,7 +325,7 @@ def test_anny_glb_skins_to_the_body_models_vertices(tmp_path, anny_body, anny_mo
 
     path = export.write_glb(anny_motion, tmp_path / "walk.glb", anny_body)
     scene = trimesh.load(path)
-    assert isinstance(scene, trimesh.Scene) and len(scene.geometry) == 3
+    assert isinstance(scene, trimesh.Scene) and len(scene.geometry) == 2 + len(anny_motion.table.solids())  # body, object, the solids
     assert sum(len(g.vertices) for g in scene.geometry.values()) > len(anny_body.vertex_bone_weights)
 
     file = GltfFile(path)
@@ -386,6 +386,52 @@ def test_anny_glb_skins_to_the_body_models_vertices(tmp_path, anny_body, anny_mo
     placed = (file.global_matrices(0.0)[node] @ corners.T).T[:, :3]
     expected_object = grasp_object.mesh.vertices @ anny_motion.object.pose[:3, :3].T + anny_motion.object.pose[:3, 3]
     np.testing.assert_allclose(placed @ Z_UP_TO_Y_UP, expected_object, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "furniture",
+    [
+        Table(height=0.8, size=(1.1, 0.7), center=(0.3, -0.9), yaw=0.4, kind="table", leg_width=0.05, leg_inset=0.06),
+        Table(height=0.9, size=(1.2, 0.6), center=(0.3, -0.9), yaw=-0.2, kind="counter"),
+        Table(height=1.1, size=(0.9, 0.3), center=(0.3, -0.9), yaw=0.1, kind="shelf", top_thickness=0.025),
+    ],
+    ids=lambda table: table.kind,
+)
+def test_the_glb_holds_the_furnitures_solids_as_static_meshes(tmp_path, anny_body, anny_motion, furniture):
+    """Read back with pygltflib (every node placed by its parents' matrices) and with trimesh: one
+    unskinned, unanimated box per solid of ``Table.solids`` (5 for a table: its top and 4 legs), each
+    the solid's corners in the project's Z-up world."""
+    import trimesh
+
+    path = export.write_glb(anny_motion.replace(table=furniture), tmp_path / "furniture.glb", anny_body)
+    file = GltfFile(path)
+    gltf = file.gltf
+    solids = furniture.solids()
+    prefix = "table_" if furniture.kind == "table" else furniture.kind
+    nodes = [i for i, node in enumerate(gltf.nodes) if node.name.startswith(prefix)]
+    assert len(nodes) == len(solids) == {"table": 5, "counter": 1, "shelf": 1}[furniture.kind]
+    animated = {channel.target.node for channel in gltf.animations[0].channels}
+    placed = file.global_matrices(0.0)
+    for node, solid in zip(nodes, solids):
+        assert gltf.nodes[node].skin is None and node not in animated
+        primitive = gltf.meshes[gltf.nodes[node].mesh].primitives[0]
+        corners = file.array(primitive.attributes.POSITION).astype(np.float64)
+        world = (placed[node] @ np.c_[corners, np.ones(len(corners))].T).T[:, :3] @ Z_UP_TO_Y_UP  # back to Z-up
+        expected = solid.mesh().vertices
+        # the same 8 corners (each face carries its own copies, for flat shading)
+        distance = np.linalg.norm(world[:, None] - expected[None], axis=-1)
+        assert distance.min(axis=1).max() < 1e-5 and distance.min(axis=0).max() < 1e-5
+        assert len(file.array(primitive.indices)) == 3 * 12
+    assert [gltf.nodes[i].name for i in nodes][:2] == (["table_top", "table_leg_1"] if furniture.kind == "table" else [gltf.nodes[nodes[0]].name])
+    # trimesh's reading of the scene: the body, the object and the solids, the solids' boxes where
+    # the furniture stands (trimesh reads the file's Y-up world)
+    scene = trimesh.load(path)
+    parts = [scene.graph[name] for name in scene.graph.nodes_geometry if name.startswith(prefix)]
+    assert len(scene.geometry) == 2 + len(solids) and len(parts) == len(solids)
+    corners = np.concatenate([trimesh.transform_points(scene.geometry[geometry].vertices, transform) for transform, geometry in parts])
+    corners = corners @ Z_UP_TO_Y_UP
+    np.testing.assert_allclose(corners.min(axis=0), furniture.mesh().bounds[0], atol=1e-5)
+    np.testing.assert_allclose(corners.max(axis=0), furniture.mesh().bounds[1], atol=1e-5)
 
 
 def test_smplx_glb_is_its_linear_blend_skinning(tmp_path, smplx_body, smplx_motion):

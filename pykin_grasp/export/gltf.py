@@ -1,4 +1,5 @@
-"""Motion as a binary glTF (.glb): the body as a skinned, animated mesh, the object and the table static.
+"""Motion as a binary glTF (.glb): the body as a skinned, animated mesh; the object and the furniture's
+solids (a table's top and legs, a counter, a shelf's board) static meshes beside it.
 
 The rig. Every bone of the backend (Anny's 104, SMPL-X's 55) is a node. The project skins a
 vertex with T_c = [G_c S_c | p_c - G_c S_c h_c] (see `body.kinematics`): G_c the bone's world
@@ -11,7 +12,7 @@ U_p^T D_c U_c and translation U_p^T o_c (D_c the pose's world-aligned local rota
 rest offset), the root's rotation G_0 U_0 and translation its head.
 
 The world. glTF is Y-up: one top node turns the project's Z-up world to it, (x, y, z) ->
-(x, z, -y); the skeleton, the object and the table hang under it, so a viewer shows the
+(x, z, -y); the skeleton, the object and the furniture hang under it, so a viewer shows the
 scene upright and a reader that undoes that node gets the project's coordinates back.
 
 Weights. Anny skins some vertices with up to 9 bones; keeping the 4 largest (renormalised)
@@ -143,10 +144,18 @@ def _unit_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.where(length > 1e-12, normals / np.maximum(length, 1e-12), np.array([0.0, 0.0, 1.0]))
 
 
+def _solid_name(kind: str, index: int) -> str:
+    """The node name of the furniture's solid ``index`` (``Table.solids`` order: the top, then the legs)."""
+    if kind == "table":
+        return "table_top" if index == 0 else f"table_leg_{index}"
+    return {"counter": "counter", "shelf": "shelf_board"}.get(kind, kind) if index == 0 else f"{kind}_{index}"
+
+
 def build_gltf(motion, rig: PosedRig, grasp_object=None):
     """The `pygltflib.GLTF2` of a motion (its binary blob set), ready for `save_binary`."""
     import pygltflib
     import torch
+    import trimesh
 
     model = rig.body_model
     gltf = pygltflib.GLTF2(asset=pygltflib.Asset(generator="pykin-grasp", version="2.0"))
@@ -215,7 +224,7 @@ def build_gltf(motion, rig: PosedRig, grasp_object=None):
     gltf.nodes.append(pygltflib.Node(name="body", mesh=body_mesh, skin=0))
     top_nodes = [0, len(gltf.nodes) - 1]
 
-    # The object (its frame placed by the motion's object pose) and the table, static.
+    # The object (its frame placed by the motion's object pose) and the furniture, static.
     if grasp_object is not None:
         mesh = grasp_object.mesh
         object_vertices, object_faces = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
@@ -226,15 +235,21 @@ def build_gltf(motion, rig: PosedRig, grasp_object=None):
         gltf.nodes.append(pygltflib.Node(name=f"object_{grasp_object.name}", mesh=index, matrix=matrix))
         gltf.nodes[0].children.append(len(gltf.nodes) - 1)
     if motion.table is not None:
-        box = motion.table.mesh()  # every solid of the furniture (top, legs)
-        box_vertices, box_faces = np.asarray(box.vertices, dtype=np.float64), np.asarray(box.faces, dtype=np.int64)
-        # Flat-shaded box: each face its own corners, so normals do not blend across the edges.
-        corners = box_vertices[box_faces].reshape(-1, 3)
-        flat_faces = np.arange(len(corners)).reshape(-1, 3)
-        normals = np.repeat(np.asarray(box.face_normals, dtype=np.float64), 3, axis=0)
-        index = _mesh(gltf, buffer, "table", corners, flat_faces, normals, material["table"])
-        gltf.nodes.append(pygltflib.Node(name="table", mesh=index))
-        gltf.nodes[0].children.append(len(gltf.nodes) - 1)
+        # The furniture: a node per solid (a table's top and each leg, a counter's block, a shelf's
+        # board), each a box of its own size about its centre, the node placing it (Blender lists
+        # and selects the parts by name).
+        for index, solid in enumerate(motion.table.solids()):
+            box = trimesh.creation.box(extents=2 * np.asarray(solid.half, dtype=np.float64))
+            box_vertices, box_faces = np.asarray(box.vertices, dtype=np.float64), np.asarray(box.faces, dtype=np.int64)
+            # Flat-shaded box: each face its own corners, so normals do not blend across the edges.
+            corners = box_vertices[box_faces].reshape(-1, 3)
+            flat_faces = np.arange(len(corners)).reshape(-1, 3)
+            normals = np.repeat(np.asarray(box.face_normals, dtype=np.float64), 3, axis=0)
+            name = _solid_name(motion.table.kind, index)
+            mesh_index = _mesh(gltf, buffer, name, corners, flat_faces, normals, material["table"])
+            matrix = [float(v) for v in solid.transform().T.reshape(-1)]  # column-major
+            gltf.nodes.append(pygltflib.Node(name=name, mesh=mesh_index, matrix=matrix))
+            gltf.nodes[0].children.append(len(gltf.nodes) - 1)
     gltf.scenes.append(pygltflib.Scene(name="motion", nodes=top_nodes))
 
     # The animation: every driven bone's rotation, the root's translation, one key per frame.
