@@ -204,7 +204,8 @@ def test_reached_fails_an_unmeasured_exact_volume():
 
     assert grasp_reached(4, 0.2, 0.05)
     assert not grasp_reached(4, float("nan"), 0.05)
-    assert not grasp_reached(4, 1.5, 0.05) and not grasp_reached(2, 0.2, 0.05) and not grasp_reached(4, 0.2, 0.0)
+    assert not grasp_reached(4, 1.5, 0.05) and not grasp_reached(2, 0.2, 0.05) and not grasp_reached(4, 0.2, -0.006)
+    assert grasp_reached(4, 0.2, -0.004) and not grasp_reached(4, 0.2, float("nan"))
 
 
 def test_the_coordinatewise_point_geometry_equals_torchs():
@@ -230,3 +231,53 @@ def test_the_coordinatewise_point_geometry_equals_torchs():
     torch.testing.assert_close(grad, expected_grad, atol=1e-5, rtol=1e-5)
     vectors = torch.randn(7, 3, generator=g)
     torch.testing.assert_close(losses.row_norm(vectors), vectors.norm(dim=-1), atol=1e-6, rtol=0)
+
+
+# (furniture kind, object, object seed, direction (rad), top height (m)): one stance per kind,
+# legs under a table's top, a hand's breadth from a counter, under a shelf.
+FURNITURE_CASES = [("table", "mug", 0, 0.3, 0.72), ("counter", "bottle", 1, -0.4, 0.92), ("shelf", "can", 2, 0.2, 1.0)]
+
+
+def _body_meets_shrunk_solids(vertices: np.ndarray, faces: np.ndarray, table, inset: float = 0.005) -> list[int]:
+    """Indices of the furniture's solids that the body mesh (V, 3) meets once each is shrunk by
+    ``inset`` m on every side (python-fcl, triangles against a box): some part of the body is
+    deeper than ``inset`` in those."""
+    mesh = fcl.BVHModel()
+    mesh.beginModel(len(vertices), len(faces))
+    mesh.addSubModel(vertices.astype(np.float64), faces.astype(np.int32))
+    mesh.endModel()
+    body_object = fcl.CollisionObject(mesh, fcl.Transform())
+    met = []
+    for index, solid in enumerate(table.solids()):
+        transform = solid.transform()
+        box = fcl.CollisionObject(fcl.Box(*(2 * (np.asarray(solid.half) - inset))), fcl.Transform(transform[:3, :3], transform[:3, 3]))
+        if fcl.collide(body_object, box, fcl.CollisionRequest(), fcl.CollisionResult()):
+            met.append(index)
+    return met
+
+
+@pytest.mark.parametrize("kind, name, object_seed, direction, height", FURNITURE_CASES)
+def test_the_whole_body_of_the_target_clears_each_furniture_kind(anny_body, kind, name, object_seed, direction, height):
+    """The target's posed full mesh (the body model's forward of the returned pose) is nowhere
+    deeper than 5 mm in a solid (fcl), its reported clearance is the mesh's smallest box distance
+    (trimesh's signed distance to the solids' boxes, an independent tool), and the stance is close
+    to the furniture, as a person stands to grasp."""
+    torch.set_num_threads(1)
+    scene = objects.place_on_table(objects.load(name, seed=object_seed), distance=1.1, direction=direction, height=height, yaw=0.7, seed=3, kind=kind)
+    target = grasp.target_pose(anny_body, scene, seed=0)
+    assert target.report.reached, target.report
+    with torch.no_grad():
+        vertices = anny_body.forward(target.pose, vertices=True).vertices.double().numpy().reshape(-1, 3)
+    assert _body_meets_shrunk_solids(vertices, anny_body.faces.numpy(), scene.table) == []
+    # trimesh (positive inside) on the vertices near a solid: the deepest against the report
+    near = vertices[scene.table.signed_distance(vertices) < 0.05]
+    if len(near):
+        inside = max(trimesh.proximity.signed_distance(box.mesh(), near).max() for box in scene.table.solids())
+        assert target.report.table_clearance_m == pytest.approx(-inside, abs=2e-4)
+    else:
+        assert target.report.table_clearance_m >= 0.05
+    # the stance: the legs and the belly (below the top) come close, a counter's closed face
+    # within a hand's breadth (and a swung knee's room); never inside
+    lower = vertices[vertices[:, 2] < scene.table.height - 0.05]  # not the grasping hand
+    gap = float(scene.table.signed_distance(lower).min())
+    assert -0.005 <= gap <= (0.15 if kind == "counter" else 0.10), gap

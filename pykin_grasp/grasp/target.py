@@ -4,7 +4,9 @@ licensed data; optimisation needs no data and works on any mesh).
 
 How it goes, for K candidate grasp frames at once (one batch):
 1. stance: for each frame, stand facing the object with the right shoulder an arm's reach
-   behind the palm target, stepped back until the torso is clear of the table;
+   behind the palm target, then moved along the facing until the standing body (trunk, legs,
+   head: its mesh) is ``STANCE_GAP`` from the furniture's solids: at a table or under a shelf
+   the thighs and knees go under the top, at a counter the body stops a hand's breadth from its face;
 2. reach, in closed form: lean the spine forward just enough for the shoulder to reach, solve
    the arm by two-bone IK (``body.solve_limb``) and turn the wrist so the palm frame lands
    exactly on the grasp frame;
@@ -15,7 +17,8 @@ How it goes, for K candidate grasp frames at once (one batch):
    ``geometry.signed_distance_torch``), palm on the frame, table clearance of body joints and
    hand, centre of the body over the feet, finger-finger separation, a prior towards the reach;
 5. close the fingers once more, finely, from where the refinement left them; keep the candidate
-   with the best contact and penetration, and measure it.
+   with the best contact and penetration whose whole mesh is clear of the furniture (every
+   vertex at most ``SCENE_TOLERANCE_M`` inside a solid), and measure it.
 The legs are never moved, so the feet keep the standing pose's flat contact with the ground.
 
 ``target_poses`` runs all of this for several requests at once: the candidates of all requests
@@ -43,6 +46,21 @@ from pykin_grasp.objects.scene import Scene, boxes_signed_distance
 from pykin_grasp.rotations import axis_angle_to_matrix, heading_of, heading_vector, yaw_matrix
 
 CONTACT_TOLERANCE_MM = 5.0
+# Deepest (m) a body vertex may be inside a furniture solid for the pose to count as clear.
+SCENE_TOLERANCE_M = 0.005
+# Gap (m) between the standing trunk and legs and the furniture at the stance, per kind: a table
+# or a shelf is open below its top, so the thighs and knees go under it and only a little room is
+# left; a counter is a closed block, which a person stands a hand's breadth from.
+STANCE_GAP = {"table": 0.03, "shelf": 0.03, "counter": 0.09}
+# Farthest (m) the stance moves towards the furniture from where the arm's reach puts it: closer
+# than that, the arm would have to fold up to grasp.
+STANCE_APPROACH_LIMIT = 0.2
+# (forward, up) m: how far a knee swings ahead of and above where it stands in the last
+# step of a walk-up (the stance keeps that swung leg clear of a low top too).
+LEG_SWING = (0.08, 0.06)
+# How far (m) the free arm's vertices stay from the furniture in the closed-form reach (the
+# refinement moves the spine, and the free arm with it, by a little).
+FREE_ARM_CLEARANCE = 0.03
 
 
 @dataclass
@@ -57,7 +75,8 @@ class GraspReport:
             mesh is not a manifold3d manifold).
         max_penetration_mm: deepest hand vertex inside the object, mm (depth = -signed distance).
         foot_height_error_m: largest |z - z_standing| over the foot joints, m.
-        table_clearance_m: smallest signed distance of a body joint to the table box, m (inf: no table).
+        table_clearance_m: smallest signed distance of any vertex of the body's full mesh to the
+            furniture's solids, m (negative: that deep inside one; inf: no furniture).
         palm_error_m: distance of the palm centre from the chosen grasp frame's target, m.
         time_s: wall time of the whole call, s (of a ``target_poses`` batch: its wall time shared out
             equally over the requests).
@@ -66,7 +85,8 @@ class GraspReport:
         iterations: optimisation steps taken.
         converged: the loss stopped improving (relative change < 1e-3 over the last steps).
         reached: >= 3 of the 4 contact fingers touch, the exact penetration is under 1.5 cm^3 and
-            the body is clear of the table; False marks a best effort.
+            no body vertex is more than SCENE_TOLERANCE_M inside the furniture; False marks a
+            best effort.
         candidate: index of the chosen grasp frame; candidate_kind "side" or "top".
         candidate_scores: final score of every candidate (lower is better; inf: not refined).
     """
@@ -141,6 +161,64 @@ def _rig_for(body_model, shape: torch.Tensor) -> GraspRig:
     if cached is None or cached[0]() is not body_model:
         _RIG_CACHE[key] = (weakref.ref(body_model), build_rig(body_model, shape))
     return _RIG_CACHE[key][1]
+
+
+@dataclass(frozen=True)
+class _BodyParts:
+    """Vertex sets of one rig's full mesh, for the furniture checks.
+
+    Attributes:
+        profile: (P, 3) float64 the standing mesh's trunk, legs and head (no arms, every
+            ``stride``-th vertex): x, y relative to the root joint at heading 0, z in the world.
+        free_arm: (A,) int64 full-mesh ids of the free (left) arm's vertices, upper arm to hand.
+    """
+
+    profile: np.ndarray
+    free_arm: torch.Tensor
+
+
+_PARTS_CACHE: dict[int, tuple[weakref.ref, _BodyParts]] = {}
+
+
+def _parts_for(body_model, rig: GraspRig, stride: int = 6) -> _BodyParts:
+    """The ``_BodyParts`` of ``rig`` (cached with it): each vertex belongs to its nearest joint
+    of the standing pose; the arms are the shoulders' joints down to the hands."""
+    from pykin_grasp.body.model import ROLES
+
+    cached = _PARTS_CACHE.get(id(rig))
+    if cached is not None and cached[0]() is rig:
+        return cached[1]
+    with torch.no_grad():
+        output = rig.posing.shaped.forward(rig.standing, vertices=True)
+    vertices = output.vertices.reshape(-1, 3).double()
+    joints = output.joints.reshape(-1, 3).double()
+    nearest = torch.cdist(vertices, joints).argmin(dim=1).numpy()
+    left = [ROLES.index(role) for role in ("left_shoulder", "left_elbow", "left_wrist")]
+    right_shoulder = ROLES.index("right_shoulder")
+    # every joint from the right shoulder down (the arm, the hand and its fingers)
+    right = [j for j in range(len(joints)) if _descends_from(body_model.parents, j, right_shoulder)]
+    in_arms = np.isin(nearest, left + right)
+    root = int(body_model.body_joints[0])
+    knees = np.isin(nearest, [int(chain[1]) for chain in body_model.leg_chains])
+    # The walk-up's last step swings a knee up and forward under the top: the knees are also
+    # checked where that swing takes them.
+    forward = np.append(heading_vector(np.zeros(())), 0.0)
+    swung = vertices.numpy()[knees][::stride] + LEG_SWING[0] * forward + [0.0, 0.0, LEG_SWING[1]]
+    profile = np.concatenate([vertices.numpy()[~in_arms][::stride], swung])
+    profile[:, :2] -= joints[root, :2].numpy()
+    free_arm = torch.as_tensor(np.flatnonzero(np.isin(nearest, left)), dtype=torch.long)
+    parts = _BodyParts(profile=profile, free_arm=free_arm)
+    _PARTS_CACHE[id(rig)] = (weakref.ref(rig), parts)
+    return parts
+
+
+def _descends_from(parents, joint: int, ancestor: int) -> bool:
+    """Whether ``joint`` is ``ancestor`` or below it in the tree of ``parents`` (J,)."""
+    while joint >= 0:
+        if joint == ancestor:
+            return True
+        joint = int(parents[joint])
+    return False
 
 
 @dataclass(frozen=True)
@@ -297,7 +375,7 @@ def _problem(body_model, request: TargetRequest, settings: GraspSettings) -> _Pr
         reach = np.sqrt(max((0.75 * arm_length) ** 2 - drop**2, 0.0))
         reach = max(reach, 0.15)
         stand_xy.append(target[:2] - heading * (shoulder_local[1] + reach) - right * shoulder_local[0])
-    stand_xy = _clear_of_table(scene, np.array(stand_xy), heading)
+    stand_xy = _stance(scene, _parts_for(body_model, rig).profile, np.array(stand_xy), heading)
     stand_yaw = np.full(len(frames), float(heading_of(heading)))
     return _Problem(
         scene=scene, shape=shape, shape_key=shape.detach().cpu().numpy().tobytes(), rig=rig, frames=frames,
@@ -315,6 +393,24 @@ class _TableDistance:
 
     def __call__(self, points: torch.Tensor) -> torch.Tensor:
         return boxes_signed_distance(points, self.solids)
+
+
+def _furniture_distance(points: torch.Tensor, counts, tables, below: float | None = None) -> torch.Tensor:
+    """(K, n) signed distances of points (K, n, 3) to each candidate's furniture (inf: none), the
+    rows ``counts`` per request in order, ``tables`` one ``_TableDistance`` (or None) per request.
+    With ``below`` (m), only those that may be under it are computed, the others are inf: a
+    point higher than that above the top is at least that far from every solid."""
+    parts = []
+    for block, table in zip(points.split(list(counts)), tables):
+        if table is None:
+            parts.append(block.new_full(block.shape[:-1], float("inf")))
+        elif below is None:
+            parts.append(table(block))
+        else:
+            low = block.detach()[..., 2] < table.top + below
+            values = block.new_full(block.shape[:-1], float("inf"))
+            parts.append(values.masked_scatter(low, table(block[low])) if bool(low.any()) else values)
+    return torch.cat(parts) if len(parts) > 1 else parts[0]
 
 
 def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> list[GraspTarget]:
@@ -348,7 +444,12 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
     # 2. reach, in closed form: lean the spine just enough, then two-bone IK for the arm and the
     # wrist rotation that turns the palm onto the frame
     forward_rest = torch.tensor(np.append(heading_vector(np.zeros(())), 0.0), dtype=torch.float32)
-    initial = _reach(rig, body_model, transl, stand_yaw, targets, forward_rest, arm_length)
+    tables = [_TableDistance(p.scene) if p.scene.table is not None else None for p in problems]
+    any_table = any(table is not None for table in tables)
+    initial = _reach(
+        rig, body_model, transl, stand_yaw, targets, forward_rest, arm_length, _parts_for(body_model, rig).free_arm,
+        (lambda points, counts=tuple(counts): _furniture_distance(points, counts, tables)) if any_table else None,
+    )
 
     moved_joints = rig.free_joints + rig.hinge_joints
     moved_slots = torch.tensor([rig.matrix_slot(j) for j in moved_joints])
@@ -385,8 +486,6 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
             )
         )
     )
-    tables = [_TableDistance(p.scene) if p.scene.table is not None else None for p in problems]
-    any_table = any(table is not None for table in tables)
 
     def signed_distance_world(
         points: torch.Tensor, rows_per_candidate: int = 1, query: torch.Tensor | None = None, fallback: torch.Tensor | None = None
@@ -462,20 +561,8 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         known["at"][measured] = hand.detach()[measured]
 
     def table_distance(points: torch.Tensor, below: float | None = None) -> torch.Tensor:
-        """(K, n) signed distances of points (K, n, 3) to each candidate's table (inf: none).
-        With ``below`` (m), only those that may be under it are computed, the others are inf: a
-        point higher than that above the table's top is at least that far from it."""
-        parts = []
-        for block, table in zip(points.split(counts), tables):
-            if table is None:
-                parts.append(block.new_full(block.shape[:-1], float("inf")))
-            elif below is None:
-                parts.append(table(block))
-            else:
-                low = block.detach()[..., 2] < table.top + below
-                values = block.new_full(block.shape[:-1], float("inf"))
-                parts.append(values.masked_scatter(low, table(block[low])) if bool(low.any()) else values)
-        return torch.cat(parts) if len(parts) > 1 else parts[0]
+        """``_furniture_distance`` of the candidates' rows as they are now."""
+        return _furniture_distance(points, counts, tables, below)
 
     # 3. close each finger until its pad meets the surface: one batched look over curl angles
     hinge_slots = torch.tensor([rig.matrix_slot(j) for j in rig.hinge_joints])
@@ -630,6 +717,15 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         final_transl, final_rotations = pose_matrices()
         _, final_hands = posing(final_transl, final_rotations)
     all_scores = (terms["contact"] + terms["penetration"] + terms["palm"] + terms.get("table", 0.0)).tolist()
+    # the whole mesh of every refined candidate against its furniture (the terms above see the
+    # joints and the hand only): one deeper than SCENE_TOLERANCE_M is kept only if none is clear
+    clearances = [float("inf")] * count
+    if any_table:
+        with torch.no_grad():
+            mesh = rig.posing.shaped.forward(Pose.from_matrices(final_transl, final_rotations, body_count), vertices=True).vertices
+            clearances = table_distance(mesh.contiguous()).amin(-1).tolist()
+    for index, clearance in enumerate(clearances):
+        all_scores[index] += 1e6 * max(0.0, -clearance - SCENE_TOLERANCE_M)
     hand_faces = np.asarray(body_model.hand_faces)
     results = []
     for (problem, rows), ids in zip(blocks(), candidate_ids):
@@ -658,7 +754,7 @@ def _solve(body_model, problems: list[_Problem], settings: GraspSettings) -> lis
         hand_vertices = output.hand_vertices.detach()
         report = _measure(
             problem.scene, rig, body_model, joints, hand_vertices, targets["centre"][chosen], problem.frames, best,
-            candidate_scores, steps, histories[len(results)], problem.geometry_time,
+            candidate_scores, steps, histories[len(results)], problem.geometry_time, clearances[chosen],
         )
         results.append(GraspTarget(pose=pose, joints=joints, hand_vertices=hand_vertices, frames=problem.frames, report=report))
     return results
@@ -669,11 +765,13 @@ def _rotation_about(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
     return axis_angle_to_matrix(angle[..., None] * axis)
 
 
-def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_length) -> torch.Tensor:
+def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_length, free_arm=None, furniture_distance=None) -> torch.Tensor:
     """Closed-form reach: (K, slots, 3, 3) local rotations with the body turned by ``yaw`` (K,),
     the spine leaned forward as little as lets the shoulder reach the wrist target, the arm solved
     by two-bone IK (elbow towards a pole below and behind it) and the wrist turned so the palm
-    frame matches ``targets`` exactly when the wrist target is reachable."""
+    frame matches ``targets`` exactly when the wrist target is reachable. The free arm hangs as
+    upright, or swung clear of the furniture (``_free_arm_clear``) when ``furniture_distance``
+    (points (K, n, 3) -> (K, n) signed distances) is given with the arm's vertex ids ``free_arm``."""
     count = transl.shape[0]
     shoulder, elbow, wrist = (int(j) for j in body_model.arm_chain)
     standing = rig.standing.rotation_matrices()
@@ -718,6 +816,8 @@ def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_le
         rotations[:, rig.matrix_slot(left_shoulder)] = (
             leaned_world[:, left_parent].transpose(-1, -2) @ upright_world[:, left_shoulder]
         )
+        if furniture_distance is not None:
+            rotations = _free_arm_clear(rig, transl, rotations, yaw, forward_rest, left_shoulder, left_parent, free_arm, furniture_distance)
         joints, world = rig.posing(transl, rotations, world_rotations=True)
         goal_position, _ = wrist_goal(joints, world)
         down_back = torch.tensor([0.0, 0.0, -0.3]) - 0.15 * _turned(forward_rest, yaw)
@@ -744,6 +844,45 @@ def _reach(rig: GraspRig, body_model, transl, yaw, targets, forward_rest, arm_le
     return rotations
 
 
+# Ways for the free arm to keep out of the furniture, tried in order: (swing back about the body's
+# right axis, swing out sideways about its forward axis), radians, applied to the hanging arm.
+FREE_ARM_SWINGS = ((0.0, 0.0), (0.3, 0.0), (0.3, 0.2), (0.6, 0.15), (0.0, 0.35), (0.6, 0.35), (0.9, 0.3), (0.9, 0.5))
+
+
+def _free_arm_clear(rig: GraspRig, transl, rotations, yaw, forward_rest, shoulder: int, parent: int, free_arm, furniture_distance):
+    """``rotations`` (K, slots, 3, 3) with each candidate's free arm turned at its shoulder by the
+    first of ``FREE_ARM_SWINGS`` whose arm vertices (``free_arm`` ids) are ``FREE_ARM_CLEARANCE``
+    from the furniture (else the one farthest from it): a hanging hand beside a body that leans
+    over a table top would sink into it."""
+    count, options = rotations.shape[0], len(FREE_ARM_SWINGS)
+    forward = _turned(forward_rest, yaw)  # (K, 3)
+    right = torch.stack([forward[:, 1], -forward[:, 0], torch.zeros_like(forward[:, 0])], dim=-1)
+    back, out = (torch.tensor(values, dtype=rotations.dtype) for values in zip(*FREE_ARM_SWINGS))
+    # a turn by +angle about the right axis swings a hanging arm forward; about the forward axis,
+    # +angle swings the left arm out to the left
+    delta = _rotation_about_each(right[:, None], -back[None]) @ _rotation_about_each(forward[:, None], out[None])  # (K, O, 3, 3)
+    _, world = rig.posing(transl, rotations, world_rotations=True)
+    slot = rig.matrix_slot(shoulder)
+    trial = rotations[:, None].repeat(1, options, 1, 1, 1)
+    trial[:, :, slot] = world[:, None, parent].transpose(-1, -2) @ delta @ world[:, None, shoulder]
+    pose = Pose.from_matrices(transl.repeat_interleave(options, 0), trial.flatten(0, 1), rig.body_count)
+    arm = rig.posing.shaped.mesh_vertices(pose, free_arm).vertices.reshape(count, options, -1, 3)
+    clearance = furniture_distance(arm.flatten(1, 2)).reshape(count, options, -1).amin(-1)
+    clear = clearance >= FREE_ARM_CLEARANCE
+    chosen = torch.where(clear.any(1), clear.float().argmax(1), clearance.argmax(1))
+    # the first way (no swing) keeps the rotations as they were, bit for bit (a request's result
+    # must not depend on whether others in its batch have furniture)
+    swung = rotations.clone()
+    rows = torch.nonzero(chosen > 0).flatten()
+    swung[rows] = trial[rows, chosen[rows]]
+    return swung
+
+
+def _rotation_about_each(axes: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) rotations about unit ``axes`` (..., 3) by ``angles`` (...), broadcast."""
+    return axis_angle_to_matrix(axes * angles[..., None])
+
+
 def _turned(vector: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
     """(3,) vector turned about z by each of (K,) yaws -> (K, 3)."""
     return yaw_matrix(yaw) @ vector
@@ -756,23 +895,31 @@ def _in_heading_frame(vector_xy: np.ndarray, yaw: float) -> np.ndarray:
     return np.array([vector_xy @ right, vector_xy @ forward])
 
 
-def _clear_of_table(scene: Scene, root_xy: np.ndarray, heading: np.ndarray, clearance: float = 0.22) -> np.ndarray:
-    """Step each of the roots (K, 2) back along ``heading`` (2,) until it is ``clearance`` m from
-    the table box."""
+def _stance(scene: Scene, profile: np.ndarray, root_xy: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """Move each of the roots (K, 2) along ``heading`` (2,), the way the body faces, to where the
+    standing ``profile`` (P, 3) (``_BodyParts.profile``) is ``STANCE_GAP`` of the kind from the
+    furniture's solids: back where it is nearer, forward (at most ``STANCE_APPROACH_LIMIT``)
+    where it is farther, the legs passing under a top that is open below."""
     if scene.table is None:
         return root_xy
-    root_xy = np.array(root_xy, dtype=np.float64)
-    height = scene.ground_z + scene.table.height - 0.02
-    moving = np.ones(len(root_xy), dtype=bool)
-    for _ in range(40):
-        probe = torch.tensor(np.column_stack([root_xy, np.full(len(root_xy), height)]), dtype=torch.float64)
-        distance = scene.table.signed_distance(probe, scene.ground_z).numpy()
-        moving &= distance < clearance
-        if not moving.any():
+    solids = scene.table.solid_array(scene.ground_z)
+    gap = STANCE_GAP[scene.table.kind]
+    turned = profile.copy()
+    turned[:, :2] = profile[:, :2] @ yaw_matrix(np.asarray(heading_of(heading), dtype=np.float64))[:2, :2].T
+    start = np.array(root_xy, dtype=np.float64)
+    moved = np.zeros(len(start))  # along heading, m
+    for _ in range(12):
+        points = turned[None] + np.concatenate([start + moved[:, None] * heading, np.zeros((len(start), 1))], axis=-1)[:, None]
+        distance = boxes_signed_distance(points, solids).min(axis=-1)
+        # a signed distance changes no faster than the body moves: stepping by the excess never
+        # overshoots into the furniture (it may stop short, and the next step goes on)
+        change = np.clip(distance - gap, -0.5, 0.5)
+        settled = np.abs(change) < 0.002
+        proposed = np.minimum(moved + change, STANCE_APPROACH_LIMIT)
+        if np.all(settled | (proposed == moved)):
             break
-        step = np.maximum(clearance - distance, 0.01)
-        root_xy[moving] -= heading * step[moving, None]
-    return root_xy
+        moved = np.where(settled, moved, proposed)
+    return start + moved[:, None] * heading
 
 
 def _check_reach(scene: Scene, rig: GraspRig, shoulder: int, elbow: int, wrist: int) -> None:
@@ -795,13 +942,15 @@ def _check_reach(scene: Scene, rig: GraspRig, shoulder: int, elbow: int, wrist: 
 
 def grasp_reached(fingers_in_contact: int, exact_cm3: float, table_clearance_m: float) -> bool:
     """The ``GraspReport.reached`` rule: >= 3 contact fingers within 5 mm, an exact penetration
-    under 1.5 cm^3 and the body clear of the table. An unknown (NaN) volume fails: a grasp whose
-    penetration could not be measured is not known to be good."""
-    return bool(fingers_in_contact >= 3 and exact_cm3 < 1.5 and table_clearance_m > 0.0)
+    under 1.5 cm^3 and no vertex of the body's mesh more than ``SCENE_TOLERANCE_M`` inside the
+    furniture (``table_clearance_m``, its smallest signed distance, m). An unknown (NaN) volume
+    or clearance fails: a grasp that could not be measured is not known to be good."""
+    return bool(fingers_in_contact >= 3 and exact_cm3 < 1.5 and table_clearance_m >= -SCENE_TOLERANCE_M)
 
 
-def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames, best, scores, steps, history, geometry_time) -> GraspReport:
-    """The report of a chosen pose; its ``time_s`` is filled in by the caller."""
+def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames, best, scores, steps, history, geometry_time, clearance) -> GraspReport:
+    """The report of a chosen pose, whose full mesh is ``clearance`` m from the furniture (inf:
+    none); its ``time_s`` is filled in by the caller."""
     hand_np = hand_vertices.numpy().astype(np.float64)
     began = time.perf_counter()
     contact = measure.contact_distances_mm(scene, hand_np, rig.pad_vertex_ids)
@@ -814,10 +963,6 @@ def _measure(scene, rig, body_model, joints, hand_vertices, palm_target, frames,
     feet_now = joints[rig.foot_joint_ids, 2]
     feet_standing = rig.standing_joints[rig.foot_joint_ids, 2]
     foot_error = float((feet_now - feet_standing).abs().max())
-    if scene.table is not None:
-        clearance = float(scene.table.signed_distance(joints[rig.body_joint_ids].double(), scene.ground_z).min())
-    else:
-        clearance = float("inf")
     centre, _, _, _ = palm_frame(joints, rig.wrist, rig.finger_bases)
     palm_error = float((centre - palm_target).norm())
     tail = history[-10:]
