@@ -6,8 +6,10 @@ labelled in contact not sliding (< 1 cm/s), no NaN, lengths growing with the dis
 joints stored beside X equal the body model's own forward of X; the arms swing opposite to the
 legs; consecutive frames continuous (the last step too); the start frame canonical (root above
 the origin facing -Y); the hand never inside the object by more than 1 cm^3 in any frame (V10
-<= 0.5 cm^3 over the set) nor inside the table. The set is checked item by item, as
-``ProceduralSource.generate`` yields it (``Motion.from_item`` reads each).
+<= 0.5 cm^3 over the set) nor inside the table; on a set with every furniture kind, no vertex of
+the whole body more than 5 mm inside any solid in any frame (python-fcl, not the generator's own
+check). The set is checked item by item, as ``ProceduralSource.generate`` yields it
+(``Motion.from_item`` reads each).
 """
 
 from __future__ import annotations
@@ -162,7 +164,7 @@ def test_generated_sequences_meet_the_acceptance_checks(generated, anny_body):
         SHAPES[id(anny_body)] = item["shape"]
         motion_checks(anny_body, item["X"], item["joints"], item["contacts"], item["target_X"])
         np.testing.assert_allclose(item["bone_lengths"], anny_body.bone_lengths(torch.as_tensor(item["shape"]))[0].numpy(), atol=1e-6)
-        assert 1.0 <= int(item["length"]) / FPS <= procedural.MAX_SECONDS + 1 / FPS
+        assert 1.0 <= int(item["length"]) / FPS <= procedural.MAX_SECONDS
         # The canonical start frame: root above the origin, at heading 0 (facing -Y).
         joints = item["joints"]
         np.testing.assert_allclose(joints[0, 0, :2], 0.0, atol=1e-5)
@@ -182,9 +184,12 @@ def test_items_carry_the_object_variant_and_the_whole_table(generated):
     assert len(variants) == 2 and all(seed != 0 for _, seed in variants)  # the variant follows the group seed
     for item in items:
         table_array = item["table"]
-        assert table_array.shape == (6,) and table_array.dtype == np.float32
+        assert table_array.shape == (10,) and table_array.dtype == np.float32
         table = table_from_array(table_array)
-        assert 0.6 <= table.height <= 1.0 and table.size == pytest.approx((1.0, 0.6))
+        kind, heights = procedural.furniture_of(data.sequence_seed(11, 3 * (items.index(item) // 3)), procedural.ProceduralSettings())
+        assert table.kind == kind and heights[0] - 1e-6 <= table.height <= heights[1] + 1e-6
+        width, depth = objects.FURNITURE_SIZES[kind]["width"], objects.FURNITURE_SIZES[kind]["depth"]
+        assert width[0] - 1e-6 <= table.size[0] and depth[0] - 1e-6 <= table.size[1]  # (widened for a large object only)
         # The object (this variant, rebuilt from the item) rests on the table top, inside its footprint,
         # in the start frame: the table is stored where it stands, not only its size.
         obj = objects.load(item["object_name"], seed=int(item["object_seed"]))
@@ -334,3 +339,109 @@ def test_random_walks_keep_the_invariants(anny_body, character, distance, direct
         assert speed[planted].max(initial=0.0) < 0.01
     bones = np.linalg.norm(joints[:, 1:] - joints[:, anny_body.parents[1:]], axis=-1)
     assert (bones.max(0) - bones.min(0)).max() < 1e-5
+
+
+def _solid_collision_objects(table, inset: float):
+    """python-fcl boxes of the furniture's solids, each shrunk by ``inset`` m on every side: a mesh
+    that touches one has some part deeper than ``inset`` in that solid."""
+    import fcl
+
+    boxes = []
+    for solid in table.solids():
+        half = np.asarray(solid.half) - inset
+        transform = solid.transform()
+        boxes.append((fcl.CollisionObject(fcl.Box(*(2 * half)), fcl.Transform(transform[:3, :3], transform[:3, 3])), solid))
+    return boxes
+
+
+def _frames_in_furniture(vertices, faces, table, inset: float = 0.005) -> list[int]:
+    """Frames (of vertices (T, V, 3)) whose body mesh meets a solid shrunk by ``inset`` (fcl,
+    triangle mesh against box), after a bounding-box cull of the frames that cannot."""
+    import fcl
+
+    boxes = _solid_collision_objects(table, inset)
+    corners = [np.asarray(solid.mesh().vertices) for _, solid in boxes]
+    bad = []
+    for frame, points in enumerate(vertices):
+        low, high = points.min(axis=0), points.max(axis=0)
+        candidates = [box for (box, _), corner in zip(boxes, corners) if np.all(low <= corner.max(axis=0)) and np.all(high >= corner.min(axis=0))]
+        if not candidates:
+            continue
+        mesh = fcl.BVHModel()
+        mesh.beginModel(len(points), len(faces))
+        mesh.addSubModel(points.astype(np.float64), faces.astype(np.int32))
+        mesh.endModel()
+        body_object = fcl.CollisionObject(mesh, fcl.Transform())
+        if any(fcl.collide(body_object, box, fcl.CollisionRequest(), fcl.CollisionResult()) for box in candidates):
+            bad.append(frame)
+    return bad
+
+
+@pytest.fixture(scope="module")
+def furnished(anny_body):
+    """16 sequences, four target groups of four starts; seed 9 draws a table, a counter and a shelf."""
+    torch.set_num_threads(1)
+    settings = procedural.ProceduralSettings(starts_per_target=4)
+    return list(procedural.ProceduralSource(settings).generate(9, range(16))), settings
+
+
+def test_every_frame_keeps_the_whole_body_out_of_the_furniture(furnished, anny_body):
+    """Every vertex of the posed full mesh at most 5 mm inside any solid, in every frame: fcl's
+    triangle-box test against each solid shrunk by 5 mm finds no contact."""
+    items, _ = furnished
+    assert {table_from_array(item["table"]).kind for item in items} == set(objects.FURNITURE_KINDS)
+    faces = anny_body.faces.numpy()
+    for item in items:
+        pose = body.Pose.from_vector(torch.as_tensor(item["X"]), anny_body)
+        with torch.no_grad():
+            vertices = anny_body.forward(pose, torch.as_tensor(item["shape"]), vertices=True).vertices.double().numpy()
+        table = table_from_array(item["table"])
+        assert _frames_in_furniture(vertices, faces, table) == [], (item["object_name"], table.kind, int(item["seed"]))
+
+
+def test_the_independent_check_finds_a_body_walked_into_the_furniture(furnished, anny_body):
+    """The check above can fail: the same body moved 10 cm into its counter or table meets it."""
+    items, _ = furnished
+    item = items[-1]
+    pose = body.Pose.from_vector(torch.as_tensor(item["X"][-1:]), anny_body)
+    with torch.no_grad():
+        vertices = anny_body.forward(pose, torch.as_tensor(item["shape"]), vertices=True).vertices.double().numpy()
+    table = table_from_array(item["table"])
+    towards = np.asarray(table.center) - vertices[0, :, :2].mean(axis=0)
+    moved = vertices.copy()
+    moved[..., :2] += 0.1 * towards / np.linalg.norm(towards)
+    depth = -table.signed_distance(moved.reshape(-1, 3)).min()
+    assert depth > 0.005 and _frames_in_furniture(moved, anny_body.faces.numpy(), table) == [0]
+
+
+def test_the_generators_depth_agrees_with_the_box_distance(furnished, anny_body):
+    """``procedural.scene_depth`` (posing only what can reach a solid) equals the deepest vertex of
+    the full mesh by ``Table.signed_distance``, here on frames moved into the furniture."""
+    items, _ = furnished
+    item = items[0]
+    character = procedural.character_of(anny_body, torch.as_tensor(item["shape"]))
+    table = table_from_array(item["table"])
+    X = item["X"].copy()
+    towards = np.asarray(table.center) - item["joints"][-1, 0, :2]
+    X[:, :2] += 0.15 * towards / np.linalg.norm(towards)  # X starts with the root translation
+    pose = body.Pose.from_vector(torch.as_tensor(X), anny_body)
+    with torch.no_grad():
+        output = anny_body.forward(pose, torch.as_tensor(item["shape"]), vertices=True)
+    full = max(0.0, -float(table.signed_distance(output.vertices.double().numpy().reshape(-1, 3)).min()))
+    assert full > 0.01
+    assert procedural.scene_depth(character, X, output.joints.numpy(), table) == pytest.approx(full, abs=1e-5)
+
+
+def test_furniture_kinds_follow_the_seed_in_their_shares():
+    settings = procedural.ProceduralSettings()
+    drawn = [procedural.furniture_of(seed, settings) for seed in range(600)]
+    assert drawn == [procedural.furniture_of(seed, settings) for seed in range(600)]  # reproducible
+    kinds = [kind for kind, _ in drawn]
+    for kind, share, heights in settings.furniture:
+        assert abs(kinds.count(kind) / len(kinds) - share) < 0.06, kind
+        assert all(range_ == tuple(heights) for k, range_ in drawn if k == kind)
+        assert settings.table_height[0] <= heights[0] <= heights[1] <= settings.table_height[1]
+    with pytest.raises(ValueError, match="share"):
+        procedural.furniture_of(0, procedural.ProceduralSettings(furniture=(("table", -1.0, (0.6, 0.9)),)))
+    with pytest.raises(ValueError, match="outside table_height"):
+        procedural.furniture_of(0, procedural.ProceduralSettings(furniture=(("shelf", 1.0, (1.3, 1.4)),)))

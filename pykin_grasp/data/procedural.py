@@ -64,6 +64,19 @@ HAND_REACH = 0.3
 PROCEDURAL_SPLIT = SplitRule(test_objects=("camera", "binoculars"), val_objects=("toothpaste",), val_fraction=0.05, test_fraction=0.05)
 
 
+# The furniture of the data, per group: (kind, share, (min, max) top height m). Dining and side
+# tables (legroom under the top), kitchen counters and cabinets (closed blocks), wall shelves
+# (a board, open below): real heights a standing grasp reaches.
+FURNITURE_MIX = (("table", 0.60, (0.6, 0.9)), ("counter", 0.25, (0.85, 1.0)), ("shelf", 0.15, (0.8, 1.1)))
+# Deepest (m) any body vertex may be inside a furniture solid in any frame of a sequence.
+SCENE_TOLERANCE = 0.005
+# Skinning moves a vertex a little relative to its nearest joint (m): a joint farther than its
+# rest vertices' reach plus this from every solid has none of its vertices inside one.
+VERTEX_MARGIN = 0.06
+# Starts drawn for a sequence whose motion is checked against the furniture before giving up.
+START_TRIES = 6
+
+
 @dataclass(frozen=True)
 class ProceduralSettings:
     """What the generator varies, and how much.
@@ -73,7 +86,10 @@ class ProceduralSettings:
         draws a variant seed and uses ``objects.load(name, seed=object_seed)``, so a sequence's
         ``object_name``, ``object_seed`` and ``object_pose`` give its object back exactly.
     start_distance: (min, max) horizontal distance of the start root from the object, m.
-    table_height: (min, max) table-top height, m.
+    table_height: (min, max) top heights any furniture may have, m (each kind's own range of
+        ``furniture`` is kept within it).
+    furniture: (kind, share, (min, max) top height m) per furniture kind: each group draws its
+        kind with these shares and its height in the kind's range (within ``table_height``).
     starts_per_target: sequences that share one target pose (different starts).
     reach_time: (min, max) seconds of the reach.
     pregrasp_distance: (min, max) how far (m) the palm waits back along the approach direction
@@ -90,7 +106,8 @@ class ProceduralSettings:
     model_path: str | None = None
     objects: tuple[str, ...] | None = None
     start_distance: tuple[float, float] = (0.3, 4.0)
-    table_height: tuple[float, float] = (0.6, 1.0)
+    table_height: tuple[float, float] = (0.6, 1.1)
+    furniture: tuple[tuple[str, float, tuple[float, float]], ...] = FURNITURE_MIX
     starts_per_target: int = 8
     reach_time: tuple[float, float] = (1.0, 1.4)
     pregrasp_distance: tuple[float, float] = (0.05, 0.10)
@@ -309,8 +326,9 @@ def synthesize_motion(
     steps, step_time = gait.walk_duration(joints0[0, :2], heading0, joints1[0, :2], heading1, gait_settings)
     walk_time = steps * step_time
     reach_time = float(rng.uniform(*settings.reach_time))
-    # Keep the whole sequence within MAX_SECONDS: a long walk gets a brisker reach.
-    reach_time = max(0.6, min(reach_time, (MAX_SECONDS - walk_time) / 0.55))
+    # Keep the whole sequence (T frames = total_time + one frame) within MAX_SECONDS: a long
+    # walk gets a brisker reach.
+    reach_time = max(0.6, min(reach_time, (MAX_SECONDS - 1.0 / fps - walk_time) / 0.55))
     reach_start = max(0.2, walk_time - 0.45 * reach_time)
     total_time = max(reach_start + reach_time, walk_time + 0.25)
     T = int(round(total_time * fps)) + 1
@@ -588,13 +606,88 @@ class TargetGroup:
     split: str
 
 
-def _inside_table(points_xy: np.ndarray, table, margin: float) -> np.ndarray:
-    """(N,) whether points (N, 2) lie within ``margin`` m of the table's footprint."""
+def _horizontal_clearance(points_xy: np.ndarray, table) -> np.ndarray:
+    """(N,) horizontal distance (m, negative inside) of ground points (N, 2) to the nearest of the
+    furniture's solids (a standing body is a column through every solid's height); inf: none."""
+    from pykin_grasp.objects import boxes_signed_distance
+
     if table is None:
-        return np.zeros(len(points_xy), dtype=bool)
-    local = (points_xy - np.asarray(table.center)) @ yaw_matrix(np.asarray(table.yaw, dtype=np.float64))[:2, :2]
-    half = np.asarray(table.size) / 2 + margin
-    return np.all(np.abs(local) <= half, axis=-1)
+        return np.full(len(points_xy), np.inf)
+    solids = table.solid_array()
+    # at each solid's own mid-height the 3D distance to it is the horizontal one
+    points = np.concatenate([np.repeat(points_xy[:, None], len(solids), axis=1), np.broadcast_to(solids[None, :, 2:3], (len(points_xy), len(solids), 1))], axis=-1)
+    return boxes_signed_distance(points, solids).min(axis=-1)
+
+
+def scene_depth(character: Character, X: np.ndarray, joints: np.ndarray, table) -> float:
+    """Deepest (m) any vertex of the body's full mesh is inside the furniture's solids over the
+    frames of a sequence (0 if none is inside, or no furniture).
+
+    Args:
+        character: the sequence's character. X: (T, D) its pose vectors. joints: (T, J, 3) their
+            joints, m. table: an ``objects.Table`` in the same frame, or None.
+
+    Only what can reach a solid is posed (by the body model): the frames with a joint within its
+    reach of one (each joint's reach: its farthest vertex at rest, plus VERTEX_MARGIN for the
+    stretch of skinning), and in them the vertices of those joints.
+    """
+    from pykin_grasp.body.pose import Pose
+    from pykin_grasp.objects import boxes_signed_distance
+
+    if table is None:
+        return 0.0
+    nearest, reach = _vertex_joints(character)
+    solids = table.solid_array()
+    joint_distance = boxes_signed_distance(np.asarray(joints, dtype=np.float64), solids)  # (T, J)
+    within = joint_distance < reach
+    frames = np.flatnonzero(within.any(axis=1))
+    if not len(frames):
+        return 0.0
+    vertex_ids = np.flatnonzero(within[frames].any(axis=0)[nearest])
+    model = character.shaped.model
+    deepest = 0.0
+    for chunk in np.array_split(frames, max(1, len(frames) // 32)):  # a few frames at a time: bounded memory
+        pose = Pose.from_vector(torch.as_tensor(X[chunk], dtype=model.dtype, device=model.device), model)
+        with torch.no_grad():
+            vertices = character.shaped.mesh_vertices(pose, torch.as_tensor(vertex_ids)).vertices
+        deepest = max(deepest, _deepest_inside(vertices.reshape(-1, 3).cpu().numpy(), solids))
+    return deepest
+
+
+def _deepest_inside(points: np.ndarray, solids: np.ndarray) -> float:
+    """How deep (m) the deepest of ``points`` (N, 3) is inside any of the boxes ``solids`` (S, 7)
+    (``Table.solid_array``), 0 if none is: the depth in a box is the distance to its nearest face,
+    -(largest of |local| - half), which is all that is needed of ``boxes_signed_distance`` here
+    and a few times cheaper (no rotation of all points at once, no distances outside)."""
+    deepest = 0.0
+    for cx, cy, cz, hx, hy, hz, yaw in solids:
+        cos, sin = np.cos(yaw), np.sin(yaw)
+        dx, dy = points[:, 0] - cx, points[:, 1] - cy
+        excess = np.maximum(np.abs(cos * dx + sin * dy) - hx, np.abs(cos * dy - sin * dx) - hy)
+        excess = np.maximum(excess, np.abs(points[:, 2] - cz) - hz)
+        deepest = max(deepest, -float(excess.min()))
+    return deepest
+
+
+_VERTEX_JOINTS: dict[int, tuple[Any, np.ndarray, np.ndarray]] = {}
+
+
+def _vertex_joints(character: Character) -> tuple[np.ndarray, np.ndarray]:
+    """(V,) the nearest joint of each full-mesh vertex at rest, and (J,) each joint's reach, m:
+    its farthest such vertex plus VERTEX_MARGIN (kept for the last few characters)."""
+    cached = _VERTEX_JOINTS.get(id(character))
+    if cached is not None and cached[0] is character:
+        return cached[1], cached[2]
+    with torch.no_grad():
+        rest = character.shaped.rest_vertices()[0].double().cpu().numpy()
+    joints = character.skeleton.rest
+    nearest = torch.cdist(torch.from_numpy(rest), torch.from_numpy(joints)).argmin(dim=1).numpy()
+    reach = np.zeros(len(joints))
+    np.maximum.at(reach, nearest, np.linalg.norm(rest - joints[nearest], axis=1))
+    if len(_VERTEX_JOINTS) >= 8:
+        _VERTEX_JOINTS.pop(next(iter(_VERTEX_JOINTS)))
+    _VERTEX_JOINTS[id(character)] = (character, nearest, reach + VERTEX_MARGIN)
+    return nearest, reach + VERTEX_MARGIN
 
 
 _OBJECT_CACHE: dict[tuple[str, int], Any] = {}
@@ -632,13 +725,30 @@ def _target_quality(target) -> tuple[bool, float]:
     return bool(target.report.reached and voxel <= MAX_TARGET_VOXEL_CM3), voxel
 
 
-def make_target_group(body_model, seed: int, settings: ProceduralSettings = ProceduralSettings()) -> TargetGroup:
-    """Draw an object and its variant, its placement on a table, a body shape, and solve the
-    target pose.
+def furniture_of(seed: int, settings: ProceduralSettings = ProceduralSettings()) -> tuple[str, tuple[float, float]]:
+    """The furniture kind of the group seeded ``seed`` and its (min, max) top height, m: drawn
+    with ``settings.furniture``'s shares by a generator of its own (so the kind of a seed does not
+    depend on how the rest of the group is drawn)."""
+    kinds = [entry[0] for entry in settings.furniture]
+    shares = np.array([float(entry[1]) for entry in settings.furniture])
+    if not len(kinds) or np.any(shares < 0) or shares.sum() <= 0:
+        raise ValueError(f"settings.furniture must hold (kind, share >= 0, (min, max)) with a positive total share, got {settings.furniture}")
+    index = int(np.random.default_rng([int(seed) % 2**63, 0x5CE7E]).choice(len(kinds), p=shares / shares.sum()))
+    low, high = settings.furniture[index][2]
+    low, high = max(float(low), settings.table_height[0]), min(float(high), settings.table_height[1])
+    if low > high:
+        raise ValueError(f"the {kinds[index]}'s heights {settings.furniture[index][2]} m lie outside table_height {settings.table_height} m")
+    return kinds[index], (low, high)
 
-    A placement whose target pose is not usable (``report.reached`` False, or a hand that enters
-    the object by more than MAX_TARGET_VOXEL_CM3) or out of reach (``target_pose`` raises) is
-    redrawn, up to five times; then the least penetrating target found is kept.
+
+def make_target_group(body_model, seed: int, settings: ProceduralSettings = ProceduralSettings()) -> TargetGroup:
+    """Draw an object and its variant, the furniture (``furniture_of``) and the object's placement
+    on it, a body shape, and solve the target pose.
+
+    A placement whose target pose is not usable (``report.reached`` False, which includes a body
+    vertex more than 5 mm inside the furniture, or a hand that enters the object by more than
+    MAX_TARGET_VOXEL_CM3) or out of reach (``target_pose`` raises) is redrawn, up to five times;
+    then the least penetrating target found is kept.
     """
     from pykin_grasp import grasp, objects
 
@@ -648,15 +758,17 @@ def make_target_group(body_model, seed: int, settings: ProceduralSettings = Proc
     object_seed = int(rng.integers(2**31 - 1))
     obj = _load_object(name, object_seed)
     shape = body_model.random_shapes(1, seed=int(seed % 2**31))[0]
+    kind, heights = furniture_of(seed, settings)
     best = None
     for _ in range(5):
         scene = objects.place_on_table(
             obj,
             distance=float(rng.uniform(0.9, 1.5)),
             direction=float(rng.uniform(-np.pi, np.pi)),
-            height=float(rng.uniform(*settings.table_height)),
+            height=float(rng.uniform(*heights)),
             yaw=float(rng.uniform(-np.pi, np.pi)),
             seed=int(seed % 2**31),
+            kind=kind,
         )
         try:
             solved = grasp.target_pose(body_model, scene, shape=shape, seed=int(seed % 2**31), settings=grasp.GraspSettings(**dict(settings.grasp)))
@@ -694,10 +806,38 @@ def _start_pose(character: Character, root_xy: np.ndarray, heading: float, rng: 
 def make_sequence(body_model, group: TargetGroup, seed: int, settings: ProceduralSettings = ProceduralSettings()) -> dict[str, Any]:
     """One sequence of ``group``'s grasp from a start drawn with ``seed``, in the canonical start
     frame (start root above the origin at heading 0, facing −Y). Returns a sequence dict
-    (``data.format``; ``motion.Motion.from_item`` reads it)."""
+    (``data.format``; ``motion.Motion.from_item`` reads it).
+
+    Raises:
+        RuntimeError: no start of START_TRIES keeps every vertex of the body within
+            SCENE_TOLERANCE of outside the furniture in every frame.
+    """
+    rng = np.random.default_rng(seed)
+    scene = group.scene
+    # Each start's motion is checked against the furniture, vertex by vertex (``scene_depth``);
+    # one that cuts in deeper than SCENE_TOLERANCE is drawn again, the last try a short walk from
+    # just behind the stance.
+    best = None
+    for attempt in range(START_TRIES):
+        sequence, depth = _sequence_from_start(body_model, group, seed, rng, settings, behind=attempt == START_TRIES - 1)
+        if best is None or depth < best[1]:
+            best = (sequence, depth)
+        if depth <= SCENE_TOLERANCE:
+            break
+    if best[1] > SCENE_TOLERANCE:
+        raise RuntimeError(
+            f"no start of {group.object_name!r} (group seed {group.seed}, sequence seed {seed}) in {START_TRIES} tries "
+            f"keeps the body out of the {scene.table.kind}: the best goes {1000 * best[1]:.1f} mm in"
+        )
+    return best[0]
+
+
+def _sequence_from_start(body_model, group: TargetGroup, seed: int, rng: np.random.Generator, settings: ProceduralSettings, behind: bool = False):
+    """``make_sequence``'s sequence (recording ``seed``) from one start drawn by ``rng``
+    (``behind``: just behind the stance point), and how deep (m) its body goes into the
+    furniture (``scene_depth``)."""
     from pykin_grasp.motion import table_to_array
 
-    rng = np.random.default_rng(seed)
     scene, target = group.scene, group.target
     character = group.character
     root_rest = character.skeleton.rest[0]
@@ -705,8 +845,8 @@ def make_sequence(body_model, group: TargetGroup, seed: int, settings: Procedura
     stand_xy = target.joints[0, :2].detach().double().cpu().numpy()
     side = float(heading_of(stand_xy - object_xy))
     # Draw starts around the object on the stance side; keep the first whose straight walk to
-    # the stance point stays clear of the table by a body's half width and a hanging hand
-    # (0.35 m), up to the last 0.3 m before the stance, which is itself closer to the table.
+    # the stance point stays clear of the furniture's solids by a body's half width and a hanging
+    # hand (0.35 m), up to the last 0.3 m before the stance, which is itself closer.
     count = 64
     distance = rng.uniform(*settings.start_distance, count)
     direction = side + rng.uniform(-np.radians(100), np.radians(100), count)
@@ -715,10 +855,10 @@ def make_sequence(body_model, group: TargetGroup, seed: int, settings: Procedura
     paths = candidates[:, None] + along * (stand_xy - candidates)[:, None]
     # (The start itself is never exempt: its hands hang where it stands.)
     near_stance = (np.linalg.norm(paths - stand_xy, axis=-1) < 0.3) & (along[..., 0] > 0)
-    crossing = (_inside_table(paths.reshape(-1, 2), scene.table, 0.35).reshape(count, -1) & ~near_stance).any(axis=1)
-    if (~crossing).any():
+    crossing = ((_horizontal_clearance(paths.reshape(-1, 2), scene.table) < 0.35).reshape(count, -1) & ~near_stance).any(axis=1)
+    if (~crossing).any() and not behind:
         start_xy = candidates[int(np.argmax(~crossing))]
-    else:  # every draw crossed the table: start just behind the stance point
+    else:  # every draw crossed the furniture: start just behind the stance point
         start_xy = stand_xy + 0.4 * (stand_xy - object_xy) / max(np.linalg.norm(stand_xy - object_xy), 1e-9)
     heading = float(rng.uniform(-np.pi, np.pi))
     start_pose = _start_pose(character, start_xy, heading, rng, settings)
@@ -739,6 +879,7 @@ def make_sequence(body_model, group: TargetGroup, seed: int, settings: Procedura
         table = table.moved(center, float(table.yaw - heading))
 
     motion = synthesize_motion(body_model, character, start_pose, target_pose, look_at, rng, settings, table=table, grasped=(group.scene.obj, object_pose))
+    depth = scene_depth(character, motion["X"], motion["joints"], table)
     return {
         "X": motion["X"],
         "joints": motion["joints"],
@@ -757,7 +898,7 @@ def make_sequence(body_model, group: TargetGroup, seed: int, settings: Procedura
         "seed": int(seed),
         "length": int(motion["X"].shape[0]),
         "split": group.split,
-    }
+    }, depth
 
 
 class ProceduralSource:
