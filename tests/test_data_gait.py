@@ -189,7 +189,7 @@ def test_generated_walks_plant_a_foot_in_every_frame_with_human_gait(generated_w
     distances = []
     for item in generated_walks:
         joints, contacts = item["joints"].astype(np.float64), item["contacts"]
-        assert len(joints) / FPS <= procedural.MAX_SECONDS + 1 / FPS and len(joints) <= 240
+        assert len(joints) / FPS <= procedural.MAX_SECONDS and len(joints) <= 240  # the model takes 8 s
         assert contacts.max(axis=1).min() == 1.0  # a planted foot in every frame
         assert contacts[0].all() and contacts[-1].all()  # double support at start and stop
         for side, chain in enumerate(anny_body.leg_chains):

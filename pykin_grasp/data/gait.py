@@ -13,17 +13,17 @@ and ``yaw_matrix(ψ)`` turns a character of heading 0 to face ψ.
 The gait follows measured human walking:
 
 - Step length and cadence from speed by the walk ratio, step length / cadence ≈ 0.0065 m per
-  (step/min), which healthy adults keep roughly constant from 0.5 to 1.7 m/s (Sekiya & Nagasaki
-  1998: 0.0064–0.0066 m·min/step; Rota et al. 2011: about 0.0065). With speed = step length ×
+  (step/min), which healthy adults keep roughly constant over a wide range of speeds around the
+  preferred one (Sekiya & Nagasaki 1998; Rota et al. 2011). With speed = step length ×
   cadence / 60 this gives cadence = sqrt(60 v / WR): 1.3 m/s → 110 steps/min, 0.71 m steps
   (1.42 m strides); 0.6 m/s → 75 steps/min, 0.49 m steps.
 - The steady speed a walk reaches rises with its length towards the comfortable speed of adults,
   1.27–1.46 m/s by age and sex (Bohannon 1997; 1.38 m/s used here), as
   ``comfortable_speed · (1 − exp(−distance / speed_distance))`` (the form is a modelling choice:
-  short walks are slower and take shorter steps). Speed rises from rest and falls to rest over
-  about one step each way: steady-state speed is reached by the end of the first step (Brenière &
-  Do 1986) and a walk is stopped within about one step (Jaeger & Vanitchatchavan 1992); the
-  ramps here last 0.5–1.25 steps, which absorbs rounding to a whole number of steps.
+  short walks are slower and take shorter steps). Speed rises from rest over about one step,
+  steady-state speed being reached by the end of the first step (Brenière & Do 1986), and falls
+  to rest symmetrically; the ramps here last 0.5–1.25 steps, which absorbs rounding to a whole
+  number of steps.
 - Each foot is in stance 60 % of its gait cycle and swings 40 % (Perry 1992), so every step has
   10 % of the cycle (20 % of a step) of double support and one foot is always planted; both feet
   are planted before the first lift and after the last landing.
@@ -48,7 +48,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from pykin_grasp.rotations import heading_of, heading_vector, slerp, wrap_angle, yaw_matrix
-
 
 
 def minimum_jerk(s: np.ndarray | float) -> np.ndarray:
