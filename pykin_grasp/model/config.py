@@ -166,8 +166,11 @@ class ModelConfig:
 _NAMED = {
     # Chosen from step-time measurements on the 2-core CPU (README "Motion model"); the naive
     # in-between eased and the change faded next to the given poses (chosen on the val split);
-    # the furniture's solids and the object as tokens, and the contact-weighted foot speed
-    "default": ModelConfig(naive_timing="ramps", fade_frames=20, scene_inputs=("solids", "object"), w_feet=10.0),
+    # the furniture's solids and the object as tokens, and the contact-weighted foot speed: at
+    # w_feet = 20 its pull on a planted foot's velocity is about twice L3's (w_joints sqrt(3) per
+    # joint) while the term is under 1 % of the loss (0.43 of 69 for the previous default on
+    # procedural data, the data's own 0.004)
+    "default": ModelConfig(naive_timing="ramps", fade_frames=20, scene_inputs=("solids", "object"), w_feet=20.0),
     # The default without the scene and the foot term (the network and losses of the paper).
     "plain": ModelConfig(naive_timing="ramps", fade_frames=20),
     # Paper III.A: 8 layers, 512 dims, 4 heads (for GPUs).
