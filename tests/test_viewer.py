@@ -150,6 +150,46 @@ def test_viewer_page_is_one_offline_file(anny_body, motions, tmp_path):
     assert [len(entry["statics"]) for entry in data["motions"]] == [2, 2]  # table, object
 
 
+def test_the_viewer_and_the_video_show_the_furnitures_legs(anny_body, motions, tmp_path):
+    """The table of the motions stands on legs: its meshes are ``Table.solids`` box by box, the
+    page carries all of them, and the video's frames show the legs under the top (pixels that a
+    top alone, the same top as a shelf board, leaves to the ground)."""
+    import base64
+    import gzip
+
+    motion = motions["walk"]
+    table = motion.table
+    assert table.kind == "table"
+    meshes = motion_meshes(motion, anny_body)
+    parts = trimesh.Trimesh(meshes.table_vertices, meshes.table_faces).split(only_watertight=True)
+    found = sorted(np.round(part.bounds, 6).tolist() for part in parts)
+    assert found == sorted(np.round(solid.mesh().bounds, 6).tolist() for solid in table.solids())  # top + 4 legs
+    page = write_viewer(motion, tmp_path, anny_body).read_text()
+    data = json.loads(re.search(r'<script id="pykin-data" type="application/json">(.*?)</script>', page, re.S).group(1))
+    static = data["motions"][0]["statics"][0]  # the table first
+    vertices = np.frombuffer(gzip.decompress(base64.b64decode(data["blobs"][static["vertices"]])), dtype="<f4").reshape(-1, 3)
+    faces = np.frombuffer(gzip.decompress(base64.b64decode(data["blobs"][static["faces"]])), dtype="<u4").reshape(-1, 3)
+    np.testing.assert_allclose(vertices, meshes.table_vertices)
+    np.testing.assert_array_equal(faces, meshes.table_faces)
+    # the video's renderer, its static parts (ground, furniture, object: the body is drawn over
+    # them each frame): legs against a top alone
+    top_alone = motion.replace(table=replace(table, kind="shelf"))
+    images = []
+    for shown in (motion, top_alone):
+        renderer = MotionRenderer(motion_meshes(shown, anny_body), (320, 240))
+        images.append((renderer.static.image().astype(np.int64), renderer.camera))
+    (with_legs, camera), (top_only, other_camera) = images
+    np.testing.assert_allclose(camera.eye, other_camera.eye)  # the same view (the body sets the bounds)
+    changed = np.abs(with_legs - top_only).sum(axis=-1) > 0
+    assert changed.sum() > 100
+    # the changed pixels are where the legs project, below the top
+    legs = np.concatenate([solid.mesh().vertices for solid in table.solids()[1:]])
+    pixels = camera.project(legs)[:, :2]
+    rows, columns = np.nonzero(changed)
+    assert pixels[:, 0].min() - 1 <= columns.min() and columns.max() <= pixels[:, 0].max() + 1
+    assert pixels[:, 1].min() - 1 <= rows.min() and rows.max() <= pixels[:, 1].max() + 1
+
+
 def test_a_motion_without_object_or_table_is_shown_alone(anny_body, motions, tmp_path):
     bare = motions["walk"].replace(object=None, table=None)
     meshes = motion_meshes(bare, anny_body)
