@@ -100,14 +100,14 @@ def parse_exports(text: str) -> tuple[str, ...]:
 
 
 def parse_steps(text: str) -> tuple[str, ...]:
-    """Post-processing stages of a comma list ("p1,p2,p3"; "none" for none)."""
+    """Post-processing stages of a comma list ("p1,p2,clear,p3"; "none" for none)."""
     from pykin_grasp.pipeline.generate import _check_steps
 
     if text.strip().lower() == "none":
         return ()
     parts = [part.strip() for part in text.split(",")]
     if any(not part for part in parts):
-        raise ValueError(f"--steps {text!r} has an empty entry: expected a comma list such as p1,p2,p3, or none for no post-processing")
+        raise ValueError(f"--steps {text!r} has an empty entry: expected a comma list such as p1,p2,clear,p3, or none for no post-processing")
     return _check_steps(tuple(parts))
 
 
@@ -122,7 +122,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--body", default="anny", help="body model: anny (default) or smplx")
     parser.add_argument("--length", type=int, default=None, help="frames (default: the length rule of distance and turn)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the drawn values and the target pose (default 0)")
-    parser.add_argument("--steps", default="p1,p2,p3", help="post-processing stages, comma list of p1,p2,p3 or none (default p1,p2,p3)")
+    parser.add_argument("--steps", default="p1,p2,clear,p3", help="post-processing stages, comma list of p1,p2,clear,p3 or none (default p1,p2,clear,p3)")
     parser.add_argument("--out", type=Path, required=True, help="output folder (created)")
     parser.add_argument("--export", default="", help=f"comma list of exports besides OUT/motion.npz, of {sorted(EXPORTERS)} (default none)")
     parser.add_argument("--progress", action="store_true", help="a progress bar over the stages")

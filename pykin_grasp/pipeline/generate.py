@@ -2,7 +2,7 @@
 
     from pykin_grasp import generate, generate_many, Placement, GraspRequest
     motion = generate("mug", placement=Placement(distance=1.5, direction=0.5, height=0.8))
-    motion.save("mug.npz"); motion.timings   # {"target", "model", "p1", "p2", "p3", "total"} s
+    motion.save("mug.npz"); motion.timings   # {"target", "model", "p1", "p2", "clear", "p3", "total"} s
     motions = generate_many([GraspRequest("mug", seed=s) for s in range(16)])   # one model forward
 
 The stages, each the library's own function (``DESIGN.md``, the flow of data):
@@ -13,8 +13,9 @@ The stages, each the library's own function (``DESIGN.md``, the flow of data):
 4. the in-between: the shipped model (``model.load_default``), all requests in one batched
    forward, in the canonical start frame it was trained in (the start root above the origin at
    heading 0) and moved back to the world;
-5. post-processing, stage by stage in the order asked: p1 (mean filter) and p2 (foot skating)
-   per motion (``post.methods.post_process``), p3 (hand refinement) over all motions of the call
+5. post-processing, stage by stage in the order asked: p1 (mean filter), p2 (foot skating) and
+   clear (the body out of the furniture, ``post.clear_scene``) per motion
+   (``post.methods.post_process``), p3 (hand refinement) over all motions of the call
    at once (``post.refine_hands``: their finger optimisations as one).
 
 Every request is checked before any stage runs, so bad input costs nothing and no half-made
@@ -40,7 +41,7 @@ from pykin_grasp.pipeline.length import DEFAULT_LENGTH_RULE, LengthRule, length_
 
 __all__ = ["BeyondTrainingDataWarning", "GraspRequest", "Placement", "STEPS", "SUPPORTED_DISTANCE_M", "SUPPORTED_HEIGHT_M", "UnreachedGraspWarning", "generate", "generate_many", "load_body"]
 
-STEPS = ("p1", "p2", "p3")
+STEPS = ("p1", "p2", "clear", "p3")
 
 
 class BeyondTrainingDataWarning(UserWarning):
@@ -358,6 +359,11 @@ def _check_steps(steps) -> tuple[str, ...]:
         raise ValueError(f"unknown post-processing stage(s) {unknown}: expected a subset of {STEPS}")
     if len(set(steps)) != len(steps):
         raise ValueError(f"steps must name each stage once, got {steps}")
+    # the clearance moves the body out of the furniture after the feet are planted (p2) and
+    # before the hand is refined on the object (p3), which it would otherwise undo
+    order = [s for s in STEPS if s in steps]
+    if "clear" in steps and [s for s in steps if s in ("p2", "clear", "p3")] != [s for s in order if s in ("p2", "clear", "p3")]:
+        raise ValueError(f"'clear' runs after 'p2' and before 'p3', got the order {steps}")
     return steps
 
 
@@ -639,7 +645,8 @@ def generate(
             with its root above the origin at heading 0 (the canonical start frame).
         length: frames T in [2, the model's max_length]; None = ``length_rule`` of the distance
             and turn from the start to the target pose (at least 16 frames with p3).
-        steps: post-processing stages, a subset of ("p1", "p2", "p3"), in the order to run them.
+        steps: post-processing stages, a subset of ("p1", "p2", "clear", "p3"), in the order to
+            run them ("clear": the body moved out of the furniture's solids, after p2).
         device: where the in-betweening model runs ("cuda" for a GPU); the target pose and
             p1-p3 run on the CPU, in the compiled geometry core, and the Motion is on the CPU.
             seed: the placement draws and the target pose's choice among equal candidates.

@@ -1,5 +1,6 @@
 """The post-processing chains as motion methods (Table I's rows): ``interp+p1``,
-``interp+p1+p2``, ``interp+p1+p2+p3`` and the same after ``model``.
+``interp+p1+p2``, ``interp+p1+p2+p3`` and the same after ``model``; the ``+p3`` chains run the
+scene clearance ("clear") between p2 and p3, as ``generate`` does.
 
 The model is looked up by name when a chain runs (``motion.get_method("model")``), so these
 chains exist before a model is installed and fail with a clear error until one is. Before p2
@@ -13,21 +14,24 @@ from __future__ import annotations
 import time
 
 from pykin_grasp.motion import MethodContext, Motion, get_method, register_method
+from pykin_grasp.post.clearance import clear_scene
 from pykin_grasp.post.feet import fix_foot_skating, label_foot_contacts
 from pykin_grasp.post.filter import mean_filter
 from pykin_grasp.post.hand import refine_hand
 
-__all__ = ["CHAINS", "CONTACT_RULES", "post_process", "chain_method"]
+__all__ = ["CHAINS", "CHAIN_STAGES", "CONTACT_RULES", "STAGES", "post_process", "chain_method"]
 
-STAGES = ("p1", "p2", "p3")
-CHAINS = tuple(f"{base}+{'+'.join(STAGES[:n])}" for base in ("interp", "model") for n in (1, 2, 3))
+STAGES = ("p1", "p2", "clear", "p3")
+# Table I's rows by the paper's names; the full chain also keeps the body out of the furniture
+CHAIN_STAGES = {"p1": ("p1",), "p1+p2": ("p1", "p2"), "p1+p2+p3": ("p1", "p2", "clear", "p3")}
+CHAINS = tuple(f"{base}+{name}" for base in ("interp", "model") for name in CHAIN_STAGES)
 
 
 CONTACT_RULES = ("labels", "motion")
 
 
 def post_process(motion: Motion, stages=STAGES, context: MethodContext | None = None, contacts: str = "labels") -> Motion:
-    """``motion`` through the named stages, in order ("p1", "p2", "p3").
+    """``motion`` through the named stages, in order ("p1", "p2", "clear", "p3").
 
     ``context`` (optional) lends its shaped body and loaded object, so nothing is rebuilt.
     ``contacts`` says which foot contacts p2 pins: "labels" (default) labels them from the motion
@@ -50,6 +54,8 @@ def post_process(motion: Motion, stages=STAGES, context: MethodContext | None = 
                 labels = label_foot_contacts(motion, slower_foot=True)
                 motion = motion.replace(contacts=labels).with_timing("contacts", time.perf_counter() - started)
             motion = fix_foot_skating(motion)
+        elif stage == "clear":
+            motion = clear_scene(motion, body=body)
         elif stage == "p3":
             grasp_object = None if context is None else context.grasp_object
             motion = refine_hand(motion, grasp_object, body=body)
@@ -70,10 +76,11 @@ def _base_method(name: str):
         raise
 
 
-def chain_method(base: str, stages):
-    """The method ``base`` followed by ``stages``: ``method(initial_X, target_X, context, length) -> Motion``."""
+def chain_method(base: str, stages, name: str | None = None):
+    """The method ``base`` followed by ``stages``: ``method(initial_X, target_X, context, length) -> Motion``,
+    recorded as ``name`` (default ``base+stage+...``)."""
     stages = tuple(stages)
-    name = f"{base}+{'+'.join(stages)}"
+    name = f"{base}+{'+'.join(stages)}" if name is None else name
 
     def method(initial_X, target_X, context: MethodContext, length: int) -> Motion:
         from pykin_grasp.motion import as_motion
@@ -90,5 +97,5 @@ def chain_method(base: str, stages):
 
 
 for _chain in CHAINS:
-    _base, *_stages = _chain.split("+")
-    register_method(_chain, chain_method(_base, _stages))
+    _base, _name = _chain.split("+", 1)
+    register_method(_chain, chain_method(_base, CHAIN_STAGES[_name], _chain))
