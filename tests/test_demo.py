@@ -25,6 +25,11 @@ def test_demo_writes_dataset_report_grasps_and_pictures(tmp_path, anny_body):
     assert rows["data"]["skating_cm_s"] < rows["interp"]["skating_cm_s"]
     assert result.picture.stat().st_size > 10_000 and result.picture.read_bytes()[:4] == b"\x89PNG"
     assert "END-MJD" in result.report_markdown.read_text()
+    # Table I's scene column: the share of frames with a body part deeper than 5 mm in any solid of
+    # the furniture, and the worst depth; the report says so
+    assert "scene coll. >5 mm frames / depth (cm)" in result.report_markdown.read_text()
+    assert "5 mm" in report["settings"]["scene_collision"]
+    assert all(0.0 <= row["table_collision_share"] <= 1.0 for row in rows.values())
     # The generated grasp: its motion, exports, viewer, video and strip, from a repaired file.
     (label, motion), = result.motions.items()
     assert motion.object.source == "file" and Path(motion.object.mesh_path) == result.mesh_file.resolve()
@@ -33,6 +38,11 @@ def test_demo_writes_dataset_report_grasps_and_pictures(tmp_path, anny_body):
     written = result.exports[label]
     assert set(written) == {"motion", "npz", "glb", "bvh"} and all(path.stat().st_size > 1000 for path in written.values())
     assert Motion.load(written["motion"]).length == motion.length
+    # the GLB's furniture: a table on legs, a node per solid
+    import pygltflib
+
+    nodes = [node.name for node in pygltflib.GLTF2().load(str(written["glb"])).nodes if node.name.startswith("table_")]
+    assert motion.table.kind == "table" and nodes == ["table_top", "table_leg_1", "table_leg_2", "table_leg_3", "table_leg_4"]
     assert "pykinViewer" in result.viewer.read_text()
     assert result.video.stat().st_size > 1000 and result.strip.read_bytes()[:4] == b"\x89PNG"
     # A second run reuses the finished dataset instead of refusing the non-empty folder.
