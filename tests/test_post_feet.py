@@ -188,8 +188,12 @@ def test_the_slower_foot_rule_finds_plants_of_sliding_feet(anny_body, walks):
 def test_slower_foot_labels_leave_no_step_with_both_feet_moving(anny_body, walks, pair):
     """interp between a walk's two ends glides both feet the whole way (as the network's feet
     slide); with the slower-foot labels every frame step has a foot planted at both of its
-    frames, and p2 then leaves the slower foot still: SKATING (per step the smaller of the two
-    foot speeds, mean) under 1 cm/s through the body model's own forward, from interp's ~10+."""
+    frames, and p2 then leaves the planted foot still: SKATING (per step the smaller of the two
+    foot speeds, mean) under 1 cm/s through the body model's own forward, from interp's ~10+,
+    up to its last half second (interp meets the target pose at full speed: the pins of both
+    feet's last plants, the target's feet, lie beyond the legs' reach until the last frames, and
+    the foot pointed at its pin slides there), with no pop anywhere."""
+    from pykin_grasp.metrics.gait import gait_metrics
     from pykin_grasp.motion import MethodContext, get_method
 
     clean, _ = walks[pair]
@@ -197,18 +201,137 @@ def test_slower_foot_labels_leave_no_step_with_both_feet_moving(anny_body, walks
     glide = get_method("interp")(clean.X[0], clean.X[-1], context, clean.length)
     glide = post.mean_filter(glide, body=anny_body)
 
-    def skating(joints):
-        steps = np.linalg.norm(np.diff(joints[:, FEET], axis=0), axis=-1) * FPS * 100
-        return steps.min(axis=1).mean()
+    def step_speeds(joints):
+        return (np.linalg.norm(np.diff(joints[:, FEET], axis=0), axis=-1) * FPS * 100).min(axis=1)
 
-    assert skating(forward_joints(anny_body, glide)) > 5.0
+    assert step_speeds(forward_joints(anny_body, glide)).mean() > 5.0
     labels = post.label_foot_contacts(glide, slower_foot=True).numpy() > 0.5
     assert (labels[1:] & labels[:-1]).any(axis=1).all()
     fixed = post.fix_foot_skating(glide.replace(contacts=torch.from_numpy(labels.astype(np.float32))))
     joints = forward_joints(anny_body, fixed)
     np.testing.assert_allclose(joints, fixed.joints.double().numpy(), atol=1e-4)
-    assert skating(joints) < 1.0
-    # each plant's pin serves a foot that glided at most travel_m (0.15 m) in the input
+    assert step_speeds(joints)[: -int(FPS / 2)].mean() < 1.0
+    feet = joints[:, FEET]
+    assert gait_metrics(feet, FPS, float(feet[0, :, 2].min())).pop_share == 0.0
+    # the feet's turns: each plant serves a foot that glided no farther than the body may travel
+    # over one (its pin in the leg's reach), with some slack for the feet's own glide
     for group in post.foot_contact_groups(labels, glide.joints[:, FEET].numpy()):
         path = glide.joints[group.start : group.stop, FEET[group.foot], :2].numpy()
-        assert np.linalg.norm(path - path[0], axis=-1).max() <= 0.15 + 1e-6 or group.stop - group.start <= 4
+        assert np.linalg.norm(path - path[0], axis=-1).max() <= post.feet.PLANT_TRAVEL_M + 0.15 or group.start == 0 or group.stop == len(labels)
+
+def gait_of(anny_body, motion, joints=None):
+    """metrics.gait of a motion's foot joints (default: the body model's forward of its X),
+    resting height from its first frame."""
+    from pykin_grasp.metrics.gait import gait_metrics
+
+    joints = forward_joints(anny_body, motion) if joints is None else joints
+    feet = joints[:, FEET]
+    return gait_metrics(feet, FPS, rest_height=float(feet[0, :, 2].min())), feet
+
+
+def foot_accelerations(feet):
+    """(T-2, 2) m/s^2, brute force: the second difference of each foot, frame by frame."""
+    return np.array([[np.linalg.norm(feet[t + 1, f] - 2 * feet[t, f] + feet[t - 1, f]) * FPS**2 for f in range(2)] for t in range(1, len(feet) - 1)])
+
+
+@pytest.fixture(scope="module")
+def long_glide(anny_body, character):
+    """Both feet gliding the whole way at ~1 m/s, as the raw model's 3.2 m walk does: the pose
+    interpolated (translation lerped, rotations slerped) between the ends of a 3.2 m procedural
+    walk, speeding up over the first half second, 1 m/s, slowing down over the last; through
+    p1."""
+    from pykin_grasp.motion import MethodContext
+    from pykin_grasp.motion.methods import interpolate_poses
+
+    walk = walk_motion(anny_body, character, 3.2, 0.6, 11)
+    travel = float(np.linalg.norm(walk.X[-1, :2] - walk.X[0, :2]))
+    ramp = 15
+    T = int(round(travel * FPS)) + ramp + 1
+    t = np.arange(T)
+    speed = np.minimum(1.0, np.minimum(t, T - 1 - t) / ramp)
+    weights = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]))])
+    weights /= weights[-1]
+    context = MethodContext.of(anny_body, walk)
+    X = interpolate_poses(walk.X[0].double(), walk.X[-1].double(), weights, anny_body.double()).float()
+    anny_body.float()
+    glide = context.motion(X, target_X=walk.X[-1], timings={}, info={"method": "glide"})
+    return post.mean_filter(glide, body=anny_body)
+
+
+def test_a_glide_of_both_feet_gets_steps_without_pops(anny_body, long_glide):
+    """p2 on feet that both glide at ~1 m/s: the labeller's turns and p2's steps leave a foot
+    planted in (almost) every frame, no foot joint accelerating past the pop threshold (60
+    m/s^2, brute force), the 99.5th percentile near the data's bound, SKATING under 1 cm/s,
+    a walker's cadence; where the old p2 pinned the glides and popped."""
+    before, raw_feet = gait_of(anny_body, long_glide)
+    speeds = np.linalg.norm(np.diff(raw_feet, axis=0), axis=-1) * FPS
+    assert np.median(speeds) > 0.8 and before.no_planted_share > 0.9  # it does glide, both feet
+    labels = post.label_foot_contacts(long_glide, slower_foot=True)
+    fixed, report = post.fix_foot_skating_with_report(long_glide.replace(contacts=labels))
+    joints = forward_joints(anny_body, fixed)
+    np.testing.assert_allclose(joints, fixed.joints.double().numpy(), atol=1e-4)
+    after, feet = gait_of(anny_body, fixed, joints)
+    acceleration = foot_accelerations(feet)
+    assert acceleration.max() < 60.0 and after.pop_share == 0.0
+    assert np.percentile(acceleration, 99.5) <= 1.1 * post.feet.MAX_FOOT_ACCELERATION_M_S2
+    assert after.no_planted_share <= 0.05
+    # SKATING, cm/s, before the last half second (the glide meets the target pose while the
+    # last plants' pins, the target's feet, are still beyond the legs' reach: the feet pointed
+    # at them slide there), and over the whole motion
+    steps = (np.linalg.norm(np.diff(feet, axis=0), axis=-1) * FPS * 100).min(axis=1)
+    assert steps[: -int(FPS / 2)].mean() < 1.0 and steps.mean() < 2.0
+    assert 90 <= after.cadence_steps_min <= 180 and after.stride_m > 0.5
+    # the steps were taken by the IK between pins: no foot lands in the air
+    for group in report.groups:
+        assert group.position[2] <= feet[0, :, 2].min() + 0.03
+
+
+def test_a_step_leaves_and_meets_its_pins_at_rest_within_the_bound():
+    """A stepped swing (a glide, whose blend would pop) against a brute-force check: it starts
+    and ends on the pins with zero velocity, and its accelerations stay under the bound when
+    its runs give it the frames; too short a swing takes frames from the runs."""
+    from pykin_grasp.post.feet import ContactGroup, _foot_paths, _swing_frames, _widen_swings
+
+    T, fps, bound = 60, 30.0, 46.0
+    feet = np.zeros((T, 2, 3))
+    feet[:, :, 0] = (np.arange(T) / fps)[:, None]  # both glide at 1 m/s
+    feet[:, 1, 1] = 0.2
+    a = ContactGroup(0, 0, 20, feet[0, 0].copy())
+    b = ContactGroup(0, 24, 60, np.array([0.8, 0.0, 0.0]))
+    stand = ContactGroup(1, 0, 60, feet[0, 1].copy())  # the other foot stands throughout
+    widened, short = _widen_swings([a, b, stand], feet, T, fps, bound)
+    assert short == 0
+    runs = [g for g in widened if g.foot == 0]
+    steps = runs[1].start - runs[0].stop + 1
+    assert steps >= _swing_frames(a.position, b.position, fps, bound) > 24 - 20 + 1
+    assert runs[0].start == 0 and runs[1].stop == T  # the ends kept
+    paths, driven = _foot_paths(widened, feet, T, fps, bound)
+    path = paths[:, 0]
+    assert driven[:, 0].all()
+    np.testing.assert_allclose(path[runs[0].stop - 1], a.position)
+    np.testing.assert_allclose(path[runs[1].start], b.position)
+    second = [np.linalg.norm(path[t + 1] - 2 * path[t] + path[t - 1]) * fps**2 for t in range(1, T - 1)]
+    assert max(second) <= bound
+    first_step = np.linalg.norm(path[runs[0].stop] - path[runs[0].stop - 1]) * fps
+    assert first_step < 0.3  # leaves at rest, planted by metrics.gait's rule (a sine's arc: 0.5 m/s)
+    # without the other foot standing, no frame is taken (a step with both feet moving would be)
+    walking = ContactGroup(1, 0, 18, feet[0, 1].copy())
+    _, short = _widen_swings([a, b, walking, ContactGroup(1, 30, 60, feet[30, 1].copy())], feet, T, fps, bound)
+    assert short == 1
+
+
+@pytest.mark.parametrize(
+    "pair",
+    [0, 1, pytest.param(2, marks=pytest.mark.xfail(strict=True, reason="two steps the other foot stands too briefly to lengthen accelerate to 64 m/s^2 (1.2 % of foot frames; 4.6 % with blended swings)"))],
+)
+def test_p2_on_the_data_keeps_the_feet_under_the_pop_threshold(anny_body, walks, pair):
+    """On procedural walks whose feet were made to slide, p2 with the pipeline's labels leaves
+    no pop, and a 99.5th percentile of the foot accelerations no higher than the input's own
+    (or the bound)."""
+    _, sliding = walks[pair]
+    labels = post.label_foot_contacts(sliding, slower_foot=True)
+    fixed = post.fix_foot_skating(sliding.replace(contacts=labels))
+    _, raw_feet = gait_of(anny_body, sliding, sliding.joints.double().numpy())
+    result, feet = gait_of(anny_body, fixed)
+    assert result.pop_share == 0.0 and foot_accelerations(feet).max() < 60.0
+    assert np.percentile(foot_accelerations(feet), 99.5) <= max(np.percentile(foot_accelerations(raw_feet), 99.5), post.feet.MAX_FOOT_ACCELERATION_M_S2)
