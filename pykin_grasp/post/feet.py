@@ -572,12 +572,10 @@ def _merge_short_runs(labels: np.ndarray, smooth: int) -> None:
                     flags[start:stop] = not value
 
 
-def _cut_glides(labels: np.ndarray, feet: np.ndarray, travel_m: float, swing: int, plant_other: bool) -> None:
+def _cut_glides(labels: np.ndarray, feet: np.ndarray, travel_m: float, swing: int) -> None:
     """In place: a plant whose foot has glided farther than ``travel_m`` (horizontally, from where
     it began) is cut into two, the foot free for ``swing`` frames between (it steps to its new
-    pin there); with ``plant_other`` the other foot is planted over the free frames and one frame
-    each side, so that the step is taken while the other foot stands."""
-    T = len(labels)
+    pin there)."""
     for foot in range(2):
         for start, stop in _runs(labels[:, foot]):
             anchor = start
@@ -586,8 +584,6 @@ def _cut_glides(labels: np.ndarray, feet: np.ndarray, travel_m: float, swing: in
                 if np.linalg.norm(feet[frame, foot, :2] - feet[anchor, foot, :2]) > travel_m:
                     free = slice(frame, min(frame + swing, stop))
                     labels[free, foot] = False
-                    if plant_other:
-                        labels[max(frame - 1, 0) : min(free.stop + 1, T), 1 - foot] = True
                     anchor = free.stop
                     frame = free.stop
                 frame += 1
@@ -703,8 +699,8 @@ def label_foot_contacts(
             with both feet moving.
         travel_m: a plant whose foot has moved farther than this (horizontally, from where the
             plant began) ends there: one pin cannot serve a foot that glides. The foot is then
-            free for ``swing`` frames (it steps onto its next pin) while the other foot is
-            planted (with ``slower_foot``; without it, one free frame). Default: 0.15 m with
+            free for ``swing`` frames (it steps onto its next pin; with ``slower_foot``, where
+            the other foot glides too, the turns plant it there; without, one free frame). Default: 0.15 m with
             ``slower_foot``, else no limit (the session 6 model through model+p1+p2 on the first
             200 val sequences: SKATING 1.04 cm/s with 0.2 m, 0.96 with 0.15, PSKL-J 0.271 /
             0.299 and 0.287 / 0.310; the jerk grows with the steps. Session 4's model on 48 test
@@ -734,7 +730,7 @@ def label_foot_contacts(
     if travel_m is not None:
         # with slower_foot a cut glide's free frames are the other foot's to stand on (where it
         # glides too, the turns below plant it); without, one free frame between the two plants
-        _cut_glides(labels, feet, travel_m, swing if slower_foot else 1, plant_other=False)
+        _cut_glides(labels, feet, travel_m, swing if slower_foot else 1)
     if slower_foot:
         _take_turns(labels, motion.joints[:, 0, :2].double().numpy(), speed, motion.fps, max_acceleration)
         # the turns may leave a plant or a gap of a frame or two where they meet the data's own
