@@ -414,11 +414,6 @@ def test_a_second_character_shares_the_patch_grouping_with_balls_of_its_own_rest
     assert np.sort(first._patches[1]).tolist() == list(range(len(first._rest)))  # every vertex once
 
 
-@pytest.mark.xfail(
-    reason="needs the scene-clearance stage (issue 23): without it the final grasp frame can cut into the furniture",
-    raises=AssertionError,
-    strict=False,
-)
 @pytest.mark.parametrize(
     "placement",
     [
@@ -430,9 +425,9 @@ def test_a_second_character_shares_the_patch_grouping_with_balls_of_its_own_rest
 )
 def test_the_final_frame_of_a_generated_grasp_is_clear_of_the_furniture(anny_body, placement):
     """The issue's check of the final frame, as its equivalent geometric test: every vertex of the
-    body model's full mesh posed at the last frame of ``pykin_grasp.generate`` (every step) is at
-    most 5 mm inside the furniture (``Table.signed_distance``, negative inside), and the collider
-    agrees."""
+    body model's full mesh posed at the last frame of ``pykin_grasp.generate`` (its default steps,
+    the scene clearance among them) is at most 5 mm inside the furniture (``Table.signed_distance``,
+    negative inside), and the collider agrees."""
     from pykin_grasp import Placement, generate
 
     motion = generate("mug", placement=Placement(**placement), body=anny_body, seed=0)
