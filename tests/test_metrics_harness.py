@@ -206,7 +206,7 @@ def test_evaluate_command_on_a_dataset_written_in_the_project_format(walk, tmp_p
                 "object_seed": 0,
                 "object_mesh": "",
                 "object_pose": mug_pose.astype(np.float32),
-                "table": np.full(6, np.nan, np.float32),
+                "table": np.full(10, np.nan, np.float32),  # no table, as dataset format 3 stores it
                 "target_X": target.numpy(),
                 "seed": k,
                 "length": frames,
