@@ -245,7 +245,8 @@ class TableCollider:
             deepest_solid[frames_of_solid[deeper]] = index
             judge += [(index, rotation, centre, half, frame, triangles) for frame, triangles in zip(triangle_frames, crossing)]
         # No vertex inside a solid: only its edge through a triangle can still collide. fcl decides,
-        # where the frame is not already deeper in another solid than fcl's depth can be.
+        # where the frame is not already deeper in another solid than fcl's depth can be (capped at
+        # REACH_MARGIN_M by ``_fcl_depth``).
         fcl = self._fcl
         boxes = {}
         for index, rotation, centre, half, frame, triangles in judge:
