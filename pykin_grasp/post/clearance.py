@@ -178,6 +178,8 @@ class _Skin:
         self.group = group
         weights = model.vertex_bone_weights.double().cpu().numpy()  # (V, N)
         self.weights = weights
+        self.weights32 = weights.astype(np.float32)
+        self.rest32 = rest.astype(np.float32)
         # the compiled path: weights as compressed rows, convex (the patches' bound rests on it)
         self.compiled = not model.has_pose_correctives and bool((weights >= 0).all() and np.abs(weights.sum(axis=1) - 1.0).max() <= 1e-5)
         vertex, bone = np.nonzero(weights)
@@ -228,13 +230,16 @@ class _Skin:
     def vertices(self, transforms: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """(F, K, 3) float64 posed vertices ``ids`` (K,) of frames given by their bone transforms
         (F, N, 3, 4), m."""
-        weights = self.weights[ids]
+        weights = self.weights32[ids]
         bones = np.flatnonzero(weights.any(axis=0))
         frames = len(transforms)
-        # the blended transform of every (vertex, frame): one product over the bones that carry them
-        stacked = np.swapaxes(transforms[:, bones].reshape(frames, len(bones), 12), 0, 1).reshape(len(bones), -1)
+        # the blended transform of every (vertex, frame): one product over the bones that carry
+        # them, in float32 (a micrometre at the body's few metres from the origin)
+        stacked = np.swapaxes(transforms[:, bones].reshape(frames, len(bones), 12), 0, 1).reshape(len(bones), -1).astype(np.float32)
         blended = (weights[:, bones] @ stacked).reshape(len(ids), frames, 3, 4)
-        return np.einsum("kfij,kj->fki", blended[..., :3], self.rest[ids]) + np.swapaxes(blended[..., 3], 0, 1)
+        rest = self.rest32[ids]
+        posed = blended[..., 3] + blended[..., 0] * rest[:, None, 0:1] + blended[..., 1] * rest[:, None, 1:2] + blended[..., 2] * rest[:, None, 2:3]
+        return np.swapaxes(posed, 0, 1).astype(np.float64)
 
     def posed(self, transl: np.ndarray, local: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """(F, K, 3) posed vertices ``ids`` by the body model's own forward (models with pose
@@ -259,18 +264,20 @@ def _skin_of(shaped) -> _Skin:
 
 @dataclass
 class _Contacts:
-    """The vertices in or in line with a solid, in the frames with one deeper than the tolerance:
-    frame (M,), vertex (M,), solid (M,) indices, their box-frame positions local (M, 3) and world
-    positions (M, 3), inside (M,) whether deeper than the tolerance (else within the box's
-    extent along two of its axes: what a move along the third sweeps through), and the deepest
-    depth per queried frame, depth (F,) (0 where clear), m."""
+    """The vertices deeper than the tolerance in a solid: frame (M,), vertex (M,), solid (M,)
+    indices, their box-frame positions local (M, 3) and world positions (M, 3); per (frame,
+    solid, part, box axis) line_low and line_high (T, S, 4, 3): the lowest and highest box-frame
+    coordinate along that axis of the part's other vertices in line with the box along it (within
+    its extent on the two other axes: what a move of the part along the axis sweeps through),
+    +inf / -inf where none; and the deepest depth per queried frame, depth (F,) (0 where clear), m."""
 
     frame: np.ndarray
     vertex: np.ndarray
     solid: np.ndarray
     local: np.ndarray
     world: np.ndarray
-    inside: np.ndarray
+    line_low: np.ndarray
+    line_high: np.ndarray
     depth: np.ndarray
 
 
@@ -285,6 +292,8 @@ def _measure(skin: _Skin, boxes, transl, local, joints, frames: np.ndarray, tole
     centres, half, turn = boxes
     depth = np.zeros(len(frames))
     parts = []
+    line_low = np.full((len(joints), len(centres), 4, 3), np.inf)
+    line_high = np.full((len(joints), len(centres), 4, 3), -np.inf)
     joint_distance = _box_distances(_in_boxes(joints[frames], centres, turn), half)  # (F, J, S)
     near = (joint_distance < skin.joint_reach[None, :, None]).any(axis=1)  # (F, S)
     frames_near = np.flatnonzero(near.any(axis=1))
@@ -317,13 +326,27 @@ def _measure(skin: _Skin, boxes, transl, local, joints, frames: np.ndarray, tole
             if not skin.compiled:
                 depth[frames_near[rows]] = np.maximum(depth[frames_near[rows]], np.maximum(inner.max(axis=1), 0.0))
             inside = inner > tolerance
-            in_line = (np.abs(in_box) < half[solid]).sum(axis=-1) >= 2
-            f, k = np.nonzero((in_line & inside.any(axis=1, keepdims=True)) | inside)
-            parts.append((frames[frames_near[rows]][f], ids[k], np.full(len(f), solid), in_box[f, k], posed[f, k], inside[f, k]))
+            at = frames[frames_near[rows]]
+            # the vertices a move of their part could sweep through the box: of a part with a
+            # vertex inside in that frame, in line with the box along one of its axes and within
+            # the largest correction of it; only their extremes along that axis matter
+            group = skin.group[ids]
+            for part in np.unique(group[inside.any(axis=0)]):
+                columns = np.flatnonzero(group == part)
+                frame_in = inside[:, columns].any(axis=1)
+                part_box = in_box[frame_in][:, columns]  # (F'', K', 3)
+                beyond = np.abs(part_box) - half[solid]
+                near_line = (beyond.max(axis=-1) < _MAX_WRIST_SHIFT_M) & ~inside[frame_in][:, columns]
+                for axis in range(3):
+                    mask = near_line & (beyond[..., [j for j in range(3) if j != axis]] < 0).all(axis=-1)
+                    line_low[at[frame_in], solid, part, axis] = np.where(mask, part_box[..., axis], np.inf).min(axis=1)
+                    line_high[at[frame_in], solid, part, axis] = np.where(mask, part_box[..., axis], -np.inf).max(axis=1)
+            f, k = np.nonzero(inside)
+            parts.append((at[f], ids[k], np.full(len(f), solid), in_box[f, k], posed[f, k]))
     if not parts:
         none = np.zeros(0, dtype=np.int64)
-        return _Contacts(none, none, none, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=bool), depth)
-    return _Contacts(*(np.concatenate(values) for values in zip(*parts)), depth)
+        return _Contacts(none, none, none, np.zeros((0, 3)), np.zeros((0, 3)), line_low, line_high, depth)
+    return _Contacts(*(np.concatenate(values) for values in zip(*parts)), line_low, line_high, depth)
 
 
 def _spread(need: np.ndarray, radius: int, fade: int, keep_first: bool) -> np.ndarray:
@@ -478,49 +501,49 @@ def _needs(contacts: _Contacts, skin: _Skin, pose: _Pose, boxes, planted: np.nda
     S = len(centres)
     keys = contacts.frame * S + contacts.solid
     q, h = contacts.local, half[contacts.solid]
-    within = np.abs(q) < h  # (M, 3)
     # a planted foot stays where p2 put it: no move of the root or the spine takes it out
     on_plant = np.zeros(len(group), dtype=bool)
     for side, chain in enumerate(LEG_CHAINS):
         on_plant |= np.isin(skin.nearest[contacts.vertex], chain[2:]) & planted[contacts.frame, side]
 
-    def of_part(mask):
-        """The entries of a part in the (frame, solid) pairs where it has a vertex inside."""
-        hit = np.zeros(T * S, dtype=bool)
-        hit[keys[mask & contacts.inside]] = True
-        return np.flatnonzero(mask & hit[keys])
+    def line_escape(key, part, axis, sign):
+        """(K,) how far the part's vertices in line with the box along ``axis`` must move along
+        it (``sign``) to clear it, per (frame, solid) ``key`` (0 where none is)."""
+        frame, solid = key // S, key % S
+        extreme = np.where(sign > 0, contacts.line_low[frame, solid, part, axis], contacts.line_high[frame, solid, part, axis])
+        escape = half[solid, axis] - sign * extreme
+        return np.where(np.isfinite(escape), np.maximum(escape, 0.0), 0.0)
 
-    def sweep(rows, axis, sign):
-        """(len(rows),) how far each entry must move along the box's ``axis`` (sign) to leave
-        it: inside, or in line with it along that axis (a move would sweep it through)."""
-        r = np.arange(len(rows))
-        others = within[rows].copy()
-        others[r, axis] = True
-        counts = contacts.inside[rows] | others.all(axis=1)
-        return np.where(counts, np.maximum(h[rows, axis] - sign * q[rows, axis], 0.0), 0.0)
+    def per_key(rows, values, reduce=np.maximum, start=0.0):
+        """(K,) unique keys of ``rows`` and ``values`` reduced over each key's rows."""
+        unique, key_of = np.unique(keys[rows], return_inverse=True)
+        out = np.full((len(unique),) + values.shape[1:], start)
+        reduce.at(out, key_of, values)
+        return unique, out, key_of
 
     # horizontal push of each (frame, solid): out through the side face the pelvis is beyond
     pelvis = ((pose.joints[contacts.frame, PELVIS] - centres[contacts.solid])[:, None, :] @ turn[contacts.solid])[:, 0]
     axis = np.argmax(np.abs(pelvis[:, :2]) - h[:, :2], axis=1)
     sign = np.where(pelvis[np.arange(len(axis)), axis] >= 0, 1.0, -1.0)
     push = turn[contacts.solid, :, axis] * sign[:, None]  # (M, 3) world, horizontal
-    lower = of_part((group == LOWER) & ~on_plant)
+    escape = np.maximum(h[np.arange(len(axis)), axis] - sign * q[np.arange(len(axis)), axis], 0.0)  # along the push
+    lower = np.flatnonzero((group == LOWER) & ~on_plant)
     if len(lower):
-        amount = np.zeros(T * S)
-        np.maximum.at(amount, keys[lower], sweep(lower, axis[lower], sign[lower]) + margin)
-        direction = np.zeros((T * S, 3))
-        direction[keys[lower]] = push[lower]
-        shift += (amount[:, None] * direction).reshape(T, S, 3).sum(axis=1)[:, :2]
-    upper = of_part(group == UPPER)
+        key, amount, key_of = per_key(lower, escape[lower])
+        first = lower[np.unique(key_of, return_index=True)[1]]
+        amount = np.maximum(amount, line_escape(key, LOWER, axis[first], sign[first])) + margin
+        np.add.at(shift, key // S, amount[:, None] * push[first, :2])
+    upper = np.flatnonzero(group == UPPER)
     if len(upper):
         height = np.maximum(contacts.world[upper, 2] - pose.joints[contacts.frame[upper], SPINE1, 2], 0.15)
-        angle = np.zeros(T * S)
-        np.maximum.at(angle, keys[upper], (sweep(upper, axis[upper], sign[upper]) + margin) / height)
-        across = np.zeros((T * S, 3))
-        across[keys[upper]] = np.cross([0.0, 0.0, 1.0], push[upper])  # the turn that carries the chest along the push
-        lean += (angle[:, None] * across).reshape(T, S, 3).sum(axis=1)
+        key, angle, key_of = per_key(upper, escape[upper] / height)
+        _, lowest, _ = per_key(upper, height, np.minimum, np.inf)
+        first = upper[np.unique(key_of, return_index=True)[1]]
+        angle = np.maximum(angle, line_escape(key, UPPER, axis[first], sign[first]) / lowest) + margin / lowest
+        across = np.cross([0.0, 0.0, 1.0], push[first])  # the turn that carries the chest along the push
+        np.add.at(lean, key // S, angle[:, None] * across)
     for side, arm in enumerate((LEFT_ARM, RIGHT_ARM)):
-        mine = of_part(group == arm)
+        mine = np.flatnonzero(group == arm)
         if not len(mine):
             continue
         shoulder, _, hand = ARM_CHAINS[side]
@@ -532,16 +555,17 @@ def _needs(contacts: _Contacts, skin: _Skin, pose: _Pose, boxes, planted: np.nda
         lever = np.linalg.norm(pose.joints[f, hand] - pose.joints[f, shoulder], axis=1) / np.maximum(
             np.linalg.norm(contacts.world[mine] - pose.joints[f, shoulder], axis=1), 1e-3
         )
-        escape = np.stack([sweep(mine, np.full(len(mine), i % 3), 1.0 if i < 3 else -1.0) for i in range(6)], axis=1)
-        escape = np.where(escape > 0, escape + margin, 0.0) * np.clip(lever, 1.0, 3.0)[:, None]  # (M, 6): +x +y +z -x -y -z
-        _, key_of = np.unique(keys[mine], return_inverse=True)
-        worst = np.zeros((key_of.max() + 1, 6))
-        np.maximum.at(worst, key_of, escape)
+        lever = np.clip(lever, 1.0, 3.0)
+        escape6 = np.maximum(np.concatenate([h[mine] - q[mine], h[mine] + q[mine]], axis=1), 0.0) * lever[:, None]  # +x +y +z -x -y -z
+        key, worst, _ = per_key(mine, escape6)
+        _, key_lever, _ = per_key(mine, lever)
+        for face in range(6):
+            worst[:, face] = np.maximum(worst[:, face], line_escape(key, arm, np.full(len(key), face % 3), 1.0 if face < 3 else -1.0) * key_lever)
+        worst += margin * key_lever[:, None]
         face = np.argmin(worst + _FACE_BIAS_M, axis=1)
         amount = worst[np.arange(len(worst)), face]
-        first = np.unique(key_of, return_index=True)[1]
-        out = turn[contacts.solid[mine][first], :, face % 3] * np.where(face < 3, 1.0, -1.0)[:, None]  # (K, 3) world
-        np.add.at(wrist[:, side], f[first], amount[:, None] * out)
+        out = turn[key % S, :, face % 3] * np.where(face < 3, 1.0, -1.0)[:, None]  # (K, 3) world
+        np.add.at(wrist[:, side], key // S, amount[:, None] * out)
     return shift, lean, wrist
 
 
