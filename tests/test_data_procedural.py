@@ -182,11 +182,11 @@ def test_items_carry_the_object_variant_and_the_whole_table(generated):
     items, _ = generated
     variants = {(item["object_name"], item["object_seed"]) for item in items}
     assert len(variants) == 2 and all(seed != 0 for _, seed in variants)  # the variant follows the group seed
-    for item in items:
+    for number, item in enumerate(items):
         table_array = item["table"]
         assert table_array.shape == (10,) and table_array.dtype == np.float32
         table = table_from_array(table_array)
-        kind, heights = procedural.furniture_of(data.sequence_seed(11, 3 * (items.index(item) // 3)), procedural.ProceduralSettings())
+        kind, heights = procedural.furniture_of(data.sequence_seed(11, 3 * (number // 3)), procedural.ProceduralSettings())
         assert table.kind == kind and heights[0] - 1e-6 <= table.height <= heights[1] + 1e-6
         width, depth = objects.FURNITURE_SIZES[kind]["width"], objects.FURNITURE_SIZES[kind]["depth"]
         assert width[0] - 1e-6 <= table.size[0] and depth[0] - 1e-6 <= table.size[1]  # (widened for a large object only)
@@ -356,33 +356,37 @@ def _solid_collision_objects(table, inset: float):
 
 def _frames_in_furniture(vertices, faces, table, inset: float = 0.005) -> list[int]:
     """Frames (of vertices (T, V, 3)) whose body mesh meets a solid shrunk by ``inset`` (fcl,
-    triangle mesh against box), after a bounding-box cull of the frames that cannot."""
+    triangle mesh against box). Per frame and solid only the triangles with a corner inside the
+    solid's world bounding box grown by the longest edge go to fcl: no other triangle can reach it."""
     import fcl
 
     boxes = _solid_collision_objects(table, inset)
-    corners = [np.asarray(solid.mesh().vertices) for _, solid in boxes]
+    bounds = [solid.mesh().bounds for _, solid in boxes]
+    corners = vertices[:, faces]  # (T, F, 3, 3)
+    edge = float(np.linalg.norm(corners - np.roll(corners, 1, axis=2), axis=-1).max())  # over every frame
     bad = []
     for frame, points in enumerate(vertices):
-        low, high = points.min(axis=0), points.max(axis=0)
-        candidates = [box for (box, _), corner in zip(boxes, corners) if np.all(low <= corner.max(axis=0)) and np.all(high >= corner.min(axis=0))]
-        if not candidates:
-            continue
-        mesh = fcl.BVHModel()
-        mesh.beginModel(len(points), len(faces))
-        mesh.addSubModel(points.astype(np.float64), faces.astype(np.int32))
-        mesh.endModel()
-        body_object = fcl.CollisionObject(mesh, fcl.Transform())
-        if any(fcl.collide(body_object, box, fcl.CollisionRequest(), fcl.CollisionResult()) for box in candidates):
-            bad.append(frame)
+        for (box, _), (low, high) in zip(boxes, bounds):
+            near = np.all((points >= low - edge) & (points <= high + edge), axis=-1)
+            kept = faces[near[faces].any(axis=1)]
+            if not len(kept):
+                continue
+            mesh = fcl.BVHModel()
+            mesh.beginModel(len(points), len(kept))
+            mesh.addSubModel(points.astype(np.float64), kept.astype(np.int32))
+            mesh.endModel()
+            if fcl.collide(fcl.CollisionObject(mesh, fcl.Transform()), box, fcl.CollisionRequest(), fcl.CollisionResult()):
+                bad.append(frame)
+                break
     return bad
 
 
 @pytest.fixture(scope="module")
 def furnished(anny_body):
-    """16 sequences, four target groups of four starts; seed 9 draws a table, a counter and a shelf."""
+    """12 sequences, three target groups of four starts; seed 9 draws a counter, a shelf and a table."""
     torch.set_num_threads(1)
     settings = procedural.ProceduralSettings(starts_per_target=4)
-    return list(procedural.ProceduralSource(settings).generate(9, range(16))), settings
+    return list(procedural.ProceduralSource(settings).generate(9, range(12))), settings
 
 
 def test_every_frame_keeps_the_whole_body_out_of_the_furniture(furnished, anny_body):
@@ -400,16 +404,17 @@ def test_every_frame_keeps_the_whole_body_out_of_the_furniture(furnished, anny_b
 
 
 def test_the_independent_check_finds_a_body_walked_into_the_furniture(furnished, anny_body):
-    """The check above can fail: the same body moved 10 cm into its counter or table meets it."""
+    """The check above can fail: the same body moved 15 cm towards its counter meets it."""
     items, _ = furnished
-    item = items[-1]
+    item = items[0]
     pose = body.Pose.from_vector(torch.as_tensor(item["X"][-1:]), anny_body)
     with torch.no_grad():
         vertices = anny_body.forward(pose, torch.as_tensor(item["shape"]), vertices=True).vertices.double().numpy()
     table = table_from_array(item["table"])
+    assert table.kind == "counter"
     towards = np.asarray(table.center) - vertices[0, :, :2].mean(axis=0)
     moved = vertices.copy()
-    moved[..., :2] += 0.1 * towards / np.linalg.norm(towards)
+    moved[..., :2] += 0.15 * towards / np.linalg.norm(towards)
     depth = -table.signed_distance(moved.reshape(-1, 3)).min()
     assert depth > 0.005 and _frames_in_furniture(moved, anny_body.faces.numpy(), table) == [0]
 

@@ -901,6 +901,10 @@ def _sequence_from_start(body_model, group: TargetGroup, seed: int, rng: np.rand
     }, depth
 
 
+# Draws of one sequence before a dataset gives up on it: derived start seeds, then another group.
+RETRIES_PER_SEQUENCE = 4
+
+
 class ProceduralSource:
     """The procedural generator as a ``storage.SequenceSource`` for ``build_dataset``.
 
@@ -919,7 +923,7 @@ class ProceduralSource:
         return {"settings": self.settings, "_group": None}
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": "procedural", "version": 2, "settings": self.settings.to_json()}
+        return {"kind": "procedural", "version": 3, "settings": self.settings.to_json()}
 
     def generate(self, base_seed: int, indices: Sequence[int]) -> Iterator[dict[str, Any]]:
         body_model = load_body_model(self.settings)
@@ -928,4 +932,20 @@ class ProceduralSource:
             group_seed = sequence_seed(base_seed, (index // per_group) * per_group)
             if self._group is None or self._group.seed != group_seed:
                 self._group = make_target_group(body_model, group_seed, self.settings)
-            yield make_sequence(body_model, self._group, sequence_seed(base_seed, index), self.settings)
+            yield self._sequence(body_model, sequence_seed(base_seed, index))
+
+    def _sequence(self, body_model, seed: int) -> dict[str, Any]:
+        """Sequence ``seed`` of the current group; where no start of it keeps the body clear of
+        the furniture, starts drawn from seeds derived from ``seed``, then (rarely: a stance the
+        furniture hems in) the same start seeds on a target group drawn from a derived seed, so
+        that one hard scene never stops a dataset and every sequence stays clear."""
+        group = self._group
+        failure = None
+        for retry in range(RETRIES_PER_SEQUENCE):
+            if retry == RETRIES_PER_SEQUENCE // 2:
+                group = make_target_group(body_model, sequence_seed(group.seed, retry), self.settings)
+            try:
+                return make_sequence(body_model, group, seed if retry == 0 else sequence_seed(seed, retry), self.settings)
+            except RuntimeError as error:
+                failure = error
+        raise RuntimeError(f"{failure} (and {RETRIES_PER_SEQUENCE - 1} redraws from derived seeds)")
