@@ -476,17 +476,16 @@ def _drop_need(base: _Pose, move: np.ndarray, targets) -> np.ndarray:
     """(T,) how far the root must come down so that every leg reaches its foot's target from the
     hip moved by ``move`` (T, 3), beyond what the input pose already lacks (m, >= 0): the reach
     is the thigh plus the knee-to-foot length, less a centimetre (a knee never quite locks)."""
+
+    def lack(hips, feet, length):
+        reach = feet - hips
+        return -reach[:, 2] - np.sqrt(np.maximum(length**2 - np.sum(reach[:, :2] ** 2, axis=1), 0.0))
+
     need = np.zeros(len(move))
     for (hip, knee, _, foot), target in zip(LEG_CHAINS, targets):
         length = np.linalg.norm(base.joints[:, hip] - base.joints[:, knee], axis=1) + np.linalg.norm(base.joints[:, knee] - base.joints[:, foot], axis=1) - 0.01
-        for offset, goal in ((np.zeros_like(move), base.joints[:, foot]), (move, target)):
-            reach = goal - (base.joints[:, hip] + offset)
-            allowed = np.sqrt(np.maximum(length**2 - np.sum(reach[:, :2] ** 2, axis=1), 0.0))
-            lack = -reach[:, 2] - allowed
-            if offset is move:
-                need = np.maximum(need, lack - np.maximum(before, 0.0))
-            else:
-                before = lack
+        already = np.maximum(lack(base.joints[:, hip], base.joints[:, foot], length), 0.0)
+        need = np.maximum(need, lack(base.joints[:, hip] + move, target, length) - already)
     return np.maximum(need, 0.0)
 
 
@@ -638,9 +637,11 @@ def clear_scene_with_report(
         shift = _clamp(shift + changes[0], _MAX_ROOT_SHIFT_M)
         lean = _clamp(lean + changes[1], _MAX_LEAN_RAD)
         wrist = _clamp(wrist + changes[2], _MAX_WRIST_SHIFT_M)
+        previous = pose
         pose, unreached = _synthesize(base, base_world, shift, lean, wrist, shares, radius, fade, keep_first)
-        size = np.abs(changes[0]).sum(1) + np.abs(changes[1]).sum(1) + np.abs(changes[2]).sum((1, 2))
-        changed = np.flatnonzero((size > 0) | ((depth > tolerance_m) & fixable))
+        # (the frames whose pose changed: a frame's drop also follows its neighbours' shifts)
+        moved_now = (pose.joints != previous.joints).any(axis=(1, 2)) | (pose.local != previous.local).any(axis=(1, 2, 3))
+        changed = np.flatnonzero(moved_now | ((depth > tolerance_m) & fixable))
         found = _measure(skin, boxes, pose.transl, pose.local, pose.joints, changed, tolerance_m)
         depth[changed] = found.depth
         done += 1
