@@ -139,3 +139,26 @@ def test_clear_is_a_stage_between_p2_and_p3(anny_body, walk):
     for order in (("p1", "p2", "p3", "clear"), ("clear", "p2")):
         with pytest.raises(ValueError, match="clear"):
             _check_steps(order)
+
+
+def test_a_body_with_pose_correctives_is_posed_by_its_own_model(synthetic_smplx_dir):
+    """SMPL-X (synthetic files: a sphere of random weights) changes its rest mesh with the pose:
+    the stage poses it through the body model, and measures what its full mesh says."""
+    from pykin_grasp import body
+    from pykin_grasp.motion import BodyRef, Motion
+
+    model = body.load("smplx", str(synthetic_smplx_dir))
+    shape = model.default_shape()
+    T = 12
+    X = model.standing_pose(shape).to_vector().detach().repeat(T, 1)
+    X[:, 0] += torch.linspace(0.0, 1.2, T)
+    with torch.no_grad():
+        joints = model.forward(Pose.from_vector(X, model), shape).joints
+    ref = BodyRef("smplx", shape[0].numpy(), model_path=str(synthetic_smplx_dir))
+    counter = objects.Table(height=0.9, size=(0.8, 0.6), center=(float(joints[-1, 0, 0]) + 0.2, float(joints[-1, 0, 1]) + 0.75), kind="counter")
+    motion = Motion(X=X, joints=joints, body=ref, table=counter)
+    full, _ = mesh_depths(model, motion)
+    assert full.max() > LIMIT_M and (full == 0).any()  # some frames in, some clear
+    np.testing.assert_allclose(post.scene_depths(motion, body=model), full, atol=1e-5)
+    cleared, report = post.clear_scene_with_report(motion, body=model)
+    assert torch.equal(cleared.X[-1], motion.X[-1]) and report.frames_in_solids == int((full[: T] > 0.002).sum())

@@ -313,7 +313,7 @@ def _measure(skin: _Skin, boxes, transl, local, joints, frames: np.ndarray, tole
                 rows, distance = rows[inside], distance[inside]
                 if not len(rows):
                     continue
-            if not detail:
+            if not detail and skin.compiled:
                 continue
             ids = np.flatnonzero((distance.min(axis=0)[skin.nearest] < skin.vertex_reach))
             if skin.compiled:
