@@ -68,8 +68,11 @@ PROCEDURAL_SPLIT = SplitRule(test_objects=("camera", "binoculars"), val_objects=
 # tables (legroom under the top), kitchen counters and cabinets (closed blocks), wall shelves
 # (a board, open below): real heights a standing grasp reaches.
 FURNITURE_MIX = (("table", 0.60, (0.6, 0.9)), ("counter", 0.25, (0.85, 1.0)), ("shelf", 0.15, (0.8, 1.1)))
-# Deepest (m) any body vertex may be inside a furniture solid in any frame of a sequence.
+# Deepest (m) any part of the body may be inside a furniture solid in any frame of a sequence.
 SCENE_TOLERANCE = 0.005
+# Deepest (m) the generator lets a body vertex be: a solid's edge can poke between the vertices of
+# a triangle (1-2 cm across), deeper than they are, so they are held well within SCENE_TOLERANCE.
+VERTEX_TOLERANCE = 0.002
 # Skinning moves a vertex a little relative to its nearest joint (m): a joint farther than its
 # rest vertices' reach plus this from every solid has none of its vertices inside one.
 VERTEX_MARGIN = 0.06
@@ -810,21 +813,21 @@ def make_sequence(body_model, group: TargetGroup, seed: int, settings: Procedura
 
     Raises:
         RuntimeError: no start of START_TRIES keeps every vertex of the body within
-            SCENE_TOLERANCE of outside the furniture in every frame.
+            VERTEX_TOLERANCE of outside the furniture in every frame.
     """
     rng = np.random.default_rng(seed)
     scene = group.scene
     # Each start's motion is checked against the furniture, vertex by vertex (``scene_depth``);
-    # one that cuts in deeper than SCENE_TOLERANCE is drawn again, the last try a short walk from
-    # just behind the stance.
+    # one with a vertex deeper than VERTEX_TOLERANCE is drawn again, the last try a short walk
+    # from just behind the stance.
     best = None
     for attempt in range(START_TRIES):
         sequence, depth = _sequence_from_start(body_model, group, seed, rng, settings, behind=attempt == START_TRIES - 1)
         if best is None or depth < best[1]:
             best = (sequence, depth)
-        if depth <= SCENE_TOLERANCE:
+        if depth <= VERTEX_TOLERANCE:
             break
-    if best[1] > SCENE_TOLERANCE:
+    if best[1] > VERTEX_TOLERANCE:
         raise RuntimeError(
             f"no start of {group.object_name!r} (group seed {group.seed}, sequence seed {seed}) in {START_TRIES} tries "
             f"keeps the body out of the {scene.table.kind}: the best goes {1000 * best[1]:.1f} mm in"
