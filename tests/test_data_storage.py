@@ -26,8 +26,13 @@ def random_sequence(seed: int) -> dict:
     name = OBJECTS[seed % len(OBJECTS)]
     pose = np.eye(4, dtype=np.float32)
     pose[:3, 3] = rng.uniform(-1, 1, 3)
-    table = np.full(6, np.nan, np.float32) if seed % 3 == 0 else np.array([0.7, 1.2, 0.8, *rng.uniform(-1, 1, 2), rng.uniform(-3, 3)], np.float32)
-    # Hand-made items of format version 2: the three object sources, both body backends.
+    kind = float(seed % 3)  # the three furniture kinds (objects.FURNITURE_KINDS)
+    table = (
+        np.full(10, np.nan, np.float32)
+        if seed % 3 == 0
+        else np.array([0.7, 1.2, 0.8, *rng.uniform(-1, 1, 2), rng.uniform(-3, 3), kind, 0.04, 0.05, 0.05], np.float32)
+    )
+    # Hand-made items of format version 3: the three object sources, both body backends.
     source = ("procedural", "grab", "file")[seed % 3]
     mesh = {"procedural": "", "grab": f"/data/GRAB/tools/object_meshes/contact_meshes/{name}.ply", "file": f"meshes/{name}_{seed}.obj"}[source]
     backend, gender = ("anny", "neutral") if seed % 2 == 0 else ("smplx", ("male", "female", "neutral")[seed % 3])
@@ -86,7 +91,7 @@ def test_round_trip_is_exact_and_items_are_tensors(tmp_path):
             assert item[key].dtype == torch.float32
             np.testing.assert_array_equal(item[key].numpy(), sequence[key])
         np.testing.assert_array_equal(item["table"].numpy(), sequence["table"])  # NaNs survive
-        assert item["table"].shape == (6,)
+        assert item["table"].shape == (10,)
         for key in ("body_backend", "body_gender", "object_name", "object_source", "object_mesh", "split"):
             assert type(item[key]) is str and item[key] == sequence[key]
         for key in ("seed", "object_seed"):
@@ -94,7 +99,7 @@ def test_round_trip_is_exact_and_items_are_tensors(tmp_path):
         assert int(item["length"]) == sequence["length"] == item["X"].shape[0]
     assert {s["object_source"] for s in written} == {"procedural", "grab", "file"}
     assert {s["body_backend"] for s in written} == {"anny", "smplx"}
-    assert data.load_index(tmp_path / "ds") and json.loads((tmp_path / "ds" / "index.json").read_text())["version"] == 2
+    assert data.load_index(tmp_path / "ds") and json.loads((tmp_path / "ds" / "index.json").read_text())["version"] == 3
 
 
 def test_shards_are_memory_mapped_and_opened_lazily(tmp_path):
@@ -149,7 +154,7 @@ def test_collate_pads_with_a_mask(tmp_path):
         assert torch.equal(batch["X"][b, : lengths[b]], item["X"])
         assert torch.all(batch["X"][b, lengths[b] :] == 0)
     assert batch["target_X"].shape == (6, D) and batch["seed"].dtype == torch.int64
-    assert batch["table"].shape == (6, 6) and batch["object_seed"].shape == (6,) and batch["object_seed"].dtype == torch.int64
+    assert batch["table"].shape == (6, 10) and batch["object_seed"].shape == (6,) and batch["object_seed"].dtype == torch.int64
     assert batch["object_seed"].tolist() == [int(item["object_seed"]) for item in items]
     for key in ("body_backend", "body_gender", "object_name", "object_source", "object_mesh", "split"):
         assert batch[key] == [item[key] for item in items]
@@ -211,9 +216,10 @@ def test_workers_make_the_same_dataset(tmp_path):
         ("joints", np.zeros((4, J, 3), np.float32), r"'joints' must have shape"),
         ("contacts", np.full((5, 2), 2.0, np.float32), r"'contacts' must lie in \[0, 1\]"),
         ("bone_lengths", np.full(K, np.nan, np.float32), r"'bone_lengths' contains NaN"),
-        ("table", np.array([0.7, np.nan, 1.0, 0, 0, 0], np.float32), r"'table' must be \(height, size_x, size_y, center_x, center_y, yaw\)"),
-        ("table", np.array([0.7, 1.2, 0.8], np.float32), r"'table' must have shape \(6,\)"),
-        ("table", np.array([0.7, -1.2, 0.8, 0, 0, 0], np.float32), r"'table' must be .* positive height and sizes"),
+        ("table", np.array([0.7, np.nan, 1.0, 0, 0, 0, 0, 0.04, 0.05, 0.05], np.float32), r"'table' must be \(height, size_x, size_y, center_x, center_y, yaw, kind"),
+        ("table", np.array([0.7, 1.2, 0.8], np.float32), r"'table' must have shape \(10,\)"),
+        ("table", np.array([0.7, -1.2, 0.8, 0, 0, 0, 0, 0.04, 0.05, 0.05], np.float32), r"'table' must be .* positive height and sizes"),
+        ("table", np.array([0.7, 1.2, 0.8, 0, 0, 0, 5, 0.04, 0.05, 0.05], np.float32), r"kind 0, 1 or 2"),
         ("body_backend", "mano", r"'body_backend' must be one of \('anny', 'smplx'\)"),
         ("body_gender", "other", r"'body_gender' must be one of \('neutral', 'male', 'female'\)"),
         ("body_gender", None, r"'body_gender' must be a str"),
@@ -359,11 +365,11 @@ def test_a_dataset_of_format_version_1_names_the_command_that_rebuilds_it(tmp_pa
     data.build_dataset(tmp_path / "proc", RandomSource(), n=3, seed=5, shard_size=2, progress=False)
     index_path = tmp_path / "proc" / "index.json"
     index = json.loads(index_path.read_text())
-    assert index["version"] == storage.FORMAT_VERSION == 2
+    assert index["version"] == storage.FORMAT_VERSION == 3
     index["version"] = 1
     index["run"]["source"] = {"kind": "procedural", "version": 1, "settings": {"body": "smplx", "model_path": "/models", "starts_per_target": 4}}
     index_path.write_text(json.dumps(index))
-    expected = r"dataset format version 1, but this pykin-grasp reads version 2.*rebuild it: pykin-grasp make-dataset --out <new folder> --n 3 --seed 5 --shard-size 2 --body smplx --model-path /models --starts-per-target 4"
+    expected = r"dataset format version 1, but this pykin-grasp reads version 3.*rebuild it: pykin-grasp make-dataset --out <new folder> --n 3 --seed 5 --shard-size 2 --body smplx --model-path /models --starts-per-target 4"
     with pytest.raises(ValueError, match=expected):
         data.GraspMotionDataset(tmp_path / "proc", "all")
     with pytest.raises(ValueError, match=expected):

@@ -34,7 +34,7 @@ def test_demo_writes_dataset_report_grasps_and_pictures(tmp_path, anny_body):
     (label, motion), = result.motions.items()
     assert motion.object.source == "file" and Path(motion.object.mesh_path) == result.mesh_file.resolve()
     assert objects.load(result.mesh_file).repair is not None  # the two parts became one solid
-    assert motion.info["steps"] == ["p1", "p2", "p3"] and motion.timings["p3"] > 0
+    assert motion.info["steps"] == ["p1", "p2", "clear", "p3"] and motion.timings["p3"] > 0
     written = result.exports[label]
     assert set(written) == {"motion", "npz", "glb", "bvh"} and all(path.stat().st_size > 1000 for path in written.values())
     assert Motion.load(written["motion"]).length == motion.length

@@ -52,7 +52,7 @@ def item_of(X, target, shape, object_name="box", object_pose=None):
         "body_backend": "anny",
         "object_name": object_name,
         "object_pose": np.eye(4) if object_pose is None else object_pose,
-        "table": np.full(6, np.nan),
+        "table": np.full(10, np.nan),
         "length": len(X),
     }
 

@@ -728,15 +728,17 @@ def _target_quality(target) -> tuple[bool, float]:
     return bool(target.report.reached and voxel <= MAX_TARGET_VOXEL_CM3), voxel
 
 
-def furniture_of(seed: int, settings: ProceduralSettings = ProceduralSettings()) -> tuple[str, tuple[float, float]]:
+def furniture_of(seed: int, settings: ProceduralSettings = ProceduralSettings(), kind: str | None = None) -> tuple[str, tuple[float, float]]:
     """The furniture kind of the group seeded ``seed`` and its (min, max) top height, m: drawn
     with ``settings.furniture``'s shares by a generator of its own (so the kind of a seed does not
-    depend on how the rest of the group is drawn)."""
+    depend on how the rest of the group is drawn); ``kind`` given: that kind and its heights."""
     kinds = [entry[0] for entry in settings.furniture]
     shares = np.array([float(entry[1]) for entry in settings.furniture])
     if not len(kinds) or np.any(shares < 0) or shares.sum() <= 0:
         raise ValueError(f"settings.furniture must hold (kind, share >= 0, (min, max)) with a positive total share, got {settings.furniture}")
-    index = int(np.random.default_rng([int(seed) % 2**63, 0x5CE7E]).choice(len(kinds), p=shares / shares.sum()))
+    if kind is not None and kind not in kinds:
+        raise ValueError(f"kind must be one of the settings' furniture {kinds}, got {kind!r}")
+    index = kinds.index(kind) if kind is not None else int(np.random.default_rng([int(seed) % 2**63, 0x5CE7E]).choice(len(kinds), p=shares / shares.sum()))
     low, high = settings.furniture[index][2]
     low, high = max(float(low), settings.table_height[0]), min(float(high), settings.table_height[1])
     if low > high:
@@ -744,14 +746,14 @@ def furniture_of(seed: int, settings: ProceduralSettings = ProceduralSettings())
     return kinds[index], (low, high)
 
 
-def make_target_group(body_model, seed: int, settings: ProceduralSettings = ProceduralSettings()) -> TargetGroup:
+def make_target_group(body_model, seed: int, settings: ProceduralSettings = ProceduralSettings(), kind: str | None = None) -> TargetGroup:
     """Draw an object and its variant, the furniture (``furniture_of``) and the object's placement
     on it, a body shape, and solve the target pose.
 
     A placement whose target pose is not usable (``report.reached`` False, which includes a body
     vertex more than 5 mm inside the furniture, or a hand that enters the object by more than
     MAX_TARGET_VOXEL_CM3) or out of reach (``target_pose`` raises) is redrawn, up to five times;
-    then the least penetrating target found is kept.
+    then the least penetrating target found is kept. ``kind`` forces the furniture's kind.
     """
     from pykin_grasp import grasp, objects
 
@@ -761,7 +763,7 @@ def make_target_group(body_model, seed: int, settings: ProceduralSettings = Proc
     object_seed = int(rng.integers(2**31 - 1))
     obj = _load_object(name, object_seed)
     shape = body_model.random_shapes(1, seed=int(seed % 2**31))[0]
-    kind, heights = furniture_of(seed, settings)
+    kind, heights = furniture_of(seed, settings, kind)
     best = None
     for _ in range(5):
         scene = objects.place_on_table(
@@ -904,8 +906,9 @@ def _sequence_from_start(body_model, group: TargetGroup, seed: int, rng: np.rand
     }, depth
 
 
-# Draws of one sequence before a dataset gives up on it: derived start seeds, then another group.
-RETRIES_PER_SEQUENCE = 4
+# Draws of one sequence before a dataset gives up on it: derived start seeds, then another group
+# (of the same furniture kind) for the last two.
+RETRIES_PER_SEQUENCE = 5
 
 
 class ProceduralSource:
@@ -940,13 +943,14 @@ class ProceduralSource:
     def _sequence(self, body_model, seed: int) -> dict[str, Any]:
         """Sequence ``seed`` of the current group; where no start of it keeps the body clear of
         the furniture, starts drawn from seeds derived from ``seed``, then (rarely: a stance the
-        furniture hems in) the same start seeds on a target group drawn from a derived seed, so
-        that one hard scene never stops a dataset and every sequence stays clear."""
+        furniture hems in) on a target group of the same furniture kind drawn from a derived seed,
+        so that one hard scene never stops a dataset and every sequence stays clear."""
         group = self._group
         failure = None
         for retry in range(RETRIES_PER_SEQUENCE):
-            if retry == RETRIES_PER_SEQUENCE // 2:
-                group = make_target_group(body_model, sequence_seed(group.seed, retry), self.settings)
+            if retry == RETRIES_PER_SEQUENCE - 2:
+                # the same kind of furniture, so the kinds' shares stay as the settings say
+                group = make_target_group(body_model, sequence_seed(group.seed, retry), self.settings, kind=group.scene.table.kind)
             try:
                 return make_sequence(body_model, group, seed if retry == 0 else sequence_seed(seed, retry), self.settings)
             except RuntimeError as error:
