@@ -7,7 +7,7 @@ The motions are procedural walks (the generator's gait, 1.4 m with a turn) with 
 into their path: a table's corner, a counter beside the walk, a shelf board, and one placement
 that is clear. Times are medians over ``--repeats`` runs per motion, scaled to 60 frames.
 
-    python benchmarks/clearance.py [--repeats 5]
+    python benchmarks/clearance.py [--repeats 5] [--peer-repeats 1]
 """
 
 from __future__ import annotations
@@ -104,6 +104,7 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--peer-repeats", type=int, default=1, help="runs of the (slow) fcl peer per motion")
     args = parser.parse_args()
     torch.set_num_threads(1)
     bm = body.load("anny")
@@ -113,7 +114,7 @@ def main() -> None:
     post.clear_scene(base.replace(table=furniture(base, *PLACEMENTS["table corner"])), body=bm)  # the character's skin, built once
     print(
         f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, torch and BLAS threads 1; "
-        f"{base.length}-frame walk, times per 60 frames, median of {args.repeats}"
+        f"{base.length}-frame walk, times per 60 frames, median of {args.repeats} (fcl: {args.peer_repeats})"
     )
     print(f"{'placement':<16} {'frames in':>9} {'left':>5} {'clear ms':>9} {'fcl ms':>8} {'fcl/clear':>9}")
     per_60 = 60.0 / base.length
@@ -121,7 +122,7 @@ def main() -> None:
         motion = base.replace(table=furniture(base, *placement))
         _, report = post.clear_scene_with_report(motion, body=bm)
         stage = median_seconds(lambda: post.clear_scene(motion, body=bm), args.repeats) * per_60
-        peer = median_seconds(lambda: fcl_frames_in_solids(fcl, bm, motion, faces), args.repeats) * per_60
+        peer = median_seconds(lambda: fcl_frames_in_solids(fcl, bm, motion, faces), args.peer_repeats) * per_60
         print(f"{name:<16} {report.frames_in_solids:>9} {report.frames_left_in_solids:>5} {stage * 1e3:>9.1f} {peer * 1e3:>8.1f} {peer / stage:>9.1f}")
 
 

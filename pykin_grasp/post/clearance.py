@@ -191,13 +191,11 @@ class _Skin:
         if self.compiled:
             start, members, bone_start, bones = _patch_groups(rest, self.nearest, weights)
             self._patches = (start, members, _patch_spheres(rest, start, members), bone_start, bones)
-        faces = model.faces.cpu().numpy().astype(np.int64)
-        corners = rest[faces]
-        # (the core's triangle test, unused here, wants every triangle's size and neighbours)
-        self._edge_length = 1.5 * np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=-1).max(axis=1) + 1e-4
-        flat = faces.reshape(-1)
-        by_vertex = np.argsort(flat, kind="stable")
-        self._faces = (faces, np.searchsorted(flat[by_vertex], np.arange(len(weights) + 1)).astype(np.int64), (by_vertex // 3).astype(np.int64))
+        # no triangles: the core's search for triangles that cross a box with no vertex inside
+        # serves the collision metric's fcl verdict; the stage needs only the vertices inside
+        # (and with no triangle size to allow for, the core skips more patches)
+        self._faces = (np.zeros((0, 3), dtype=np.int64), np.zeros(len(weights) + 1, dtype=np.int64), np.zeros(0, dtype=np.int64))
+        self._edge_length = np.zeros(0)
         skeleton = shaped.rest
         bone_count = len(model.bone_parents)
         offsets = skeleton.rotation_offsets
