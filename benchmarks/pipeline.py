@@ -1,7 +1,7 @@
 """The whole pipeline per 60-frame sequence (target pose, model, p1, p2, p3), one request at a time
 and batched (``generate_many``), beside the paper's figures and the project's targets.
 
-    PYTHONPATH=. python benchmarks/pipeline.py [--sequences 6] [--batch 16] [--steps p1,p2,p3] [--threads 1]
+    PYTHONPATH=. python benchmarks/pipeline.py [--sequences 6] [--batch 16] [--steps p1,p2,clear,p3] [--threads 1]
 
 Requests: library objects in turn on tables 1.0-1.4 m away, within ±35° of ahead, 0.75-0.95 m
 high (fixed seeds), length forced to 60 frames. One untimed warm-up request first (it loads
@@ -54,7 +54,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sequences", type=int, default=6, help="requests timed one at a time (default 6)")
     parser.add_argument("--batch", type=int, default=16, help="requests of the batched run (default 16; 0 skips it)")
-    parser.add_argument("--steps", default="p1,p2,p3", help="post-processing stages (default p1,p2,p3)")
+    parser.add_argument("--steps", default="p1,p2,clear,p3", help="post-processing stages (default p1,p2,clear,p3)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1: the machine is shared)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)

@@ -239,10 +239,10 @@ def test_generate_many_equals_generate(body_model):
         # batched.)
         finished = generate_many(requests, body=body_model, steps=STEPS)
     for done, many in zip(finished, batched):
-        one = post.refine_hand(many, body=body_model)
+        one = post.refine_hand(post.clear_scene(many, body=body_model), body=body_model)
         torch.testing.assert_close(done.X, one.X, atol=1e-5, rtol=0)
         torch.testing.assert_close(done.joints, one.joints, atol=1e-5, rtol=0)
-        assert set(done.timings) == {"target", "model", "p1", "p2", "p3", "total"}
+        assert set(done.timings) == {"target", "model", "p1", "p2", "clear", "p3", "total"}
     assert batched[0].length == 40 and batched[1].length != 40
     for many, one in zip(batched, alone):
         assert many.length == one.length
@@ -287,15 +287,15 @@ def test_initial_pose_away_from_the_origin(body_model):
     assert float(torch.linalg.vector_norm(motion.joints[1, 0, :2] - motion.joints[0, 0, :2])) < 0.1
 
 
-def test_p3_is_the_hand_refinement_of_the_quick_motion(body_model, quick_motion):
+def test_the_full_steps_are_clear_then_p3_of_the_quick_motion(body_model, quick_motion):
     from pykin_grasp import post
 
     motion, _ = quick_motion
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UnreachedGraspWarning)
         full = generate("mug", placement=PLACEMENT, body=body_model)
-    assert full.info["steps"] == ["p1", "p2", "p3"] and full.timings["p3"] > 0
-    reference = post.refine_hand(motion, objects.load("mug"), body=body_model)
+    assert full.info["steps"] == ["p1", "p2", "clear", "p3"] and full.timings["p3"] > 0
+    reference = post.refine_hand(post.clear_scene(motion, body=body_model), objects.load("mug"), body=body_model)
     torch.testing.assert_close(full.X, reference.X, atol=1e-4, rtol=0)
     torch.testing.assert_close(full.X[0], motion.X[0], atol=1e-6, rtol=0)
 
