@@ -12,7 +12,7 @@ from pathlib import Path
 
 # The dataset format version written (data.storage.FORMAT_VERSION; a test keeps them equal), here
 # as a literal so that `pykin-grasp --help` imports nothing.
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 HELP = f"generate the procedural grasp-motion dataset (format v{FORMAT_VERSION}: shards + index.json; --resume continues)"
 
 
