@@ -137,3 +137,110 @@ def test_a_request_beyond_the_training_data_is_warned_about_and_recorded(anny_bo
         warnings.simplefilter("error", pykin_grasp.BeyondTrainingDataWarning)
         near = pykin_grasp.generate("mug", placement=Placement(1.2, 0.0, 0.8, 0.0), body=anny_body, steps=())
     assert near.info["beyond_training_data"] == []
+
+
+# ---- checkpoints: refused from their metadata and digest, before anything large is built ------
+
+
+def _forged(tmp_path, name, change=None, tensors_change=None):
+    """The shipped checkpoint re-saved (with a digest) after ``change(metadata)`` and
+    ``tensors_change(tensors)``."""
+    from pykin_grasp.model import checkpoint as ckpt
+    from pykin_grasp.model.inbetweener import default_checkpoint_path
+
+    loaded = ckpt.read_tensors(default_checkpoint_path())
+    metadata = {k: v for k, v in loaded.metadata.items() if k not in ("magic", "format_version", "tensors_sha256")}
+    tensors = dict(loaded.tensors)
+    if change is not None:
+        change(metadata)
+    if tensors_change is not None:
+        tensors_change(tensors)
+    path = tmp_path / f"{name}.safetensors"
+    ckpt.save_tensors(path, tensors, metadata)
+    return path
+
+
+@pytest.mark.parametrize(
+    "field, value, words",
+    [
+        ("width", 10**9, "ModelConfig.width must be at most 4096"),
+        ("ffn", 10**12, "ModelConfig.ffn must be at most 16384"),
+        ("layers", 10**6, "ModelConfig.layers must be at most 64"),
+        ("width", 10**30, "ModelConfig.width must be at most 4096"),
+        ("max_length", 10**9, "ModelConfig.max_length must be at most 4096"),
+        ("lr", "fast", "ModelConfig.lr must be a number"),
+        ("layers", 60, "its tensors do not fit its config"),
+    ],
+)
+def test_a_forged_config_is_refused_before_the_network_is_built(tmp_path, anny_body, field, value, words):
+    import time
+
+    from pykin_grasp import model
+    from pykin_grasp.model.checkpoint import CheckpointError
+
+    path = _forged(tmp_path, "forged", lambda metadata: metadata["config"].update({field: value}))
+    started = time.perf_counter()
+    with pytest.raises(CheckpointError, match=words):
+        model.load(path, anny_body)
+    assert time.perf_counter() - started < 5.0  # nothing of the claimed size was built
+
+
+def test_a_body_record_with_a_string_dim_is_refused(tmp_path, anny_body):
+    from pykin_grasp import model
+    from pykin_grasp.model.checkpoint import CheckpointError
+
+    path = _forged(tmp_path, "string_dim", lambda metadata: metadata["body"].update(pose_dim="225"))
+    with pytest.raises(CheckpointError, match="pose_dim as an int"):
+        model.load(path, anny_body)
+
+
+def test_flipped_bytes_in_a_checkpoint_are_seen_by_its_digest(tmp_path, anny_body):
+    from pykin_grasp import model
+    from pykin_grasp.model.checkpoint import CheckpointError
+
+    path = _forged(tmp_path, "good")
+    assert model.load(path, anny_body) is not None  # the re-saved checkpoint is sound
+    raw = bytearray(path.read_bytes())
+    header = int.from_bytes(raw[:8], "little")
+    raw[8 + header + 1000] ^= 0x40  # one exponent bit of a weight, inside the data
+    path.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="do not match the digest"):
+        model.load(path, anny_body)
+
+
+def test_absurd_finite_weights_are_refused(tmp_path, anny_body):
+    import torch
+
+    from pykin_grasp import model
+    from pykin_grasp.model.checkpoint import CheckpointError
+
+    def huge(tensors):
+        name = next(n for n, t in tensors.items() if t.is_floating_point() and t.numel() > 10)
+        tensors[name] = tensors[name].clone()
+        tensors[name].view(-1)[:10] = 1e30
+
+    with pytest.raises(CheckpointError, match="holds a value of 1e"):
+        model.load(_forged(tmp_path, "huge", tensors_change=huge), anny_body)
+    assert torch.isfinite(torch.tensor(1e30))  # finite: only the bound catches it
+
+
+def test_deeply_nested_checkpoint_metadata_is_refused_without_recursing(tmp_path, anny_body):
+    import json
+
+    from pykin_grasp import model
+    from pykin_grasp.model.checkpoint import CheckpointError
+
+    deep = json.loads("[" * 100 + "]" * 100)
+    with pytest.raises(CheckpointError, match="nests 10[0-9] levels deep"):
+        model.load(_forged(tmp_path, "deep", lambda metadata: metadata["training"].update(nest=deep)), anny_body)
+
+
+@pytest.mark.parametrize(
+    "arguments, words",
+    [(["--device", "banana"], "--device must be 'cpu', 'cuda' or 'cuda:N', got 'banana'"), (["--threads", "0"], "--threads must be an int >= 1")],
+)
+def test_train_refuses_a_bad_device_or_thread_count(tmp_path, capsys, arguments, words):
+    from pykin_grasp.cli import main
+
+    assert main(["train", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "run"), *arguments]) == 2
+    assert words in capsys.readouterr().err

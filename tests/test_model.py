@@ -414,11 +414,15 @@ def test_checkpoint_round_trip(inbetweener, batch, tmp_path, anny_body):
     assert torch.equal(a.X, b.X)
 
 
-def _rewrite(path, out, edit_metadata=None, edit_tensors=None):
+def _rewrite(path, out, edit_metadata=None, edit_tensors=None, new_digest=True):
+    """A copy of a checkpoint with its metadata or tensors edited; ``new_digest``: the tensors'
+    digest recorded anew (a consistent forgery), else the old one kept (a corrupted file)."""
     import json
 
     from safetensors import safe_open
     from safetensors.torch import save_file
+
+    from pykin_grasp.model.checkpoint import tensors_digest
 
     with safe_open(str(path), "pt") as handle:
         metadata = json.loads(handle.metadata()["pykin_grasp"])
@@ -427,6 +431,8 @@ def _rewrite(path, out, edit_metadata=None, edit_tensors=None):
         edit_metadata(metadata)
     if edit_tensors:
         edit_tensors(tensors)
+        if new_digest:
+            metadata["tensors_sha256"] = tensors_digest(tensors)
     save_file(tensors, str(out), metadata={"pykin_grasp": json.dumps(metadata)})
     return out
 
@@ -465,6 +471,8 @@ def test_checkpoint_refusals(inbetweener, tmp_path, anny_body):
     refused(_rewrite(good, tmp_path / "width.safetensors", lambda m: m["config"].update(width=64, ffn=128)), "tensor .* the config needs")
     refused(_rewrite(good, tmp_path / "config.safetensors", lambda m: m["config"].update(layerz=1)), "config is invalid")
     refused(_rewrite(good, tmp_path / "nan.safetensors", edit_tensors=lambda t: t["head.bias"].fill_(float("nan"))), "NaN")
+    changed = _rewrite(good, tmp_path / "changed.safetensors", edit_tensors=lambda t: t["head.bias"].add_(1e-3), new_digest=False)
+    refused(changed, "do not match the digest")
     refused(_rewrite(good, tmp_path / "missing.safetensors", edit_tensors=lambda t: t.pop("head.bias")), "missing")
     # The body check also runs against another skeleton's signature.
     from pykin_grasp.model.checkpoint import BodySignature, load_checkpoint

@@ -35,6 +35,7 @@ __all__ = [
     "save_checkpoint",
     "load_checkpoint",
     "index_hash",
+    "tensors_digest",
 ]
 
 CHECKPOINT_FORMAT_VERSION = 1
@@ -90,6 +91,10 @@ class BodySignature:
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> "BodySignature":
+        for name in ("pose_dim", "num_joints", "num_bones", "shape_dim"):
+            value = data.get(name) if isinstance(data, Mapping) else None
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 < value <= 100_000:
+                raise CheckpointError(f"the checkpoint's body record needs {name} as an int in [1, 100000], got {value!r}")
         try:
             return cls(
                 backend=str(data["backend"]),
@@ -132,10 +137,11 @@ def save_tensors(path: str | os.PathLike, tensors: Mapping[str, torch.Tensor], m
     """Write ``tensors`` with JSON ``metadata`` to a safetensors file, atomically."""
     from safetensors.torch import save_file
 
-    record = {"magic": magic, "format_version": CHECKPOINT_FORMAT_VERSION, **metadata}
-    text = json.dumps(record, sort_keys=True)
     # safetensors refuses shared or non-contiguous storage: store independent copies.
     state = {name: tensor.detach().cpu().contiguous().clone() for name, tensor in tensors.items()}
+    # safetensors has no checksum: the digest lets a load see flipped bytes in any tensor.
+    record = {"magic": magic, "format_version": CHECKPOINT_FORMAT_VERSION, **metadata, "tensors_sha256": tensors_digest(state)}
+    text = json.dumps(record, sort_keys=True)
     atomic_write(Path(path), lambda temporary: save_file(state, temporary, metadata={_KEY: text}))
 
 
@@ -153,8 +159,12 @@ def read_tensors(path: str | os.PathLike, magic: str = _MAGIC) -> Checkpoint:
     try:
         with safe_open(str(path), framework="pt") as handle:
             metadata = handle.metadata() or {}
+            if _KEY in metadata:
+                _check_json_text(metadata[_KEY], path)
             tensors = {name: handle.get_tensor(name) for name in handle.keys()}
     except (SafetensorError, OSError, RuntimeError, ValueError, OverflowError) as error:
+        if isinstance(error, CheckpointError):
+            raise
         raise CheckpointError(f"{path} is not a readable safetensors checkpoint (corrupt or truncated?): {error}") from error
     if _KEY not in metadata:
         raise CheckpointError(f"{path} has no {_KEY!r} metadata: it was not written by pykin-grasp")
@@ -168,7 +178,39 @@ def read_tensors(path: str | os.PathLike, magic: str = _MAGIC) -> Checkpoint:
         raise CheckpointError(
             f"{path} has checkpoint format version {record.get('format_version')!r}; this package reads version {CHECKPOINT_FORMAT_VERSION}"
         )
+    recorded = record.get("tensors_sha256")
+    if recorded is not None and recorded != tensors_digest(tensors):
+        raise CheckpointError(f"{path}: its tensors do not match the digest recorded when it was saved (the file was changed or corrupted)")
     return Checkpoint(tensors=tensors, metadata=record)
+
+
+# A checkpoint's metadata is a small JSON object: bounded before it is parsed, so that a forged
+# one can neither exhaust memory nor the parser's stack.
+MAX_METADATA_BYTES = 1 << 20
+MAX_METADATA_DEPTH = 32
+# No weight of a trained network is anywhere near this; a larger one is corruption or forgery.
+MAX_WEIGHT = 1e4
+
+
+def _check_json_text(text: str, path: Path) -> None:
+    from pykin_grasp.motion.motion import _json_depth
+
+    if len(text) > MAX_METADATA_BYTES:
+        raise CheckpointError(f"{path}: its metadata is {len(text)} characters; a checkpoint's holds at most {MAX_METADATA_BYTES}")
+    depth = _json_depth(text)
+    if depth > MAX_METADATA_DEPTH:
+        raise CheckpointError(f"{path}: its metadata nests {depth} levels deep; a checkpoint's nests at most {MAX_METADATA_DEPTH}")
+
+
+def tensors_digest(tensors: Mapping[str, torch.Tensor]) -> str:
+    """sha256 over the tensors' names, dtypes, shapes and bytes, in name order."""
+    digest = hashlib.sha256()
+    for name in sorted(tensors):
+        tensor = tensors[name].detach().cpu().contiguous()
+        digest.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        # (a 0-d tensor cannot be viewed as bytes; its 1-element reshape can)
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes() if tensor.numel() else b"")
+    return digest.hexdigest()
 
 
 def save_checkpoint(path: str | os.PathLike, state_dict: Mapping[str, torch.Tensor], *, config: Mapping[str, Any], body: BodySignature, training: Mapping[str, Any]) -> None:
@@ -203,6 +245,13 @@ def load_checkpoint(path: str | os.PathLike, body=None) -> Checkpoint:
     for key in ("config", "body", "package_version", "training"):
         if key not in checkpoint.metadata:
             raise CheckpointError(f"{path}: its metadata lacks {key!r}")
+    for name, tensor in checkpoint.tensors.items():
+        if tensor.is_floating_point() and tensor.numel():
+            if not torch.isfinite(tensor).all():
+                raise CheckpointError(f"{path}: tensor {name!r} holds NaN or Inf values")
+            largest = float(tensor.abs().max())
+            if largest > MAX_WEIGHT:
+                raise CheckpointError(f"{path}: tensor {name!r} holds a value of {largest:.3g}; trained weights stay under {MAX_WEIGHT:g}")
     signature = checkpoint.body
     if body is not None:
         expected = body if isinstance(body, BodySignature) else BodySignature.of(body)

@@ -39,7 +39,12 @@ def run(args: argparse.Namespace) -> int:
     from pykin_grasp.model.config import ModelConfig
     from pykin_grasp.model.training import TrainSettings, train
 
+    from pykin_grasp._devices import check_device
+
     try:
+        check_device(args.device, "--device")
+        if args.threads is not None and args.threads < 1:
+            raise ValueError(f"--threads must be an int >= 1 (torch CPU threads), got {args.threads}")
         config = ModelConfig.resolve(args.config)
         overrides = {name: getattr(args, name) for name in ("steps", "batch", "lr", "seed") if getattr(args, name) is not None}
         config = replace(config, **overrides)
@@ -60,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
                 init=args.init,
             )
         )
-    except (ValueError, CheckpointError) as error:
+    except (TypeError, ValueError, CheckpointError) as error:
         print(f"pykin-grasp train: {error}", file=sys.stderr)
         return 2
     import os

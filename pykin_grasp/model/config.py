@@ -21,6 +21,11 @@ NAIVE_TIMINGS = ("linear", "smoothstep", "ramps")
 SCENE_INPUTS = ("solids", "object")
 
 
+# The largest sizes a config may ask for: far beyond any network of this kind (the paper's is
+# 8 x 512), small enough that a forged checkpoint cannot make the loader allocate terabytes.
+SIZE_LIMITS = {"layers": 64, "width": 4096, "heads": 64, "ffn": 16384, "max_length": 4096}
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Network size and training settings (paper III.A, eqs. 1-7).
@@ -92,6 +97,14 @@ class ModelConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"ModelConfig.{name} must be an int >= 1, got {value!r}")
+        for name, largest in SIZE_LIMITS.items():
+            if getattr(self, name) > largest:
+                raise ValueError(f"ModelConfig.{name} must be at most {largest}, got {getattr(self, name)} (no network of this kind is that large)")
+        for field in fields(self):
+            if (field.name.startswith("w_") or field.name in ("lr", "dropout")) and (
+                isinstance(getattr(self, field.name), bool) or not isinstance(getattr(self, field.name), (int, float))
+            ):
+                raise TypeError(f"ModelConfig.{field.name} must be a number, got {getattr(self, field.name)!r}")
         if self.width % self.heads:
             raise ValueError(f"ModelConfig.width ({self.width}) must be divisible by heads ({self.heads})")
         if self.max_length < 2:

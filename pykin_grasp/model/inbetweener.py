@@ -156,8 +156,12 @@ class InBetweener:
             config = ModelConfig.from_json(checkpoint.metadata["config"])
         except (TypeError, ValueError) as error:
             raise CheckpointError(f"{path}: its config is invalid ({error})") from error
-        network = InBetweenTransformer(config, signature.pose_dim, signature.num_joints, signature.num_bones, signature.body_counts)
-        expected = network.state_dict()
+        # The shapes first, on the meta device (nothing allocated): only a network whose tensors are
+        # those of the file is then built, so a forged config cannot make the loader allocate more
+        # than the file holds.
+        with torch.device("meta"):
+            blueprint = InBetweenTransformer(config, signature.pose_dim, signature.num_joints, signature.num_bones, signature.body_counts)
+        expected = blueprint.state_dict()
         missing = sorted(set(expected) - set(checkpoint.tensors))
         unexpected = sorted(set(checkpoint.tensors) - set(expected))
         if missing or unexpected:
@@ -169,6 +173,7 @@ class InBetweener:
                 )
             if not torch.isfinite(tensor).all():
                 raise CheckpointError(f"{path}: tensor {name!r} holds NaN or Inf")
+        network = InBetweenTransformer(config, signature.pose_dim, signature.num_joints, signature.num_bones, signature.body_counts)
         network.load_state_dict(checkpoint.tensors)
         return cls(network.to(device), body_model.to(device=device) if str(device) != "cpu" else body_model, checkpoint.metadata)
 
