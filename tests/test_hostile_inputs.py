@@ -244,3 +244,10 @@ def test_train_refuses_a_bad_device_or_thread_count(tmp_path, capsys, arguments,
 
     assert main(["train", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "run"), *arguments]) == 2
     assert words in capsys.readouterr().err
+
+
+def test_the_grasp_command_refuses_a_length_it_cannot_measure_before_generating(tmp_path, capsys):
+    from pykin_grasp.cli import main
+
+    assert main(["grasp", "--object", "mug", "--length", "2", "--out", str(tmp_path / "out")]) == 2
+    assert "--length must be at least 3 frames" in capsys.readouterr().err and not (tmp_path / "out").exists()

@@ -164,6 +164,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         formats = parse_exports(args.export)
         steps = parse_steps(args.steps)
+        if args.length is not None and args.length < 3:
+            # (generate takes 2 frames; the command's measures, SKATING and the foot accelerations, need 3)
+            raise ValueError(f"--length must be at least 3 frames for the grasp command (it measures accelerations), got {args.length}")
         if args.out.exists() and not args.out.is_dir():
             raise ValueError(f"--out {args.out} is a file; expected a folder to write the motion into (created if missing)")
         placement = Placement(
