@@ -251,3 +251,25 @@ def test_the_grasp_command_refuses_a_length_it_cannot_measure_before_generating(
 
     assert main(["grasp", "--object", "mug", "--length", "2", "--out", str(tmp_path / "out")]) == 2
     assert "--length must be at least 3 frames" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
+def test_a_negative_placement_seed_is_named():
+    with pytest.raises(ValueError, match="seed must be an int >= 0, got -1"):
+        objects.place_on_table(objects.load("mug"), seed=-1)
+
+
+def test_a_flipped_byte_in_a_training_state_stops_the_resume(tmp_path):
+    import torch
+
+    from pykin_grasp.model.checkpoint import CheckpointError, read_tensors, save_tensors
+    from pykin_grasp.model.training import _STATE_MAGIC
+
+    path = tmp_path / "train_state.safetensors"
+    state = {"rng": torch.arange(256, dtype=torch.uint8), "adam.exp_avg": torch.ones(64)}
+    save_tensors(path, state, {"step": 7}, magic=_STATE_MAGIC)
+    assert torch.equal(read_tensors(path, magic=_STATE_MAGIC).tensors["rng"], state["rng"])
+    raw = bytearray(path.read_bytes())
+    raw[-100] ^= 0x01  # inside the tensors' bytes, at the end of the file
+    path.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="do not match the digest"):
+        read_tensors(path, magic=_STATE_MAGIC)

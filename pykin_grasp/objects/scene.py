@@ -317,6 +317,8 @@ def place_on_table(
     """
     if not isinstance(obj, GraspObject):
         raise TypeError(f"obj must be a GraspObject (from objects.load), got {type(obj).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be an int >= 0, got {seed!r}")
     rng = np.random.default_rng(seed)
     drawn = {
         "distance": rng.uniform(0.9, 1.6),
