@@ -634,9 +634,9 @@ def _read_arrays(archive: zipfile.ZipFile, path: Path, layout: dict, file_size: 
             if not 2 <= found[0] <= MAX_FRAMES:
                 raise ValueError(f"{path}: a motion has 2 to {MAX_FRAMES} frames, '{key}' has {found[0]}")
         headers[key] = int(np.prod(found, dtype=np.int64)) * dtype.itemsize
-    # npz entries are stored, not compressed, by Motion.save: what they hold cannot much exceed
-    # the file (a compressed foreign file gets 64x).
-    if sum(headers.values()) > 64 * file_size + (1 << 16):
+    # npz entries are stored, not compressed, by Motion.save: what they hold cannot exceed the
+    # file (8x leaves room for a compressed copy of real motion data, which compresses 2-3x).
+    if sum(headers.values()) > 8 * file_size + (1 << 16):
         raise ValueError(f"{path}: its arrays would take {sum(headers.values())} bytes, far more than the file's {file_size}")
     for key in ("X", "joints", "target_X", "shape", "table"):
         if key not in headers:
