@@ -184,25 +184,67 @@ def _into_reach(position: np.ndarray, hips: np.ndarray, reach: np.ndarray, itera
     return position
 
 
-def _signed_knee_angle(hip, knee, ankle, axis) -> np.ndarray:
-    """(N,) the thigh-shank angle about the hinge axis, radians (its sign: the bend's side)."""
-    thigh, shank = knee - hip, ankle - knee
-    return np.arctan2(np.sum(np.cross(thigh, shank) * axis, axis=-1), np.sum(thigh * shank, axis=-1))
+# How much a knee jump between two frames of a driven stretch weighs against the knee's distance
+# from its own place in one frame: a side switch is taken only where the two mirror solutions
+# (nearly) meet, never as a pop of the knee.
+_KNEE_JUMP_WEIGHT = 10.0
+# A solution whose knee bends backwards (against the leg's own flexion by more than the
+# tolerance, radians) costs as much as a knee 1 m from its place: it is taken only where the
+# other one bends backwards too.
+_BACKWARDS_COST_M = 1.0
+_BACKWARDS_TOLERANCE = np.radians(2.0)
 
 
-def _solve_leg(local, chain, targets, world, joints, axis, bend_sign, runs):
-    """The hip-knee-foot chain (ankle fixed) solved in the knee-ankle-foot plane, per contact
-    run the one of the two mirror in-plane solutions whose knee bends the leg's way (thigh-shank
-    angles of sign ``bend_sign``) and nearest the frames' own bends over the run.
+def _knee_flexion_axis(knee_local: np.ndarray) -> np.ndarray:
+    """(3,) unit axis, in the thigh's frame, about which the knee flexes: the mean of the knee's
+    local rotation vectors ``knee_local`` (N, 3, 3) (the bent frames weigh most). A knee is a
+    hinge, so this is its axis however the leg is placed; (0, 0, 0) for a knee never bent."""
+    vectors = np.asarray(rotations.matrix_to_axis_angle(knee_local)).sum(axis=0)
+    size = np.linalg.norm(vectors)
+    return vectors / size if size > 1e-9 else np.zeros(3)
 
-    The chain's own in-plane bend cannot decide it: the foot joint lies ahead of the ankle, so a
-    nearly straight leg's hip-knee-foot chain passes through straight while the knee stays bent,
-    and the kept side then flips the knee between two frames; nor can each frame alone (the
-    nearer of the two can change mid-run). Each side is continuous along a run (the pin is
-    fixed, the hip moves smoothly), so one side per run is. Both solutions come from one
-    compiled call (the frames twice, a side point on each side of the hip-target line).
 
-    runs: (N,) the contact run of each frame.
+def _pick_sides(offset: np.ndarray, knees: np.ndarray, stretch: np.ndarray) -> np.ndarray:
+    """(N,) which of the two solutions (0 or 1) each frame takes: the sequence of least cost
+    (Viterbi over the two sides), a frame's cost its knee's distance from its own place
+    (``offset`` (2, N), metres), a frame step's the knee's jump between the picked solutions
+    (``knees`` (2, N, 3)) times ``_KNEE_JUMP_WEIGHT``; consecutive frames of one ``stretch`` (N,)
+    are joined, a new stretch starts free."""
+    count = offset.shape[1]
+    total = offset[:, 0].copy()
+    back = np.zeros((count, 2), dtype=np.int64)
+    for t in range(1, count):
+        if stretch[t] != stretch[t - 1]:
+            back[t] = int(np.argmin(total))
+            total = total.min() + offset[:, t]
+            continue
+        jump = np.linalg.norm(knees[:, None, t] - knees[None, :, t - 1], axis=-1)  # [now, before]
+        paths = total[None, :] + _KNEE_JUMP_WEIGHT * jump
+        back[t] = np.argmin(paths, axis=1)
+        total = paths[np.arange(2), back[t]] + offset[:, t]
+    pick = np.zeros(count, dtype=np.int64)
+    pick[-1] = int(np.argmin(total))
+    for t in range(count - 1, 0, -1):
+        pick[t - 1] = back[t, pick[t]]
+    return pick
+
+
+def _solve_leg(local, chain, targets, world, joints, axis, stretch, flexion_axis):
+    """The hip-knee-foot chain (ankle fixed) solved in the knee-ankle-foot plane, per frame the
+    one of the two mirror in-plane solutions that keeps the knee where it was and bends it the
+    leg's way (about ``flexion_axis`` (3,), :func:`_knee_flexion_axis`), along a driven stretch
+    without a jump (:func:`_pick_sides`).
+
+    Neither the chain's own in-plane bend nor one side per stretch can decide it: the foot joint
+    lies ahead of the ankle, so the hip-knee-foot chain passes through straight while the knee
+    stays bent (at a stretched leg's heel strike and push-off, several times over a stretch of
+    plants and the steps between them), and the solution bent the knee's way changes side
+    there; the two solutions meet at that frame, so following the knee switches without a jump.
+    Nor can a sign of the thigh-shank angle about the plane's normal: at push-off the foot turns
+    out of the shank's plane and the normal swings off the knee's axis. Both solutions come from
+    one compiled call (the frames twice, a side point on each side of the hip-target line).
+
+    stretch: (N,) the stretch of consecutive driven frames each frame belongs to.
     """
     hip, knee, ankle, foot = chain
     count = len(targets)
@@ -214,21 +256,18 @@ def _solve_leg(local, chain, targets, world, joints, axis, bend_sign, runs):
         twice(local), (hip, knee, foot), twice(targets), world=twice(world), joints=twice(joints), parents=PARENTS,
         hinge_axis=twice(axis), hinge_side=sides,
     )
-    own = _signed_knee_angle(joints[:, hip], joints[:, knee], joints[:, ankle], axis)
-    new_ankle = both.mid + np.einsum("nij,nj->ni", both.mid_delta, twice(joints[:, ankle] - joints[:, knee]))
-    angle = _signed_knee_angle(twice(joints[:, hip]), both.mid, new_ankle, twice(axis))
-    bend_change = np.abs(np.angle(np.exp(1j * (angle - twice(own))))).reshape(2, count)
-    change = bend_change + np.where(np.sign(angle) == bend_sign, 0.0, 2 * np.pi).reshape(2, count)  # a knee bent backwards last
+    knees = both.mid.reshape(2, count, 3).copy()
     # a frame whose foot already is on its pin (the first and last frames of the motion) keeps
-    # its pose: its run takes the side that leaves it as it is
+    # its pose exactly (the solve would give it back to rounding): both sides are its own knee
     at_pin = np.linalg.norm(targets - joints[:, foot], axis=-1) < 1e-7
-    change = np.where(at_pin[None], 1e6 * bend_change, change)
-    run_ids, run_of = np.unique(runs, return_inverse=True)
-    per_run = np.stack([np.bincount(run_of, weights=change[k], minlength=len(run_ids)) for k in range(2)])
-    first = (per_run[0] <= per_run[1])[run_of]
-    pick = np.where(first, np.arange(count), count + np.arange(count))
-    # (and exactly: the solve would give it back to rounding)
-    return LimbPick(local=np.where(at_pin[:, None, None, None], local, both.local[pick]), reached=both.reached[pick] | at_pin)
+    knees[:, at_pin] = joints[at_pin, knee]
+    offset = np.linalg.norm(knees - joints[None, :, knee], axis=-1)
+    flexion = (np.asarray(rotations.matrix_to_axis_angle(both.local[:, knee])) @ flexion_axis).reshape(2, count)
+    offset = offset + np.where(flexion < -_BACKWARDS_TOLERANCE, _BACKWARDS_COST_M, 0.0)
+    offset[:, at_pin] = 0.0
+    pick = _pick_sides(offset, knees, np.asarray(stretch))
+    rows = pick * count + np.arange(count)
+    return LimbPick(local=np.where(at_pin[:, None, None, None], local, both.local[rows]), reached=both.reached[rows] | at_pin)
 
 
 @dataclass(frozen=True)
@@ -476,11 +515,12 @@ def fix_foot_skating_with_report(
         if len(frames) == 0:
             continue
         # 2. every driven frame of this leg (its runs and the steps between) in one compiled
-        # call, in the knee-ankle-foot plane; knees bend one way: the sign of the leg's usual
-        # thigh-shank angle over the motion
-        bend_sign = np.sign(np.median(_signed_knee_angle(joints[:, hip], joints[:, knee], joints[:, chain[2]], axes[side])))
-        run_of = np.cumsum(np.diff(np.concatenate([[-2], frames])) > 1)
-        solution = _solve_leg(local[frames], chain, targets[frames, side], world[frames], joints[frames], axes[side][frames], bend_sign, run_of)
+        # call, in the knee-ankle-foot plane; the knee kept on its own side along each stretch
+        # of consecutive driven frames
+        stretch = np.cumsum(np.diff(np.concatenate([[-2], frames])) > 1)
+        solution = _solve_leg(
+            local[frames], chain, targets[frames, side], world[frames], joints[frames], axes[side][frames], stretch, _knee_flexion_axis(local[:, knee])
+        )
         unreached += int((~solution.reached).sum())
         leg_local[frames, 2 * side] = solution.local[:, hip]
         leg_local[frames, 2 * side + 1] = solution.local[:, knee]
