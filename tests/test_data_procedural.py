@@ -148,6 +148,26 @@ def test_arms_swing_opposite_to_the_legs(anny_body, character):
         assert np.corrcoef(wrist, other)[0, 1] > 0.5, side
 
 
+@pytest.mark.parametrize("distance, turn, seed", [(2.2, -0.8, 5), (3.2, 0.6, 11)])
+def test_knees_point_ahead_on_long_turning_walks(anny_body, character, distance, turn, seed):
+    """Wherever a knee is bent (more than 3 cm off its hip-ankle line) it points the way the
+    hips face, also as a long stride lands on a turned footprint (where a pole taken from the
+    reference knee fell behind the hip-ankle line and the leg turned about it, the knee back)."""
+    from post_motions import walk_motion
+
+    joints = walk_motion(anny_body, character, distance, turn, seed).joints.double().numpy()
+    left_hip, right_hip = anny_body.leg_chains[0][0], anny_body.leg_chains[1][0]
+    forward = np.stack([procedural._forward_direction(frame, left_hip, right_hip) for frame in joints])
+    for hip, knee, ankle, _ in anny_body.leg_chains:
+        line = joints[:, ankle] - joints[:, hip]
+        out = joints[:, knee] - joints[:, hip]
+        out -= np.sum(out * line, axis=-1, keepdims=True) / np.sum(line * line, axis=-1, keepdims=True) * line
+        size = np.linalg.norm(out, axis=-1)
+        bent = size > 0.03
+        ahead = np.sum(out[:, :2] * forward, axis=-1) / np.maximum(size, 1e-12)
+        assert bent.sum() > 10 and ahead[bent].min() > 0.3, np.flatnonzero(bent & (ahead <= 0.3))
+
+
 @pytest.fixture(scope="module")
 def generated(anny_body):
     """Two target groups of three starts each, with the default grasp optimisation."""

@@ -405,7 +405,10 @@ def synthesize_motion(
     joints = joints - np.concatenate([np.zeros((T, 1, 2)), lowering[:, None, None]], axis=-1)
     forward = np.concatenate([heading_vector(plan.heading), np.zeros((T, 1))], axis=-1)
     for hip, knee, ankle, side in ((l_hip, l_knee, l_ankle, 0), (r_hip, r_knee, r_ankle, 1)):
-        pole = bend_poles(joints[:, hip], joints[:, knee], joints[:, ankle], forward, 0.3)
+        # the knee bends the way the reference leg bends, its pole that way from the hip: from the
+        # reference knee it could lie behind the line to a planned ankle far ahead (a long
+        # stride's heel strike), and the leg would turn about that line, its knee pointing back
+        pole = joints[:, hip] + bend_poles(joints[:, hip], joints[:, knee], joints[:, ankle], forward, 0.3) - joints[:, knee]
         ik = geometry.two_bone_ik(joints[:, hip].copy(), joints[:, knee].copy(), joints[:, ankle].copy(), plan.ankles[:, side].copy(), pole)
         hip_world = np.asarray(ik.root_rotation) @ world[:, hip]
         knee_world = np.asarray(ik.mid_rotation) @ world[:, knee]
