@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from pykin_grasp import _core
+from pykin_grasp.body.patches import patch_groups, patch_spheres
 
 __all__ = ["COLLISION_DEPTH_M", "TableCollision", "TableCollider"]
 
@@ -42,10 +43,6 @@ COLLISION_DEPTH_M = 0.005
 # Skinning moves a vertex a little relative to its nearest joint; this margin (m) covers that and
 # the triangles' edge length, so that a triangle crossing the box always has all its vertices posed.
 REACH_MARGIN_M = 0.06
-# Vertices per patch of the compiled core's bound (the vertices of one joint, split in halves
-# along their widest axis until this size): small enough for a tight ball, large enough that the
-# bound costs less than skinning the patch.
-PATCH_VERTICES = 32
 _NEAREST_JOINT: "weakref.WeakKeyDictionary[object, np.ndarray]" = weakref.WeakKeyDictionary()
 _PATCH_GROUPS: "weakref.WeakKeyDictionary[object, tuple]" = weakref.WeakKeyDictionary()
 
@@ -72,43 +69,6 @@ class TableCollision:
     max_depth_cm: float
     frames_posed: int
     threshold_m: float = COLLISION_DEPTH_M
-
-
-def _patch_groups(rest: np.ndarray, nearest: np.ndarray, weights: np.ndarray, size: int = PATCH_VERTICES):
-    """The vertices in patches for ``_core.skinned_box_contacts``: each joint's vertices (by
-    ``nearest``) halved along their widest rest axis until at most ``size`` remain (none empty).
-
-    Args:
-        rest: (V, 3) rest vertices, m. nearest: (V,) their joints. weights: (V, N) skinning weights.
-    Returns:
-        (start (P + 1,), vertex (V,), bone_start (P + 1,), bone (Q,): the bones that carry each
-        patch's vertices), int64.
-    """
-    patches = []
-    for joint in np.unique(nearest):
-        pending = [np.flatnonzero(nearest == joint)]
-        while pending:
-            ids = pending.pop()
-            if len(ids) <= size:
-                patches.append(ids)
-                continue
-            points = rest[ids]
-            ids = ids[np.argsort(points[:, np.argmax(np.ptp(points, axis=0))], kind="stable")]
-            pending += [ids[len(ids) // 2 :], ids[: len(ids) // 2]]
-    bones = [np.flatnonzero((weights[ids] != 0).any(axis=0)) for ids in patches]
-    start = np.cumsum([0] + [len(ids) for ids in patches]).astype(np.int64)
-    bone_start = np.cumsum([0] + [len(b) for b in bones]).astype(np.int64)
-    return start, np.concatenate(patches).astype(np.int64), bone_start, np.concatenate(bones).astype(np.int64)
-
-
-def _patch_spheres(rest: np.ndarray, start: np.ndarray, vertex: np.ndarray) -> np.ndarray:
-    """(P, 4) each patch's rest ball (centre of its bounding box, radius to its farthest vertex), m."""
-    points = rest[vertex]
-    lo = np.minimum.reduceat(points, start[:-1], axis=0)
-    hi = np.maximum.reduceat(points, start[:-1], axis=0)
-    centre = 0.5 * (lo + hi)
-    reach = np.linalg.norm(points - np.repeat(centre, np.diff(start), axis=0), axis=1)
-    return np.ascontiguousarray(np.c_[centre, np.maximum.reduceat(reach, start[:-1])])
 
 
 def _box_signed_distance(points: np.ndarray, half: np.ndarray) -> np.ndarray:
@@ -174,10 +134,10 @@ class TableCollider:
             # hold this shape's rest vertices, and they are measured per shape).
             groups = _PATCH_GROUPS.get(model)
             if groups is None:
-                groups = _patch_groups(rest_vertices, self.nearest_joint, weights)
+                groups = patch_groups(rest_vertices, self.nearest_joint, weights)
                 _PATCH_GROUPS[model] = groups
             start, vertex, bone_start, bone = groups
-            self._patches = (start, vertex, _patch_spheres(rest_vertices, start, vertex), bone_start, bone)
+            self._patches = (start, vertex, patch_spheres(rest_vertices, start, vertex), bone_start, bone)
         # The bone tree for the compiled forward kinematics (``_core.bone_transforms``, the same
         # transforms as ``ShapedBody.bone_transforms`` without torch's per-level overhead).
         skeleton = shaped_body.rest

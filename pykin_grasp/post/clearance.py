@@ -37,6 +37,7 @@ import torch
 from pykin_grasp import _core, rotations
 from pykin_grasp.body.limb import bend_poles, hinge_plane_normals, solve_limb, subtree, world_rotations
 from pykin_grasp.body.model import ROLES
+from pykin_grasp.body.patches import patch_groups, patch_spheres
 from pykin_grasp.motion import Motion
 from pykin_grasp.post._common import PARENTS, ROTATION_COUNT, check_motion, local_rotations, shaped_body, slot_columns
 from pykin_grasp.post.feet import LEG_CHAINS, label_foot_contacts
@@ -55,9 +56,6 @@ _SHOULDER_RADIUS_M = 0.12
 # Skinning moves a vertex a little relative to its nearest joint; this margin (m) covers it, so
 # that every vertex that can be in a solid is posed.
 REACH_MARGIN_M = 0.06
-# Vertices per patch of the compiled core's bound: small enough for a tight ball, large enough
-# that the bound costs less than skinning the patch.
-PATCH_VERTICES = 32
 # Limits of the corrections: beyond them the motion is not one a clean-up should make.
 _MAX_ROOT_SHIFT_M, _MAX_LEAN_RAD, _MAX_WRIST_SHIFT_M, _MAX_DROP_M = 0.6, 0.6, 0.4, 0.25
 # An arm leaves a solid upwards unless another face needs this much (m) less: a free hand goes
@@ -110,40 +108,6 @@ def _box_distances(local: np.ndarray, half: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.maximum(excess, 0.0), axis=-1) + np.minimum(excess.max(axis=-1), 0.0)
 
 
-def _patch_groups(rest: np.ndarray, nearest: np.ndarray, weights: np.ndarray, size: int = PATCH_VERTICES):
-    """The vertices in patches for ``_core.skinned_box_contacts``: each joint's vertices (by
-    ``nearest``) halved along their widest rest axis until at most ``size`` remain.
-
-    Returns (start (P + 1,), vertex (V,), bone_start (P + 1,), bone (Q,): the bones that carry
-    each patch's vertices), int64.
-    """
-    patches = []
-    for joint in np.unique(nearest):
-        pending = [np.flatnonzero(nearest == joint)]
-        while pending:
-            ids = pending.pop()
-            if len(ids) <= size:
-                patches.append(ids)
-                continue
-            points = rest[ids]
-            ids = ids[np.argsort(points[:, np.argmax(np.ptp(points, axis=0))], kind="stable")]
-            pending += [ids[len(ids) // 2 :], ids[: len(ids) // 2]]
-    bones = [np.flatnonzero((weights[ids] != 0).any(axis=0)) for ids in patches]
-    start = np.cumsum([0] + [len(ids) for ids in patches]).astype(np.int64)
-    bone_start = np.cumsum([0] + [len(b) for b in bones]).astype(np.int64)
-    return start, np.concatenate(patches).astype(np.int64), bone_start, np.concatenate(bones).astype(np.int64)
-
-
-def _patch_spheres(rest: np.ndarray, start: np.ndarray, vertex: np.ndarray) -> np.ndarray:
-    """(P, 4) each patch's rest ball (centre of its bounding box, radius to its farthest vertex), m."""
-    points = rest[vertex]
-    low = np.minimum.reduceat(points, start[:-1], axis=0)
-    high = np.maximum.reduceat(points, start[:-1], axis=0)
-    centre = 0.5 * (low + high)
-    reach = np.linalg.norm(points - np.repeat(centre, np.diff(start), axis=0), axis=1)
-    return np.ascontiguousarray(np.c_[centre, np.maximum.reduceat(reach, start[:-1])])
-
-
 class _Skin:
     """One character's mesh, posed a few vertices and frames at a time; built once per shape.
 
@@ -189,8 +153,8 @@ class _Skin:
             np.ascontiguousarray(weights[vertex, bone]),
         )
         if self.compiled:
-            start, members, bone_start, bones = _patch_groups(rest, self.nearest, weights)
-            self._patches = (start, members, _patch_spheres(rest, start, members), bone_start, bones)
+            start, members, bone_start, bones = patch_groups(rest, self.nearest, weights)
+            self._patches = (start, members, patch_spheres(rest, start, members), bone_start, bones)
         # no triangles: the core's search for triangles that cross a box with no vertex inside
         # serves the collision metric's fcl verdict; the stage needs only the vertices inside
         # (and with no triangle size to allow for, the core skips more patches)
