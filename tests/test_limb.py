@@ -122,3 +122,27 @@ def test_bad_input_is_refused(anny_body, posed):
         solve_limb(local, (hip, knee, foot), target[:3], world=world, joints=joints, parents=parents)
     with pytest.raises(ValueError, match="collinear"):
         hinge_plane_normals(np.zeros((1, 3)), np.ones((1, 3)), 2 * np.ones((1, 3)))
+
+
+def test_a_straight_chain_in_its_hinge_plane_bends_in_that_plane():
+    """A stretched leg whose foot must come closer has no bend plane of its own: the hinge solve
+    bends it in the hinge plane (the compiled IK alone refuses it), and leaves bent chains of the
+    same batch exactly as the plain solve does."""
+    from pykin_grasp import geometry
+    from pykin_grasp.body.limb import _planar_ik
+
+    root = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    mid = np.array([[0.0, 0.0, 0.5], [0.0, 0.1, 0.5]])  # straight; bent
+    end = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    target = np.array([[0.0, 0.05, 0.2], [0.0, 0.05, 0.2]])
+    axis = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="straight"):
+        geometry.two_bone_ik(root[:1], mid[:1], end[:1], target[:1])
+    solved = _planar_ik(root, mid, end, target, axis)
+    assert np.asarray(solved.reached).all()
+    np.testing.assert_allclose(np.asarray(solved.end), target, atol=1e-9)
+    new_mid = np.asarray(solved.mid)
+    assert abs(new_mid[0, 0]) < 1e-12  # in the hinge plane x = 0
+    np.testing.assert_allclose(np.linalg.norm(new_mid - root, axis=1), np.linalg.norm(mid - root, axis=1), atol=1e-9)
+    plain = geometry.two_bone_ik(root[1:], mid[1:], end[1:], target[1:])
+    np.testing.assert_allclose(new_mid[1:], np.asarray(plain.mid), atol=0)

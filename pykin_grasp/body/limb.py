@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from types import SimpleNamespace
+
 import numpy as np
 
 from pykin_grasp import rotations
@@ -149,6 +151,35 @@ def _check_points(name: str, value, count: int) -> np.ndarray:
     return np.ascontiguousarray(array)
 
 
+def _planar_ik(root, mid, end, target, axis):
+    """``geometry.two_bone_ik`` of chains that lie in planes normal to ``axis`` (N, 3); a chain that
+    is straight (no bend plane of its own) is bent in that plane, towards ``axis`` x (target -
+    root), where a bend is needed (a stretched leg whose foot must come closer)."""
+    from pykin_grasp import geometry
+
+    upper, lower = mid - root, end - mid
+    bend = np.linalg.norm(np.cross(upper, lower), axis=-1)
+    scale = np.linalg.norm(upper, axis=-1) * np.linalg.norm(lower, axis=-1)
+    straight = bend <= 1e-4 * np.maximum(scale, 1e-300)
+    if not straight.any():
+        return geometry.two_bone_ik(root, mid, end, target)
+    line = target - root
+    across = np.cross(axis, line / np.maximum(np.linalg.norm(line, axis=-1, keepdims=True), 1e-300))
+    pole = mid + 0.1 * across
+    fields = ("mid", "end", "root_rotation", "mid_rotation", "reached")
+    parts = {}
+    for rows, with_pole in ((np.flatnonzero(~straight), False), (np.flatnonzero(straight), True)):
+        if not len(rows):
+            continue
+        solved = geometry.two_bone_ik(root[rows], mid[rows], end[rows], target[rows], pole[rows] if with_pole else None)
+        for name in fields:
+            value = np.asarray(getattr(solved, name))
+            if name not in parts:
+                parts[name] = np.empty((len(root), *value.shape[1:]), dtype=value.dtype)
+            parts[name][rows] = value
+    return SimpleNamespace(**parts)
+
+
 def solve_limb(
     local,
     chain,
@@ -249,7 +280,7 @@ def solve_limb(
         fallback -= np.sum(fallback * axis, axis=-1, keepdims=True) * axis
         direction = np.where(size > 1e-9, in_plane / np.maximum(size, 1e-300), fallback / np.linalg.norm(fallback, axis=-1, keepdims=True))
         target_in_plane = root_p + along[:, None] * axis + np.sqrt(np.maximum(distance**2 - along**2, 0.0))[:, None] * direction
-        ik = geometry.two_bone_ik(projected_root, mid_p, end_p, target_in_plane)
+        ik = _planar_ik(projected_root, mid_p, end_p, target_in_plane, axis)
         planar_root, planar_mid = np.asarray(ik.root_rotation).copy(), np.asarray(ik.mid_rotation).copy()
         if hinge_side is not None:
             side = _check_points("hinge_side", hinge_side, count)
