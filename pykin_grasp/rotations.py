@@ -4,7 +4,7 @@ Every function takes torch tensors or numpy arrays with any leading batch dims a
 same kind (numpy in, numpy float64 out), so the numpy-based generator and the torch-based model
 share one implementation.
 
-Conventions (``DESIGN.md``):
+Conventions (``docs/DESIGN.md``):
 - 6D = the first two ROWS of the rotation matrix (``matrix_to_rotation_6d``).
 - Quaternions are (w, x, y, z), as pytorch_kinematics writes them.
 - Heading ψ is a yaw about +Z measured from the body models' rest facing, −Y: ψ = 0 faces −Y,

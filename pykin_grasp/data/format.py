@@ -34,7 +34,7 @@ key                shape / type        meaning
 ``split``          str                 ``"train"``, ``"val"`` or ``"test"``
 =================  ==================  =====================================================
 
-Every sequence starts in the canonical start frame (``DESIGN.md``): the root above the origin
+Every sequence starts in the canonical start frame (``docs/DESIGN.md``): the root above the origin
 at heading ψ = 0, i.e. facing −Y. ``motion.Motion.from_item`` turns an item into a ``Motion``
 (body ref, object ref, table).
 """

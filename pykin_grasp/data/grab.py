@@ -28,7 +28,7 @@ The subject is posed with its own template mesh (the file ``body['vtemp']`` name
 ``tools/subject_meshes/<gender>/<sbj>.ply``) when that file is present, as GRAB and GOAL do
 (``smplx.create(v_template=...)``, zero betas); otherwise with its betas. The table is read from
 its mesh, rotated and moved into the world. Every clip is finally moved into the canonical start
-frame (``DESIGN.md``): its first frame's root above the origin at heading ψ = 0 (facing −Y), and
+frame (``docs/DESIGN.md``): its first frame's root above the origin at heading ψ = 0 (facing −Y), and
 the object and the table with it.
 """
 
@@ -360,7 +360,7 @@ def _grab_pose(sequence: GrabSequence, frames: np.ndarray, body_model, shape):
 
 
 def start_frame_transform(root_position: np.ndarray, root_rotation: np.ndarray) -> np.ndarray:
-    """(4, 4) the rigid motion into the canonical start frame (``DESIGN.md``): a turn about +Z
+    """(4, 4) the rigid motion into the canonical start frame (``docs/DESIGN.md``): a turn about +Z
     and a horizontal shift that put the root at ``root_position`` (3,) above the origin with
     heading ψ = 0 (facing −Y) when its world rotation is ``root_rotation`` (3, 3)."""
     heading = float(rotations.yaw_of_matrix(np.asarray(root_rotation, np.float64)))

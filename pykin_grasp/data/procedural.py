@@ -15,7 +15,7 @@ Target poses cost most of the time, so one target (object variant, placement, sh
 different places and poses; the split follows the seed of that group (so no scene is in two
 splits) and the object.
 
-Every sequence is finally expressed in the project's canonical start frame (``DESIGN.md``): the
+Every sequence is finally expressed in the project's canonical start frame (``docs/DESIGN.md``): the
 start root above the origin at heading 0, facing −Y.
 """
 
@@ -210,7 +210,7 @@ def character_of(body_model, shape: torch.Tensor) -> Character:
     if abs(facing) > 1e-2:
         raise ValueError(
             f"the {body_model.backend} standing pose faces heading {facing:.3f} rad; every body model must face -Y "
-            "(heading 0) at rest (DESIGN.md, Facing)"
+            "(heading 0) at rest (docs/DESIGN.md, Facing)"
         )
     return Character(shape, skeleton, bone_lengths, shaped, transl, rotations, world[0], joints[0])
 

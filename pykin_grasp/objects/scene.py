@@ -5,7 +5,7 @@ The furniture (``Table``: a table on legs, a counter, a shelf) is a handful of s
 clearance stage, the metrics, the viewer and the exports.
 
 The character's initial root stands above the world origin at heading 0: facing −Y, the body
-models' rest facing (``DESIGN.md``), so its left hand is on the +X side and its right on −X.
+models' rest facing (``docs/DESIGN.md``), so its left hand is on the +X side and its right on −X.
 Directions around it are headings (``pykin_grasp.rotations``): angles about +Z from the
 character's facing −Y, counter-clockwise seen from above, with unit vector
 ``rotations.heading_vector(d) = (sin d, −cos d)``: 0 is straight ahead (−Y), +π/2 is to the

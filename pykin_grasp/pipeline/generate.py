@@ -5,7 +5,7 @@
     motion.save("mug.npz"); motion.timings   # {"target", "model", "p1", "p2", "clear", "p3", "total"} s
     motions = generate_many([GraspRequest("mug", seed=s) for s in range(16)])   # one model forward
 
-The stages, each the library's own function (``DESIGN.md``, the flow of data):
+The stages, each the library's own function (``docs/DESIGN.md``, the flow of data):
 1. the scene: ``objects.load`` and ``objects.place_on_table`` (or the caller's ``objects.Scene``);
 2. the target grasp pose: ``grasp.target_pose`` (a best effort, ``report.reached`` False, is kept,
    warned about with :class:`UnreachedGraspWarning` and recorded in ``motion.info``);
@@ -239,7 +239,7 @@ def _scene_of(request: GraspRequest):
 @dataclass(frozen=True)
 class _Character:
     """What the pipeline needs of one body shape, computed once: its shaped body, the canonical
-    start (``DESIGN.md``: the standing pose, root above the origin, heading 0) and the root
+    start (``docs/DESIGN.md``: the standing pose, root above the origin, heading 0) and the root
     joint's position at transl 0, (3,) float64."""
 
     shaped: Any

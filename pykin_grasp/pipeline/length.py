@@ -1,6 +1,6 @@
 """How many frames a motion gets: the rule T = a + b·distance + c·|turn|, fitted on the data.
 
-The design (``DESIGN.md``, Length) lets the length follow the request: a character that must
+The design (``docs/DESIGN.md``, Length) lets the length follow the request: a character that must
 walk far or turn round needs longer than one that only reaches. The two features are read from
 the two given pose vectors alone:
 
