@@ -1,13 +1,15 @@
-"""Vertex patches of a skinned mesh: each joint's vertices in small spatially compact groups, with
-the bones that carry them and a rest ball around each, so that the compiled core's skinned box
-queries (``_core.skinned_box_contacts``) can skip a whole patch whose ball cannot reach a box.
-Used by the scene-collision metric and the scene-clearance stage alike."""
+"""What the compiled core's skinned-mesh queries take of a body, shared by the scene-collision
+metric and the scene-clearance stage: vertex patches (each joint's vertices in small spatially
+compact groups, with the bones that carry them and a rest ball around each, so that
+``_core.skinned_box_contacts`` can skip a whole patch whose ball cannot reach a box) and the bone
+tree of ``_core.bone_transforms`` (the transforms of ``ShapedBody.bone_transforms`` without
+torch's per-level overhead)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["PATCH_VERTICES", "patch_groups", "patch_spheres"]
+__all__ = ["PATCH_VERTICES", "compiled_bone_tree", "patch_groups", "patch_spheres"]
 
 # Vertices per patch (the vertices of one joint, split in halves along their widest axis until
 # this size): small enough for a tight ball, large enough that the bound costs less than
@@ -50,3 +52,23 @@ def patch_spheres(rest: np.ndarray, start: np.ndarray, vertex: np.ndarray) -> np
     centre = 0.5 * (lo + hi)
     reach = np.linalg.norm(points - np.repeat(centre, np.diff(start), axis=0), axis=1)
     return np.ascontiguousarray(np.c_[centre, np.maximum.reduceat(reach, start[:-1])])
+
+
+def compiled_bone_tree(shaped_body) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """(tree, root_head) of one shaped body for ``_core.bone_transforms(rotations, *tree, root)``:
+    tree = (slot_of_bone, level order, bone parents, offsets, heads, rotation offsets), float64 /
+    int64, C-contiguous; root_head (3,): the root bone's head at transl 0, m (root = transl +
+    root_head)."""
+    model = shaped_body.model
+    skeleton = shaped_body.rest
+    bones = len(model.bone_parents)
+    offsets = skeleton.rotation_offsets
+    tree = (
+        np.ascontiguousarray(model.slot_of_bone.cpu().numpy(), dtype=np.int64),
+        np.ascontiguousarray(model.levels.order.cpu().numpy(), dtype=np.int64),
+        np.asarray(model.bone_parents, dtype=np.int64),
+        np.ascontiguousarray(skeleton.offsets[0].double().cpu().numpy()),
+        np.ascontiguousarray(skeleton.heads[0].double().cpu().numpy()),
+        np.ascontiguousarray(np.broadcast_to(np.eye(3), (bones, 3, 3)) if offsets is None else offsets[0].double().cpu().numpy()),
+    )
+    return tree, skeleton.heads[0, 0].double().cpu().numpy()

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from pykin_grasp import _core
-from pykin_grasp.body.patches import patch_groups, patch_spheres
+from pykin_grasp.body.patches import compiled_bone_tree, patch_groups, patch_spheres
 
 __all__ = ["COLLISION_DEPTH_M", "TableCollision", "TableCollider"]
 
@@ -138,21 +138,9 @@ class TableCollider:
                 _PATCH_GROUPS[model] = groups
             start, vertex, bone_start, bone = groups
             self._patches = (start, vertex, patch_spheres(rest_vertices, start, vertex), bone_start, bone)
-        # The bone tree for the compiled forward kinematics (``_core.bone_transforms``, the same
-        # transforms as ``ShapedBody.bone_transforms`` without torch's per-level overhead).
-        skeleton = shaped_body.rest
-        bones = len(model.bone_parents)
-        offsets = skeleton.rotation_offsets
+        # The bone tree for the compiled forward kinematics (``_core.bone_transforms``).
         self._slots = model.slot_count  # the pose's rotations (slot_of_bone = slot_count: none)
-        self._root_head = skeleton.heads[0, 0].double().cpu().numpy()
-        self._tree = (
-            np.ascontiguousarray(model.slot_of_bone.cpu().numpy(), dtype=np.int64),
-            np.ascontiguousarray(model.levels.order.cpu().numpy(), dtype=np.int64),
-            np.asarray(model.bone_parents, dtype=np.int64),
-            np.ascontiguousarray(skeleton.offsets[0].double().cpu().numpy()),
-            np.ascontiguousarray(skeleton.heads[0].double().cpu().numpy()),
-            np.ascontiguousarray(np.broadcast_to(np.eye(3), (bones, 3, 3)) if offsets is None else offsets[0].double().cpu().numpy()),
-        )
+        self._tree, self._root_head = compiled_bone_tree(shaped_body)
         # The faces around each vertex (compressed rows), to find the triangles near the box.
         corners = self.faces.reshape(-1)
         by_vertex = np.argsort(corners, kind="stable")

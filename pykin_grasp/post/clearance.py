@@ -37,10 +37,10 @@ import torch
 from pykin_grasp import _core, rotations
 from pykin_grasp.body.limb import bend_poles, hinge_plane_normals, solve_limb, subtree, world_rotations
 from pykin_grasp.body.model import ROLES
-from pykin_grasp.body.patches import patch_groups, patch_spheres
+from pykin_grasp.body.patches import compiled_bone_tree, patch_groups, patch_spheres
 from pykin_grasp.motion import Motion
 from pykin_grasp.post._common import PARENTS, ROTATION_COUNT, check_motion, local_rotations, shaped_body, slot_columns
-from pykin_grasp.post.feet import LEG_CHAINS, label_foot_contacts
+from pykin_grasp.post.feet import LEG_CHAINS, label_foot_contacts, mirror_leg_solutions
 
 __all__ = ["ClearanceReport", "clear_scene", "clear_scene_with_report", "scene_depths"]
 
@@ -160,18 +160,7 @@ class _Skin:
         # (and with no triangle size to allow for, the core skips more patches)
         self._faces = (np.zeros((0, 3), dtype=np.int64), np.zeros(len(weights) + 1, dtype=np.int64), np.zeros(0, dtype=np.int64))
         self._edge_length = np.zeros(0)
-        skeleton = shaped.rest
-        bone_count = len(model.bone_parents)
-        offsets = skeleton.rotation_offsets
-        self._root_head = skeleton.heads[0, 0].double().cpu().numpy()
-        self._tree = (
-            np.ascontiguousarray(model.slot_of_bone.cpu().numpy(), dtype=np.int64),
-            np.ascontiguousarray(model.levels.order.cpu().numpy(), dtype=np.int64),
-            np.asarray(model.bone_parents, dtype=np.int64),
-            np.ascontiguousarray(skeleton.offsets[0].double().cpu().numpy()),
-            np.ascontiguousarray(skeleton.heads[0].double().cpu().numpy()),
-            np.ascontiguousarray(np.broadcast_to(np.eye(3), (bone_count, 3, 3)) if offsets is None else offsets[0].double().cpu().numpy()),
-        )
+        self._tree, self._root_head = compiled_bone_tree(shaped)
 
     def transforms(self, transl: np.ndarray, local: np.ndarray) -> np.ndarray:
         """(F, N, 3, 4) every bone's skinning transform of frames given as transl (F, 3) and local
@@ -371,14 +360,8 @@ def _leg_solve(local, chain, targets, world, joints) -> tuple[np.ndarray, np.nda
     hip, knee, ankle, foot = chain
     count = len(targets)
     axis = hinge_plane_normals(joints[:, knee], joints[:, ankle], joints[:, foot])
-    across = np.cross(axis, targets - joints[:, hip])
-    across /= np.maximum(np.linalg.norm(across, axis=-1, keepdims=True), 1e-12)
-    sides = np.concatenate([joints[:, knee] + 0.3 * across, joints[:, knee] - 0.3 * across])
+    both = mirror_leg_solutions(local, chain, targets, world, joints, axis)
     twice = lambda a: np.concatenate([a, a])  # noqa: E731
-    both = solve_limb(
-        twice(local), (hip, knee, foot), twice(targets), world=twice(world), joints=twice(joints), parents=PARENTS,
-        hinge_axis=twice(axis), hinge_side=sides,
-    )  # fmt: skip
     knee_move = np.linalg.norm(both.mid - twice(joints[:, knee]), axis=-1).reshape(2, count)
     pick = np.where(knee_move[0] <= knee_move[1], np.arange(count), count + np.arange(count))
     moved = both.moved_joints(twice(joints), PARENTS)
