@@ -229,11 +229,27 @@ def _pick_sides(offset: np.ndarray, knees: np.ndarray, stretch: np.ndarray) -> n
     return pick
 
 
+def mirror_leg_solutions(local, chain, targets, world, joints, axis):
+    """Both mirror solutions of the hip-knee-foot ``chain`` (ankle fixed) solved in the hinge
+    plane normal to ``axis`` (N, 3) onto ``targets`` (N, 3), as one compiled call: the frames
+    twice, a side point on each side of the hip-target line. -> ``body.limb.LimbSolution`` of 2N
+    rows (the first N on one side, the next N on the other)."""
+    hip, knee, _, foot = chain
+    across = np.cross(axis, targets - joints[:, hip])
+    across /= np.maximum(np.linalg.norm(across, axis=-1, keepdims=True), 1e-12)
+    sides = np.concatenate([joints[:, knee] + 0.3 * across, joints[:, knee] - 0.3 * across])
+    twice = lambda a: np.concatenate([a, a])  # noqa: E731
+    return solve_limb(
+        twice(local), (hip, knee, foot), twice(targets), world=twice(world), joints=twice(joints), parents=PARENTS,
+        hinge_axis=twice(axis), hinge_side=sides,
+    )
+
+
 def _solve_leg(local, chain, targets, world, joints, axis, stretch, flexion_axis):
     """The hip-knee-foot chain (ankle fixed) solved in the knee-ankle-foot plane, per frame the
     one of the two mirror in-plane solutions that keeps the knee where it was and bends it the
     leg's way (about ``flexion_axis`` (3,), :func:`_knee_flexion_axis`), along a driven stretch
-    without a jump (:func:`_pick_sides`).
+    without a jump (:func:`_pick_sides`); both solutions from :func:`mirror_leg_solutions`.
 
     Neither the chain's own in-plane bend nor one side per stretch can decide it: the foot joint
     lies ahead of the ankle, so the hip-knee-foot chain passes through straight while the knee
@@ -241,21 +257,13 @@ def _solve_leg(local, chain, targets, world, joints, axis, stretch, flexion_axis
     plants and the steps between them), and the solution bent the knee's way changes side
     there; the two solutions meet at that frame, so following the knee switches without a jump.
     Nor can a sign of the thigh-shank angle about the plane's normal: at push-off the foot turns
-    out of the shank's plane and the normal swings off the knee's axis. Both solutions come from
-    one compiled call (the frames twice, a side point on each side of the hip-target line).
+    out of the shank's plane and the normal swings off the knee's axis.
 
     stretch: (N,) the stretch of consecutive driven frames each frame belongs to.
     """
     hip, knee, ankle, foot = chain
     count = len(targets)
-    across = np.cross(axis, targets - joints[:, hip])
-    across /= np.maximum(np.linalg.norm(across, axis=-1, keepdims=True), 1e-12)
-    sides = np.concatenate([joints[:, knee] + 0.3 * across, joints[:, knee] - 0.3 * across])
-    twice = lambda a: np.concatenate([a, a])  # noqa: E731
-    both = solve_limb(
-        twice(local), (hip, knee, foot), twice(targets), world=twice(world), joints=twice(joints), parents=PARENTS,
-        hinge_axis=twice(axis), hinge_side=sides,
-    )
+    both = mirror_leg_solutions(local, chain, targets, world, joints, axis)
     knees = both.mid.reshape(2, count, 3).copy()
     # a frame whose foot already is on its pin (the first and last frames of the motion) keeps
     # its pose exactly (the solve would give it back to rounding): both sides are its own knee
@@ -741,10 +749,9 @@ def label_foot_contacts(
             plant began) ends there: one pin cannot serve a foot that glides. The foot is then
             free for ``swing`` frames (it steps onto its next pin; with ``slower_foot``, where
             the other foot glides too, the turns plant it there; without, one free frame). Default: 0.15 m with
-            ``slower_foot``, else no limit (the session 6 model through model+p1+p2 on the first
-            200 val sequences: SKATING 1.04 cm/s with 0.2 m, 0.96 with 0.15, PSKL-J 0.271 /
-            0.299 and 0.287 / 0.310; the jerk grows with the steps. Session 4's model on 48 test
-            sequences: 0.66 with 0.3 m, 0.54 with 0.2, 0.49 with 0.15).
+            ``slower_foot``, else no limit (shorter plants leave less skating and more jerk:
+            the shipped model through model+p1+p2 on 200 val sequences, SKATING 1.04 cm/s with
+            0.2 m and 0.96 with 0.15).
         swing: frames of the step a cut plant takes, with ``slower_foot`` and ``travel_m`` (p2
             lengthens a step too short for its distance).
         max_acceleration: m/s^2, the hardest the feet's turns let a step accelerate a foot
