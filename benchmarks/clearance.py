@@ -46,15 +46,7 @@ def walk(body_model, character, distance: float = 1.4, turn: float = 0.3, seed: 
     rng = np.random.default_rng(seed)
     start = procedural._start_pose(character, np.zeros(2), 0.0, rng, procedural.ProceduralSettings())
     goal = distance * rotations.heading_vector(0.4)
-    rest = character.skeleton.rest[0]
-    dtype = character.shape.dtype
-    standing = Pose.from_matrices(
-        torch.as_tensor(character.standing_transl, dtype=dtype),
-        torch.as_tensor(character.standing_rotations, dtype=dtype),
-        character.skeleton.body_count,
-    )
-    pelvis = character.standing_joints[0]
-    target = procedural.turn_pose(procedural.turn_pose(standing, turn, np.array([-pelvis[0], -pelvis[1], 0.0]), rest), 0.0, np.array([goal[0], goal[1], 0.0]), rest)
+    target = procedural.standing_pose_at(character, goal, turn)
     made = procedural.synthesize_motion(body_model, character, start, target, np.r_[goal * 1.3, 0.9], rng)
     return Motion(X=made["X"], joints=made["joints"], contacts=made["contacts"], body=BodyRef("anny", character.shape.numpy()), object=ObjectRef("mug", seed=0))
 

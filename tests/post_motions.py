@@ -15,16 +15,7 @@ from pykin_grasp.motion import BodyRef, Motion, ObjectRef
 def standing_target(character, xy, heading):
     """The standing pose (it faces heading 0, -Y) moved to ``xy`` and turned to ``heading``: a
     valid end pose without the grasp optimisation."""
-    rest = character.skeleton.rest[0]
-    dtype = character.shape.dtype
-    standing = Pose.from_matrices(
-        torch.as_tensor(character.standing_transl, dtype=dtype),
-        torch.as_tensor(character.standing_rotations, dtype=dtype),
-        character.skeleton.body_count,
-    )
-    pelvis = character.standing_joints[0]
-    at_origin = procedural.turn_pose(standing, heading, np.array([-pelvis[0], -pelvis[1], 0.0]), rest)
-    return procedural.turn_pose(at_origin, 0.0, np.array([xy[0], xy[1], 0.0]), rest)
+    return procedural.standing_pose_at(character, xy, heading)
 
 
 def walk_motion(body_model, character, distance=1.2, turn=0.4, seed=3) -> Motion:

@@ -793,22 +793,31 @@ def make_target_group(body_model, seed: int, settings: ProceduralSettings = Proc
     return TargetGroup(name, object_seed, placed, character_of(body_model, shape), target, int(seed), settings.split.split_of(name, int(seed)))
 
 
-def _start_pose(character: Character, root_xy: np.ndarray, heading: float, rng: np.random.Generator, settings: ProceduralSettings):
-    """The standing pose at ``root_xy`` (2,) at ``heading`` (radians), with randomly varied arms."""
-    from pykin_grasp.body.model import ROLES
+def standing_pose_at(character: Character, root_xy: np.ndarray, heading: float, rotations: np.ndarray | None = None):
+    """The standing pose (``rotations``, (R, 3, 3): the character's standing rotations, or varied
+    ones) with its pelvis above ``root_xy`` (2,) m, turned to face ``heading`` (radians). Returns
+    an unbatched body.Pose."""
     from pykin_grasp.body.pose import Pose
 
-    transl, rotations = character.standing_transl, character.standing_rotations.copy()
     skeleton = character.skeleton
-    for role, size in (("left_shoulder", 1.0), ("right_shoulder", 1.0), ("left_elbow", 1.2), ("right_elbow", 1.2)):
-        joint = ROLES.index(role)
-        rotations[joint] = rotations[joint] @ axis_angle_to_matrix(rng.uniform(-1, 1, 3) * (settings.arm_variation * size))
+    rotations = character.standing_rotations if rotations is None else rotations
     dtype = character.shape.dtype
-    pose = Pose.from_matrices(torch.as_tensor(transl, dtype=dtype), torch.as_tensor(rotations, dtype=dtype), skeleton.body_count)
+    pose = Pose.from_matrices(torch.as_tensor(character.standing_transl, dtype=dtype), torch.as_tensor(rotations, dtype=dtype), skeleton.body_count)
     pelvis = character.standing_joints[0]
     # The standing pose faces heading 0, so turning it by ``heading`` makes it face ``heading``.
     turned = turn_pose(pose, heading, np.array([-pelvis[0], -pelvis[1], 0.0]), skeleton.rest[0])
     return turn_pose(turned, 0.0, np.array([root_xy[0], root_xy[1], 0.0]), skeleton.rest[0])
+
+
+def _start_pose(character: Character, root_xy: np.ndarray, heading: float, rng: np.random.Generator, settings: ProceduralSettings):
+    """The standing pose at ``root_xy`` (2,) at ``heading`` (radians), with randomly varied arms."""
+    from pykin_grasp.body.model import ROLES
+
+    rotations = character.standing_rotations.copy()
+    for role, size in (("left_shoulder", 1.0), ("right_shoulder", 1.0), ("left_elbow", 1.2), ("right_elbow", 1.2)):
+        joint = ROLES.index(role)
+        rotations[joint] = rotations[joint] @ axis_angle_to_matrix(rng.uniform(-1, 1, 3) * (settings.arm_variation * size))
+    return standing_pose_at(character, root_xy, heading, rotations)
 
 
 def make_sequence(body_model, group: TargetGroup, seed: int, settings: ProceduralSettings = ProceduralSettings()) -> dict[str, Any]:
