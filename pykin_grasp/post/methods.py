@@ -37,10 +37,9 @@ def post_process(motion: Motion, stages=STAGES, context: MethodContext | None = 
     ``contacts`` says which foot contacts p2 pins: "labels" (default) labels them from the motion
     itself (:func:`label_foot_contacts` with ``slower_foot=True``); "motion" takes the motion's
     own (the paper's rule: the network's probabilities), labelling only a motion that has none.
-    On 32 test sequences of the procedural split, model+p1+p2 leaves SKATING 10.2 cm/s with the
-    model's probabilities (their contact runs outlast the plant: most pins are out of the leg's
-    reach) and 4.2 cm/s with the labels of session 4; the labels that also cover every frame step
-    with a plant leave 0.54 cm/s on 48. The labelling is timed as "contacts".
+    The labels are the default because the network's contact runs outlast the plant (most pins
+    then lie out of the leg's reach: model+p1+p2 leaves SKATING near 10 cm/s with them, under
+    1 cm/s with the labels). The labelling is timed as "contacts".
     """
     if contacts not in CONTACT_RULES:
         raise ValueError(f"contacts must be one of {CONTACT_RULES}, got {contacts!r}")
